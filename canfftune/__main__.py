@@ -1,0 +1,5 @@
+"""`python -m canfftune`."""
+
+from .cli import main
+
+main(prog_name="canfftune")

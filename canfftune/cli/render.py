@@ -1,0 +1,45 @@
+"""Rich tables shared by the commands: parameters, gains, fit diagnostics."""
+
+from __future__ import annotations
+
+from rich.table import Table
+
+from ..identify.fit import PARAMETER_UNITS, Identification
+from ..identify.gains import Gains
+
+_LABELS = ("J  inertia", "B  viscous friction", "Mf Coulomb friction", "Ma constant torque")
+
+
+def parameter_table(ident: Identification) -> Table:
+    t = Table(title="Identified mechanics", title_justify="left")
+    t.add_column("parameter")
+    t.add_column("value", justify="right")
+    t.add_column("±95 %", justify="right")
+    t.add_column("unit")
+    for label, est, unit in zip(_LABELS, ident.estimates, PARAMETER_UNITS, strict=True):
+        half = est.ci95[1] - est.value
+        t.add_row(label, f"{est.value:.6g}", f"{half:.2g}", unit)
+    return t
+
+
+def gains_table(gains: Gains) -> Table:
+    t = Table(title="Feedforward gains (drive units)", title_justify="left")
+    t.add_column("gain")
+    t.add_column("value", justify="right")
+    t.add_column("unit")
+    for g in gains.as_dict().values():
+        t.add_row(g.name, f"{g.value:.6g}", g.unit)
+    return t
+
+
+def fit_table(ident: Identification) -> Table:
+    t = Table(title="Fit", title_justify="left")
+    t.add_column("diagnostic")
+    t.add_column("value", justify="right")
+    t.add_row("R²", f"{ident.r2:.6f}")
+    t.add_row("residual RMS", f"{ident.rms_nm:.4g} N·m")
+    t.add_row("condition number", f"{ident.cond:.3g}")
+    t.add_row("samples used / excluded", f"{ident.samples_used} / {ident.samples_excluded}")
+    t.add_row("current", ident.current)
+    t.add_row("filter cutoff", f"{ident.cutoff_hz:g} Hz")
+    return t

@@ -1,0 +1,246 @@
+"""Least-squares identification of J, B, Mf, Ma (paper eq. 5-6), pure numpy/scipy, SI units.
+
+    Kt*Iq = J*dw/dt + B*w + Mf*sign(w) + Ma        (one row per kept sample)
+
+Current and velocity pass through the same zero-phase low-pass, and so does the sign column
+(the filter is linear, so the filtered equation holds exactly wherever the raw one does).
+Samples at or near standstill are dropped with a guard band; the system is solved by QR (never
+the normal equations). Standard errors account for the filter's correlation of the residuals
+(batch means over blocks several filter lengths long).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import linalg
+
+from ..errors import IdentificationError
+from .signals import FloatArray, current_loop_model, derivative, keep_mask, lowpass_zero_phase
+
+PARAMETER_NAMES = ("J_kgm2", "B_nms_per_rad", "Mf_nm", "Ma_nm")
+PARAMETER_UNITS = ("kg·m²", "N·m·s/rad", "N·m", "N·m")
+#: t-quantile for 95 % two-sided intervals (large-sample)
+Z95 = 1.959963984540054
+MIN_SAMPLES = 200
+MIN_PER_DIRECTION = 50
+MAX_CONDITION = 1e4
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """How to condition the data: filter (order, cutoff [Hz]), exclusion (speed [rad/s], guard
+    [s]), and which current to use ("auto": measured if present, else command through the
+    current-loop model with time constant ``current_loop_tau_s`` [s])."""
+
+    cutoff_hz: float = 88.0
+    filter_order: int = 2
+    min_speed_rad_s: float = 3.0
+    guard_s: float = 0.01
+    current: str = "auto"
+    current_loop_tau_s: float = 0.0
+    filter_sign: bool = True
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One identified parameter: value, standard error and 95 % interval, SI units."""
+
+    value: float
+    stderr: float
+
+    @property
+    def ci95(self) -> tuple[float, float]:
+        return (self.value - Z95 * self.stderr, self.value + Z95 * self.stderr)
+
+
+@dataclass(frozen=True)
+class Identification:
+    """Identified mechanics of the axis with fit diagnostics (SI units).
+
+    ``current`` says which current was fitted: "measured" or "command-model" (the command passed
+    through the current-loop model).
+    """
+
+    j_kgm2: Estimate
+    b_nms_per_rad: Estimate
+    mf_nm: Estimate
+    ma_nm: Estimate
+    r2: float
+    rms_nm: float
+    cond: float
+    samples_used: int
+    samples_excluded: int
+    current: str
+    cutoff_hz: float
+    fs_hz: float
+
+    @property
+    def estimates(self) -> tuple[Estimate, Estimate, Estimate, Estimate]:
+        return (self.j_kgm2, self.b_nms_per_rad, self.mf_nm, self.ma_nm)
+
+    def values(self) -> dict[str, float]:
+        return {k: e.value for k, e in zip(PARAMETER_NAMES, self.estimates, strict=True)}
+
+    def stderrs(self) -> dict[str, float]:
+        return {k: e.stderr for k, e in zip(PARAMETER_NAMES, self.estimates, strict=True)}
+
+
+@dataclass(frozen=True)
+class FitData:
+    """The conditioned signals the fit used, for plots: torque measured vs model [N·m]."""
+
+    t_s: FloatArray
+    torque_nm: FloatArray
+    model_nm: FloatArray
+    keep: NDArray[np.bool_]
+
+
+def _require_finite(name: str, x: FloatArray) -> None:
+    bad = ~np.isfinite(x)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise IdentificationError(
+            f"{name} has {int(bad.sum())} NaN/inf values (first at sample {k}); "
+            "repair or re-record the trace")
+
+
+def choose_current(current_a: FloatArray | None, command_a: FloatArray | None, fs_hz: float,
+                   settings: FitSettings) -> tuple[FloatArray, str]:
+    """The current to fit [A] and its name ("measured" or "command-model")."""
+    want = settings.current
+    if want in ("auto", "measured") and current_a is not None:
+        return np.asarray(current_a, dtype=np.float64), "measured"
+    if want == "measured":
+        raise IdentificationError("the trace has no measured current (current_a); record it, "
+                                  "or choose current = \"command\"")
+    if command_a is None:
+        raise IdentificationError("the trace has neither measured current (current_a) nor a "
+                                  "current command (current_cmd_a); record one of them")
+    cmd = np.asarray(command_a, dtype=np.float64)
+    return current_loop_model(cmd, fs_hz, settings.current_loop_tau_s), "command-model"
+
+
+def _batch_cov(a: FloatArray, resid: FloatArray, r_inv: FloatArray, block: int) -> FloatArray:
+    """Covariance of the LS solution with correlated residuals: (AᵀA)⁻¹ Ω (AᵀA)⁻¹, Ω from sums
+    of the scores a_t*e_t over blocks of ``block`` rows (batch means)."""
+    g = a * resid[:, None]
+    n, p = g.shape
+    nb = n // block
+    if nb >= 8:
+        sums = g[: nb * block].reshape(nb, block, p).sum(axis=1)
+        omega = sums.T @ sums * (n / (nb * block))
+    else:
+        omega = g.T @ g * block
+    ata_inv = r_inv @ r_inv.T
+    return np.asarray(ata_inv @ omega @ ata_inv)
+
+
+def fit_axis(fs_hz: float, velocity_rad_s: FloatArray, kt_nm_per_a: float,
+             current_a: FloatArray | None = None, current_cmd_a: FloatArray | None = None,
+             settings: FitSettings | None = None) -> tuple[Identification, FitData]:
+    """Identify J [kg·m²], B [N·m·s/rad], Mf [N·m], Ma [N·m] from uniformly sampled velocity
+    [rad/s] and current [A] (measured, or the command, see :func:`choose_current`).
+
+    Raises IdentificationError, with what to change, when the data cannot identify the axis.
+    """
+    s = settings or FitSettings()
+    w = np.asarray(velocity_rad_s, dtype=np.float64)
+    if w.ndim != 1 or w.size < MIN_SAMPLES:
+        raise IdentificationError(f"the trace has {w.size} samples; at least {MIN_SAMPLES} are "
+                                  "needed (record the whole test program)")
+    if not (math.isfinite(fs_hz) and fs_hz > 0 and math.isfinite(kt_nm_per_a)
+            and kt_nm_per_a != 0):
+        raise IdentificationError(f"Fs = {fs_hz} Hz and Kt = {kt_nm_per_a} N·m/A must be "
+                                  "finite and non-zero")
+    if not 0 < s.cutoff_hz < 0.5 * fs_hz:
+        raise IdentificationError(f"cutoff {s.cutoff_hz} Hz must lie between 0 and Fs/2 = "
+                                  f"{0.5 * fs_hz} Hz")
+    _require_finite("velocity_rad_s", w)
+    for name, x in (("current_a", current_a), ("current_cmd_a", current_cmd_a)):
+        if x is not None:
+            if np.shape(x) != w.shape:
+                raise IdentificationError(f"{name} has {np.size(x)} samples, velocity {w.size}")
+            _require_finite(name, np.asarray(x, dtype=np.float64))
+    i, which = choose_current(current_a, current_cmd_a, fs_hz, s)
+
+    dt = 1.0 / fs_hz
+    sign = np.sign(lowpass_zero_phase(w, fs_hz, s.cutoff_hz, s.filter_order))
+    stacked = np.vstack([kt_nm_per_a * i, w, sign] if s.filter_sign else [kt_nm_per_a * i, w])
+    filt = lowpass_zero_phase(stacked, fs_hz, s.cutoff_hz, s.filter_order)
+    torque, wf = filt[0], filt[1]
+    sf = filt[2] if s.filter_sign else sign
+    acc = derivative(wf, dt)
+
+    guard = int(math.ceil(s.guard_s * fs_hz))
+    keep = keep_mask(wf, s.min_speed_rad_s, guard)
+    edge = int(math.ceil(fs_hz / s.cutoff_hz))  # filter start-up transients at both ends
+    keep[:edge] = False
+    keep[-edge:] = False
+    n_keep = int(keep.sum())
+    if n_keep < MIN_SAMPLES:
+        raise IdentificationError(
+            f"only {n_keep} samples move faster than {s.min_speed_rad_s} rad/s away from "
+            f"standstill (at least {MIN_SAMPLES} needed); use a longer/faster test program or a "
+            "lower min_speed_rad_s / guard_s")
+    n_pos = int(np.count_nonzero(wf[keep] > 0))
+    if min(n_pos, n_keep - n_pos) < MIN_PER_DIRECTION:
+        raise IdentificationError(
+            f"no reversal: {n_pos} samples move forward, {n_keep - n_pos} backward; Coulomb "
+            "friction and constant torque need motion in both directions (out-and-back moves)")
+    a_k = acc[keep]
+    steady = np.abs(a_k) < 0.05 * float(np.max(np.abs(a_k)))
+    if int(np.count_nonzero(steady)) < max(MIN_PER_DIRECTION, 0.05 * n_keep):
+        raise IdentificationError(
+            "no constant-velocity phase: viscous friction needs the axis to cruise at constant "
+            "speed; use segments long enough to reach their velocity")
+
+    a_mat = np.column_stack([a_k, wf[keep], sf[keep], np.ones(n_keep)])
+    b_vec = torque[keep]
+    scale = np.sqrt(np.mean(a_mat**2, axis=0))
+    if np.any(scale == 0):
+        raise IdentificationError("a regressor is identically zero; the program does not excite "
+                                  "the axis (no acceleration or no motion)")
+    a_s = a_mat / scale
+    q, r = linalg.qr(a_s, mode="economic", check_finite=False)
+    diag = np.abs(np.diag(r))
+    cond = float(np.linalg.cond(r)) if diag.min() > 0 else math.inf
+    if not cond < MAX_CONDITION:
+        raise IdentificationError(
+            f"ill-conditioned fit (condition number {cond:.3g} > {MAX_CONDITION:g}): the program "
+            "does not separate inertia, viscous and Coulomb friction; vary speed and acceleration "
+            "across segments")
+    x_s = linalg.solve_triangular(r, q.T @ b_vec, check_finite=False)
+    x = x_s / scale
+    model_k = a_mat @ x
+    resid = b_vec - model_k
+    r_inv = linalg.solve_triangular(r, np.eye(4), check_finite=False)
+    block = max(1, int(math.ceil(4.0 * fs_hz / s.cutoff_hz)))
+    cov_s = _batch_cov(a_s, resid, r_inv, block)
+    se = np.sqrt(np.maximum(np.diag(cov_s), 0.0)) / scale
+
+    ss_tot = float(np.sum((b_vec - b_vec.mean()) ** 2))
+    rss = float(resid @ resid)
+    r2 = 1.0 - rss / ss_tot if ss_tot > 0 else 0.0
+    j, b = float(x[0]), float(x[1])
+    if j <= 0:
+        raise IdentificationError(
+            f"implausible inertia J = {j:.4g} kg·m² (must be > 0): check the sign and unit of "
+            "Kt, current and velocity (rad/s, A)")
+    if b < 0 and -b > 3.0 * float(se[1]):
+        raise IdentificationError(
+            f"implausible viscous friction B = {b:.4g} N·m·s/rad (negative): check velocity units "
+            "(rad/s) and that current and velocity are time-aligned")
+    est = [Estimate(float(v), float(e)) for v, e in zip(x, se, strict=True)]
+    ident = Identification(
+        j_kgm2=est[0], b_nms_per_rad=est[1], mf_nm=est[2], ma_nm=est[3],
+        r2=r2, rms_nm=math.sqrt(rss / n_keep), cond=cond,
+        samples_used=n_keep, samples_excluded=int(w.size - n_keep),
+        current=which, cutoff_hz=s.cutoff_hz, fs_hz=fs_hz,
+    )
+    model = np.column_stack([acc, wf, sf, np.ones(w.size)]) @ x
+    data = FitData(t_s=np.arange(w.size) * dt, torque_nm=torque, model_nm=model, keep=keep)
+    return ident, data

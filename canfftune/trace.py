@@ -1,0 +1,200 @@
+"""Trace files: what a drive recorded, in SI units, as CSV (with ``#`` metadata lines) or .npz.
+
+Columns (every column describes the instant ``t_s``, uniformly sampled):
+
+=====================  ======  =========================================================
+column                 unit    meaning
+=====================  ======  =========================================================
+t_s                    s       sample time (uniform, 1/Fs apart)
+velocity_rad_s         rad/s   actual velocity (required)
+current_a              A       measured current (torque-producing, Iq)
+current_cmd_a          A       current command (at least one of the two currents)
+position_rad           rad     actual position (optional)
+position_demand_rad    rad     position demand (optional)
+=====================  ======  =========================================================
+
+A CSV starts with optional ``# key: value`` metadata lines (``kt_nm_per_a``, ``fs_hz``, ``drive``,
+``profile``...), then one header row, then one row per sample. Writes are atomic (temporary file
+and rename), so a crash never leaves half a trace.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from .errors import TraceError
+from .identify.signals import FloatArray
+
+REQUIRED = ("t_s", "velocity_rad_s")
+CURRENTS = ("current_a", "current_cmd_a")
+OPTIONAL = ("current_a", "current_cmd_a", "position_rad", "position_demand_rad")
+COLUMNS = REQUIRED + OPTIONAL
+#: largest trace accepted (rows); a 10-minute recording at 16 kHz is under this
+MAX_ROWS = 20_000_000
+
+
+@dataclass(frozen=True)
+class Trace:
+    """A recording in SI units; ``columns`` maps column name -> 1-D float array."""
+
+    columns: Mapping[str, FloatArray]
+    metadata: Mapping[str, str] = field(default_factory=dict)
+
+    @property
+    def t_s(self) -> FloatArray:
+        return self.columns["t_s"]
+
+    @property
+    def velocity_rad_s(self) -> FloatArray:
+        return self.columns["velocity_rad_s"]
+
+    def get(self, name: str) -> FloatArray | None:
+        return self.columns.get(name)
+
+    def __len__(self) -> int:
+        return int(self.t_s.size)
+
+    @property
+    def fs_hz(self) -> float:
+        """Sampling rate from the time column; raises TraceError if it is not uniform."""
+        t = self.t_s
+        if t.size < 2:
+            raise TraceError(f"the trace has {t.size} rows; a trace needs many samples")
+        dt = np.diff(t)
+        step = (t[-1] - t[0]) / (t.size - 1)
+        if not (math.isfinite(step) and step > 0):
+            raise TraceError(f"t_s does not increase (step {step!r} s); check the time column")
+        if np.max(np.abs(dt - step)) > 1e-3 * step:
+            k = int(np.argmax(np.abs(dt - step)))
+            raise TraceError(f"t_s is not uniformly sampled (step {dt[k]:.6g} s at row {k + 1}, "
+                             f"mean {step:.6g} s); resample or re-record")
+        return 1.0 / step
+
+
+def make_trace(columns: Mapping[str, FloatArray], metadata: Mapping[str, str] | None = None,
+               source: str = "trace") -> Trace:
+    """Check names and lengths and build a Trace."""
+    unknown = sorted(set(columns) - set(COLUMNS))
+    if unknown:
+        raise TraceError(f"{source}: unknown column {unknown[0]!r}; expected columns "
+                         f"{', '.join(COLUMNS)}")
+    missing = [c for c in REQUIRED if c not in columns]
+    if missing:
+        raise TraceError(f"{source}: missing column {missing[0]!r} (have "
+                         f"{', '.join(columns) or 'none'}); a trace needs {', '.join(REQUIRED)} "
+                         "and current_a or current_cmd_a")
+    if not any(c in columns for c in CURRENTS):
+        raise TraceError(f"{source}: no current column; a trace needs current_a (measured) or "
+                         "current_cmd_a")
+    cols = {k: np.asarray(v, dtype=np.float64).reshape(-1) for k, v in columns.items()}
+    n = cols["t_s"].size
+    for k, v in cols.items():
+        if v.size != n:
+            raise TraceError(f"{source}: column {k!r} has {v.size} rows, t_s has {n}")
+    if n == 0:
+        raise TraceError(f"{source}: the trace has no rows")
+    return Trace(cols, dict(metadata or {}))
+
+
+def _parse_csv(f: IO[str], source: str) -> Trace:
+    meta: dict[str, str] = {}
+    header: list[str] | None = None
+    for line in f:
+        s = line.strip()
+        if not s:
+            continue
+        if s.startswith("#"):
+            key, sep, value = s[1:].partition(":")
+            if sep:
+                meta[key.strip()] = value.strip()
+            continue
+        header = [h.strip() for h in s.split(",")]
+        break
+    if header is None:
+        raise TraceError(f"{source}: no header row; the first non-comment line must name the "
+                         f"columns ({', '.join(COLUMNS)})")
+    if len(set(header)) != len(header):
+        raise TraceError(f"{source}: a column name appears twice in the header {header}")
+    try:
+        data = np.loadtxt(f, delimiter=",", dtype=np.float64, ndmin=2,
+                          max_rows=MAX_ROWS + 1)
+    except ValueError as err:
+        raise TraceError(f"{source}: a row is not {len(header)} comma-separated numbers "
+                         f"({err})") from err
+    if data.shape[0] > MAX_ROWS:
+        raise TraceError(f"{source}: more than {MAX_ROWS} rows; split the recording or record "
+                         "at a lower rate")
+    if data.size and data.shape[1] != len(header):
+        raise TraceError(f"{source}: rows have {data.shape[1]} values, the header names "
+                         f"{len(header)} columns")
+    if data.size == 0:
+        data = np.zeros((0, len(header)))
+    return make_trace({h: data[:, i] for i, h in enumerate(header)}, meta, source)
+
+
+def read_trace(path: str | Path) -> Trace:
+    """Read a CSV or .npz trace; raises TraceError naming the file and what is wrong."""
+    p = Path(path)
+    src = str(p)
+    try:
+        if p.suffix == ".npz":
+            with np.load(p, allow_pickle=False) as z:
+                cols = {k: z[k] for k in z.files if k != "metadata"}
+                meta = json.loads(str(z["metadata"])) if "metadata" in z.files else {}
+            return make_trace(cols, meta, src)
+        with p.open("r", encoding="utf-8") as f:
+            return _parse_csv(f, src)
+    except OSError as err:
+        raise TraceError(f"{src}: cannot read the trace ({err.strerror or err})") from err
+    except (ValueError, UnicodeDecodeError) as err:
+        if isinstance(err, TraceError):
+            raise
+        raise TraceError(f"{src}: not a trace file ({err})") from err
+
+
+def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
+    """Write a file via a temporary file in the same folder and a rename."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return p
+
+
+def write_trace(path: str | Path, trace: Trace) -> Path:
+    """Write ``trace`` as CSV (``.csv``) or .npz, atomically. Returns the path."""
+    p = Path(path)
+    names = [c for c in COLUMNS if c in trace.columns]
+    if p.suffix == ".npz":
+        def write_npz(f: IO[bytes]) -> None:
+            np.savez_compressed(f, metadata=np.array(json.dumps(dict(trace.metadata))),
+                                **{k: trace.columns[k] for k in names})
+        return atomic_write(p, write_npz)
+
+    def write_csv(f: IO[bytes]) -> None:
+        text = io.StringIO()
+        for k, v in trace.metadata.items():
+            text.write(f"# {k}: {v}\n")
+        text.write(",".join(names) + "\n")
+        f.write(text.getvalue().encode())
+        np.savetxt(f, np.column_stack([trace.columns[k] for k in names]), delimiter=",",
+                   fmt="%.17g")
+    return atomic_write(p, write_csv)

@@ -1,0 +1,47 @@
+"""Test data generators (seeded, SI units)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from canfftune.identify.scurve import MoveLimits, Segment, build_program
+
+PAPER = {"j": 0.001, "b": 0.02, "mf": 0.5, "ma": 1.0, "kt": 0.5}
+FS = 2500.0
+
+
+def paper_program(fs_hz: float = FS):
+    """METHOD.md's identification program (3 out-and-back segments)."""
+    segs = [
+        Segment(5 * 2 * math.pi, MoveLimits(50.0, 1000.0, 50000.0)),
+        Segment(15 * 2 * math.pi, MoveLimits(120.0, 2000.0, 100000.0)),
+        Segment(30 * 2 * math.pi, MoveLimits(200.0, 1000.0, 50000.0)),
+    ]
+    return build_program(segs, fs_hz, dwell_s=0.05, rest_s=0.1)
+
+
+def model_current(traj, j, b, mf, ma, kt):
+    """Current [A] that satisfies the model equation exactly on the trajectory."""
+    w, a = traj.velocity_rad_s, traj.acceleration_rad_s2
+    return (j * a + b * w + mf * np.sign(w) + ma) / kt
+
+
+def smooth_velocity(fs_hz: float = FS, seed: int = 0):
+    """A smooth (C^3) velocity profile [rad/s] with plateaus at several speeds and reversals,
+    and its exact derivative [rad/s²]: septic smoothstep ramps between random plateau speeds."""
+    rng = np.random.default_rng(seed)
+    levels = [0.0]
+    for _ in range(6):
+        levels += [rng.uniform(20, 200), 0.0, -rng.uniform(20, 200), 0.0]
+    ramp_s, hold_s = 0.12, 0.25
+    n_ramp, n_hold = int(ramp_s * fs_hz), int(hold_s * fs_hz)
+    w_parts, a_parts = [np.zeros(n_hold)], [np.zeros(n_hold)]
+    for v0, v1 in zip(levels[:-1], levels[1:], strict=True):
+        x = np.arange(n_ramp) / n_ramp
+        s = x**4 * (35 - 84 * x + 70 * x**2 - 20 * x**3)
+        ds = 140 * x**3 * (1 - x) ** 3 / ramp_s
+        w_parts += [v0 + (v1 - v0) * s, np.full(n_hold, v1)]
+        a_parts += [(v1 - v0) * ds, np.zeros(n_hold)]
+    return np.concatenate(w_parts), np.concatenate(a_parts)
