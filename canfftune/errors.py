@@ -10,7 +10,7 @@ line and exits non-zero (``--debug`` shows the traceback)::
      │   ├─ DriveTimeout(TimeoutError) no answer from the node
      │   └─ SdoAbort                   .code and its CiA 301 text
      ├─ DriveError                     identity mismatch, fault (0x603F), refused state change
-     ├─ IdentificationError            too little excitation, ill-conditioned fit, implausible result
+     ├─ IdentificationError            too little excitation, ill-conditioned, implausible
      └─ SafetyLimitError               a program or gain outside the profile's limits
 """
 

@@ -1,4 +1,4 @@
-"""Drive profiles: one TOML file describes one axis and its drive (documented in profiles/README.md).
+"""Drive profiles: one TOML file describes one axis and its drive (see profiles/README.md).
 
 Loaded with :mod:`tomllib` into frozen dataclasses and validated completely at load time; any
 problem raises :class:`~canfftune.errors.ProfileError` naming the file, the key, the bad value and

@@ -242,5 +242,6 @@ def fit_axis(fs_hz: float, velocity_rad_s: FloatArray, kt_nm_per_a: float,
         current=which, cutoff_hz=s.cutoff_hz, fs_hz=fs_hz,
     )
     model = np.column_stack([acc, wf, sf, np.ones(w.size)]) @ x
-    data = FitData(t_s=np.arange(w.size) * dt, torque_nm=torque, model_nm=model, keep=keep)
+    data = FitData(t_s=np.arange(w.size, dtype=np.float64) * dt, torque_nm=torque,
+                   model_nm=model, keep=keep)
     return ident, data
