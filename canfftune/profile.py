@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +58,27 @@ class DriveSection:
     name: str
     node_id: int
     identity: Identity
+    #: value of modes_of_operation (0x6060) that plays the program table
+    table_mode: int = -1
+
+
+#: recorder channels the tool knows, in SI after scaling: rad, rad, rad/s, A, A
+RECORDER_CHANNELS = ("position_demand", "position_actual", "velocity_actual",
+                     "current_command", "current_actual")
+
+
+@dataclass(frozen=True)
+class RecorderFormat:
+    """How the drive's recorder lays out its data: sample type, velocity unit, channel bits.
+
+    Positions are in position counts, currents in current counts.
+    """
+
+    sample_type: str = "real32"
+    velocity_unit: str = "counts/s"
+    bits: Mapping[str, int] = field(default_factory=lambda: {
+        name: bit for bit, name in enumerate(RECORDER_CHANNELS)})
+    max_samples: int = 200_000
 
 
 @dataclass(frozen=True)
@@ -144,6 +165,7 @@ class Profile:
     program: Program
     identify: IdentifySettings
     objects: Mapping[str, ObjectRef]
+    recorder: RecorderFormat = field(default_factory=RecorderFormat)
 
 
 class _Table:
@@ -249,8 +271,9 @@ def _drive(t: _Table) -> DriveSection:
         ident = Identity(*(it.integer(k, 0, 0xFFFFFFFF) if k in it.data else None
                            for k in ("vendor_id", "product_code", "revision")))
         it.done()
+    mode = t.integer("table_mode", -128, 127, default=-1)
     t.done()
-    return DriveSection(name, node_id, ident)
+    return DriveSection(name, node_id, ident, mode)
 
 
 def _scaling(t: _Table) -> Scaling:
@@ -340,11 +363,34 @@ def _objects(t: _Table) -> dict[str, ObjectRef]:
     return out
 
 
+def _recorder(t: _Table | None) -> RecorderFormat:
+    if t is None:
+        return RecorderFormat()
+    default = RecorderFormat()
+    bits_t = t.opt_table("bits")
+    bits = dict(default.bits)
+    if bits_t is not None:
+        bits = {name: bits_t.integer(name, 0, 31) for name in RECORDER_CHANNELS}
+        bits_t.done()
+        if len(set(bits.values())) != len(bits):
+            raise t.fail("bits", f"= {bits}: each channel needs its own bit")
+    r = RecorderFormat(
+        sample_type=t.string("sample_type", ("real32", "int32"), default=default.sample_type),
+        velocity_unit=t.string("velocity_unit", ("counts/s", "counts/sample"),
+                               default=default.velocity_unit),
+        bits=bits,
+        max_samples=t.integer("max_samples", 1, 2**31 - 1, default=default.max_samples),
+    )
+    t.done()
+    return r
+
+
 def profile_from_dict(data: Mapping[str, Any], path: str = "<profile>") -> Profile:
     """Validate a parsed TOML document (a dict) into a :class:`Profile`."""
     top = _Table(path, "", dict(data))
     drive_t, scaling_t, limits_t, program_t, identify_t, objects_t = (
         top.table(k) for k in ("drive", "scaling", "limits", "program", "identify", "objects"))
+    recorder_t = top.opt_table("recorder")
     top.raw("sim", None)  # the simulated drive's own section
     top.done()
     scaling = _scaling(scaling_t)
@@ -356,6 +402,7 @@ def profile_from_dict(data: Mapping[str, Any], path: str = "<profile>") -> Profi
         program=_program(program_t),
         identify=_identify(identify_t, scaling.fs_hz),
         objects=_objects(objects_t),
+        recorder=_recorder(recorder_t),
     )
 
 

@@ -168,11 +168,11 @@ def fit_axis(fs_hz: float, velocity_rad_s: FloatArray, kt_nm_per_a: float,
     i, which = choose_current(current_a, current_cmd_a, fs_hz, s)
 
     dt = 1.0 / fs_hz
-    sign = np.sign(lowpass_zero_phase(w, fs_hz, s.cutoff_hz, s.filter_order))
-    stacked = np.vstack([kt_nm_per_a * i, w, sign] if s.filter_sign else [kt_nm_per_a * i, w])
-    filt = lowpass_zero_phase(stacked, fs_hz, s.cutoff_hz, s.filter_order)
+    filt = lowpass_zero_phase(np.vstack([kt_nm_per_a * i, w]), fs_hz, s.cutoff_hz,
+                              s.filter_order)
     torque, wf = filt[0], filt[1]
-    sf = filt[2] if s.filter_sign else sign
+    sign = np.sign(wf)
+    sf = lowpass_zero_phase(sign, fs_hz, s.cutoff_hz, s.filter_order) if s.filter_sign else sign
     acc = derivative(wf, dt)
 
     guard = int(math.ceil(s.guard_s * fs_hz))
@@ -241,7 +241,7 @@ def fit_axis(fs_hz: float, velocity_rad_s: FloatArray, kt_nm_per_a: float,
         samples_used=n_keep, samples_excluded=int(w.size - n_keep),
         current=which, cutoff_hz=s.cutoff_hz, fs_hz=fs_hz,
     )
-    model = np.column_stack([acc, wf, sf, np.ones(w.size)]) @ x
+    model = acc * x[0] + wf * x[1] + sf * x[2] + x[3]
     data = FitData(t_s=np.arange(w.size, dtype=np.float64) * dt, torque_nm=torque,
                    model_nm=model, keep=keep)
     return ident, data
