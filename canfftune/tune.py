@@ -1,0 +1,356 @@
+"""The commissioning workflow: check -> back up -> excite -> capture -> identify -> gains ->
+write + verify -> validate -> store, or roll back.
+
+Talks to the drive only through :class:`~canfftune.drive.Drive` and to the user only through a
+:class:`Reporter`, so the CLI decides how it looks. Whatever goes wrong (an error or Ctrl-C), the
+drive is stopped and disabled, the backed-up gains are written back, and the trace and backup
+stay on disk.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from .drive import PROGRAM_ABORTED, PROGRAM_DONE, PROGRAM_RUNNING, Drive, Recording
+from .errors import CanfftuneError, DriveError, Interrupted, SafetyLimitError
+from .identify.scurve import MoveLimits, Segment, Trajectory, build_program, check_within
+from .profile import GAIN_NAMES, MoveSpec, Profile
+from .results import Outcome, fit_settings, identify_trace
+from .trace import atomic_write, write_trace
+
+IDENT_CHANNELS = ("position_demand", "position_actual", "velocity_actual", "current_command",
+                  "current_actual")
+VALIDATION_CHANNELS = ("position_demand", "position_actual")
+
+
+class Reporter(Protocol):
+    """How the workflow tells the user what it is doing."""
+
+    def step(self, text: str) -> None: ...
+
+    def progress(self, label: str, total: float, unit: str) -> Callable[[float, float], None]:
+        """Start a progress bar; the returned callback takes (done, total)."""
+
+    def end_progress(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class TuneOptions:
+    out_dir: Path
+    store: bool = False
+    dry_run: bool = False
+    poll_s: float = 0.02
+    #: a run may take this much longer than its program before it counts as stuck
+    timeout_factor: float = 3.0
+    timeout_margin_s: float = 5.0
+
+
+@dataclass(frozen=True)
+class Tracking:
+    """Tracking error of the validation move, position counts."""
+
+    peak_before_counts: float
+    peak_after_counts: float
+    rms_before_counts: float
+    rms_after_counts: float
+
+    @property
+    def ratio(self) -> float:
+        return (self.peak_before_counts / self.peak_after_counts
+                if self.peak_after_counts > 0 else math.inf)
+
+    def as_dict(self) -> dict[str, float]:
+        return {"peak_before_counts": self.peak_before_counts,
+                "peak_after_counts": self.peak_after_counts, "ratio": self.ratio,
+                "rms_before_counts": self.rms_before_counts,
+                "rms_after_counts": self.rms_after_counts}
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    outcome: Outcome | None
+    written: Mapping[str, float | int]
+    tracking: Tracking | None
+    files: Mapping[str, str]
+    stored: bool
+    final_state: str
+    identity: tuple[int, int, int]
+    backup: Mapping[str, float | int] = field(default_factory=dict)
+
+
+class TuneFailed(CanfftuneError):
+    """A run that stopped part-way: says the step, and what the drive was left in."""
+
+    def __init__(self, step: str, cause: BaseException, left: str) -> None:
+        self.step, self.cause, self.left = step, cause, left
+        self.exit_code = getattr(cause, "exit_code", 1) if isinstance(cause, CanfftuneError) \
+            else 130 if isinstance(cause, KeyboardInterrupt) else 1
+        what = "interrupted" if isinstance(cause, KeyboardInterrupt | Interrupted) else str(cause)
+        super().__init__(f"{step} failed: {what}; drive left {left}")
+
+
+def _segment(m: MoveSpec) -> Segment:
+    return Segment(m.distance_rad, MoveLimits(m.velocity_rad_s, m.acceleration_rad_s2,
+                                              m.jerk_rad_s3))
+
+
+def plan_programs(profile: Profile) -> tuple[Trajectory, Trajectory]:
+    """The identification program and the validation move (out and back), checked against the
+    profile's limits before anything moves."""
+    pr, lim, fs = profile.program, profile.limits, profile.scaling.fs_hz
+    ident = build_program([_segment(s) for s in pr.segments], fs, pr.dwell_s, pr.rest_s)
+    val = build_program([_segment(pr.validation)], fs, pr.dwell_s, pr.rest_s)
+    limits = MoveLimits(lim.velocity_rad_s, lim.acceleration_rad_s2, lim.jerk_rad_s3)
+    for name, traj in (("test program", ident), ("validation move", val)):
+        bad = check_within(traj, limits, lim.travel_rad)
+        if bad:
+            raise SafetyLimitError(f"{name} exceeds the profile's limits ({bad[0]}); change "
+                                   f"[program] or [limits] in {profile.path}")
+        if traj.position_rad.size > profile.recorder.max_samples:
+            raise SafetyLimitError(f"{name} needs {traj.position_rad.size} samples, the recorder "
+                                   f"holds {profile.recorder.max_samples}; shorten it")
+    return ident, val
+
+
+def check_gains(values: Mapping[str, float], profile: Profile) -> None:
+    """Refuse gains that are not finite or exceed ``[limits.gains]``."""
+    lim = profile.limits.gains
+    for name in GAIN_NAMES:
+        v, top = values[name], getattr(lim, name)
+        if not math.isfinite(v) or abs(v) > top:
+            raise SafetyLimitError(f"computed {name} = {v:.6g} exceeds the profile's limit "
+                                   f"{top:g} ([limits.gains] in {profile.path}); nothing was "
+                                   "written; check the trace and the scaling")
+
+
+def write_json(path: Path, obj: Any) -> Path:
+    text = json.dumps(obj, indent=2, sort_keys=True).encode()
+    return atomic_write(path, lambda f: f.write(text))
+
+
+def backup_document(profile: Profile, identity: tuple[int, int, int],
+                    values: Mapping[str, float | int]) -> dict[str, Any]:
+    return {
+        "canfftune_backup": 1,
+        "created": datetime.now(UTC).isoformat(),
+        "profile": profile.path,
+        "drive": profile.drive.name,
+        "node_id": profile.drive.node_id,
+        "identity": {"vendor_id": identity[0], "product_code": identity[1],
+                     "revision": identity[2]},
+        "objects": {n: {"index": profile.objects[n].index,
+                        "subindex": profile.objects[n].subindex,
+                        "type": profile.objects[n].type, "value": v}
+                    for n, v in values.items()},
+    }
+
+
+def tracking_of(rec: Recording) -> tuple[float, float]:
+    """Peak and RMS of |position demand - position actual| [counts]."""
+    e = rec.channels["position_demand"] - rec.channels["position_actual"]
+    return float(np.max(np.abs(e))), float(np.sqrt(np.mean(e**2)))
+
+
+class Run:
+    """One tune run on one drive; :meth:`execute` does the whole job."""
+
+    def __init__(self, drive: Drive, opts: TuneOptions, ui: Reporter,
+                 confirm: Callable[[str], bool] | None = None) -> None:
+        self.d, self.opts, self.ui, self.confirm = drive, opts, ui, confirm
+        self.profile = drive.profile
+        self.files: dict[str, str] = {}
+        self.backup: dict[str, float | int] | None = None
+        self.touched = False
+        self.step_name = "connect"
+
+    def _step(self, name: str, text: str) -> None:
+        self.step_name = name
+        self.ui.step(text)
+
+    def _play(self, traj: Trajectory, channels: Sequence[str], label: str) -> Recording:
+        d = self.d
+        self.ui.step(f"{label}: downloading {traj.position_rad.size} setpoints")
+        cb = self.ui.progress(f"download {label}", traj.position_rad.size * 4, "B")
+        try:
+            d.load_program(traj, cb)
+        finally:
+            self.ui.end_progress()
+        d.arm_recorder(channels, traj.position_rad.size)
+        d.set_table_mode()
+        d.enable()
+        d.start_program()
+        limit_s = traj.duration_s * self.opts.timeout_factor + self.opts.timeout_margin_s
+        deadline = time.monotonic() + limit_s
+        cb = self.ui.progress(f"run {label}", traj.position_rad.size, "cycles")
+        try:
+            while True:
+                status = d.program_status()
+                st = d.state()
+                if status == PROGRAM_DONE:
+                    break
+                if status == PROGRAM_ABORTED or st in ("FAULT", "FAULT REACTION ACTIVE"):
+                    raise DriveError(f"drive faulted during the {label} (state {st}, error code "
+                                     f"0x{d.error_code():04X}); check the following-error window "
+                                     "and the program")
+                if status != PROGRAM_RUNNING:
+                    raise DriveError(f"program status {status} during the {label}: the drive "
+                                     "did not start it")
+                if st != "OPERATION ENABLED":
+                    raise DriveError(f"drive left Operation Enabled ({st}) during the {label}")
+                if d.has("program_position"):
+                    cb(float(d.read("program_position")), traj.position_rad.size)
+                if time.monotonic() > deadline:
+                    raise DriveError(f"the {label} did not finish within {limit_s:.1f} s "
+                                     f"(program {traj.duration_s:.2f} s)")
+                time.sleep(self.opts.poll_s)
+            cb(traj.position_rad.size, traj.position_rad.size)
+        finally:
+            self.ui.end_progress()
+        n_bytes = traj.position_rad.size * 4 * len(channels)
+        cb = self.ui.progress(f"upload {label}", n_bytes, "B")
+        try:
+            return d.read_recording(channels, cb)
+        finally:
+            self.ui.end_progress()
+
+    def _save_trace(self, key: str, rec: Recording, note: str) -> None:
+        tr = self.d.to_trace(rec, {"drive": self.profile.drive.name, "profile": self.profile.path,
+                                   "run": note, "created": datetime.now(UTC).isoformat()})
+        self.files[key] = str(write_trace(self.opts.out_dir / f"{key}.csv", tr))
+
+    def execute(self) -> TuneResult:
+        try:
+            return self._execute()
+        except BaseException as err:
+            left = self._make_safe()
+            raise TuneFailed(self.step_name, err, left) from err
+
+    def _execute(self) -> TuneResult:
+        d, prof = self.d, self.profile
+        self._step("connect", f"connecting to node {prof.drive.node_id} ({prof.drive.name})")
+        identity = d.check_identity()
+        self._step("check", "checking the test program and the validation move against the "
+                   "limits")
+        ident_prog, val_prog = plan_programs(prof)
+        travel = max(float(np.max(np.abs(ident_prog.position_rad))),
+                     float(np.max(np.abs(val_prog.position_rad))))
+        if self.confirm is not None and not self.confirm(
+                f"The axis will move up to {travel:.1f} rad ({travel / (2 * math.pi):.1f} rev) "
+                f"from where it stands, both ways. Continue?"):
+            raise Interrupted("not confirmed: nothing moved")
+        self._step("backup", "backing up the gains")
+        self.backup = d.read_gains()
+        self.files["backup"] = str(write_json(self.opts.out_dir / "backup.json",
+                                              backup_document(prof, identity, self.backup)))
+        self.ui.step(f"backup written to {self.files['backup']}")
+        if self.opts.dry_run:
+            return TuneResult(None, {}, None, dict(self.files), False, d.state(), identity,
+                              dict(self.backup))
+
+        self._step("excite", "zeroing the feedforward gains")
+        self.touched = True
+        d.write_gains({n: 0.0 for n in self.backup})
+        rec = self._play(ident_prog, IDENT_CHANNELS, "test program")
+        self._step("capture", "saving the trace")
+        self._save_trace("trace", rec, "identification")
+
+        self._step("identify", "identifying the axis")
+        out = identify_trace(self.d.to_trace(rec, {}), prof.scaling.kt_nm_per_a,
+                             fit_settings(prof), prof.scaling)
+        assert out.gains is not None
+        values = {n: float(v) for n, v in out.gains.values().items()}
+        check_gains(values, prof)
+        target = {n: d.stored_value(n, v) for n, v in values.items()}
+
+        self._step("validate", "validation move without feedforward")
+        before = self._play(val_prog, VALIDATION_CHANNELS, "validation move (no FF)")
+        self._save_trace("validation_before", before, "validation without feedforward")
+
+        self._step("write", "writing the gains and reading them back")
+        d.write_gains(target)
+        back = d.read_gains()
+        for n, v in target.items():
+            if back[n] != v:
+                raise DriveError(f"{n} reads back {back[n]!r} after writing {v!r}; the drive "
+                                 "did not take the gain")
+
+        self._step("validate", "validation move with the new feedforward")
+        after = self._play(val_prog, VALIDATION_CHANNELS, "validation move (with FF)")
+        self._save_trace("validation_after", after, "validation with feedforward")
+        pb, rb = tracking_of(before)
+        pa, ra = tracking_of(after)
+        tracking = Tracking(pb, pa, rb, ra)
+        if not pa < pb:
+            raise DriveError(f"the new gains did not reduce the tracking error (peak {pb:.1f} -> "
+                             f"{pa:.1f} counts); the old gains were restored")
+        stored = False
+        if self.opts.store and d.has("store_parameters"):
+            self._step("store", "storing the parameters in non-volatile memory")
+            d.store()
+            stored = True
+        self._step("disable", "disabling the drive")
+        final = d.disable()
+        return TuneResult(out, target, tracking, dict(self.files), stored, final, identity,
+                          dict(self.backup))
+
+    def _make_safe(self) -> str:
+        """Stop, disable, restore the backed-up gains; returns the state the drive is left in.
+        Each action is tried even if an earlier one failed."""
+        d = self.d
+        if not self.touched:
+            return "untouched (nothing was written or moved)"
+        notes: list[str] = []
+        for action in (d.stop_program, d.quick_stop):
+            try:
+                action()
+            except BaseException:  # noqa: BLE001 - keep going: the next action may still work
+                pass
+        try:
+            state = d.disable()
+        except BaseException as err:  # noqa: BLE001
+            state = f"in an unknown state (could not disable: {err})"
+        if self.backup is not None:
+            try:
+                d.write_gains(self.backup)
+                back = d.read_gains()
+                ok = all(back[n] == v for n, v in self.backup.items())
+                notes.append("old gains restored" if ok else "old gains NOT verified")
+            except BaseException as err:  # noqa: BLE001
+                notes.append(f"old gains NOT restored ({err}); run canfftune restore "
+                             f"{self.files.get('backup', 'BACKUP.json')}")
+        return ", ".join([state, *notes])
+
+
+def restore_backup(drive: Drive, doc: Mapping[str, Any]) -> dict[str, float | int]:
+    """Write a backup's values back after the same identity check; returns what was written."""
+    ident = doc.get("identity", {})
+    got = drive.identity()
+    want = (ident.get("vendor_id"), ident.get("product_code"), ident.get("revision"))
+    if tuple(got) != tuple(want):
+        raise DriveError(f"node {drive.profile.drive.node_id} reports identity "
+                         f"{tuple(hex(x) for x in got)}, the backup was taken from "
+                         f"{tuple(hex(x) if isinstance(x, int) else x for x in want)}; refusing")
+    values: dict[str, float | int] = {}
+    for name, o in doc["objects"].items():
+        ref = drive.profile.objects.get(name)
+        if ref is None or (ref.index, ref.subindex, ref.type) != (o["index"], o["subindex"],
+                                                                  o["type"]):
+            raise DriveError(f"backup object {name} (0x{o['index']:04X}:{o['subindex']}) does not "
+                             "match the profile's [objects]")
+        values[name] = o["value"]
+    drive.write_gains(values)
+    back = drive.read_gains()
+    bad = [n for n, v in values.items() if back[n] != v]
+    if bad:
+        raise DriveError(f"{bad[0]} reads back {back[bad[0]]!r}, the backup holds "
+                         f"{values[bad[0]]!r}")
+    return values
