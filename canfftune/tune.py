@@ -22,7 +22,15 @@ import numpy as np
 
 from .drive import PROGRAM_ABORTED, PROGRAM_DONE, PROGRAM_RUNNING, Drive, Recording
 from .errors import CanfftuneError, DriveError, Interrupted, SafetyLimitError
-from .identify.scurve import MoveLimits, Segment, Trajectory, build_program, check_within
+from .identify.scurve import (
+    MoveLimits,
+    Segment,
+    Trajectory,
+    build_program,
+    check_within,
+    concatenate,
+    hold,
+)
 from .profile import GAIN_NAMES, MoveSpec, Profile
 from .results import Outcome, fit_settings, identify_trace
 from .trace import atomic_write, write_trace
@@ -49,6 +57,9 @@ class TuneOptions:
     store: bool = False
     dry_run: bool = False
     poll_s: float = 0.02
+    #: standstill at the start of each validation run, so the position loop (integrator) has
+    #: settled with the gains in force before the move; not counted in the tracking error
+    settle_s: float = 0.5
     #: a run may take this much longer than its program before it counts as stuck
     timeout_factor: float = 3.0
     timeout_margin_s: float = 5.0
@@ -103,12 +114,13 @@ def _segment(m: MoveSpec) -> Segment:
                                               m.jerk_rad_s3))
 
 
-def plan_programs(profile: Profile) -> tuple[Trajectory, Trajectory]:
-    """The identification program and the validation move (out and back), checked against the
-    profile's limits before anything moves."""
+def plan_programs(profile: Profile, settle_s: float = 0.0) -> tuple[Trajectory, Trajectory]:
+    """The identification program and the validation move (out and back, after ``settle_s``
+    [s] of standstill), checked against the profile's limits before anything moves."""
     pr, lim, fs = profile.program, profile.limits, profile.scaling.fs_hz
     ident = build_program([_segment(s) for s in pr.segments], fs, pr.dwell_s, pr.rest_s)
-    val = build_program([_segment(pr.validation)], fs, pr.dwell_s, pr.rest_s)
+    val = concatenate([hold(fs, settle_s),
+                       build_program([_segment(pr.validation)], fs, pr.dwell_s, pr.rest_s)])
     limits = MoveLimits(lim.velocity_rad_s, lim.acceleration_rad_s2, lim.jerk_rad_s3)
     for name, traj in (("test program", ident), ("validation move", val)):
         bad = check_within(traj, limits, lim.travel_rad)
@@ -155,8 +167,12 @@ def backup_document(profile: Profile, identity: tuple[int, int, int],
 
 
 def tracking_of(rec: Recording) -> tuple[float, float]:
-    """Peak and RMS of |position demand - position actual| [counts]."""
-    e = rec.channels["position_demand"] - rec.channels["position_actual"]
+    """Peak and RMS of |position demand - position actual| [counts], from the first moving
+    sample of the demand to the end (the settling standstill before it is not counted)."""
+    demand = rec.channels["position_demand"]
+    moving = np.flatnonzero(demand != demand[0])
+    start = max(int(moving[0]) - 1, 0) if moving.size else 0
+    e = demand[start:] - rec.channels["position_actual"][start:]
     return float(np.max(np.abs(e))), float(np.sqrt(np.mean(e**2)))
 
 
@@ -176,7 +192,11 @@ class Run:
         self.step_name = name
         self.ui.step(text)
 
-    def _play(self, traj: Trajectory, channels: Sequence[str], label: str) -> Recording:
+    def _play(self, traj: Trajectory, channels: Sequence[str], label: str,
+              fresh: bool = False) -> Recording:
+        """Download, arm, enable, run and upload one program. ``fresh``: disable and re-enable
+        first, so the run starts from a just-enabled position loop (no integrator state or
+        stick-slip left over from the previous run)."""
         d = self.d
         self.ui.step(f"{label}: downloading {traj.position_rad.size} setpoints")
         cb = self.ui.progress(f"download {label}", traj.position_rad.size * 4, "B")
@@ -186,6 +206,8 @@ class Run:
             self.ui.end_progress()
         d.arm_recorder(channels, traj.position_rad.size)
         d.set_table_mode()
+        if fresh:
+            d.disable()
         d.enable()
         d.start_program()
         limit_s = traj.duration_s * self.opts.timeout_factor + self.opts.timeout_margin_s
@@ -240,7 +262,7 @@ class Run:
         identity = d.check_identity()
         self._step("check", "checking the test program and the validation move against the "
                    "limits")
-        ident_prog, val_prog = plan_programs(prof)
+        ident_prog, val_prog = plan_programs(prof, self.opts.settle_s)
         travel = max(float(np.max(np.abs(ident_prog.position_rad))),
                      float(np.max(np.abs(val_prog.position_rad))))
         if self.confirm is not None and not self.confirm(
@@ -272,7 +294,8 @@ class Run:
         target = {n: d.stored_value(n, v) for n, v in values.items()}
 
         self._step("validate", "validation move without feedforward")
-        before = self._play(val_prog, VALIDATION_CHANNELS, "validation move (no FF)")
+        before = self._play(val_prog, VALIDATION_CHANNELS, "validation move (no FF)",
+                            fresh=True)
         self._save_trace("validation_before", before, "validation without feedforward")
 
         self._step("write", "writing the gains and reading them back")
@@ -284,7 +307,8 @@ class Run:
                                  "did not take the gain")
 
         self._step("validate", "validation move with the new feedforward")
-        after = self._play(val_prog, VALIDATION_CHANNELS, "validation move (with FF)")
+        after = self._play(val_prog, VALIDATION_CHANNELS, "validation move (with FF)",
+                           fresh=True)
         self._save_trace("validation_after", after, "validation with feedforward")
         pb, rb = tracking_of(before)
         pa, ra = tracking_of(after)

@@ -49,9 +49,12 @@ def main(debug: bool) -> None:
 
 
 def _register() -> None:
-    from . import identify
+    from . import identify, restore, sim, tune
 
     main.add_command(identify.identify)
+    main.add_command(tune.tune)
+    main.add_command(restore.restore)
+    main.add_command(sim.sim)
 
 
 _register()

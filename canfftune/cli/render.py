@@ -6,6 +6,7 @@ from rich.table import Table
 
 from ..identify.fit import PARAMETER_UNITS, Identification
 from ..identify.gains import Gains
+from ..tune import Tracking
 
 _LABELS = ("J  inertia", "B  viscous friction", "Mf Coulomb friction", "Ma constant torque")
 
@@ -42,4 +43,18 @@ def fit_table(ident: Identification) -> Table:
     t.add_row("samples used / excluded", f"{ident.samples_used} / {ident.samples_excluded}")
     t.add_row("current", ident.current)
     t.add_row("filter cutoff", f"{ident.cutoff_hz:g} Hz")
+    return t
+
+
+def tracking_table(tr: Tracking) -> Table:
+    t = Table(title="Validation move: tracking error", title_justify="left")
+    t.add_column("")
+    t.add_column("without FF", justify="right")
+    t.add_column("with FF", justify="right")
+    t.add_column("ratio", justify="right")
+    t.add_row("peak [counts]", f"{tr.peak_before_counts:.4g}", f"{tr.peak_after_counts:.4g}",
+              f"{tr.ratio:.3g}x")
+    ratio_rms = tr.rms_before_counts / tr.rms_after_counts if tr.rms_after_counts else 0.0
+    t.add_row("RMS [counts]", f"{tr.rms_before_counts:.4g}", f"{tr.rms_after_counts:.4g}",
+              f"{ratio_rms:.3g}x")
     return t

@@ -1,0 +1,43 @@
+"""`canfftune sim`: serve the simulated drive of a profile on a CAN bus until Ctrl-C."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ..errors import CanfftuneError
+from .console import err_console
+from .options import bus_options
+
+
+@click.command()
+@click.option("--profile", "profile_path", required=True,
+              type=click.Path(dir_okay=False, path_type=Path),
+              help="Profile whose [sim] table describes the simulated axis.")
+@bus_options
+@click.option("--realtime", is_flag=True, help="Pace programs like the real drive.")
+def sim(profile_path: Path, interface: str | None, channel: str | None, bitrate: int | None,
+        realtime: bool) -> None:
+    """Serve a simulated drive (e.g. --interface remote --channel 127.0.0.1:54701, or
+    --interface socketcan --channel vcan0 on Linux with vcan) until Ctrl-C."""
+    import can
+    from canfftune_sim.serve import serve
+
+    if interface is None or channel is None:  # python-can's config file / CAN_* environment
+        try:
+            cfg = can.util.load_config(config={"interface": interface, "channel": channel})
+        except can.CanInterfaceNotImplementedError as err:
+            raise CanfftuneError(f"no usable CAN interface configured ({err}); pass "
+                                 "--interface") from err
+        interface, channel = cfg.get("interface"), cfg.get("channel")
+    if interface is None:
+        raise click.UsageError("no CAN interface: pass --interface (e.g. remote)")
+    err_console.print(f"simulated drive from {profile_path} on {interface or '(configured)'}:"
+                      f"{channel or '(configured)'}; Ctrl-C stops it")
+    try:
+        serve(str(profile_path), interface, channel, bitrate=bitrate, realtime=realtime)
+    except KeyboardInterrupt:
+        err_console.print("stopped")
+    except (OSError, ValueError) as err:
+        raise CanfftuneError(f"cannot serve the simulated drive: {err}") from err

@@ -1,0 +1,111 @@
+"""`canfftune tune`: commission one axis (identify, compute, write and validate its gains)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import click
+
+from ..bus import BusConfig, network
+from ..drive import Drive
+from ..profile import load_profile
+from ..results import outcome_json
+from ..tune import Run, TuneOptions, TuneResult, write_json
+from .console import console, err_console
+from .options import bus_options, simulated_drive
+from .render import fit_table, gains_table, parameter_table, tracking_table
+from .report import RichReporter
+
+
+def result_json(res: TuneResult) -> dict[str, Any]:
+    out: dict[str, Any] = outcome_json(res.outcome) if res.outcome is not None else {}
+    out["tracking"] = res.tracking.as_dict() if res.tracking is not None else None
+    out["files"] = {"trace": res.files.get("trace"), "backup": res.files.get("backup"),
+                    "report": res.files.get("report")}
+    out["written"] = dict(res.written)
+    out["stored"] = res.stored
+    out["drive_state"] = res.final_state
+    return out
+
+
+@click.command()
+@click.option("--profile", "profile_path", required=True,
+              type=click.Path(dir_okay=False, path_type=Path), help="Drive profile (TOML).")
+@bus_options
+@click.option("--sim", is_flag=True, help="Tune the simulated drive of the profile's [sim] "
+              "table on an in-process virtual bus.")
+@click.option("--seed", type=int, default=None, help="With --sim: noise seed (default: [sim].)")
+@click.option("--yes", is_flag=True, help="Do not ask before moving the axis.")
+@click.option("--dry-run", is_flag=True, help="Everything before the first motion, then stop.")
+@click.option("--store", is_flag=True, help="Save to non-volatile memory (0x1010) after a "
+              "successful validation.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Folder for trace and backup (default canfftune-runs/NAME-TIME).")
+@click.option("--report", "report_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Write the JSON report, both validation traces and (with the plot extra) "
+                   "PNGs into this folder.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
+def tune(profile_path: Path, interface: str | None, channel: str | None, bitrate: int | None,
+         sim: bool, seed: int | None, yes: bool, dry_run: bool, store: bool,
+         out_dir: Path | None, report_dir: Path | None, as_json: bool) -> None:
+    """Commission one axis: identify it, write tuned feedforward gains, validate them.
+
+    On any error or Ctrl-C the drive is stopped and disabled and the old gains are written back;
+    trace and backup stay on disk.
+    """
+    profile = load_profile(profile_path)
+    if sim and (interface or channel or bitrate):
+        raise click.UsageError("--sim runs on its own in-process bus: leave out "
+                               "--interface/--channel/--bitrate")
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
+    out = report_dir or out_dir or Path("canfftune-runs") / f"{profile.drive.name}-{stamp}"
+    opts = TuneOptions(out_dir=out, store=store, dry_run=dry_run)
+    ui = RichReporter()
+    confirm = None if (sim or yes) else _ask
+    with contextlib.ExitStack() as stack:
+        cfg = stack.enter_context(simulated_drive(profile_path, seed)) if sim else \
+            BusConfig(interface, channel, bitrate)
+        net = stack.enter_context(network(cfg))
+        res = Run(Drive(net, profile), opts, ui, confirm).execute()
+    doc = result_json(res)
+    if res.outcome is not None:
+        doc["files"]["report"] = str(write_json(out / "report.json", doc))
+        if report_dir is not None:
+            doc["files"]["plots"] = _plots(report_dir, res)
+            write_json(out / "report.json", doc)
+    if as_json:
+        click.echo(json.dumps(doc))
+        return
+    if res.outcome is None:
+        console.print(f"dry run: nothing moved; backup at {res.files.get('backup')}; drive "
+                      f"{res.final_state}")
+        return
+    console.print(parameter_table(res.outcome.ident))
+    if res.outcome.gains is not None:
+        console.print(gains_table(res.outcome.gains))
+    console.print(fit_table(res.outcome.ident))
+    if res.tracking is not None:
+        console.print(tracking_table(res.tracking))
+    console.print(f"trace {res.files.get('trace')}, backup {res.files.get('backup')}, report "
+                  f"{doc['files']['report']}; stored: {'yes' if res.stored else 'no'}; drive "
+                  f"{res.final_state}")
+
+
+def _ask(text: str) -> bool:
+    try:
+        return click.confirm(text, default=False, err=True)
+    except click.Abort:
+        return False
+
+
+def _plots(report_dir: Path, res: TuneResult) -> list[str]:
+    try:
+        from ..plots import write_plots
+    except ImportError:
+        err_console.print("plots skipped: install the plot extra (pip install canfftune[plot])")
+        return []
+    return [str(p) for p in write_plots(report_dir, res)]
