@@ -166,9 +166,11 @@ _INTEGERS = (
     ("serial", 0, _U32_MAX),
     ("node_id", 1, 127),
 )
-_FLOAT_KEYS = {f.name for f in dataclasses.fields(SimConfig)} - {
-    name for name, _, _ in _INTEGERS
-} - {"quantise_encoder", "kaff_input", "kb_input", "source"}
+_FLOAT_KEYS = (
+    {f.name for f in dataclasses.fields(SimConfig)}
+    - {name for name, _, _ in _INTEGERS}
+    - {"quantise_encoder", "kaff_input", "kb_input", "source"}
+)
 #: keys accepted in [sim] (node_id comes from [drive], source is not a key)
 SIM_KEYS = frozenset(f.name for f in dataclasses.fields(SimConfig)) - {"node_id", "source"}
 

@@ -54,14 +54,10 @@ _MAX_EVENTS = 200
 
 def _dd1(x: float, y: float) -> float:
     """First divided difference of exp at x, y: ``(e^x - e^y)/(x - y)``, ``e^x`` if x == y."""
-    h = 0.5 * (x - y)
-    if h > 0.25 or h < -0.25:
-        return (math.exp(x) - math.exp(y)) / (x - y)
-    h2 = h * h
-    sinhc = 1.0 + h2 / 6.0 * (
-        1.0 + h2 / 20.0 * (1.0 + h2 / 42.0 * (1.0 + h2 / 72.0 * (1.0 + h2 / 110.0)))
-    )
-    return math.exp(0.5 * (x + y)) * sinhc
+    if x > y:
+        x, y = y, x
+    h = x - y  # <= 0: expm1 cannot overflow
+    return math.exp(y) * (math.expm1(h) / h if h != 0.0 else 1.0)
 
 
 def _dd2(x: float, y: float, z: float) -> float:
@@ -78,7 +74,7 @@ def _dd2(x: float, y: float, z: float) -> float:
     total = 0.5
     fact = 2.0
     q0, q1, q2 = y0 * y0, y1 * y1, y2 * y2
-    for k in range(1, 20):
+    for k in range(1, 17):  # |y| <= 1/3: the k = 16 term is below 1e-20
         if k >= 3:
             q0 *= y0
             q1 *= y1
@@ -87,14 +83,13 @@ def _dd2(x: float, y: float, z: float) -> float:
         hk = sum(p[j] * h[k - j] for j in range(1, k + 1)) / k
         h.append(hk)
         fact *= k + 2
-        term = hk / fact
-        total += term
-        if abs(term) < 1e-18 * abs(total):
-            break
+        total += hk / fact
     return math.exp(m) * total
 
 
-def flow_coefficients(a: float, b: float, t: float) -> tuple[float, float, float, float, float, float]:
+def flow_coefficients(
+    a: float, b: float, t: float
+) -> tuple[float, float, float, float, float, float]:
     """Closed-form flow of the linear piece over ``t`` seconds.
 
     With ``a = B/J``, ``b = 1/tau``, constant command ``u`` and constant torque ``c``
@@ -171,15 +166,23 @@ class Plant:
         self._ws = ws if ws is not None else 1.0
         self._w_fast = _STRIBECK_RANGE * self._ws if self._stribeck else 0.0
         # constant torque (Ma + kinetic friction far from standstill) per direction, over J
-        self._cj_pos = (self._ma + self._mf_pos + (0.0 if self._stribeck else 0.0)) / self._j
+        self._cj_pos = (self._ma + self._mf_pos) / self._j
         self._cj_neg = (self._ma - self._mf_neg) / self._j
         self._i_lim = config.current_limit_a
         self._cpr = config.counts_per_rad
         self._quantise = config.quantise_encoder
+        # |w(s) - w0| <= s*(|f| + k|d0| + a|w0|)/(1 - a s) within a piece of length s (a s < 1)
+        a_t = self._a * self._t
+        self._dip_gain = self._t / (1.0 - a_t) if a_t < 0.5 else math.inf
+        self._lam = abs(self._b - self._a)  # |b - a|: G = e^{-min(a,b) t}(1 - e^{-lam t})/lam
+        self._slow_a = self._a <= self._b
         self._full = flow_coefficients(self._a, self._b, self._t)
         self._n_sub = max(1, int(stribeck_substeps))
         h = self._t / self._n_sub
-        self._sub = (flow_coefficients(self._a, self._b, h), flow_coefficients(self._a, self._b, h / 2))
+        self._sub = (
+            flow_coefficients(self._a, self._b, h),
+            flow_coefficients(self._a, self._b, h / 2),
+        )
         # noise: the sample of the cycle about to be stepped is self._n
         self._noise_std = config.current_noise_a
         self._rng = np.random.default_rng(config.seed if seed is None else seed)
@@ -235,7 +238,12 @@ class Plant:
             u_a = -lim
         u = u_a - self._n
         if self._noise_std != 0.0:
-            self._next_noise()
+            pos = self._noise_pos
+            if pos >= len(self._noise):
+                self._next_noise()
+            else:
+                self._n = self._noise[pos]
+                self._noise_pos = pos + 1
         ea, eb, e1, e2, g, hh = self._full
         if self.brake:
             self.i_a = u + (self.i_a - u) * eb
@@ -244,7 +252,16 @@ class Plant:
             return
         d = self.direction
         w0 = self.w_rad_s
-        if d != 0 and d * w0 > self._w_fast:
+        if d == 0:
+            # fast path: at rest and staying at rest (the torque stays inside the band)
+            i1 = u + (self.i_a - u) * eb
+            ta0 = self._kt * self.i_a - self._ma
+            ta1 = self._kt * i1 - self._ma
+            lo, hi = -self._static_neg, self._static_pos
+            if lo <= ta0 <= hi and lo <= ta1 <= hi:
+                self.i_a = i1
+                return
+        elif d * w0 > self._w_fast:
             # fast path: a whole cycle in one direction, far from the Stribeck range
             i0 = self.i_a
             d0 = i0 - u
@@ -255,7 +272,10 @@ class Plant:
                 a = self._a
                 wd0 = f + kt_j * d0 - a * w0
                 wd1 = f + kt_j * d0 * eb - a * w1
-                if not (d * wd0 < 0.0 < d * wd1):
+                # no minimum inside the cycle, or one that cannot reach the threshold
+                if not (d * wd0 < 0.0 < d * wd1) or d * w0 - self._w_fast > self._dip_gain * (
+                    abs(f) + kt_j * abs(d0) + a * abs(w0)
+                ):
                     self.i_a = u + d0 * eb
                     self.w_rad_s = w1
                     self.theta_rad += w0 * e1 + f * e2 + kt_j * d0 * hh
@@ -337,16 +357,57 @@ class Plant:
         self.i_a = target
         return tb
 
-    # one linear piece: direction d fixed, constant torque c/J = cj
+    # one linear piece: direction d fixed, constant torque
     def _eval_w(self, t: float, w0: float, d0: float, f: float) -> tuple[float, float, float]:
-        """Speed, acceleration and jerk at ``t`` of the current piece (closed form)."""
-        a, b, kt_j = self._a, self._b, self._kt_j
-        xa, xb = -a * t, -b * t
-        ea, eb = math.exp(xa), math.exp(xb)
-        w = w0 * ea + f * t * _dd1(0.0, xa) + kt_j * d0 * t * _dd1(xa, xb)
+        """Speed, acceleration and jerk at ``t`` of the present piece (closed form)."""
+        a, b, kt_j, lam = self._a, self._b, self._kt_j, self._lam
+        ea = math.exp(-a * t)
+        eb = math.exp(-b * t)
+        e1 = -math.expm1(-a * t) / a if a != 0.0 else t
+        g = (-math.expm1(-lam * t) / lam if lam != 0.0 else t) * (ea if self._slow_a else eb)
+        w = w0 * ea + f * e1 + kt_j * d0 * g
         wd = f + kt_j * d0 * eb - a * w
-        wdd = -kt_j * b * d0 * eb - a * wd
-        return w, wd, wdd
+        return w, wd, -kt_j * b * d0 * eb - a * wd
+
+    def _root(
+        self,
+        order: int,
+        lo: float,
+        hi: float,
+        v_lo: float,
+        v_hi: float,
+        sign: int,
+        piece: tuple[float, float, float],
+    ) -> float:
+        """Zero in ``[lo, hi]`` of ``sign*w`` (order 0) or ``sign*dw/dt`` (order 1).
+
+        ``v_lo > 0 >= v_hi`` are the values at the ends; ``piece = (w0, d0, f)``. Newton from
+        the secant point, bisection whenever a step leaves the bracket or converges slowly.
+        Accurate to about 1e-15 of ``hi`` for order 0; 1e-10 for order 1 (where the speed is
+        extremal, so the time matters only to second order).
+        """
+        tol = (1e-15 if order == 0 else 1e-10) * hi
+        x = lo + (hi - lo) * v_lo / (v_lo - v_hi)
+        dx_old = hi - lo
+        for _ in range(100):
+            w, wd, wdd = self._eval_w(x, *piece)
+            v, dv = (sign * w, sign * wd) if order == 0 else (sign * wd, sign * wdd)
+            if v == 0.0:
+                return x
+            if v > 0.0:
+                lo = x
+            else:
+                hi = x
+            if hi - lo <= tol:
+                return hi
+            x_new = x - v / dv if dv != 0.0 else lo
+            if not lo < x_new < hi or abs(2.0 * v) > abs(dx_old * dv):
+                x_new = 0.5 * (lo + hi)
+            dx_old = abs(x_new - x)
+            x = x_new
+            if dx_old <= tol:
+                return x
+        return hi
 
     def _move(
         self,
@@ -372,55 +433,37 @@ class Plant:
         w1 = w0 * ea + f * e1 + kt_j * d0 * g
         wd0 = f + kt_j * d0 - a * w0
         wd1 = f + kt_j * d0 * eb - a * w1
-        g1, gp0, gp1 = d * w1, d * wd0, d * wd1
-        lo = hi = -1.0
+        g0, g1, gp0, gp1 = d * w0, d * w1, d * wd0, d * wd1
+        piece = (w0, d0, f)
+        tc = -1.0
         if fresh:
             # from rest: g rises first; it comes back to zero only after its maximum
             if g1 <= 0.0:
-                if gp1 < 0.0 and gp0 > 0.0:
-                    lo = self._root(lambda s: self._eval_w(s, w0, d0, f)[1:], 0.0, t, d)
-                    hi = t
+                if gp1 < 0.0 < gp0:
+                    ts = self._root(1, 0.0, t, gp0, gp1, d, piece)
+                    gs = d * self._eval_w(ts, *piece)[0]
+                    tc = self._root(0, ts, t, gs, g1, d, piece) if gs > 0.0 else ts
                 else:
                     w1 = 0.0  # rounding at the breakaway boundary: still at rest
         elif g1 <= 0.0:
-            lo, hi = 0.0, t
-        elif gp0 < 0.0 < gp1:
-            ts = self._root(lambda s: self._eval_w(s, w0, d0, f)[1:], 0.0, t, d)
-            if d * self._eval_w(ts, w0, d0, f)[0] <= 0.0:
-                lo, hi = 0.0, ts
-        if hi < 0.0:
+            tc = self._root(0, 0.0, t, g0, g1, d, piece) if g0 > 0.0 else 0.0
+        elif gp0 < 0.0 < gp1 and not (
+            a * t < 0.5 and g0 > t / (1.0 - a * t) * (abs(f) + kt_j * abs(d0) + a * abs(w0))
+        ):
+            ts = self._root(1, 0.0, t, -gp0, -gp1, -d, piece)
+            gs = d * self._eval_w(ts, *piece)[0]
+            if gs <= 0.0:
+                tc = self._root(0, 0.0, ts, g0, gs, d, piece) if g0 > 0.0 else 0.0
+        if tc < 0.0:
             self.i_a = u + d0 * eb
             self.w_rad_s = w1
             self.theta_rad += w0 * e1 + f * e2 + kt_j * d0 * hh
             return t, False
-        tc = self._root(lambda s: self._eval_w(s, w0, d0, f)[:2], lo, hi, d)
         ea, eb, e1, e2, g, hh = flow_coefficients(self._a, self._b, tc)
         self.i_a = u + d0 * eb
         self.w_rad_s = 0.0
         self.theta_rad += w0 * e1 + f * e2 + kt_j * d0 * hh
         return tc, True
-
-    @staticmethod
-    def _root(fn, lo: float, hi: float, d: int) -> float:  # type: ignore[no-untyped-def]
-        """Zero of ``d*fn(s)[0]`` in ``[lo, hi]`` (positive at lo, <= 0 at hi): safe Newton."""
-        x = hi
-        width = hi - lo
-        tol = 1e-15 * max(hi, 1e-300)
-        for _ in range(200):
-            v, dv = fn(x)
-            v, dv = d * v, d * dv
-            if v > 0.0:
-                lo = x
-            else:
-                hi = x
-            if v == 0.0 or hi - lo <= tol:
-                return hi if v != 0.0 else x
-            x_new = x - v / dv if dv != 0.0 else -1.0
-            if not lo < x_new < hi or abs(x_new - x) > 0.5 * width:
-                x_new = 0.5 * (lo + hi)
-            width = abs(x_new - x)
-            x = x_new
-        return hi
 
     def _move_stribeck(
         self, t: float, u: float, d: int, fresh: bool, full: bool
@@ -431,7 +474,10 @@ class Plant:
         if full:
             sub, half = self._sub
         else:
-            sub, half = flow_coefficients(self._a, self._b, h), flow_coefficients(self._a, self._b, h / 2)
+            sub, half = (
+                flow_coefficients(self._a, self._b, h),
+                flow_coefficients(self._a, self._b, h / 2),
+            )
         mf = self._mf_pos if d > 0 else self._mf_neg
         ws = self._ws
         used = 0.0

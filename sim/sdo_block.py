@@ -112,7 +112,7 @@ def check_value(var: objectdictionary.ODVariable, data: bytes) -> None:
     if 8 * len(data) != len(var):
         raise SdoAbortedError(ABORT_LENGTH_NOT_MATCHED)
     value = var.decode_raw(data)
-    if isinstance(value, float) and math.isnan(value):
+    if not isinstance(value, int | float) or math.isnan(value):
         raise SdoAbortedError(ABORT_INVALID_VALUE)
     if var.max is not None and value > var.max:
         raise SdoAbortedError(ABORT_VALUE_TOO_HIGH)
@@ -155,34 +155,34 @@ class BlockSdoServer(SdoServer):
     # ---------------------------------------------------------------- dispatch
     def on_request(self, can_id: int, data: bytearray, timestamp: float) -> None:
         """Handle one frame received on the server's COB-ID (runs in the notifier thread)."""
-        data = bytes(data).ljust(8, b"\x00")
-        command = data[0]
+        frame = bytes(data).ljust(8, b"\x00")
+        command = frame[0]
         try:
             if self._state == _BLK_DOWNLOAD:
                 # In a sub-block every frame is a segment: byte 0 is c | seqno, seqno 1..127.
                 # An abort from the client (0x80, seqno 0) is the only exception.
                 if command == REQUEST_ABORTED:
-                    self.request_aborted(data)
+                    self.request_aborted(frame)
                 else:
-                    self._block_download_segment(data)
+                    self._block_download_segment(frame)
                 return
             ccs = command & 0xE0
             if ccs == REQUEST_ABORTED:
-                self.request_aborted(data)
+                self.request_aborted(frame)
             elif ccs in (REQUEST_UPLOAD, REQUEST_DOWNLOAD):
-                self._begin(data)
+                self._begin(frame)
                 if ccs == REQUEST_UPLOAD:
-                    self.init_upload(data)
+                    self.init_upload(frame)
                 else:
-                    self.init_download(data)
+                    self.init_download(frame)
             elif ccs == REQUEST_SEGMENT_UPLOAD and self._state == _SEG_UPLOAD:
                 self.segmented_upload(command)
             elif ccs == REQUEST_SEGMENT_DOWNLOAD and self._state == _SEG_DOWNLOAD:
-                self.segmented_download(command, data)
+                self.segmented_download(command, frame)
             elif ccs == REQUEST_BLOCK_UPLOAD:
-                self.block_upload(data)
+                self.block_upload(frame)
             elif ccs == REQUEST_BLOCK_DOWNLOAD:
-                self.block_download(data)
+                self.block_download(frame)
             else:
                 raise SdoAbortedError(ABORT_INVALID_COMMAND_SPECIFIER)
         except SdoAbortedError as exc:
@@ -198,12 +198,13 @@ class BlockSdoServer(SdoServer):
         _, self._index, self._subindex = SDO_STRUCT.unpack_from(data)
         self._state = _IDLE
         self._data = b""
+        self._buffer = bytearray()
 
     def request_aborted(self, data: bytes) -> None:
         """The client aborted: drop the transfer."""
         self._state = _IDLE
         self._data = b""
-        code, = struct.unpack_from("<L", data, 4)
+        (code,) = struct.unpack_from("<L", data, 4)
         self.last_received_error = code
         logger.info("Client aborted 0x%04X:%02X with 0x%08X", self._index, self._subindex, code)
 
@@ -250,7 +251,7 @@ class BlockSdoServer(SdoServer):
         if command & EXPEDITED:
             size = 4 - ((command >> 2) & 0x3) if command & SIZE_SPECIFIED else 4
             self._check_download(index, subindex, size if command & SIZE_SPECIFIED else None)
-            data = request[4:4 + size]
+            data = request[4 : 4 + size]
             var = find_variable(self.od, index, subindex)
             if not command & SIZE_SPECIFIED and var.data_type in objectdictionary.NUMBER_TYPES:
                 data = data[: len(var) // 8]
@@ -290,8 +291,9 @@ class BlockSdoServer(SdoServer):
         if subcommand == INITIATE_BLOCK_TRANSFER and not command & 0x18:
             self._begin(data)
             self._client_crc = bool(command & CRC_SUPPORTED)
-            self._size = struct.unpack_from("<L", data, 4)[0] if command & BLOCK_SIZE_SPECIFIED \
-                else None
+            self._size = (
+                struct.unpack_from("<L", data, 4)[0] if command & BLOCK_SIZE_SPECIFIED else None
+            )
             self._check_download(self._index, self._subindex, self._size)
             self._buffer = bytearray()
             self._ackseq = 0
@@ -340,7 +342,7 @@ class BlockSdoServer(SdoServer):
         if self._client_crc:
             crc = self.crc_cls()
             crc.process(payload)
-            client_crc, = struct.unpack_from("<H", data, 1)
+            (client_crc,) = struct.unpack_from("<H", data, 1)
             if crc.final() != client_crc:
                 raise SdoAbortedError(ABORT_CRC_ERROR)
         self._write(self._index, self._subindex, payload)
@@ -375,8 +377,11 @@ class BlockSdoServer(SdoServer):
             self._state = _BLK_UPLOAD_START
             response = bytearray(8)
             SDO_STRUCT.pack_into(
-                response, 0, RESPONSE_BLOCK_UPLOAD | CRC_SUPPORTED | BLOCK_SIZE_SPECIFIED,
-                self._index, self._subindex,
+                response,
+                0,
+                RESPONSE_BLOCK_UPLOAD | CRC_SUPPORTED | BLOCK_SIZE_SPECIFIED,
+                self._index,
+                self._subindex,
             )
             struct.pack_into("<L", response, 4, len(self._data))
             self.send_response(response)
@@ -393,8 +398,11 @@ class BlockSdoServer(SdoServer):
             if not 1 <= blksize <= _MAX_BLKSIZE:
                 raise SdoAbortedError(ABORT_INVALID_BLOCK_SIZE)
             if ackseq < self._block_segments:
-                logger.info("Block upload: client acknowledged %d of %d segments, retransmitting",
-                            ackseq, self._block_segments)
+                logger.info(
+                    "Block upload: client acknowledged %d of %d segments, retransmitting",
+                    ackseq,
+                    self._block_segments,
+                )
             self._up_blksize = blksize
             self._send_block()
         elif subcommand == END_BLOCK_TRANSFER and self._state == _BLK_UPLOAD_END:
@@ -411,11 +419,11 @@ class BlockSdoServer(SdoServer):
         pos = self._pos
         while seqno < self._up_blksize and pos < size:
             seqno += 1
-            chunk = self._data[pos:pos + _SEGMENT_BYTES]
+            chunk = self._data[pos : pos + _SEGMENT_BYTES]
             pos += len(chunk)
             frame = bytearray(8)
             frame[0] = seqno | (NO_MORE_BLOCKS if pos >= size else 0)
-            frame[1:1 + len(chunk)] = chunk
+            frame[1 : 1 + len(chunk)] = chunk
             self.send_response(frame)
         self._block_segments = seqno
         self._state = _BLK_UPLOAD_ACK
@@ -447,6 +455,8 @@ class BlockSdoServer(SdoServer):
 
 def install(node: canopen.LocalNode) -> BlockSdoServer:
     """Replace ``node.sdo`` by a :class:`BlockSdoServer`, re-subscribing if already attached."""
+    if node.id is None:
+        raise ValueError("the node needs a node id")
     server = BlockSdoServer(0x600 + node.id, 0x580 + node.id, node)
     old = node.sdo
     if node.has_network():

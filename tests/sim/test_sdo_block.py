@@ -18,9 +18,8 @@ from dataclasses import dataclass, field
 import can
 import canopen
 import pytest
-from canopen.sdo import SdoAbortedError
-
 from canfftune_sim.sdo_block import BlockSdoServer, install
+from canopen.sdo import SdoAbortedError
 
 EDS = str(importlib.resources.files("canfftune_sim").joinpath("feed_drive.eds"))
 NODE_ID = 1
@@ -66,6 +65,7 @@ def pair() -> Iterator[Pair]:
     channel = f"test-sdo-block-{next(_channels)}-{random.getrandbits(32):08x}"
     server_net = canopen.Network()
     client_net = canopen.Network()
+    server_net.NOTIFIER_CYCLE = client_net.NOTIFIER_CYCLE = 0.02  # quick disconnect
     monitor = can.Bus(interface="virtual", channel=channel)
     try:
         server_net.connect(interface="virtual", channel=channel)
@@ -100,15 +100,30 @@ def block_download(p: Pair, data: bytes, index: int = 0x2010) -> FrameCounter:
     return p.drain()
 
 
-def block_upload(p: Pair, index: int = 0x2021) -> tuple[bytes, FrameCounter]:
+def block_upload(p: Pair, index: int = 0x2021, subindex: int = 0) -> tuple[bytes, FrameCounter]:
     p.drain()
-    with p.remote.sdo.open(index, 0, "rb", block_transfer=True) as f:
+    with p.remote.sdo.open(index, subindex, "rb", block_transfer=True) as f:
         data = f.read()
     return data, p.drain()
 
 
 def payload(n: int) -> bytes:
     return random.Random(n).randbytes(n)
+
+
+def test_eds_loads_with_types_access_and_ranges() -> None:
+    od = canopen.import_od(EDS, NODE_ID)
+    kp, kaff, lead = od[0x2000][1], od[0x2001][1], od[0x2001][5]
+    assert (kp.data_type, kp.access_type, kp.min, kp.max) == (0x0008, "rw", 0, 1_000_000)
+    assert (kaff.min, kaff.max) == (-1_000_000_000, 1_000_000_000)
+    assert (lead.min, lead.max) == (0, 100)
+    assert (od[0x2020][2].min, od[0x2020][2].max) == (1, 200_000)
+    assert od[0x2010].data_type == od[0x2021].data_type == 0x000F
+    assert od[0x2010].writable and not od[0x2021].writable
+    assert od[0x6060].data_type == 0x0002 and od[0x6060].default == -1
+    assert od[0x6078].data_type == 0x0003
+    assert not od[0x6041].writable and od[0x6040].writable
+    assert od[0x1008].default == "canfftune sim feed drive"
 
 
 def test_install_replaces_the_stock_server_and_its_subscription(pair: Pair) -> None:
@@ -228,7 +243,8 @@ def test_scripted_block_upload_with_retransmission_and_crc(pair: Pair) -> None:
         assert segments == [b"\x01" + data[0:7], b"\x02" + data[7:14], b"\x83" + data[14:] + b"\0"]
         # the client lost segment 2: acknowledges 1 and asks for blocks of 2
         assert exchange(bus, b"\xa2\x01\x02", expect=2) == [
-            b"\x01" + data[7:14], b"\x82" + data[14:] + b"\0"
+            b"\x01" + data[7:14],
+            b"\x82" + data[14:] + b"\0",
         ]
         crc = canopen.sdo.SdoServer.crc_cls()
         crc.process(data)
@@ -301,9 +317,7 @@ def test_lost_download_segment_is_retransmitted(
     assert acks[0] == b"\xa2\x04"  # segments 1..4 received, 5 lost
 
 
-def test_lost_upload_segment_is_retransmitted(
-    pair: Pair, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_lost_upload_segment_is_retransmitted(pair: Pair, monkeypatch: pytest.MonkeyPatch) -> None:
     pair.store["record"] = data = payload(3000)
     real_recv = pair.client_net.bus.recv
     dropped: list[can.Message] = []
@@ -327,6 +341,7 @@ def test_lost_upload_segment_is_retransmitted(
 @pytest.mark.parametrize(
     ("index", "subindex", "code"),
     [(0x5000, 0, 0x06020000), (0x2000, 9, 0x06090011), (0x6041, 1, 0x06090011)],
+    ids=["no-object", "no-subindex-record", "no-subindex-var"],
 )
 def test_missing_object_aborts(pair: Pair, index: int, subindex: int, code: int) -> None:
     with pytest.raises(SdoAbortedError) as err:
@@ -336,7 +351,7 @@ def test_missing_object_aborts(pair: Pair, index: int, subindex: int, code: int)
         pair.remote.sdo.download(index, subindex, b"\x00\x00")
     assert err.value.code == code
     with pytest.raises(SdoAbortedError) as err:
-        block_upload(pair, index)
+        block_upload(pair, index, subindex)
     assert err.value.code == code
 
 
@@ -382,6 +397,7 @@ def test_write_to_missing_object_is_refused_at_initiate(pair: Pair) -> None:
         (0x2020, 2, "<L", 0, 0x06090032),
         (0x2020, 2, "<L", 200_001, 0x06090031),
     ],
+    ids=lambda v: f"{v:#x}" if isinstance(v, int) else str(v),
 )
 def test_out_of_range_write_aborts(
     pair: Pair, index: int, subindex: int, fmt: str, value: float, code: int

@@ -1,0 +1,176 @@
+"""Serve a simulated drive on a CAN bus until interrupted (what ``canfftune sim`` runs).
+
+- ``interface="virtual"``: python-can's in-process virtual bus (tests, one process);
+- ``interface="socketcan", channel="vcan0"``: a Linux virtual (or real) CAN interface, reachable
+  from any process on the host;
+- ``interface="remote"`` (python-can-remote, ``can_remote``): a websocket hub, ``channel`` =
+  ``"host:port"`` or ``"ws://host:port/"`` (default ``127.0.0.1:54701``). If no hub answers there
+  and the host is this machine, :func:`serve` starts one, bound to 127.0.0.1 only, whose clients
+  share an in-process virtual bus with the drive. A non-local host that does not answer is an
+  error (the sim never binds a public address).
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+import can
+import canopen
+
+from .node import SimDrive
+
+logger = logging.getLogger(__name__)
+
+#: python-can-remote's default port
+REMOTE_DEFAULT_PORT = 54701
+_LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+
+@dataclass(frozen=True)
+class RemoteAddress:
+    """Where a python-can-remote hub listens."""
+
+    host: str
+    port: int
+
+    @property
+    def channel(self) -> str:
+        """The channel string for ``can.Bus(interface="remote", channel=...)``."""
+        return f"ws://{self.host}:{self.port}/"
+
+    @property
+    def is_local(self) -> bool:
+        return self.host in _LOCAL_HOSTS
+
+
+def parse_remote_channel(channel: str | None) -> RemoteAddress:
+    """``"host:port"``, ``"ws://host:port/"`` or ``None`` (127.0.0.1:54701) as an address.
+
+    Port 0 asks for a hub on any free port (it is reported through ``serve(on_ready=...)``).
+    """
+    if not channel:
+        return RemoteAddress("127.0.0.1", REMOTE_DEFAULT_PORT)
+    url = urlsplit(channel if "://" in channel else f"ws://{channel}")
+    if url.scheme not in ("ws", "wss") or not url.hostname:
+        raise ValueError(f"remote channel (={channel!r}) must be 'host:port' or 'ws://host:port/'")
+    port = REMOTE_DEFAULT_PORT if url.port is None else url.port  # 0: any free port (hub)
+    return RemoteAddress(url.hostname, port)
+
+
+def remote_reachable(address: RemoteAddress, timeout_s: float = 0.5) -> bool:
+    """True if something accepts TCP connections at ``address``."""
+    if address.port == 0:
+        return False
+    try:
+        with socket.create_connection((address.host, address.port), timeout=timeout_s):
+            return True
+    except OSError:
+        return False
+
+
+class RemoteHub:
+    """A python-can-remote server on 127.0.0.1 whose clients share a virtual bus.
+
+    :param port: TCP port to listen on (127.0.0.1 only).
+    :param virtual_channel: The in-process virtual channel the clients are connected to.
+    """
+
+    def __init__(self, port: int, virtual_channel: str | None = None) -> None:
+        from can_remote import RemoteServer
+
+        self.virtual_channel = virtual_channel or f"canfftune-sim-remote-{port}"
+        self.server = RemoteServer(
+            host="127.0.0.1", port=port, interface="virtual", channel=self.virtual_channel
+        )
+        self.address = RemoteAddress("127.0.0.1", self.server.server_address[1])
+        self._thread = threading.Thread(
+            target=self.server.serve_forever, name="canfftune-sim-remote-hub", daemon=True
+        )
+        self._thread.start()
+        logger.info("python-can-remote hub on %s", self.address.channel)
+
+    def close(self) -> None:
+        """Stop accepting clients and close the listening socket."""
+        self.server.shutdown()
+        self.server.server_close()
+        self._thread.join()
+
+
+def open_bus(
+    interface: str, channel: str | None, bitrate: int | None = None
+) -> tuple[can.BusABC, RemoteHub | None]:
+    """The bus the drive serves on, and the hub started for it (``interface="remote"`` only)."""
+    kwargs: dict[str, Any] = {}
+    if bitrate is not None:
+        kwargs["bitrate"] = bitrate
+    if interface != "remote":
+        return can.Bus(interface=interface, channel=channel, **kwargs), None
+    address = parse_remote_channel(channel)
+    if remote_reachable(address):
+        logger.info("Joining the python-can-remote hub on %s", address.channel)
+        return can.Bus(interface="remote", channel=address.channel, **kwargs), None
+    if not address.is_local:
+        raise ConnectionError(
+            f"no python-can-remote server at {address.channel}; the sim starts one only on "
+            "this machine (channel 127.0.0.1:<port>)"
+        )
+    hub = RemoteHub(address.port)
+    try:
+        bus = can.Bus(interface="virtual", channel=hub.virtual_channel)
+    except Exception:
+        hub.close()
+        raise
+    return bus, hub
+
+
+def serve(
+    profile_path: str | Path,
+    interface: str,
+    channel: str | None,
+    bitrate: int | None = None,
+    realtime: bool = False,
+    *,
+    seed: int | None = None,
+    stop: threading.Event | None = None,
+    on_ready: Callable[[str], None] | None = None,
+) -> None:
+    """Serve the simulated drive of ``profile_path`` until KeyboardInterrupt (or ``stop``).
+
+    :param profile_path: Profile TOML with a ``[sim]`` table.
+    :param interface: python-can interface: ``"virtual"``, ``"socketcan"``, ``"remote"``, ...
+    :param channel: Its channel (``"vcan0"``, ``"127.0.0.1:54701"``, a virtual channel name).
+    :param bitrate: Bit rate [bit/s] for interfaces that need one.
+    :param realtime: Pace programs to the wall clock.
+    :param seed: Seed of the simulated noise (``None``: the profile's ``[sim] seed``).
+    :param stop: Set it to stop serving (from another thread).
+    :param on_ready: Called once, with a one-line description, when the drive is on the bus.
+    """
+    drive = SimDrive.from_profile(profile_path, seed=seed, realtime=realtime)
+    stop = stop or threading.Event()
+    bus, hub = open_bus(interface, channel, bitrate)
+    network = canopen.Network(bus)
+    network.NOTIFIER_CYCLE = 0.1  # how long a shutdown may wait for the receive thread [s]
+    try:
+        network.connect()
+        drive.attach(network)
+        where = hub.address.channel if hub is not None else f"{interface} {channel}"
+        description = f"simulated drive node {drive.node.id} on {where}"
+        logger.info("Serving %s", description)
+        if on_ready is not None:
+            on_ready(description)
+        while not stop.wait(0.2):
+            pass
+    except KeyboardInterrupt:
+        logger.info("Interrupted")
+    finally:
+        drive.close()
+        network.disconnect()
+        if hub is not None:
+            hub.close()
