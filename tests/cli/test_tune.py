@@ -1,0 +1,123 @@
+"""The whole commissioning run through the real CLI against the simulated drive."""
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from canfftune.cli import main
+from canfftune_sim.config import load_sim_config
+
+
+def tune(*args):
+    r = CliRunner().invoke(main, ["tune", "--sim", *map(str, args), "--json"])
+    return r
+
+
+def error_line(stderr):
+    """The one error line (progress lines on stderr are fine); no traceback."""
+    assert "Traceback" not in stderr
+    lines = [ln for ln in stderr.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1, stderr
+    return lines[0]
+
+
+def _truth(profile):
+    c = load_sim_config(profile)
+    return {"J_kgm2": c.j_kgm2, "B_nms_per_rad": c.b_nms_per_rad, "Mf_nm": c.mf_nm,
+            "Ma_nm": c.ma_nm}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    out = {}
+    for name in ("paper-axis", "paper-axis-noisy", "vertical-axis"):
+        d = tmp_path_factory.mktemp(name)
+        r = tune("--profile", f"profiles/{name}.toml", "--out", d)
+        assert r.exit_code == 0, r.output + r.stderr
+        out[name] = json.loads(r.stdout)
+    return out
+
+
+@pytest.mark.parametrize("name,rtol,mf_rtol,cut", [("paper-axis", 0.005, 0.005, 50),
+                                                  ("paper-axis-noisy", 0.01, 0.02, 30),
+                                                  ("vertical-axis", 0.01, 0.02, 30)])
+def test_accuracy_and_tracking(runs, name, rtol, mf_rtol, cut):
+    doc = runs[name]
+    truth = _truth(f"profiles/{name}.toml")
+    for k, v in truth.items():
+        tol = mf_rtol if k == "Mf_nm" else rtol
+        assert doc["parameters"][k] == pytest.approx(v, rel=tol), k
+    assert doc["tracking"]["ratio"] >= cut, doc["tracking"]
+    assert doc["tracking"]["peak_after_counts"] < doc["tracking"]["peak_before_counts"]
+
+
+def test_json_shape_and_files(runs):
+    doc = runs["paper-axis"]
+    assert {"parameters", "stderr", "gains", "fit", "tracking", "files"} <= set(doc)
+    assert set(doc["tracking"]) == {"peak_before_counts", "peak_after_counts", "ratio",
+                                    "rms_before_counts", "rms_after_counts"}
+    for key in ("trace", "backup", "report"):
+        with open(doc["files"][key]):
+            pass
+    backup = json.loads(open(doc["files"]["backup"]).read())
+    assert set(backup["objects"]) >= {"kaff", "kb", "kfff", "kc"}
+
+
+def test_trace_reidentifies_offline_to_the_same_numbers(runs):
+    doc = runs["paper-axis-noisy"]
+    r = CliRunner().invoke(main, ["identify", doc["files"]["trace"], "--profile",
+                                  "profiles/paper-axis-noisy.toml", "--json"])
+    assert r.exit_code == 0, r.output
+    off = json.loads(r.stdout)
+    for k, v in doc["parameters"].items():
+        assert off["parameters"][k] == pytest.approx(v, rel=1e-9)
+
+
+def test_written_gains_read_back_equal(runs):
+    doc = runs["paper-axis"]
+    for k, v in doc["written"].items():
+        assert np.float32(doc["gains"][k]["value"]) == np.float32(v)
+
+
+def test_dry_run_moves_nothing(tmp_path):
+    r = tune("--profile", "profiles/paper-axis.toml", "--dry-run", "--out", tmp_path)
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert doc["tracking"] is None and doc["files"]["trace"] is None
+    assert (tmp_path / "backup.json").exists()
+
+
+def test_limits_refused_before_motion(tmp_path):
+    text = open("profiles/paper-axis.toml").read().replace("travel_rad = 400.0",
+                                                          "travel_rad = 100.0")
+    p = tmp_path / "short.toml"
+    p.write_text(text)
+    r = tune("--profile", p, "--out", tmp_path / "o")
+    assert r.exit_code == 1
+    assert "exceeds the profile's limits" in error_line(r.stderr)
+    assert not (tmp_path / "o" / "trace.csv").exists()
+
+
+def test_identity_mismatch_refused(tmp_path):
+    text = open("profiles/paper-axis.toml").read()
+    text = text.replace("\nseed = 1\n", "\nseed = 1\nproduct_code = 0x0BAD\n")
+    assert "0x0BAD" in text
+    p = tmp_path / "other.toml"
+    p.write_text(text)
+    r = tune("--profile", p, "--out", tmp_path / "o")
+    assert r.exit_code == 1
+    line = error_line(r.stderr)
+    assert "product_code" in line and "untouched" in line
+
+
+def test_gain_limit_refused_and_rolled_back(tmp_path):
+    text = open("profiles/paper-axis.toml").read().replace("kc = 10000.0", "kc = 100.0")
+    p = tmp_path / "tight.toml"
+    p.write_text(text)
+    r = tune("--profile", p, "--out", tmp_path / "o")
+    assert r.exit_code == 1
+    line = error_line(r.stderr)
+    assert "kc" in line and "old gains restored" in line
+    assert (tmp_path / "o" / "trace.csv").exists() and (tmp_path / "o" / "backup.json").exists()
