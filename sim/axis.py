@@ -41,11 +41,14 @@ p_act[k-1])*Fs`` and ``i_meas[k]``; read ``p_des[k]``; ``u[k] = PID + FF`` (satu
 ``(p_des, p_act, v, u, i_meas)[k]``; the plant integrates ``u[k]`` over the cycle. The
 read-only properties give what cycle k would sample right now.
 
-Enabled / disabled: the axis has a holding brake. Disabled (and in fault) the command is 0, the
-brake holds the axis (its position does not change; the current loop decays to 0) and the PID is
-reset. Enabling releases the brake and holds the demand at the present encoder value, with the
-integrator cleared and the derivative seeded so there is no kick; the axis is then under PID +
-``Kc`` (with ``Ma`` and friction acting). Disabling during a program aborts it (status 3).
+Enabled / disabled: the axis has a holding brake. Disabling (or a fault) switches the power
+stage off: the current is 0 at once, the brake stops the axis at once and holds it (its position
+does not change, also with ``Ma`` > friction), the PID is reset. This takes effect when it is
+set, even if no cycle is computed before the next enable. Enabling releases the brake and holds
+the demand at the present encoder value, with the integrator cleared and the derivative seeded
+so there is no kick; the axis is then under PID + ``Kc`` (with ``Ma`` and friction acting).
+Disabling during a program aborts it (status 3). Time passes only in :meth:`advance` /
+:meth:`hold`: a caller that wants the axis to hold between programs must call them.
 
 Programs: ``table_lsb`` is int32 in ``program_lsb_per_count`` LSBs per count, relative to the
 present demand (where the axis is held: the encoder value at enabling, or the end of the
@@ -162,9 +165,15 @@ class SimAxis:
         self._ctrl.reset(0.0)
         self._plant.brake = False
 
-    def _disengage(self) -> None:
+    def _power_off(self) -> None:
+        """Power stage off: no current, the brake stops and holds the axis, PID cleared."""
         self._plant.brake = True
+        self._plant.i_a = 0.0
+        self._u = 0.0
         self._ctrl.reset(0.0)
+
+    def _disengage(self) -> None:
+        self._power_off()
         if self._status == PROGRAM_RUNNING:
             self._end_program(PROGRAM_ABORTED)
 
@@ -421,8 +430,6 @@ class SimAxis:
     def _trip(self) -> None:
         """Following error: fault 0x8611, program aborted, axis stopped (brake)."""
         self._fault = FAULT_FOLLOWING_ERROR
-        self._u = 0.0
-        self._plant.brake = True
-        self._ctrl.reset(0.0)
+        self._power_off()
         if self._status == PROGRAM_RUNNING:
             self._end_program(PROGRAM_ABORTED)

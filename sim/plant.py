@@ -32,7 +32,8 @@ chatter at reversals. Only the Stribeck exponential is nonlinear: near standstil
 (``|w| < 7 ws``) it is integrated with ``stribeck_substeps`` substeps per cycle, each with the
 friction frozen at a midpoint prediction (second order).
 
-``brake = True`` holds the axis (``w = 0``, ``theta`` frozen); the current loop still runs.
+``brake = True`` stops the axis at once and holds it (``w = 0``, ``theta`` frozen); the current
+loop still runs.
 
 Everything per cycle is pure-Python scalar arithmetic; noise comes from a seeded
 :class:`numpy.random.Generator` in pre-generated blocks.
@@ -136,7 +137,8 @@ class Plant:
     direction : int
         +1 / -1 while moving, 0 while stuck (at rest, held by static friction or the brake).
     brake : bool
-        True holds the axis still; the current loop keeps running.
+        True holds the axis still (applying it stops the axis at once); the current loop
+        keeps running.
     """
 
     def __init__(
@@ -147,7 +149,7 @@ class Plant:
         self.w_rad_s = 0.0
         self.theta_rad = 0.0
         self.direction = 0
-        self.brake = False
+        self._brake = False
         self._t = config.cycle_s
         self._tau = config.current_loop_tau_s
         self._a = config.b_nms_per_rad / config.j_kgm2
@@ -214,6 +216,18 @@ class Plant:
         return float(math.floor(p)) if self._quantise else p
 
     @property
+    def brake(self) -> bool:
+        """Holding brake; applying it stops the axis at once (``w = 0``, stuck)."""
+        return self._brake
+
+    @brake.setter
+    def brake(self, on: bool) -> None:
+        self._brake = bool(on)
+        if self._brake:
+            self.w_rad_s = 0.0
+            self.direction = 0
+
+    @property
     def stuck(self) -> bool:
         """True while the axis is at rest (stiction or brake)."""
         return self.direction == 0
@@ -245,10 +259,8 @@ class Plant:
                 self._n = self._noise[pos]
                 self._noise_pos = pos + 1
         ea, eb, e1, e2, g, hh = self._full
-        if self.brake:
+        if self._brake:
             self.i_a = u + (self.i_a - u) * eb
-            self.w_rad_s = 0.0
-            self.direction = 0
             return
         d = self.direction
         w0 = self.w_rad_s

@@ -184,6 +184,21 @@ def test_disabled_axis_is_held_by_the_brake() -> None:
     assert abs(axis.current_counts) < 1e-6
 
 
+def test_disabling_stops_at_once_even_without_cycles() -> None:
+    """The node computes no cycles between programs: disable + enable must not carry motion."""
+    axis = _enabled()
+    axis.kc = 2000.0
+    axis.start_program((np.arange(500) ** 2 * LSB // 10).astype(np.int32), ALL, 0)
+    axis.advance(500)
+    assert abs(axis.plant.w_rad_s) > 10.0 and abs(axis.current_counts) > 1000.0
+    axis.enabled = False
+    assert axis.plant.w_rad_s == 0.0 and axis.current_counts == 0.0
+    axis.enabled = True
+    p = axis.position_counts
+    axis.hold(5)
+    assert abs(axis.position_counts - p) <= 1
+
+
 def test_gravity_compensated_enable_does_not_move() -> None:
     axis = _enabled(mf_nm=0.5)
     axis.kc = PAPER.ma_nm * PAPER.current_counts_per_a / PAPER.kt_nm_per_a
