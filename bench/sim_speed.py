@@ -17,8 +17,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from canfftune_sim import SimAxis, load_sim_config
 from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+from canfftune_sim import SimAxis, load_sim_config
 
 PROFILES = Path(__file__).resolve().parents[1] / "profiles"
 SEGMENTS = [  # distance [rev], velocity [rad/s], acceleration [rad/s²], jerk [rad/s³]

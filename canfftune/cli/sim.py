@@ -22,6 +22,7 @@ def sim(profile_path: Path, interface: str | None, channel: str | None, bitrate:
     """Serve a simulated drive (e.g. --interface remote --channel 127.0.0.1:54701, or
     --interface socketcan --channel vcan0 on Linux with vcan) until Ctrl-C."""
     import can
+
     from canfftune_sim.serve import serve
 
     if interface is None or channel is None:  # python-can's config file / CAN_* environment

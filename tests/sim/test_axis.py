@@ -8,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from canfftune_sim import SimAxis, SimConfig, load_sim_config
 from numpy.testing import assert_allclose
 from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+from canfftune_sim import SimAxis, SimConfig, load_sim_config
 
 PROFILES = Path(__file__).resolve().parents[2] / "profiles"
 PAPER = load_sim_config(PROFILES / "paper-axis.toml")

@@ -7,10 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from numpy.testing import assert_allclose
+
 from canfftune_sim import Controller, Plant, SimConfig
 from canfftune_sim.config import KAFF_INPUTS, KB_INPUTS
 from canfftune_sim.controller import demand_derivatives, feedforward_inputs, unit_factors
-from numpy.testing import assert_allclose
 
 PAPER = SimConfig()
 

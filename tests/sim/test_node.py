@@ -21,11 +21,12 @@ import can
 import canopen
 import numpy as np
 import pytest
+from canopen.sdo import SdoAbortedError
+from numpy.testing import assert_allclose
+
 from canfftune_sim.cia402 import State, next_state
 from canfftune_sim.config import load_sim_config
 from canfftune_sim.node import EDS_PATH, SAVE_SIGNATURE, SimDrive
-from canopen.sdo import SdoAbortedError
-from numpy.testing import assert_allclose
 
 PROFILE = Path(__file__).resolve().parents[2] / "profiles" / "paper-axis.toml"
 CONFIG = load_sim_config(PROFILE)

@@ -7,12 +7,13 @@ import math
 
 import numpy as np
 import pytest
-from canfftune_sim import Plant, SimConfig
-from canfftune_sim.plant import flow_coefficients
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 from scipy.linalg import expm
+
+from canfftune_sim import Plant, SimConfig
+from canfftune_sim.plant import flow_coefficients
 
 PAPER = SimConfig()  # defaults: the paper's axis (table 2)
 

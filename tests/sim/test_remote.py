@@ -19,6 +19,7 @@ from pathlib import Path
 import can
 import canopen
 import pytest
+
 from canfftune_sim.node import EDS_PATH
 from canfftune_sim.serve import (
     RemoteAddress,

@@ -18,8 +18,9 @@ from dataclasses import dataclass, field
 import can
 import canopen
 import pytest
-from canfftune_sim.sdo_block import BlockSdoServer, install
 from canopen.sdo import SdoAbortedError
+
+from canfftune_sim.sdo_block import BlockSdoServer, install
 
 EDS = str(importlib.resources.files("canfftune_sim").joinpath("feed_drive.eds"))
 NODE_ID = 1

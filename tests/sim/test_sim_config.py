@@ -6,6 +6,7 @@ import dataclasses
 from pathlib import Path
 
 import pytest
+
 from canfftune_sim import SimConfig, load_sim_config, sim_config_from_dict
 
 PROFILES = Path(__file__).resolve().parents[2] / "profiles"
