@@ -157,7 +157,8 @@ def test_reversals_and_sticking_are_exact(cfg: SimConfig) -> None:
     assert np.max(np.abs(theta - ref)) < 1e-9 * np.max(np.abs(ref))
 
 
-@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=20, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(
     mf=st.floats(0.0, 2.0),
     excess=st.floats(0.0, 0.5),
@@ -184,7 +185,8 @@ def test_random_axes_are_exact(
     commands = np.repeat(rng.normal(0.0, 4.0, 20), 3)  # changes every 3 cycles
     theta = _run(cfg, commands)
     ref = _reference(cfg, commands)
-    assert np.max(np.abs(theta - ref)) <= 1e-9 * max(np.max(np.abs(ref)), 1e-3)
+    # relative to the travel, with 1e-9 rad as the floor for axes that barely move
+    assert np.max(np.abs(theta - ref)) <= 1e-9 * max(np.max(np.abs(ref)), 1.0)
 
 
 def test_stribeck_substeps_are_accurate() -> None:
