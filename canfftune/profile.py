@@ -31,16 +31,25 @@ CURRENT_SOURCES = ("auto", "measured", "command")
 OBJECT_TYPES = ("int8", "int16", "int32", "uint8", "uint16", "uint32", "real32", "domain")
 GAIN_NAMES = ("kaff", "kb", "kfff", "kc")
 
-#: objects the table/recorder drive access needs; optional ones may be left out
-REQUIRED_OBJECTS = (
-    "controlword", "statusword", "modes_of_operation", "error_code",
-    "kaff", "kb", "kfff", "kc",
-    "program_table", "program_control", "program_status",
-    "recorder_channels", "recorder_length", "recorder_trigger", "recorder_control",
-    "recorder_status", "recorder_count", "recorder_data",
-)
+MOTION_KINDS = ("table", "csp")
+#: objects every drive needs
+BASE_OBJECTS = ("controlword", "statusword", "modes_of_operation", "error_code")
+#: objects each way of moving the axis needs (``[drive] motion``)
+REQUIRED_OBJECTS: dict[str, tuple[str, ...]] = {
+    "table": BASE_OBJECTS + (
+        "kaff", "kb", "kfff", "kc",
+        "program_table", "program_control", "program_status",
+        "recorder_channels", "recorder_length", "recorder_trigger", "recorder_control",
+        "recorder_status", "recorder_count", "recorder_data"),
+    "csp": BASE_OBJECTS + ("target_position", "position_actual", "velocity_actual"),
+}
+#: every other object name the tool knows; any of them may be mapped
 OPTIONAL_OBJECTS = (
     "modes_display", "position_actual", "velocity_actual", "store_parameters", "ff_lead",
+    "program_position", "kaff", "kb", "kfff", "kc",
+    # CiA 402 cyclic synchronous position
+    "target_position", "velocity_offset", "torque_offset", "torque_actual", "rated_torque",
+    "current_actual", "motor_rated_current", "following_error_window",
 )
 
 
@@ -60,6 +69,8 @@ class DriveSection:
     identity: Identity
     #: value of modes_of_operation (0x6060) that plays the program table
     table_mode: int = -1
+    #: how the axis is moved and recorded: "table" (program table + recorder) or "csp"
+    motion: str = "table"
 
 
 #: recorder channels the tool knows, in SI after scaling: rad, rad, rad/s, A, A
@@ -166,6 +177,8 @@ class Profile:
     identify: IdentifySettings
     objects: Mapping[str, ObjectRef]
     recorder: RecorderFormat = field(default_factory=RecorderFormat)
+    #: the raw ``[csp]`` table (validated by the CSP motion path), None if absent
+    csp: Mapping[str, Any] | None = None
 
 
 class _Table:
@@ -272,8 +285,9 @@ def _drive(t: _Table) -> DriveSection:
                            for k in ("vendor_id", "product_code", "revision")))
         it.done()
     mode = t.integer("table_mode", -128, 127, default=-1)
+    motion = t.string("motion", MOTION_KINDS, default="table")
     t.done()
-    return DriveSection(name, node_id, ident, mode)
+    return DriveSection(name, node_id, ident, mode, motion)
 
 
 def _scaling(t: _Table) -> Scaling:
@@ -335,12 +349,13 @@ def _identify(t: _Table, fs_hz: float) -> IdentifySettings:
     return s
 
 
-def _objects(t: _Table) -> dict[str, ObjectRef]:
-    known = REQUIRED_OBJECTS + OPTIONAL_OBJECTS
+def _objects(t: _Table, motion: str) -> dict[str, ObjectRef]:
+    required = REQUIRED_OBJECTS[motion]
+    known = dict.fromkeys(required + OPTIONAL_OBJECTS)
     out: dict[str, ObjectRef] = {}
     for name in known:
         if name not in t.data:
-            if name in REQUIRED_OBJECTS:
+            if name in required:
                 t.raw(name)  # raises "missing"
             continue
         o = t.table(name)
@@ -355,10 +370,10 @@ def _objects(t: _Table) -> dict[str, ObjectRef]:
                          f"objects.{seen[(ref.index, ref.subindex)]}; give each its own entry")
         seen[(ref.index, ref.subindex)] = name
     for name in ("program_table", "recorder_data"):
-        if out[name].type != "domain":
+        if name in out and out[name].type != "domain":
             raise t.fail(name, f"type = {out[name].type!r}: expected \"domain\"")
     for name in GAIN_NAMES:
-        if out[name].type == "domain":
+        if name in out and out[name].type == "domain":
             raise t.fail(name, "type = \"domain\": a gain must be a number type")
     return out
 
@@ -391,18 +406,23 @@ def profile_from_dict(data: Mapping[str, Any], path: str = "<profile>") -> Profi
     drive_t, scaling_t, limits_t, program_t, identify_t, objects_t = (
         top.table(k) for k in ("drive", "scaling", "limits", "program", "identify", "objects"))
     recorder_t = top.opt_table("recorder")
+    csp_raw = top.raw("csp", None)
+    if csp_raw is not None and not isinstance(csp_raw, dict):
+        raise top.fail("csp", f"= {csp_raw!r}: expected a table")
     top.raw("sim", None)  # the simulated drive's own section
     top.done()
     scaling = _scaling(scaling_t)
+    drive = _drive(drive_t)
     return Profile(
         path=path,
-        drive=_drive(drive_t),
+        drive=drive,
         scaling=scaling,
         limits=_limits(limits_t),
         program=_program(program_t),
         identify=_identify(identify_t, scaling.fs_hz),
-        objects=_objects(objects_t),
+        objects=_objects(objects_t, drive.motion),
         recorder=_recorder(recorder_t),
+        csp=csp_raw,
     )
 
 

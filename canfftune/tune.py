@@ -11,16 +11,15 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
-from .drive import PROGRAM_ABORTED, PROGRAM_DONE, PROGRAM_RUNNING, Drive, Recording
+from .drive import Drive, Recording
 from .errors import CanfftuneError, DriveError, Interrupted, SafetyLimitError
 from .identify.scurve import (
     MoveLimits,
@@ -31,6 +30,7 @@ from .identify.scurve import (
     concatenate,
     hold,
 )
+from .motion import MotionPath, Reporter, make_path
 from .profile import GAIN_NAMES, MoveSpec, Profile
 from .results import Outcome, fit_settings, identify_trace
 from .trace import atomic_write, write_trace
@@ -38,17 +38,6 @@ from .trace import atomic_write, write_trace
 IDENT_CHANNELS = ("position_demand", "position_actual", "velocity_actual", "current_command",
                   "current_actual")
 VALIDATION_CHANNELS = ("position_demand", "position_actual")
-
-
-class Reporter(Protocol):
-    """How the workflow tells the user what it is doing."""
-
-    def step(self, text: str) -> None: ...
-
-    def progress(self, label: str, total: float, unit: str) -> Callable[[float, float], None]:
-        """Start a progress bar; the returned callback takes (done, total)."""
-
-    def end_progress(self) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -180,8 +169,11 @@ class Run:
     """One tune run on one drive; :meth:`execute` does the whole job."""
 
     def __init__(self, drive: Drive, opts: TuneOptions, ui: Reporter,
-                 confirm: Callable[[str], bool] | None = None) -> None:
+                 confirm: Callable[[str], bool] | None = None,
+                 path: MotionPath | None = None) -> None:
         self.d, self.opts, self.ui, self.confirm = drive, opts, ui, confirm
+        self.path = path or make_path(drive, opts.poll_s, opts.timeout_factor,
+                                      opts.timeout_margin_s)
         self.profile = drive.profile
         self.files: dict[str, str] = {}
         self.backup: dict[str, float | int] | None = None
@@ -194,55 +186,7 @@ class Run:
 
     def _play(self, traj: Trajectory, channels: Sequence[str], label: str,
               fresh: bool = False) -> Recording:
-        """Download, arm, enable, run and upload one program. ``fresh``: disable and re-enable
-        first, so the run starts from a just-enabled position loop (no integrator state or
-        stick-slip left over from the previous run)."""
-        d = self.d
-        self.ui.step(f"{label}: downloading {traj.position_rad.size} setpoints")
-        cb = self.ui.progress(f"download {label}", traj.position_rad.size * 4, "B")
-        try:
-            d.load_program(traj, cb)
-        finally:
-            self.ui.end_progress()
-        d.arm_recorder(channels, traj.position_rad.size)
-        d.set_table_mode()
-        if fresh:
-            d.disable()
-        d.enable()
-        d.start_program()
-        limit_s = traj.duration_s * self.opts.timeout_factor + self.opts.timeout_margin_s
-        deadline = time.monotonic() + limit_s
-        cb = self.ui.progress(f"run {label}", traj.position_rad.size, "cycles")
-        try:
-            while True:
-                status = d.program_status()
-                st = d.state()
-                if status == PROGRAM_DONE:
-                    break
-                if status == PROGRAM_ABORTED or st in ("FAULT", "FAULT REACTION ACTIVE"):
-                    raise DriveError(f"drive faulted during the {label} (state {st}, error code "
-                                     f"0x{d.error_code():04X}); check the following-error window "
-                                     "and the program")
-                if status != PROGRAM_RUNNING:
-                    raise DriveError(f"program status {status} during the {label}: the drive "
-                                     "did not start it")
-                if st != "OPERATION ENABLED":
-                    raise DriveError(f"drive left Operation Enabled ({st}) during the {label}")
-                if d.has("program_position"):
-                    cb(float(d.read("program_position")), traj.position_rad.size)
-                if time.monotonic() > deadline:
-                    raise DriveError(f"the {label} did not finish within {limit_s:.1f} s "
-                                     f"(program {traj.duration_s:.2f} s)")
-                time.sleep(self.opts.poll_s)
-            cb(traj.position_rad.size, traj.position_rad.size)
-        finally:
-            self.ui.end_progress()
-        n_bytes = traj.position_rad.size * 4 * len(channels)
-        cb = self.ui.progress(f"upload {label}", n_bytes, "B")
-        try:
-            return d.read_recording(channels, cb)
-        finally:
-            self.ui.end_progress()
+        return self.path.play(traj, channels, label, self.ui, fresh=fresh)
 
     def _save_trace(self, key: str, rec: Recording, note: str) -> None:
         tr = self.d.to_trace(rec, {"drive": self.profile.drive.name, "profile": self.profile.path,
