@@ -1,0 +1,98 @@
+"""Report figures (the ``plot`` extra, matplotlib): like the paper's figures 5 and 7-10.
+
+- ``recording.png``: the identification run: velocity and current over time, excluded samples
+  shaded;
+- ``fit.png``: measured torque Kt*Iq vs the identified model, and the residual;
+- ``tracking.png``: tracking error of the validation move without and with feedforward, on one
+  axis scale.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .trace import read_trace  # noqa: E402
+
+if TYPE_CHECKING:
+    from .tune import TuneResult
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_plots(report_dir: Path, res: TuneResult, counts_per_rad: float | None = None
+                ) -> list[Path]:
+    """Write the PNGs of a finished tune into ``report_dir``; returns their paths. Tracking
+    errors are drawn in position counts if ``counts_per_rad`` is given, else in rad."""
+    report_dir.mkdir(parents=True, exist_ok=True)
+    out: list[Path] = []
+    if res.outcome is not None:
+        fit = res.outcome.fit
+        t = fit.t_s
+        fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True,
+                                       gridspec_kw={"height_ratios": [3, 1]})
+        ax1.plot(t, fit.torque_nm, lw=0.8, label="measured Kt·Iq (filtered)")
+        ax1.plot(t, np.where(fit.keep, fit.model_nm, np.nan), lw=0.8, ls="--",
+                 label="model J·dω/dt + B·ω + Mf·sign ω + Ma (fitted samples)")
+        ax1.set_ylabel("torque [N·m]")
+        ax1.legend(loc="upper right")
+        ident = res.outcome.ident
+        ax1.set_title(f"fit: J {ident.j_kgm2.value:.5g} kg·m², B {ident.b_nms_per_rad.value:.4g} "
+                      f"N·m·s/rad, Mf {ident.mf_nm.value:.4g} N·m, Ma {ident.ma_nm.value:.4g} N·m"
+                      f" (R² {ident.r2:.5f})")
+        resid = np.where(fit.keep, fit.torque_nm - fit.model_nm, np.nan)
+        ax2.plot(t, resid, lw=0.6, color="k")
+        ax2.set_ylabel("residual [N·m]")
+        ax2.set_xlabel("time [s]")
+        out.append(_save(fig, report_dir / "fit.png"))
+
+        trace_path = res.files.get("trace")
+        if trace_path:
+            tr = read_trace(trace_path)
+            fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+            a1.plot(tr.t_s, tr.velocity_rad_s, lw=0.8)
+            a1.set_ylabel("velocity [rad/s]")
+            cur = tr.get("current_a")
+            if cur is None:
+                cur = tr.get("current_cmd_a")
+            if cur is not None:
+                a2.plot(tr.t_s, cur, lw=0.6)
+            a2.set_ylabel("current [A]")
+            a2.set_xlabel("time [s]")
+            for ax in (a1, a2):
+                ymin, ymax = ax.get_ylim()
+                ax.fill_between(t, ymin, ymax, where=~fit.keep, color="0.85", step="mid",
+                                label="excluded (slow / guard)")
+            a1.legend(loc="upper right")
+            a1.set_title("identification run")
+            out.append(_save(fig, report_dir / "recording.png"))
+
+    before, after = res.files.get("validation_before"), res.files.get("validation_after")
+    if before and after and res.tracking is not None:
+        fig, ax = plt.subplots(figsize=(10, 4))
+        scale, unit = (counts_per_rad, "counts") if counts_per_rad else (1.0, "rad")
+        for path, label in ((before, "without feedforward"), (after, "with feedforward")):
+            tr = read_trace(path)
+            demand, actual = tr.get("position_demand_rad"), tr.get("position_rad")
+            if demand is None or actual is None:
+                continue
+            ax.plot(tr.t_s, (demand - actual) * scale, lw=0.8, label=label)
+        ax.set_ylabel(f"tracking error [{unit}]")
+        ax.set_xlabel("time [s]")
+        tk = res.tracking
+        ax.set_title(f"validation move: peak {tk.peak_before_counts:.0f} -> "
+                     f"{tk.peak_after_counts:.1f} counts ({tk.ratio:.0f}x)")
+        ax.legend(loc="upper right")
+        out.append(_save(fig, report_dir / "tracking.png"))
+    return out

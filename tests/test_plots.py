@@ -1,0 +1,35 @@
+import math
+from pathlib import Path
+
+import pytest
+
+from canfftune.bus import network
+from canfftune.cli.options import simulated_drive
+from canfftune.drive import Drive
+from canfftune.profile import load_profile
+from canfftune.tune import Run, TuneOptions
+
+pytest.importorskip("matplotlib")
+
+
+class Quiet:
+    def step(self, text):
+        pass
+
+    def progress(self, label, total, unit):
+        return lambda done, total: None
+
+    def end_progress(self):
+        pass
+
+
+def test_report_pngs(tmp_path):
+    from canfftune.plots import write_plots
+
+    prof = load_profile("profiles/paper-axis.toml")
+    with simulated_drive(Path(prof.path), None) as cfg, network(cfg) as net:
+        res = Run(Drive(net, prof), TuneOptions(out_dir=tmp_path), Quiet()).execute()
+    paths = write_plots(tmp_path, res, 10000 / (2 * math.pi))
+    assert {p.name for p in paths} == {"fit.png", "recording.png", "tracking.png"}
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
