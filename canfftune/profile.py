@@ -27,6 +27,8 @@ KAFF_INPUTS = ("counts/sample^2", "counts/s^2", "rad/s^2", "rev/s^2")
 KB_INPUTS = ("counts/sample", "counts/s", "rad/s", "rev/s")
 #: units of the feedforward sum added to the current command
 GAIN_OUTPUTS = ("current_counts", "A")
+#: units of a drive's feedforward lead parameter
+FF_LEAD_UNITS = ("cycles", "s")
 CURRENT_SOURCES = ("auto", "measured", "command")
 OBJECT_TYPES = ("int8", "int16", "int32", "uint8", "uint16", "uint32", "real32", "domain")
 GAIN_NAMES = ("kaff", "kb", "kfff", "kc")
@@ -106,6 +108,8 @@ class Scaling:
     kaff_input: str
     kb_input: str
     gain_output: str
+    #: unit of the drive's feedforward lead parameter (objects.ff_lead), if it has one
+    ff_lead_unit: str = "cycles"
 
 
 @dataclass(frozen=True)
@@ -303,6 +307,7 @@ def _scaling(t: _Table) -> Scaling:
         kaff_input=t.string("kaff_input", KAFF_INPUTS),
         kb_input=t.string("kb_input", KB_INPUTS),
         gain_output=t.string("gain_output", GAIN_OUTPUTS, default="current_counts"),
+        ff_lead_unit=t.string("ff_lead_unit", FF_LEAD_UNITS, default="cycles"),
     )
     t.done()
     return s

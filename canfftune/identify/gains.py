@@ -37,12 +37,19 @@ class Gains:
     kb: Gain
     kfff: Gain
     kc: Gain
+    #: how far ahead the drive evaluates DesVel/DesAcc (cancels the current loop's lag), if
+    #: the drive has such a parameter
+    ff_lead: Gain | None = None
+
+    def _all(self) -> tuple[Gain, ...]:
+        g = (self.kaff, self.kb, self.kfff, self.kc)
+        return g if self.ff_lead is None else (*g, self.ff_lead)
 
     def as_dict(self) -> dict[str, Gain]:
-        return {g.name: g for g in (self.kaff, self.kb, self.kfff, self.kc)}
+        return {g.name: g for g in self._all()}
 
     def values(self) -> dict[str, float]:
-        return {g.name: g.value for g in (self.kaff, self.kb, self.kfff, self.kc)}
+        return {g.name: g.value for g in self._all()}
 
 
 def acceleration_unit_rad_s2(unit: str, scaling: Scaling) -> float:
@@ -73,8 +80,9 @@ def output_per_amp(scaling: Scaling) -> float:
 
 
 def compute_gains(j_kgm2: float, b_nms_per_rad: float, mf_nm: float, ma_nm: float,
-                  scaling: Scaling) -> Gains:
-    """Unit-correct feedforward gains for the drive described by ``scaling``."""
+                  scaling: Scaling, lead_s: float | None = None) -> Gains:
+    """Unit-correct feedforward gains for the drive described by ``scaling``; with ``lead_s``
+    [s] also the feedforward lead in the drive's ``ff_lead_unit`` (cycles or s)."""
     out_unit = "current counts" if scaling.gain_output == "current_counts" else "A"
     per_nm = output_per_amp(scaling) / scaling.kt_nm_per_a
     c_acc = acceleration_unit_rad_s2(scaling.kaff_input, scaling)
@@ -84,6 +92,9 @@ def compute_gains(j_kgm2: float, b_nms_per_rad: float, mf_nm: float, ma_nm: floa
         kb=Gain("kb", b_nms_per_rad * c_vel * per_nm, f"{out_unit} per {scaling.kb_input}"),
         kfff=Gain("kfff", mf_nm * per_nm, out_unit),
         kc=Gain("kc", ma_nm * per_nm, out_unit),
+        ff_lead=None if lead_s is None else Gain(
+            "ff_lead", lead_s * scaling.fs_hz if scaling.ff_lead_unit == "cycles" else lead_s,
+            scaling.ff_lead_unit),
     )
 
 

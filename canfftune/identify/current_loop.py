@@ -1,0 +1,122 @@
+"""Identify the current loop (first order, time constant tau [s], dead time [cycles]) from the
+recorded current command and measured current. Pure numpy/scipy, SI units, no I/O.
+
+Model (zero-order hold at Fs, as in the paper and the drive): the current measured at the start
+of cycle k answers the command of cycle k-1-d through 1/(tau*s + 1):
+
+    i[k] = a*i[k-1] + (1-a)*u[k-1-d],      a = exp(-1/(Fs*tau))
+
+Fitted as an output error (the model is driven by the command only, never by the noisy
+measurement, so measurement noise does not bias tau). The interval comes from the curvature of
+the residual sum of squares with the residual variance estimated from batch means, since the
+residual of a loop that regulates a noisy measurement is not white.
+
+The feedforward lead that cancels the loop's lag is ``tau + d/Fs + 1/(2*Fs)``: the command is
+held for a whole cycle, so on average it acts half a cycle late on top of the loop itself.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize, signal
+
+from ..errors import IdentificationError
+from .fit import Z95
+from .signals import FloatArray
+
+MAX_DEAD_CYCLES = 4
+
+
+@dataclass(frozen=True)
+class CurrentLoop:
+    """The identified current loop: time constant [s] with its standard error, dead time
+    [cycles], and the residual RMS [A]. ``source`` is "identified" or "profile"."""
+
+    tau_s: float
+    tau_stderr_s: float
+    dead_cycles: int
+    rms_a: float
+    fs_hz: float
+    source: str
+
+    @property
+    def tau_ci95_s(self) -> tuple[float, float]:
+        return (self.tau_s - Z95 * self.tau_stderr_s, self.tau_s + Z95 * self.tau_stderr_s)
+
+    @property
+    def lead_s(self) -> float:
+        """Feedforward lead that cancels the lag [s]: tau + dead time + half a cycle (ZOH)."""
+        return self.tau_s + (self.dead_cycles + 0.5) / self.fs_hz
+
+
+def _response(u: FloatArray, a: float, dead: int, i0: float) -> FloatArray:
+    """Model current for commands ``u`` (the loop settled at ``i0`` before the record)."""
+    x = np.concatenate([np.full(dead + 1, i0), u[: u.size - dead - 1]])
+    zi = signal.lfilter_zi([1.0 - a], [1.0, -a]) * i0
+    out, _ = signal.lfilter([1.0 - a], [1.0, -a], x, zi=zi)
+    return np.asarray(out, dtype=np.float64)
+
+
+def from_profile(tau_s: float, fs_hz: float) -> CurrentLoop:
+    """The profile's current-loop time constant, when the drive records no measured current."""
+    return CurrentLoop(tau_s, math.nan, 0, math.nan, float(fs_hz), "profile")
+
+
+def identify_current_loop(command_a: FloatArray, current_a: FloatArray, fs_hz: float,
+                          max_tau_s: float | None = None) -> CurrentLoop:
+    """Fit tau [s] and the dead time [cycles] of the current loop to command and measurement
+    [A]. Raises IdentificationError if the command does not excite the loop."""
+    u = np.asarray(command_a, dtype=np.float64)
+    y = np.asarray(current_a, dtype=np.float64)
+    if u.shape != y.shape or u.size < 100:
+        raise IdentificationError("current-loop identification needs command and measured "
+                                  f"current of equal length (>= 100 samples), got {u.size}")
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
+        raise IdentificationError("current command or measurement has NaN/inf samples")
+    du = np.diff(u)
+    if float(np.std(du)) == 0.0:
+        raise IdentificationError("the current command never changes: nothing to identify the "
+                                  "current loop from")
+    dt = 1.0 / fs_hz
+    hi = max_tau_s if max_tau_s is not None else 50.0 * dt
+    lo = 0.02 * dt
+    i0 = float(y[0])
+
+    def rss(log_tau: float, dead: int) -> float:
+        a = math.exp(-dt / math.exp(log_tau))
+        r = y - _response(u, a, dead, i0)
+        return float(r @ r)
+
+    best: tuple[float, float, int] | None = None
+    for dead in range(MAX_DEAD_CYCLES + 1):
+        res = optimize.minimize_scalar(rss, bounds=(math.log(lo), math.log(hi)), args=(dead,),
+                                       method="bounded", options={"xatol": 1e-8})
+        if best is None or res.fun < best[0]:
+            best = (float(res.fun), float(res.x), dead)
+    assert best is not None
+    _, log_tau, dead = best
+    tau = math.exp(log_tau)
+    if tau >= 0.99 * hi or tau <= 1.01 * lo:
+        raise IdentificationError(f"current-loop time constant at the search bound ({tau:.3g} s):"
+                                  " check that the recorded command and current belong together")
+    # standard error: Gauss-Newton on tau with batch-means residual variance
+    a = math.exp(-dt / tau)
+    resid = y - _response(u, a, dead, i0)
+    h = tau * 1e-4
+    sens = (_response(u, math.exp(-dt / (tau + h)), dead, i0)
+            - _response(u, math.exp(-dt / (tau - h)), dead, i0)) / (2 * h)
+    g = sens * resid
+    block = max(1, int(round(20 * tau * fs_hz)))
+    nb = g.size // block
+    if nb >= 8:
+        sums = g[: nb * block].reshape(nb, block).sum(axis=1)
+        omega = float(sums @ sums) * g.size / (nb * block)
+    else:
+        omega = float(g @ g)
+    jtj = float(sens @ sens)
+    se = math.sqrt(omega) / jtj if jtj > 0 else math.inf
+    return CurrentLoop(tau, se, dead, math.sqrt(float(resid @ resid) / y.size), float(fs_hz),
+                       "identified")
