@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ProfileError
+from .identify.program_design import DesignedMove, design_program
 
 TWO_PI = 2.0 * math.pi
 
@@ -131,6 +132,10 @@ class Limits:
     current_a: float
     following_error_rad: float | None
     gains: GainLimits
+    #: rough inertia [kg·m²] and friction + gravity torque [N·m], if known: used to keep a
+    #: designed program within the current limit
+    rough_inertia_kgm2: float | None = None
+    rough_torque_nm: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -151,6 +156,9 @@ class Program:
     dwell_s: float
     rest_s: float
     validation: MoveSpec
+    #: True when the profile has no [program] and it was designed from the limits
+    designed: bool = False
+    notes: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -325,6 +333,8 @@ def _limits(t: _Table) -> Limits:
         current_a=t.positive("current_a"),
         following_error_rad=t.positive("following_error_rad", default=None),
         gains=gains,
+        rough_inertia_kgm2=t.positive("rough_inertia_kgm2", default=None),
+        rough_torque_nm=t.number("rough_torque_nm", default=0.0),
     )
     t.done()
     return lim
@@ -340,6 +350,22 @@ def _program(t: _Table) -> Program:
     p = Program(segs, t.number("dwell_s", 0.0, 60.0), t.number("rest_s", 0.0, 60.0), _move(v))
     t.done()
     return p
+
+
+def _designed(path: str, lim: Limits, scaling: Scaling) -> Program:
+    """The program designed from the limits (profile without [program])."""
+    try:
+        d = design_program(lim.travel_rad, lim.velocity_rad_s, lim.acceleration_rad_s2,
+                           lim.jerk_rad_s3, lim.current_a, scaling.kt_nm_per_a,
+                           lim.rough_inertia_kgm2, lim.rough_torque_nm)
+    except ValueError as err:
+        raise ProfileError(path, "program", f"missing, and none can be designed from [limits]: "
+                           f"{err}") from err
+
+    def spec(m: DesignedMove) -> MoveSpec:
+        return MoveSpec(m.distance_rad, m.velocity_rad_s, m.acceleration_rad_s2, m.jerk_rad_s3)
+    return Program(tuple(spec(m) for m in d.segments), d.dwell_s, d.rest_s, spec(d.validation),
+                   designed=True, notes=d.notes)
 
 
 def _identify(t: _Table, fs_hz: float) -> IdentifySettings:
@@ -408,8 +434,9 @@ def _recorder(t: _Table | None) -> RecorderFormat:
 def profile_from_dict(data: Mapping[str, Any], path: str = "<profile>") -> Profile:
     """Validate a parsed TOML document (a dict) into a :class:`Profile`."""
     top = _Table(path, "", dict(data))
-    drive_t, scaling_t, limits_t, program_t, identify_t, objects_t = (
-        top.table(k) for k in ("drive", "scaling", "limits", "program", "identify", "objects"))
+    drive_t, scaling_t, limits_t, identify_t, objects_t = (
+        top.table(k) for k in ("drive", "scaling", "limits", "identify", "objects"))
+    program_t = top.opt_table("program")
     recorder_t = top.opt_table("recorder")
     csp_raw = top.raw("csp", None)
     if csp_raw is not None and not isinstance(csp_raw, dict):
@@ -418,12 +445,14 @@ def profile_from_dict(data: Mapping[str, Any], path: str = "<profile>") -> Profi
     top.done()
     scaling = _scaling(scaling_t)
     drive = _drive(drive_t)
+    limits = _limits(limits_t)
     return Profile(
         path=path,
         drive=drive,
         scaling=scaling,
-        limits=_limits(limits_t),
-        program=_program(program_t),
+        limits=limits,
+        program=_program(program_t) if program_t is not None else
+        _designed(path, limits, scaling),
         identify=_identify(identify_t, scaling.fs_hz),
         objects=_objects(objects_t, drive.motion),
         recorder=_recorder(recorder_t),
