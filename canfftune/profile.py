@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ProfileError
-from .identify.program_design import DesignedMove, design_program
+from .identify.program_design import MoveSpec, design_program
 
 TWO_PI = 2.0 * math.pi
 
@@ -136,16 +136,6 @@ class Limits:
     #: designed program within the current limit
     rough_inertia_kgm2: float | None = None
     rough_torque_nm: float = 0.0
-
-
-@dataclass(frozen=True)
-class MoveSpec:
-    """One rest-to-rest move: distance [rad] and its velocity/acceleration/jerk limits (SI)."""
-
-    distance_rad: float
-    velocity_rad_s: float
-    acceleration_rad_s2: float
-    jerk_rad_s3: float
 
 
 @dataclass(frozen=True)
@@ -361,11 +351,7 @@ def _designed(path: str, lim: Limits, scaling: Scaling) -> Program:
     except ValueError as err:
         raise ProfileError(path, "program", f"missing, and none can be designed from [limits]: "
                            f"{err}") from err
-
-    def spec(m: DesignedMove) -> MoveSpec:
-        return MoveSpec(m.distance_rad, m.velocity_rad_s, m.acceleration_rad_s2, m.jerk_rad_s3)
-    return Program(tuple(spec(m) for m in d.segments), d.dwell_s, d.rest_s, spec(d.validation),
-                   designed=True, notes=d.notes)
+    return Program(d.segments, d.dwell_s, d.rest_s, d.validation, designed=True, notes=d.notes)
 
 
 def _identify(t: _Table, fs_hz: float) -> IdentifySettings:

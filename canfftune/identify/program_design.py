@@ -21,7 +21,9 @@ JERK_PHASE_S = 0.02
 
 
 @dataclass(frozen=True)
-class DesignedMove:
+class MoveSpec:
+    """One rest-to-rest move: distance [rad] and its velocity/acceleration/jerk limits (SI)."""
+
     distance_rad: float
     velocity_rad_s: float
     acceleration_rad_s2: float
@@ -30,15 +32,15 @@ class DesignedMove:
 
 @dataclass(frozen=True)
 class Design:
-    segments: tuple[DesignedMove, ...]
-    validation: DesignedMove
+    segments: tuple[MoveSpec, ...]
+    validation: MoveSpec
     dwell_s: float
     rest_s: float
     #: what limited the acceleration, for the printout
     notes: tuple[str, ...]
 
 
-def _move(v: float, a: float, j: float, travel: float, cruise_s: float) -> DesignedMove:
+def _move(v: float, a: float, j: float, travel: float, cruise_s: float) -> MoveSpec:
     """A move reaching ``v`` with ``cruise_s`` of constant speed, shortened (then slowed) to fit
     ``travel``."""
     for _ in range(60):
@@ -48,7 +50,7 @@ def _move(v: float, a: float, j: float, travel: float, cruise_s: float) -> Desig
         for c in (cruise_s, MIN_CRUISE_S):
             d = v * (accel_time + c)
             if d <= travel:
-                return DesignedMove(d, v, a, j)
+                return MoveSpec(d, v, a, j)
         v *= 0.8
     raise ValueError(f"travel {travel:.3g} rad is too short for any useful test move")
 
@@ -75,7 +77,7 @@ def design_program(travel_rad: float, velocity_rad_s: float, acceleration_rad_s2
             a_max = a_current
     else:
         notes.append("no rough inertia in [limits]: current not checked in advance")
-    def seg(v: float, a: float) -> DesignedMove:
+    def seg(v: float, a: float) -> MoveSpec:
         return _move(v, a, min(j_max, a / JERK_PHASE_S), travel, CRUISE_S)
 
     top = seg(v_max, 0.5 * a_max)  # the fastest segment sets the speed scale for the others
