@@ -110,4 +110,8 @@ class TablePath:
 def make_path(drive: Drive, poll_s: float = 0.02, timeout_factor: float = 3.0,
               timeout_margin_s: float = 5.0) -> MotionPath:
     """The motion path the profile asks for (the program table unless it says otherwise)."""
+    if drive.profile.drive.motion == "csp":
+        from .csp import CspPath  # the CSP path builds on this module's protocols
+
+        return CspPath(drive, poll_s, timeout_factor, timeout_margin_s)
     return TablePath(drive, poll_s, timeout_factor, timeout_margin_s)

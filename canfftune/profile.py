@@ -220,7 +220,10 @@ class _Table:
             return None  # type: ignore[return-value]
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise self.fail(key, f"= {v!r}: expected a number")
-        v = float(v)
+        try:
+            v = float(v)
+        except OverflowError:
+            raise self.fail(key, f"= {v!r}: far too large; expected a finite number") from None
         if not math.isfinite(v):
             raise self.fail(key, f"= {v!r}: expected a finite number")
         if lo is not None and (v < lo or (lo_open and v == lo)):
@@ -257,7 +260,10 @@ class _Table:
                             f"{self._name(stem)}_rad or {self._name(stem)}_rev")
         if has_rad:
             return self.number(f"{stem}_rad", 0.0, lo_open=lo_open)
-        return self.number(f"{stem}_rev", 0.0, lo_open=lo_open) * TWO_PI
+        rev = self.number(f"{stem}_rev", 0.0, lo_open=lo_open)
+        if not math.isfinite(rev * TWO_PI):
+            raise self.fail(f"{stem}_rev", f"= {rev!r}: far too large; expected a finite distance")
+        return rev * TWO_PI
 
     def done(self) -> None:
         unknown = sorted(set(self.data) - self.used)
@@ -453,6 +459,9 @@ def load_profile(path: str | Path) -> Profile:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as err:
         raise ProfileError(p, "", f"cannot read the profile ({err.strerror or err})") from err
+    except UnicodeDecodeError as err:
+        raise ProfileError(p, "", f"not a UTF-8 text file ({err.reason} at byte {err.start}); "
+                           "a profile is TOML text") from err
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:

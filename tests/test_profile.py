@@ -8,7 +8,7 @@ import pytest
 from canfftune.errors import ProfileError
 from canfftune.profile import load_profile, profile_from_dict
 
-PROFILES = sorted(Path("profiles").glob("*.toml"))
+PROFILES = sorted(p for p in Path("profiles").glob("*.toml") if "machine" not in p.name)
 BASE = tomllib.loads(Path("profiles/paper-axis.toml").read_text())
 
 

@@ -1,0 +1,87 @@
+"""A simulated CSP drive and the tool's network on one virtual bus, for the CSP tests."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import tomllib
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+import canopen
+
+from canfftune.csp import make_drive
+from canfftune.drive import Drive
+from canfftune.profile import Profile, profile_from_dict
+from canfftune_sim.config import sim_config_from_dict
+from canfftune_sim.csp import SimCspDrive
+
+CSP_PROFILE = Path("profiles/paper-axis-csp.toml")
+OFFSETS_PROFILE = Path("profiles/paper-axis-csp-offsets.toml")
+
+
+class Quiet:
+    """A Reporter that records the step lines."""
+
+    def __init__(self) -> None:
+        self.steps: list[str] = []
+
+    def step(self, text: str) -> None:
+        self.steps.append(text)
+
+    def progress(self, label, total, unit):
+        return lambda done, total: None
+
+    def end_progress(self) -> None:
+        pass
+
+
+def document(path: Path = CSP_PROFILE, **csp: Any) -> dict[str, Any]:
+    """A profile's TOML document with ``[csp]`` keys replaced (None deletes one)."""
+    doc = tomllib.loads(path.read_text())
+    for k, v in csp.items():
+        if v is None:
+            doc["csp"].pop(k, None)
+        else:
+            doc["csp"][k] = v
+    return doc
+
+
+def profile(path: Path = CSP_PROFILE, **csp: Any) -> Profile:
+    return profile_from_dict(document(path, **csp), str(path))
+
+
+@dataclasses.dataclass
+class Bench:
+    sim: SimCspDrive
+    net: canopen.Network
+    drive: Drive
+    profile: Profile
+
+
+@contextlib.contextmanager
+def bench(prof: Profile | None = None, doc: dict[str, Any] | None = None, **sim_kw: Any
+          ) -> Iterator[Bench]:
+    """The sim of the profile's [sim] table and a tool-side drive (make_drive) on one bus."""
+    prof = prof or profile()
+    doc = doc or tomllib.loads(Path(prof.path).read_text())
+    channel = f"csp-test-{uuid.uuid4().hex[:10]}"
+    sim = SimCspDrive(sim_config_from_dict(doc, prof.path), **sim_kw)
+    snet = canopen.Network(can.Bus(interface="virtual", channel=channel))
+    snet.NOTIFIER_CYCLE = 0.05
+    snet.connect()
+    try:
+        sim.attach(snet)  # its boot-up is sent before the tool's bus exists, as with --sim
+        net = canopen.Network(can.Bus(interface="virtual", channel=channel))
+        net.NOTIFIER_CYCLE = 0.05
+        net.connect()
+        try:
+            yield Bench(sim, net, make_drive(net, prof, sdo_timeout_s=0.3), prof)
+        finally:
+            net.disconnect()
+    finally:
+        sim.close()
+        snet.disconnect()

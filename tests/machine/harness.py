@@ -1,0 +1,62 @@
+"""A click group with the machine commands (until the tune command takes --machine), and
+simulated machines whose drives the tests can inspect."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import canopen
+import click
+
+from canfftune.bus import BusConfig
+from canfftune.cli import main
+from canfftune.cli.machine import tune_machine
+from canfftune.cli.scan import scan
+from canfftune.machine import Machine
+from canfftune_sim.config import load_sim_config
+from canfftune_sim.csp import SimCspDrive
+
+PROFILES = Path("profiles").resolve()
+
+
+@click.command("tune-machine")
+@click.option("--machine", "machine_path", required=True, type=click.Path(path_type=Path))
+@click.option("--sim", is_flag=True)
+@click.option("--out", "out_dir", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True)
+def _tune_machine(machine_path: Path, sim: bool, out_dir: Path | None, as_json: bool) -> None:
+    tune_machine(machine_path, BusConfig(), sim=sim, as_json=as_json, out_dir=out_dir)
+
+
+cli = type(main)(name="canfftune", commands={"tune-machine": _tune_machine, "scan": scan})
+
+
+def axis(name: str, profile: str, node_id: int, extra: str = "") -> str:
+    return f'[[axis]]\nname = "{name}"\nprofile = "{PROFILES / profile}"\nnode_id = {node_id}\n' \
+           f"{extra}\n"
+
+
+@contextlib.contextmanager
+def sims(machine: Machine) -> Iterator[tuple[dict[str, SimCspDrive], BusConfig]]:
+    """The machine's simulated drives on one virtual bus, by axis name."""
+    channel = f"machine-test-{uuid.uuid4().hex[:10]}"
+    net = canopen.Network(can.Bus(interface="virtual", channel=channel))
+    net.NOTIFIER_CYCLE = 0.05
+    net.connect()
+    out: dict[str, SimCspDrive] = {}
+    try:
+        for a in machine.axes:
+            sim = SimCspDrive(dataclasses.replace(load_sim_config(a.profile_path),
+                                                  node_id=a.node_id))
+            out[a.name] = sim
+            sim.attach(net)
+        yield out, BusConfig("virtual", channel)
+    finally:
+        for sim in out.values():
+            sim.close()
+        net.disconnect()
