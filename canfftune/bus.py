@@ -17,6 +17,10 @@ import canopen
 
 from .errors import BusError
 
+#: how long the receive thread blocks per call [s]: a disconnect (also after Ctrl-C) waits at most
+#: this long for it
+NOTIFIER_CYCLE_S = 0.1
+
 
 @dataclass(frozen=True)
 class BusConfig:
@@ -48,7 +52,7 @@ def open_bus(cfg: BusConfig) -> can.BusABC:
     except can.CanInterfaceNotImplementedError as err:
         raise BusError(f"CAN interface {cfg.interface!r} is not available ({err}); install its "
                        "driver/python package or choose another --interface") from err
-    except (can.CanError, OSError, ValueError, ImportError, TypeError) as err:
+    except Exception as err:  # an interface's constructor raises what it likes
         raise BusError(f"cannot open CAN bus {cfg.interface or '(configured)'}:"
                        f"{cfg.channel or '(configured)'} ({type(err).__name__}: {err}); check "
                        "--interface/--channel/--bitrate") from err
@@ -59,6 +63,7 @@ def network(cfg: BusConfig) -> Iterator[canopen.Network]:
     """A connected canopen.Network over a new python-can bus, always disconnected on exit."""
     bus = open_bus(cfg)
     net = canopen.Network(bus)
+    net.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
     try:
         net.connect()  # already has a bus: starts the notifier
     except Exception as err:

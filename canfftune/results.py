@@ -3,14 +3,26 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from .errors import IdentificationError
 from .identify.fit import PARAMETER_NAMES, FitData, FitSettings, Identification, fit_axis
 from .identify.gains import Gains, compute_gains
-from .profile import Profile, Scaling
+from .profile import Limits, Profile, Scaling
 from .trace import Trace
+
+#: without a profile: no feed axis turns faster [rad/s] (about 190 000 rpm) ...
+MAX_PLAUSIBLE_SPEED_RAD_S = 2.0e4
+#: ... or draws more current [A]
+MAX_PLAUSIBLE_CURRENT_A = 1.0e4
+#: with a profile: how far above its velocity and current limits a trace may go
+PLAUSIBLE_OVER_LIMIT = 5.0
+#: sampling rates [Hz] a drive's recorder can have
+PLAUSIBLE_FS_HZ = (10.0, 1.0e6)
 
 
 @dataclass(frozen=True)
@@ -39,13 +51,49 @@ def fit_settings(profile: Profile | None, cutoff_hz: float | None = None,
         current_loop_tau_s=base.current_loop_tau_s, filter_sign=base.filter_sign)
 
 
+def _peak(x: Any) -> float:
+    a = np.asarray(x, dtype=np.float64)
+    return float(np.max(np.abs(a))) if a.size else 0.0
+
+
+def check_plausible(trace: Trace, limits: Limits | None = None) -> None:
+    """Refuse a trace whose velocity [rad/s] or current [A] no axis can have (another unit,
+    e.g. counts/s or current counts, in an SI column); with ``limits`` the bounds are
+    :data:`PLAUSIBLE_OVER_LIMIT` times the profile's velocity and current limits."""
+    v_top = MAX_PLAUSIBLE_SPEED_RAD_S if limits is None else \
+        PLAUSIBLE_OVER_LIMIT * limits.velocity_rad_s
+    i_top = MAX_PLAUSIBLE_CURRENT_A if limits is None else \
+        PLAUSIBLE_OVER_LIMIT * limits.current_a
+    basis = "no feed axis" if limits is None else "the profile's limits"
+    v = _peak(trace.velocity_rad_s)
+    if math.isfinite(v) and v > v_top:
+        raise IdentificationError(
+            f"implausible velocity: velocity_rad_s reaches {v:.4g} rad/s ({v * 30 / math.pi:.3g} "
+            f"rpm), above {v_top:.4g} rad/s ({basis}); is the column in counts/s or rpm instead "
+            "of rad/s?")
+    for name in ("current_a", "current_cmd_a"):
+        col = trace.get(name)
+        i = _peak(col) if col is not None else 0.0
+        if math.isfinite(i) and i > i_top:
+            raise IdentificationError(
+                f"implausible current: {name} reaches {i:.4g} A, above {i_top:.4g} A ({basis}); "
+                "is the column in current counts or mA instead of A?")
+
+
 def identify_trace(trace: Trace, kt_nm_per_a: float, settings: FitSettings,
-                   scaling: Scaling | None = None) -> Outcome:
-    """Fit the trace; gains in the drive's units only if ``scaling`` is given."""
+                   scaling: Scaling | None = None, limits: Limits | None = None) -> Outcome:
+    """Fit the trace; gains in the drive's units only if ``scaling`` is given. A trace outside
+    the plausible range (see :func:`check_plausible`) is refused before the fit."""
     if len(trace) < 2:
         raise IdentificationError(f"the trace has {len(trace)} rows; record the whole test "
                                   "program")
-    ident, data = fit_axis(trace.fs_hz, trace.velocity_rad_s, kt_nm_per_a,
+    check_plausible(trace, limits)
+    fs_hz = trace.fs_hz
+    if not PLAUSIBLE_FS_HZ[0] <= fs_hz <= PLAUSIBLE_FS_HZ[1]:
+        raise IdentificationError(f"the trace is sampled at {fs_hz:.4g} Hz (from t_s), outside "
+                                  f"{PLAUSIBLE_FS_HZ[0]:g}..{PLAUSIBLE_FS_HZ[1]:g} Hz; is t_s in "
+                                  "seconds?")
+    ident, data = fit_axis(fs_hz, trace.velocity_rad_s, kt_nm_per_a,
                            current_a=trace.get("current_a"),
                            current_cmd_a=trace.get("current_cmd_a"), settings=settings)
     gains = None

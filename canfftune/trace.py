@@ -25,7 +25,9 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Callable, Mapping
+import warnings
+import zipfile
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -39,8 +41,11 @@ REQUIRED = ("t_s", "velocity_rad_s")
 CURRENTS = ("current_a", "current_cmd_a")
 OPTIONAL = ("current_a", "current_cmd_a", "position_rad", "position_demand_rad")
 COLUMNS = REQUIRED + OPTIONAL
-#: largest trace accepted (rows); a 10-minute recording at 16 kHz is under this
-MAX_ROWS = 20_000_000
+#: largest trace accepted (rows): ten times what the drive's recorder holds, two minutes at
+#: 16 kHz; identification needs a few hundred bytes per row, so this bounds memory to ~1 GB
+MAX_ROWS = 2_000_000
+#: largest trace file accepted [bytes] (2 million rows of six full-precision columns are ~300 MB)
+MAX_BYTES = 512 * 1024 * 1024
 
 
 @dataclass(frozen=True)
@@ -70,6 +75,10 @@ class Trace:
         t = self.t_s
         if t.size < 2:
             raise TraceError(f"the trace has {t.size} rows; a trace needs many samples")
+        bad = ~np.isfinite(t)
+        if bad.any():
+            raise TraceError(f"t_s has {int(bad.sum())} NaN/inf values (first at row "
+                             f"{int(np.argmax(bad)) + 1}); repair or re-record the trace")
         dt = np.diff(t)
         step = (t[-1] - t[0]) / (t.size - 1)
         if not (math.isfinite(step) and step > 0):
@@ -81,9 +90,7 @@ class Trace:
         return 1.0 / step
 
 
-def make_trace(columns: Mapping[str, FloatArray], metadata: Mapping[str, str] | None = None,
-               source: str = "trace") -> Trace:
-    """Check names and lengths and build a Trace."""
+def _check_columns(columns: Collection[str], source: str) -> None:
     unknown = sorted(set(columns) - set(COLUMNS))
     if unknown:
         raise TraceError(f"{source}: unknown column {unknown[0]!r}; expected columns "
@@ -96,7 +103,16 @@ def make_trace(columns: Mapping[str, FloatArray], metadata: Mapping[str, str] | 
     if not any(c in columns for c in CURRENTS):
         raise TraceError(f"{source}: no current column; a trace needs current_a (measured) or "
                          "current_cmd_a")
-    cols = {k: np.asarray(v, dtype=np.float64).reshape(-1) for k, v in columns.items()}
+
+
+def make_trace(columns: Mapping[str, FloatArray], metadata: Mapping[str, str] | None = None,
+               source: str = "trace") -> Trace:
+    """Check names and lengths and build a Trace."""
+    _check_columns(columns, source)
+    try:
+        cols = {k: np.asarray(v, dtype=np.float64).reshape(-1) for k, v in columns.items()}
+    except (ValueError, TypeError) as err:
+        raise TraceError(f"{source}: a column is not numbers ({err})") from err
     n = cols["t_s"].size
     for k, v in cols.items():
         if v.size != n:
@@ -125,9 +141,12 @@ def _parse_csv(f: IO[str], source: str) -> Trace:
                          f"columns ({', '.join(COLUMNS)})")
     if len(set(header)) != len(header):
         raise TraceError(f"{source}: a column name appears twice in the header {header}")
+    _check_columns(header, source)  # before any row is parsed
     try:
-        data = np.loadtxt(f, delimiter=",", dtype=np.float64, ndmin=2,
-                          max_rows=MAX_ROWS + 1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
+            data = np.loadtxt(f, delimiter=",", dtype=np.float64, ndmin=2,
+                              max_rows=MAX_ROWS + 1)
     except ValueError as err:
         raise TraceError(f"{source}: a row is not {len(header)} comma-separated numbers "
                          f"({err})") from err
@@ -142,24 +161,69 @@ def _parse_csv(f: IO[str], source: str) -> Trace:
     return make_trace({h: data[:, i] for i, h in enumerate(header)}, meta, source)
 
 
+def _too_big(source: str, what: str) -> TraceError:
+    return TraceError(f"{source}: {what}; a trace may have at most {MAX_ROWS} rows "
+                      f"({MAX_BYTES // 2**20} MB): split the recording or record at a lower rate")
+
+
+def _check_size(p: Path, source: str) -> None:
+    """Refuse a file too big to identify before reading it: by its size, then (CSV) by
+    counting lines in 1 MB chunks, stopping as soon as the count is over the limit."""
+    size = p.stat().st_size
+    if size > MAX_BYTES:
+        raise _too_big(source, f"the file has {size / 2**20:.0f} MB")
+    if p.suffix == ".npz":
+        return
+    lines = 0
+    with p.open("rb") as f:
+        while chunk := f.read(1 << 20):
+            lines += chunk.count(b"\n")
+            if lines > MAX_ROWS + 1000:  # slack for the header and comment lines
+                raise _too_big(source, f"the file has more than {lines} lines")
+
+
+def _check_npz(z: zipfile.ZipFile, source: str) -> None:
+    """Refuse an .npz whose arrays are too big, from their headers (nothing is loaded)."""
+    for info in z.infolist():
+        if info.file_size > MAX_BYTES:
+            raise _too_big(source, f"{info.filename} unpacks to {info.file_size / 2**20:.0f} MB")
+        if not info.filename.endswith(".npy"):
+            continue
+        with z.open(info) as f:
+            version = np.lib.format.read_magic(f)
+            if version == (1, 0):
+                shape, _, _ = np.lib.format.read_array_header_1_0(f)
+            else:
+                shape, _, _ = np.lib.format.read_array_header_2_0(f)
+        if int(np.prod(shape)) > MAX_ROWS:
+            raise _too_big(source, f"column {info.filename[:-4]!r} has shape {shape}")
+
+
 def read_trace(path: str | Path) -> Trace:
-    """Read a CSV or .npz trace; raises TraceError naming the file and what is wrong."""
+    """Read a CSV or .npz trace; raises TraceError naming the file and what is wrong. Files
+    over :data:`MAX_ROWS` rows or :data:`MAX_BYTES` are refused before they are parsed."""
     p = Path(path)
     src = str(p)
     try:
+        _check_size(p, src)
         if p.suffix == ".npz":
+            with zipfile.ZipFile(p) as zf:
+                _check_npz(zf, src)
             with np.load(p, allow_pickle=False) as z:
                 cols = {k: z[k] for k in z.files if k != "metadata"}
                 meta = json.loads(str(z["metadata"])) if "metadata" in z.files else {}
-            return make_trace(cols, meta, src)
+            if not isinstance(meta, dict):
+                raise TraceError(f"{src}: the metadata is not a JSON object")
+            return make_trace(cols, {str(k): str(v) for k, v in meta.items()}, src)
         with p.open("r", encoding="utf-8") as f:
             return _parse_csv(f, src)
     except OSError as err:
         raise TraceError(f"{src}: cannot read the trace ({err.strerror or err})") from err
-    except (ValueError, UnicodeDecodeError) as err:
+    except (ValueError, UnicodeDecodeError, zipfile.BadZipFile, EOFError, KeyError,
+            TypeError) as err:
         if isinstance(err, TraceError):
             raise
-        raise TraceError(f"{src}: not a trace file ({err})") from err
+        raise TraceError(f"{src}: not a trace file ({type(err).__name__}: {err})") from err
 
 
 def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:

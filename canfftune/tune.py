@@ -19,8 +19,16 @@ from typing import Any
 
 import numpy as np
 
-from .drive import Drive, Recording
-from .errors import CanfftuneError, DriveError, Interrupted, SafetyLimitError
+from .drive import Drive, Recording, same_value
+from .errors import (
+    CanfftuneError,
+    DriveError,
+    DriveTimeout,
+    Interrupted,
+    ProfileError,
+    SafetyLimitError,
+)
+from .identify.fit import Identification
 from .identify.scurve import (
     MoveLimits,
     Segment,
@@ -29,6 +37,7 @@ from .identify.scurve import (
     check_within,
     concatenate,
     hold,
+    plan_move,
 )
 from .motion import MotionPath, Reporter, make_path
 from .profile import GAIN_NAMES, MoveSpec, Profile
@@ -103,14 +112,37 @@ def _segment(m: MoveSpec) -> Segment:
                                               m.jerk_rad_s3))
 
 
+def _samples_needed(profile: Profile, settle_s: float) -> tuple[float, float]:
+    """Lower bounds of the samples the test program and the validation move take, from the
+    planned durations (no arrays): refuses a profile whose program cannot fit before any big
+    allocation."""
+    pr, fs = profile.program, profile.scaling.fs_hz
+
+    def move_s(m: MoveSpec) -> float:
+        return plan_move(m.distance_rad, MoveLimits(m.velocity_rad_s, m.acceleration_rad_s2,
+                                                    m.jerk_rad_s3)).duration_s
+    ident_s = 2 * pr.rest_s + sum(2 * move_s(m) + 2 * pr.dwell_s for m in pr.segments)
+    val_s = settle_s + 2 * pr.rest_s + 2 * move_s(pr.validation) + 2 * pr.dwell_s
+    return ident_s * fs, val_s * fs
+
+
 def plan_programs(profile: Profile, settle_s: float = 0.0) -> tuple[Trajectory, Trajectory]:
     """The identification program and the validation move (out and back, after ``settle_s``
     [s] of standstill), checked against the profile's limits before anything moves."""
     pr, lim, fs = profile.program, profile.limits, profile.scaling.fs_hz
-    ident = build_program([_segment(s) for s in pr.segments], fs, pr.dwell_s, pr.rest_s)
-    val = concatenate([hold(fs, settle_s),
-                       build_program([_segment(pr.validation)], fs, pr.dwell_s, pr.rest_s)])
     limits = MoveLimits(lim.velocity_rad_s, lim.acceleration_rad_s2, lim.jerk_rad_s3)
+    try:
+        for name, need in zip(("test program", "validation move"),
+                              _samples_needed(profile, settle_s), strict=True):
+            if not math.isfinite(need) or need > profile.recorder.max_samples:
+                raise SafetyLimitError(f"{name} needs {need:.0f} samples, the recorder holds "
+                                       f"{profile.recorder.max_samples}; shorten it ([program] "
+                                       f"in {profile.path})")
+        ident = build_program([_segment(s) for s in pr.segments], fs, pr.dwell_s, pr.rest_s)
+        val = concatenate([hold(fs, settle_s),
+                           build_program([_segment(pr.validation)], fs, pr.dwell_s, pr.rest_s)])
+    except (ValueError, ArithmeticError) as err:
+        raise ProfileError(profile.path, "program", f"cannot be planned ({err})") from err
     for name, traj in (("test program", ident), ("validation move", val)):
         bad = check_within(traj, limits, lim.travel_rad)
         if bad:
@@ -119,7 +151,49 @@ def plan_programs(profile: Profile, settle_s: float = 0.0) -> tuple[Trajectory, 
         if traj.position_rad.size > profile.recorder.max_samples:
             raise SafetyLimitError(f"{name} needs {traj.position_rad.size} samples, the recorder "
                                    f"holds {profile.recorder.max_samples}; shorten it")
+        rough = _rough_mechanics(profile)
+        if rough is not None:
+            check_current(name, peak_current_a(traj, rough[0], 0.0, rough[1], 0.0,
+                                               profile.scaling.kt_nm_per_a),
+                          profile, "the profile's rough inertia and torque")
     return ident, val
+
+
+def _rough_mechanics(profile: Profile) -> tuple[float, float] | None:
+    """``[limits] rough_inertia_kgm2`` [kg·m²] and ``rough_torque_nm`` (friction + gravity,
+    [N·m]) if the profile gives a rough inertia."""
+    j = profile.limits.rough_inertia_kgm2
+    if j is None:
+        return None
+    return float(j), float(profile.limits.rough_torque_nm)
+
+
+def peak_current_a(traj: Trajectory, j_kgm2: float, b_nms_per_rad: float, mf_nm: float,
+                   ma_nm: float, kt_nm_per_a: float) -> float:
+    """Largest |current| [A] the trajectory needs on an axis with these mechanics (SI):
+    ``|J*a + B*w + Mf*sign(w) + Ma| / Kt``; ``Mf`` counts at standstill too (breakaway)."""
+    w, a = traj.velocity_rad_s, traj.acceleration_rad_s2
+    torque = j_kgm2 * a + b_nms_per_rad * w + mf_nm * np.where(w >= 0, 1.0, -1.0) + ma_nm
+    torque_back = j_kgm2 * a + b_nms_per_rad * w + mf_nm * np.where(w > 0, 1.0, -1.0) + ma_nm
+    peak = max(float(np.max(np.abs(torque))), float(np.max(np.abs(torque_back))))
+    return peak / abs(kt_nm_per_a)
+
+
+def check_current(name: str, i_peak_a: float, profile: Profile, basis: str) -> None:
+    """Refuse a move whose estimated peak current exceeds ``[limits] current_a``."""
+    top = profile.limits.current_a
+    if not i_peak_a <= top:
+        raise SafetyLimitError(f"the {name} needs about {i_peak_a:.3g} A (estimated from "
+                               f"{basis}), the profile limits the current to {top:g} A; lower "
+                               f"the move's acceleration or speed in {profile.path}")
+
+
+def check_validation_current(val: Trajectory, ident: Identification, profile: Profile) -> None:
+    """Before the validation moves: their peak current from the identified mechanics."""
+    i_peak = peak_current_a(val, ident.j_kgm2.value, ident.b_nms_per_rad.value,
+                            abs(ident.mf_nm.value), ident.ma_nm.value,
+                            profile.scaling.kt_nm_per_a)
+    check_current("validation move", i_peak, profile, "the identified J, B, Mf, Ma")
 
 
 def check_gains(values: Mapping[str, float], profile: Profile) -> None:
@@ -198,15 +272,22 @@ class Run:
             return self._execute()
         except BaseException as err:
             left = self._make_safe()
-            raise TuneFailed(self.step_name, err, left) from err
+            cause: BaseException = err
+            if self.d.boot_ups and isinstance(err, CanfftuneError) and \
+                    "boot-up message" not in str(err):
+                # the node reset: that explains what the tool saw first (an aborted program...)
+                cause = DriveError(f"node {self.profile.drive.node_id} reset itself (boot-up "
+                                   f"message) during the run ({err})")
+            raise TuneFailed(self.step_name, cause, left) from err
 
     def _execute(self) -> TuneResult:
         d, prof = self.d, self.profile
         self._step("connect", f"connecting to node {prof.drive.node_id} ({prof.drive.name})")
         identity = d.check_identity()
         self._step("check", "checking the test program and the validation move against the "
-                   "limits")
+                   "limits, and that the axis stands still without a fault")
         ident_prog, val_prog = plan_programs(prof, self.opts.settle_s)
+        d.check_ready()
         travel = max(float(np.max(np.abs(ident_prog.position_rad))),
                      float(np.max(np.abs(val_prog.position_rad))))
         if self.confirm is not None and not self.confirm(
@@ -226,33 +307,38 @@ class Run:
         self.touched = True
         d.write_gains({n: 0.0 for n in self.backup})
         rec = self._play(ident_prog, IDENT_CHANNELS, "test program")
+        d.disable()  # no torque while the tool computes
         self._step("capture", "saving the trace")
         self._save_trace("trace", rec, "identification")
 
         self._step("identify", "identifying the axis")
         out = identify_trace(self.d.to_trace(rec, {}), prof.scaling.kt_nm_per_a,
-                             fit_settings(prof), prof.scaling)
+                             fit_settings(prof), prof.scaling, prof.limits)
         assert out.gains is not None
         values = {n: float(v) for n, v in out.gains.values().items()}
         check_gains(values, prof)
+        check_validation_current(val_prog, out.ident, prof)
         target = {n: d.stored_value(n, v) for n, v in values.items()}
 
         self._step("validate", "validation move without feedforward")
         before = self._play(val_prog, VALIDATION_CHANNELS, "validation move (no FF)",
                             fresh=True)
+        d.disable()  # the gains are written without torque
         self._save_trace("validation_before", before, "validation without feedforward")
 
         self._step("write", "writing the gains and reading them back")
         d.write_gains(target)
-        back = d.read_gains()
+        back = d.verify_gains(target)
         for n, v in target.items():
-            if back[n] != v:
+            if not same_value(back[n], v):
                 raise DriveError(f"{n} reads back {back[n]!r} after writing {v!r}; the drive "
                                  "did not take the gain")
 
         self._step("validate", "validation move with the new feedforward")
         after = self._play(val_prog, VALIDATION_CHANNELS, "validation move (with FF)",
                            fresh=True)
+        self.ui.step("disabling the drive")
+        final = d.disable()
         self._save_trace("validation_after", after, "validation with feedforward")
         pb, rb = tracking_of(before)
         pa, ra = tracking_of(after)
@@ -265,37 +351,102 @@ class Run:
             self._step("store", "storing the parameters in non-volatile memory")
             d.store()
             stored = True
-        self._step("disable", "disabling the drive")
-        final = d.disable()
         return TuneResult(out, target, tracking, dict(self.files), stored, final, identity,
                           dict(self.backup))
 
     def _make_safe(self) -> str:
         """Stop, disable, restore the backed-up gains; returns the state the drive is left in.
-        Each action is tried even if an earlier one failed."""
+        Each action is tried even if an earlier one failed (or the user presses Ctrl-C again)."""
         d = self.d
+        d.accept_reset()  # a node that reset is made safe like any other
         if not self.touched:
             return "untouched (nothing was written or moved)"
-        notes: list[str] = []
-        for action in (d.stop_program, d.quick_stop):
-            try:
-                action()
-            except BaseException:  # noqa: BLE001 - keep going: the next action may still work
-                pass
+        try:
+            st: str | None = d.state()
+        except BaseException:  # noqa: BLE001 - keep going: the next action may still work
+            st = None
+        if st in (None, "OPERATION ENABLED"):
+            _attempt(d.quick_stop)
+        _attempt(d.stop_program)
         try:
             state = d.disable()
         except BaseException as err:  # noqa: BLE001
-            state = f"in an unknown state (could not disable: {err})"
-        if self.backup is not None:
             try:
-                d.write_gains(self.backup)
-                back = d.read_gains()
-                ok = all(back[n] == v for n, v in self.backup.items())
-                notes.append("old gains restored" if ok else "old gains NOT verified")
-            except BaseException as err:  # noqa: BLE001
-                notes.append(f"old gains NOT restored ({err}); run canfftune restore "
-                             f"{self.files.get('backup', 'BACKUP.json')}")
+                state = f"{d.state()} (could not disable: {_short(err)})"
+            except BaseException:  # noqa: BLE001
+                state = f"in an unknown state (could not disable: {_short(err)})"
+        if state.startswith("FAULT"):
+            try:
+                state = f"{state} ({d.fault_text()})"
+            except BaseException:  # noqa: BLE001
+                pass
+        notes = [self._restore_gains()] if self.backup is not None else []
         return ", ".join([state, *notes])
+
+    def _restore_gains(self) -> str:
+        """Write the backup back, each gain even if another fails, verify, one more round for
+        what does not read back; says what happened."""
+        d, backup = self.d, self.backup or {}
+        errors: dict[str, BaseException] = {}
+        todo = dict(backup)
+        back: dict[str, float | int] = {}
+        for _ in range(2):
+            for n, v in todo.items():
+                try:
+                    d.write(n, v)
+                    errors.pop(n, None)
+                except BaseException as err:  # noqa: BLE001
+                    errors[n] = err
+            try:
+                back = d.verify_gains(backup)
+            except BaseException as err:  # noqa: BLE001
+                return (f"old gains NOT verified ({_short(err)}); run canfftune restore "
+                        f"{self.files.get('backup', 'BACKUP.json')}")
+            todo = {n: v for n, v in backup.items() if not same_value(back[n], v)}
+            if not todo:
+                return "old gains restored"
+        n = next(iter(todo))
+        why = f": {_short(errors[n])}" if n in errors else ""
+        return (f"old gains NOT restored ({n} reads {back[n]!r}, the backup holds "
+                f"{backup[n]!r}{why}); run canfftune restore "
+                f"{self.files.get('backup', 'BACKUP.json')}")
+
+
+def _short(err: BaseException) -> str:
+    """An error of the rollback, short (the cause of the run's failure is said already)."""
+    if isinstance(err, DriveTimeout):
+        return "no answer from the drive"
+    if isinstance(err, KeyboardInterrupt):
+        return "interrupted"
+    return str(err)
+
+
+def _attempt(action: Callable[[], Any]) -> None:
+    try:
+        action()
+    except BaseException:  # noqa: BLE001 - the rollback goes on
+        pass
+
+
+def backup_values(doc: Mapping[str, Any], profile: Profile) -> dict[str, float | int]:
+    """The values of a backup document, each checked against the profile's [objects]."""
+    objects = doc.get("objects")
+    if not isinstance(objects, Mapping) or not objects:
+        raise DriveError("the backup holds no objects")
+    values: dict[str, float | int] = {}
+    for name, o in objects.items():
+        ref = profile.objects.get(name)
+        if not isinstance(o, Mapping) or ref is None or name not in GAIN_NAMES + ("ff_lead",) \
+                or (ref.index, ref.subindex, ref.type) != (o.get("index"), o.get("subindex"),
+                                                           o.get("type")):
+            raise DriveError(f"backup object {name!r} ({o!r}) is not a gain the profile's "
+                             "[objects] maps the same way; refusing")
+        v = o.get("value")
+        if isinstance(v, bool) or not isinstance(v, int | float) or \
+                (ref.type != "real32" and not isinstance(v, int)):
+            raise DriveError(f"backup object {name!r} holds {v!r}, not a {ref.type} value")
+        values[name] = v
+    return values
 
 
 def restore_backup(drive: Drive, doc: Mapping[str, Any]) -> dict[str, float | int]:
@@ -307,17 +458,10 @@ def restore_backup(drive: Drive, doc: Mapping[str, Any]) -> dict[str, float | in
         raise DriveError(f"node {drive.profile.drive.node_id} reports identity "
                          f"{tuple(hex(x) for x in got)}, the backup was taken from "
                          f"{tuple(hex(x) if isinstance(x, int) else x for x in want)}; refusing")
-    values: dict[str, float | int] = {}
-    for name, o in doc["objects"].items():
-        ref = drive.profile.objects.get(name)
-        if ref is None or (ref.index, ref.subindex, ref.type) != (o["index"], o["subindex"],
-                                                                  o["type"]):
-            raise DriveError(f"backup object {name} (0x{o['index']:04X}:{o['subindex']}) does not "
-                             "match the profile's [objects]")
-        values[name] = o["value"]
+    values = backup_values(doc, drive.profile)
     drive.write_gains(values)
-    back = drive.read_gains()
-    bad = [n for n, v in values.items() if back[n] != v]
+    back = drive.verify_gains(values)
+    bad = [n for n, v in values.items() if not same_value(back[n], v)]
     if bad:
         raise DriveError(f"{bad[0]} reads back {back[bad[0]]!r}, the backup holds "
                          f"{values[bad[0]]!r}")

@@ -11,7 +11,12 @@
 - the CiA 402 state machine (``sim/cia402.py``) on 0x6040/0x6041, 0x603F + EMCY on a
   following error;
 - the program table (0x2010, 0x2011) and the recorder (0x2020, 0x2021);
-- 0x1010 store parameters: a "non-volatile" copy of the gains that survives :meth:`power_cycle`.
+- 0x1010 store parameters: a "non-volatile" copy of the gains that survives :meth:`power_cycle`;
+- optionally a communication watchdog (``watchdog_s``): no SDO request for that long while the
+  power stage is on trips a fault 0x8130 + EMCY, as a drive with a heartbeat consumer or
+  life guarding does when its master goes away;
+- optionally injected faults (``faults``, see :mod:`canfftune_sim.faults`); :meth:`wrap_bus`
+  puts the frame-level ones between the node and its bus.
 
 Time is virtual: the axis advances only while a program runs, in a background thread, in chunks
 of :attr:`SimDrive.chunk_cycles` cycles, as fast as possible (or paced to the wall clock with
@@ -27,11 +32,13 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+import can
 import canopen
 import numpy as np
 from canopen.sdo import SdoAbortedError
@@ -45,6 +52,7 @@ from .cia402 import (
     next_state,
 )
 from .config import SimConfig, load_sim_config
+from .faults import FOLLOWING_ERROR, READ, WRITE, FaultPlan, FaultState, FaultyBus
 from .sdo_block import BlockSdoServer, find_variable, install
 
 logger = logging.getLogger(__name__)
@@ -56,6 +64,10 @@ EDS_PATH = Path(__file__).with_name("feed_drive.eds")
 SAVE_SIGNATURE = 0x65766173
 #: 0x603F / EMCY code of a following error (CiA 402)
 FOLLOWING_ERROR_CODE = 0x8611
+#: 0x603F / EMCY code of the communication watchdog (CiA 301: life guard or heartbeat error)
+COMMUNICATION_ERROR_CODE = 0x8130
+#: the feedforward gains 0x2001:1..4 (what ``FaultPlan.gain_clamp`` / ``stale_reads`` act on)
+_FF_GAINS = {(0x2001, 1), (0x2001, 2), (0x2001, 3), (0x2001, 4)}
 #: The only mode of operation: manufacturer "program table" mode
 PROGRAM_MODE = -1
 
@@ -117,6 +129,9 @@ class SimDrive:
         possible.
     :param chunk_cycles: Cycles the runner thread advances per lock acquisition.
     :param eds_path: The object dictionary to serve.
+    :param faults: Faults to inject (:mod:`canfftune_sim.faults`); ``None``: none.
+    :param watchdog_s: Communication watchdog [s] (wall clock): no SDO request for this long
+        while the power stage is on trips fault 0x8130. ``None``: no watchdog.
 
     Use :meth:`attach` to put it on a :class:`canopen.Network`, :meth:`close` (or ``with``) to
     stop its thread and take it off the network.
@@ -130,9 +145,13 @@ class SimDrive:
         *,
         chunk_cycles: int = 100,
         eds_path: str | Path = EDS_PATH,
+        faults: FaultPlan | None = None,
+        watchdog_s: float | None = None,
     ) -> None:
         if chunk_cycles < 1:
             raise ValueError(f"chunk_cycles (={chunk_cycles}) must be >= 1")
+        if watchdog_s is not None and not watchdog_s > 0:
+            raise ValueError(f"watchdog_s (={watchdog_s}) must be > 0 or None")
         self.config = config
         self.seed = seed
         self.realtime = realtime
@@ -146,6 +165,18 @@ class SimDrive:
         self._closed = False
         #: the "non-volatile" store: SimAxis attribute -> value, written by 0x1010:1 "save"
         self._nv_store: dict[str, float] = {}
+        #: the injected faults: plan and counters (``faults.injected``)
+        self.faults = FaultState(faults or FaultPlan(), config.node_id)
+        self.watchdog_s = watchdog_s
+        self._last_request = time.monotonic()
+        self._watchdog: threading.Thread | None = None
+        self._watch_stop = threading.Event()
+        self._helpers: list[threading.Thread] = []
+        #: stale reads left per feedforward gain: (index, subindex) -> (old value, reads left)
+        self._stale: dict[tuple[int, int], tuple[float, int]] = {}
+        #: every SDO request that reached the drive, in order: (op, index, subindex, value or
+        #: None); for tests that check what the tool did when
+        self.requests: deque[tuple[str, int, int, Any]] = deque(maxlen=100_000)
 
         self.node = canopen.LocalNode(config.node_id, str(eds_path))
         self.sdo: BlockSdoServer = install(self.node)
@@ -186,10 +217,27 @@ class SimDrive:
         self.recorder_status = RecorderStatus.IDLE
         self._recording: np.ndarray | None = None  # the last finished recording
 
+    def wrap_bus(self, bus: can.BusABC) -> can.BusABC:
+        """The bus to build the drive's network on: ``bus`` itself, or a
+        :class:`~canfftune_sim.faults.FaultyBus` around it if the plan injects frame faults."""
+        return FaultyBus(bus, self.faults) if self.faults.plan.on_frames else bus
+
     def attach(self, network: canopen.Network) -> None:
         """Put the drive on ``network`` (its SDO server and NMT slave) and send a boot-up."""
         network.add_node(self.node)
         network.subscribe(0, self._on_nmt)
+        network.subscribe(self.sdo.rx_cobid, self._on_request_frame)
+        self._last_request = time.monotonic()
+        fault = self.faults.plan.fault
+        if fault is not None and fault.immediate:  # faulted before anyone talks to it
+            with self._lock:
+                self.faults.count("fault")
+                self._fault(FOLLOWING_ERROR)
+        if self.watchdog_s is not None and self._watchdog is None:
+            self._watch_stop.clear()
+            self._watchdog = threading.Thread(target=self._watch, name=f"SimDrive-{self.node.id}"
+                                              "-watchdog", daemon=True)
+            self._watchdog.start()
         self._boot()
 
     def detach(self) -> None:
@@ -198,6 +246,7 @@ class SimDrive:
             network = self.node.network
             self.node.nmt.stop_heartbeat()
             network.unsubscribe(0, self._on_nmt)
+            network.unsubscribe(self.sdo.rx_cobid, self._on_request_frame)
             if network.nodes.get(self.config.node_id) is self.node:
                 del network[self.config.node_id]
             else:
@@ -214,6 +263,8 @@ class SimDrive:
         Stops a running program, resets the axis (same seed), the state machine, the program
         table and the recorder, and sends a boot-up message.
         """
+        if self._closed:
+            return
         self._stop_runner()
         with self._lock:
             self._reset()
@@ -225,6 +276,12 @@ class SimDrive:
             return
         self._closed = True
         self._stop_runner()
+        self._watch_stop.set()
+        if self._watchdog is not None:
+            self._watchdog.join()
+            self._watchdog = None
+        for helper in self._helpers:
+            helper.join()
         self.detach()
 
     def __enter__(self) -> SimDrive:
@@ -241,6 +298,60 @@ class SimDrive:
     def wait_idle(self, timeout: float | None = None) -> bool:
         """Wait until no program runs; ``False`` if ``timeout`` [s] expired first."""
         return self._idle.wait(timeout)
+
+    def preset_gains(self, values: dict[str, float], store: bool = True) -> None:
+        """Set gains directly (SimAxis attribute names, e.g. ``{"kaff": 1.0}``) as an earlier
+        commissioning left them; ``store``: also in the non-volatile store."""
+        with self._lock:
+            for attr, value in values.items():
+                setattr(self.axis, attr, float(value))
+            if store:
+                self._nv_store = {a: float(getattr(self.axis, a)) for a in _GAIN_ATTRS.values()}
+
+    def gains(self) -> dict[str, float]:
+        """The gains in force (SimAxis attribute -> value), read without the bus."""
+        with self._lock:
+            return {attr: float(getattr(self.axis, attr)) for attr in _GAIN_ATTRS.values()}
+
+    # ---------------------------------------------------------------- injected faults
+    def _background(self, target: Callable[[], None]) -> None:
+        thread = threading.Thread(target=target, name=f"SimDrive-{self.node.id}-helper",
+                                  daemon=True)
+        self._helpers.append(thread)
+        thread.start()
+
+    def _moments(self, fired: list[str]) -> None:
+        """Act on injected moments that fired (lock held)."""
+        for name in fired:
+            if name == "reset":
+                logger.info("Injected reset")
+                self._background(self.power_cycle)
+            elif name == "fault":
+                logger.info("Injected following error")
+                self._fault(FOLLOWING_ERROR)
+
+    def _access(self, index: int, subindex: int, op: str) -> None:
+        """An SDO request reached the drive: injected aborts and moments (lock held)."""
+        code, fired = self.faults.access(index, subindex, op)
+        self._moments(fired)
+        if "silent" in fired:
+            raise SdoAbortedError(0x08000000)  # never sent: the node is silent now
+        if code is not None:
+            raise SdoAbortedError(code)
+
+    def _on_request_frame(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self._last_request = time.monotonic()
+
+    def _watch(self) -> None:
+        """The communication watchdog thread (``watchdog_s``)."""
+        assert self.watchdog_s is not None
+        while not self._watch_stop.wait(self.watchdog_s / 5):
+            with self._lock:
+                if self.state in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE) and (
+                    time.monotonic() - self._last_request > self.watchdog_s
+                ):
+                    logger.info("Communication watchdog: no request for %.3g s", self.watchdog_s)
+                    self._fault(COMMUNICATION_ERROR_CODE)
 
     # ---------------------------------------------------------------- statusword
     @property
@@ -313,13 +424,19 @@ class SimDrive:
             self._finish_recording()
 
     def _finish_recording(self) -> None:
+        if self.faults.plan.recorder_stall is not None:
+            if self.recorder_status is RecorderStatus.RECORDING:
+                self.faults.count("stall")  # injected: the recorder never reports done
+            return
         if self.recorder_status is RecorderStatus.RECORDING:
             self._recording = np.array(self.axis.recording(), dtype="<f4", copy=True)
             self.recorder_status = RecorderStatus.DONE
 
     def _recorder_count(self) -> int:
         if self.recorder_status is RecorderStatus.RECORDING:
-            return int(self.axis.recording_count)
+            stall = self.faults.plan.recorder_stall
+            count = int(self.axis.recording_count)
+            return count if stall is None else min(count, stall)
         if self.recorder_status is RecorderStatus.DONE and self._recording is not None:
             return int(len(self._recording))
         return 0
@@ -353,6 +470,9 @@ class SimDrive:
                         break
                     running = self.axis.advance(self.chunk_cycles)
                     cycles += self.chunk_cycles
+                    self._moments(self.faults.cycle(int(self.axis.program_position)))
+                    if self.program_status is not ProgramStatus.RUNNING:
+                        break  # an injected fault stopped it
                     if self.recorder_status is RecorderStatus.RECORDING and (
                         self.axis.recording_count >= self.recorder_length
                     ):
@@ -389,21 +509,33 @@ class SimDrive:
 
     # ---------------------------------------------------------------- SDO callbacks
     def _check_download(self, index: int, subindex: int, size: int | None) -> None:
-        """At the initiate request of a write: refuse a table that cannot fit."""
+        """At the initiate request of a write: injected faults, refuse a table that cannot
+        fit."""
+        with self._lock:
+            self.requests.append((WRITE, index, subindex, None))
+            self._access(index, subindex, WRITE)
         if index == 0x2010 and size is not None:
             if size > 4 * self.config.program_max_samples:
                 raise SdoAbortedError(_ABORT_OUT_OF_MEMORY)
 
     def _on_read(self, index: int, subindex: int, od: Any) -> Any:
         with self._lock:
+            self.requests.append((READ, index, subindex, None))
+            self._access(index, subindex, READ)
+            if index == 0x606C and self.faults.plan.velocity_counts_s is not None:
+                self.faults.count("velocity")
+                return int(self.faults.plan.velocity_counts_s)
             reader = self._readers.get(index)
             return None if reader is None else reader(self, subindex)
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
         with self._lock:
+            value = od.decode_raw(data) if od.data_type != 0x0F else data
+            if od.data_type != 0x0F:
+                self.requests.append(("value", index, subindex, value))
             writer = self._writers.get(index)
             if writer is not None:
-                writer(self, subindex, od.decode_raw(data) if od.data_type != 0x0F else data)
+                writer(self, subindex, value)
 
     # readers: (self, subindex) -> value or None (None: EDS default / last written)
     def _read_identity(self, subindex: int) -> int | None:
@@ -412,6 +544,11 @@ class SimDrive:
 
     def _read_gain(self, index: int, subindex: int) -> float | None:
         attr = _GAIN_ATTRS.get((index, subindex))
+        stale = self._stale.get((index, subindex))
+        if stale is not None and stale[1] > 0:
+            self._stale[(index, subindex)] = (stale[0], stale[1] - 1)
+            self.faults.count("stale")
+            return stale[0]
         return None if attr is None else float(getattr(self.axis, attr))
 
     def _read_program(self, subindex: int) -> int | None:
@@ -468,12 +605,26 @@ class SimDrive:
 
     def _write_gain(self, index: int, subindex: int, value: float) -> None:
         attr = _GAIN_ATTRS.get((index, subindex))
-        if attr is not None:
-            setattr(self.axis, attr, float(value))
+        if attr is None:
+            return
+        plan = self.faults.plan
+        if (index, subindex) in _FF_GAINS:
+            if plan.stale_reads:
+                self._stale[(index, subindex)] = (float(getattr(self.axis, attr)),
+                                                  plan.stale_reads)
+            clamp = plan.gain_clamp
+            if clamp is not None and abs(value) > clamp:
+                self.faults.count("clamp")
+                value = math.copysign(clamp, value)
+        setattr(self.axis, attr, float(value))
 
     def _write_controlword(self, subindex: int, value: int) -> None:
         previous, self.controlword = self.controlword, value
         state = next_state(self.state, value, previous)
+        if (self.state.name, state.name) in self.faults.plan.refuse:
+            self.faults.count("refuse")
+            logger.info("Injected: refusing %s -> %s", self.state.name, state.name)
+            state = self.state
         if self.state is State.FAULT and state is not State.FAULT:
             self.axis.clear_fault()
             self.error_code = 0
@@ -542,6 +693,6 @@ class SimDrive:
         if len(data) < 2 or data[1] not in (0, self.node.id):
             return
         if data[0] == 0x81:
-            threading.Thread(target=self.power_cycle, daemon=True).start()
+            self._background(self.power_cycle)
         elif data[0] == 0x82:
             self._boot()

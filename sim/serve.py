@@ -115,7 +115,13 @@ def open_bus(
     address = parse_remote_channel(channel)
     if remote_reachable(address):
         logger.info("Joining the python-can-remote hub on %s", address.channel)
-        return can.Bus(interface="remote", channel=address.channel, **kwargs), None
+        try:
+            return can.Bus(interface="remote", channel=address.channel, **kwargs), None
+        except Exception as err:  # can_remote raises AssertionError for a non-hub answer
+            raise ConnectionError(
+                f"{address.channel} answers, but not as a python-can-remote hub "
+                f"({type(err).__name__}: {err})"
+            ) from err
     if not address.is_local:
         raise ConnectionError(
             f"no python-can-remote server at {address.channel}; the sim starts one only on "

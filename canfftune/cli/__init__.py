@@ -1,12 +1,17 @@
 """The `canfftune` command line: one module per command; the only place that prints or exits.
 
-Every CanfftuneError becomes one red line on stderr and exit code 1 (usage errors: 2, Ctrl-C:
-130); ``canfftune --debug ...`` shows the traceback instead.
+Every error is one line on stderr starting with ``error:`` (no traceback, no log lines from
+python-can or canopen): a CanfftuneError exits 1 (Ctrl-C during a run: 130), a usage error
+(missing or contradictory options) 2, Ctrl-C elsewhere 130; ``canfftune --debug ...`` shows the
+traceback and the libraries' log instead.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import logging
+import sys
+from collections.abc import Sequence
+from typing import IO, Any
 
 import click
 
@@ -14,11 +19,46 @@ from ..errors import CanfftuneError
 from .console import err_console
 
 
+class OneLineUsageError(click.UsageError):
+    """A usage error shown as one line (click shows usage, hint and error on three)."""
+
+    def show(self, file: IO[Any] | None = None) -> None:
+        hint = f" (see '{self.ctx.command_path} --help')" if self.ctx is not None else ""
+        err_console.print(f"error: {self.format_message()}{hint}", style="bold red",
+                          markup=False, highlight=False, soft_wrap=True)
+
+
+def _one_line(err: click.UsageError) -> OneLineUsageError:
+    if isinstance(err, OneLineUsageError):
+        return err
+    return OneLineUsageError(err.format_message(), err.ctx)
+
+
 class _Group(click.Group):
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        try:
+            return super().parse_args(ctx, args)
+        except click.UsageError as err:
+            raise _one_line(err) from err
+
+    def main(self, args: Sequence[str] | None = None, *a: Any, **kw: Any) -> Any:
+        # the libraries log warnings (e.g. python-can's interface imports) through logging's
+        # last-resort handler, on stderr; --debug turns them back on
+        argv = list(args) if args is not None else None
+        if "--debug" not in (argv if argv is not None else sys.argv[1:]):
+            root = logging.getLogger()
+            if not any(isinstance(h, logging.NullHandler) for h in root.handlers):
+                root.addHandler(logging.NullHandler())
+        else:
+            logging.basicConfig(level=logging.WARNING)
+        return super().main(argv, *a, **kw)
+
     def invoke(self, ctx: click.Context) -> Any:
         debug = bool(ctx.params.get("debug"))
         try:
             return super().invoke(ctx)
+        except click.UsageError as err:
+            raise _one_line(err) from err
         except CanfftuneError as err:
             if debug:
                 raise

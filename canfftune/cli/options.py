@@ -44,7 +44,8 @@ def simulated_drive(profile_path: Path, seed: int | None) -> Iterator[BusConfig]
         sim = SimDrive.from_profile(profile_path, seed=seed)
     except (ValueError, OSError) as err:
         raise CanfftuneError(f"{profile_path}: [sim]: {err}") from err
-    net = canopen.Network(can.Bus(interface="virtual", channel=channel))
+    net = canopen.Network(sim.wrap_bus(can.Bus(interface="virtual", channel=channel)))
+    net.NOTIFIER_CYCLE = 0.1  # how long a shutdown waits for the receive thread [s]
     net.connect()
     try:
         sim.attach(net)

@@ -26,13 +26,21 @@ from .options import bus_options, simulated_drive
 def restore(backup: Path, profile_path: Path | None, interface: str | None, channel: str | None,
             bitrate: int | None, sim: bool) -> None:
     """Write the gains saved in BACKUP back into the drive it was taken from."""
+    if sim and (interface or channel or bitrate):
+        raise click.UsageError("--sim runs on its own in-process bus: leave out "
+                               "--interface/--channel/--bitrate")
     try:
         doc = json.loads(backup.read_text(encoding="utf-8"))
-        if doc.get("canfftune_backup") != 1 or not isinstance(doc.get("objects"), dict):
+        if not isinstance(doc, dict) or doc.get("canfftune_backup") != 1 or \
+                not isinstance(doc.get("objects"), dict):
             raise ValueError("not a canfftune backup file")
     except (OSError, ValueError) as err:
-        raise CanfftuneError(f"{backup}: cannot use this backup ({err})") from err
-    path = profile_path or Path(doc["profile"])
+        why = err.strerror if isinstance(err, OSError) and err.strerror else err
+        raise CanfftuneError(f"{backup}: cannot use this backup ({why})") from err
+    named = doc.get("profile")
+    if profile_path is None and not isinstance(named, str):
+        raise CanfftuneError(f"{backup} names no profile; pass --profile")
+    path = profile_path or Path(str(named))
     profile = load_profile(path)
     if profile.drive.node_id != doc.get("node_id"):
         raise CanfftuneError(f"{backup} is from node {doc.get('node_id')}, the profile {path} "

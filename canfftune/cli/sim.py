@@ -29,16 +29,24 @@ def sim(profile_path: Path, interface: str | None, channel: str | None, bitrate:
         try:
             cfg = can.util.load_config(config={"interface": interface, "channel": channel})
         except can.CanInterfaceNotImplementedError as err:
+            if interface is not None:
+                raise CanfftuneError(f"CAN interface {interface!r} is not available ({err}); "
+                                     "install its driver/python package or choose another "
+                                     "--interface") from err
             raise CanfftuneError(f"no usable CAN interface configured ({err}); pass "
                                  "--interface") from err
         interface, channel = cfg.get("interface"), cfg.get("channel")
     if interface is None:
         raise click.UsageError("no CAN interface: pass --interface (e.g. remote)")
-    err_console.print(f"simulated drive from {profile_path} on {interface or '(configured)'}:"
-                      f"{channel or '(configured)'}; Ctrl-C stops it")
+    def ready(description: str) -> None:
+        err_console.print(f"{description} (from {profile_path}); Ctrl-C stops it",
+                          highlight=False)
+
     try:
-        serve(str(profile_path), interface, channel, bitrate=bitrate, realtime=realtime)
+        serve(str(profile_path), interface, channel, bitrate=bitrate, realtime=realtime,
+              on_ready=ready)
     except KeyboardInterrupt:
         err_console.print("stopped")
-    except (OSError, ValueError) as err:
-        raise CanfftuneError(f"cannot serve the simulated drive: {err}") from err
+    except (OSError, ValueError, ImportError, can.CanError) as err:
+        raise CanfftuneError(f"cannot serve the simulated drive on {interface}:{channel} "
+                             f"({type(err).__name__}: {err})") from err

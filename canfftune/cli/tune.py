@@ -57,10 +57,18 @@ def tune(profile_path: Path, interface: str | None, channel: str | None, bitrate
     On any error or Ctrl-C the drive is stopped and disabled and the old gains are written back;
     trace and backup stay on disk.
     """
-    profile = load_profile(profile_path)
     if sim and (interface or channel or bitrate):
         raise click.UsageError("--sim runs on its own in-process bus: leave out "
                                "--interface/--channel/--bitrate")
+    if seed is not None and not sim:
+        raise click.UsageError("--seed sets the simulated drive's noise: it needs --sim")
+    if dry_run and store:
+        raise click.UsageError("--dry-run moves and writes nothing, so there is nothing to "
+                               "--store")
+    if out_dir is not None and report_dir is not None and out_dir != report_dir:
+        raise click.UsageError("--report writes the trace and backup into its folder too: give "
+                               "--out or --report, not both")
+    profile = load_profile(profile_path)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     out = report_dir or out_dir or Path("canfftune-runs") / f"{profile.drive.name}-{stamp}"
     opts = TuneOptions(out_dir=out, store=store, dry_run=dry_run)

@@ -28,6 +28,10 @@ Z95 = 1.959963984540054
 MIN_SAMPLES = 200
 MIN_PER_DIRECTION = 50
 MAX_CONDITION = 1e4
+#: a fit explaining less of the torque's variance than this is refused
+MIN_R2 = 0.5
+#: no model term may reach more than this many times the largest measured torque
+MAX_TERM_RATIO = 20.0
 
 
 @dataclass(frozen=True)
@@ -139,6 +143,25 @@ def _batch_cov(a: FloatArray, resid: FloatArray, r_inv: FloatArray, block: int) 
     return np.asarray(ata_inv @ omega @ ata_inv)
 
 
+def _check_plausible(a_mat: FloatArray, torque_nm: FloatArray, x: FloatArray, r2: float) -> None:
+    """Refuse a fit the data cannot mean: R² below :data:`MIN_R2`, or a term (J*a, B*w, Mf, Ma)
+    larger than :data:`MAX_TERM_RATIO` times the largest measured torque (terms that cancel each
+    other: columns in the wrong units or not time-aligned)."""
+    if not r2 >= MIN_R2:
+        raise IdentificationError(
+            f"the model explains too little of the torque (R² = {r2:.3g} < {MIN_R2:g}): current "
+            "and velocity do not fit together; check units (rad/s, A), Kt, the current column "
+            "and the time alignment")
+    t_peak = float(np.max(np.abs(torque_nm)))
+    for name, col, value in zip(("J*a", "B*w", "Mf", "Ma"), a_mat.T, x, strict=True):
+        term = abs(float(value)) * float(np.max(np.abs(col)))
+        if not term <= MAX_TERM_RATIO * t_peak:
+            raise IdentificationError(
+                f"implausible fit: the {name} term reaches {term:.4g} N·m, more than "
+                f"{MAX_TERM_RATIO:g} times the largest measured torque {t_peak:.4g} N·m; check "
+                "units (rad/s, A) and Kt")
+
+
 def fit_axis(fs_hz: float, velocity_rad_s: FloatArray, kt_nm_per_a: float,
              current_a: FloatArray | None = None, current_cmd_a: FloatArray | None = None,
              settings: FitSettings | None = None) -> tuple[Identification, FitData]:
@@ -234,6 +257,7 @@ def fit_axis(fs_hz: float, velocity_rad_s: FloatArray, kt_nm_per_a: float,
         raise IdentificationError(
             f"implausible viscous friction B = {b:.4g} N·m·s/rad (negative): check velocity units "
             "(rad/s) and that current and velocity are time-aligned")
+    _check_plausible(a_mat, b_vec, x, r2)
     est = [Estimate(float(v), float(e)) for v, e in zip(x, se, strict=True)]
     ident = Identification(
         j_kgm2=est[0], b_nms_per_rad=est[1], mf_nm=est[2], ma_nm=est[3],

@@ -1,0 +1,148 @@
+"""Ctrl-C (KeyboardInterrupt) anywhere in a run: the rollback stops the axis at once (the quick
+stop is the next command the drive gets, before any further poll), also if Ctrl-C is pressed
+again during the rollback; the CLI says so in one line and exits 130."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from click.testing import CliRunner
+
+from canfftune.cli import main
+from canfftune.drive import CW_QUICK_STOP, Drive
+from canfftune_sim.faults import Abort, FaultPlan
+from canfftune_sim.node import SimDrive
+
+from .harness import check_guarantees, run
+
+
+def _interrupt_on_call(obj: object, name: str, nth: int) -> None:
+    """Make ``obj.name`` raise KeyboardInterrupt on its ``nth`` call (instead of the SDO)."""
+    real = getattr(obj, name)
+    calls = [0]
+
+    def wrapped(*a, **kw):
+        calls[0] += 1
+        if calls[0] == nth:
+            raise KeyboardInterrupt
+        return real(*a, **kw)
+    setattr(obj, name, wrapped)
+
+
+def _after_last(requests, op, index, sub):
+    """The drive's requests after the last ``op`` of ``index:sub``."""
+    reqs = list(requests)
+    last = max(i for i, r in enumerate(reqs) if r[:3] == (op, index, sub))
+    return reqs[last + 1:]
+
+
+def test_ctrl_c_in_a_status_poll_quick_stops_before_the_next_poll(tmp_path):
+    out = run(None, tmp_path, patch=lambda d, r: _interrupt_on_call(d, "program_status", 3))
+    check_guarantees(out, "Ctrl-C during the motion (in a poll, between polls, twice)")
+    assert out.exit_code == 130 and "excite failed: interrupted" in out.line, out.line
+    after = _after_last(out.sim.requests, "read", 0x2011, 2)  # the last poll that got through
+    values = [r for r in after if r[0] == "value"]
+    assert values[0][1:] == (0x6040, 0, CW_QUICK_STOP), after  # the first command: quick stop
+    assert ("read", 0x2011, 2, None) not in after  # no poll in between
+
+
+def test_ctrl_c_between_polls(tmp_path, monkeypatch):
+    real_sleep = time.sleep
+    main_thread = threading.main_thread()
+    state = {"n": 0}
+
+    def sleep(seconds: float) -> None:
+        if threading.current_thread() is main_thread and seconds == 0.02:
+            state["n"] += 1
+            if state["n"] == 2:
+                raise KeyboardInterrupt
+        real_sleep(seconds)
+    monkeypatch.setattr(time, "sleep", sleep)
+    out = run(None, tmp_path)
+    check_guarantees(out, "Ctrl-C during the motion (in a poll, between polls, twice)")
+    assert state["n"] >= 2 and out.exit_code == 130, out.line
+
+
+def test_ctrl_c_again_during_the_rollback(tmp_path):
+    def patch(d: Drive, r) -> None:  # noqa: ANN001
+        _interrupt_on_call(d, "program_status", 3)
+        _interrupt_on_call(d, "quick_stop", 1)  # the second Ctrl-C hits the quick stop
+    out = run(None, tmp_path, patch=patch)
+    check_guarantees(out, "Ctrl-C during the motion (in a poll, between polls, twice)")
+    assert out.exit_code == 130 and "drive left READY TO SWITCH ON, old gains restored" in \
+        out.line, out.line
+
+
+class _InterruptingUI:
+    """A reporter whose progress callback raises KeyboardInterrupt half-way through the
+    ``label`` transfer."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+
+    def step(self, text: str) -> None: ...
+
+    def progress(self, label, total, unit):  # noqa: ANN001
+        def cb(done, total):  # noqa: ANN001
+            if label.startswith(self.label) and done >= total / 2:
+                raise KeyboardInterrupt
+        return cb
+
+    def end_progress(self) -> None: ...
+
+
+@pytest.mark.parametrize("label", ["download test program", "upload test program"])
+def test_ctrl_c_in_a_block_transfer(tmp_path, label):
+    out = run(None, tmp_path, patch=lambda d, r: setattr(r, "ui", _InterruptingUI(label)))
+    check_guarantees(out, "Ctrl-C in a block transfer (download, upload)")
+    assert out.exit_code == 130 and "excite failed: interrupted" in out.line, out.line
+    assert "old gains restored" in out.line  # the drive dropped the half transfer
+
+
+def _cli_with(monkeypatch, plan: FaultPlan, *args: str):
+    """`canfftune tune --sim` on the paper axis with ``plan`` injected into its drive."""
+    made: list[SimDrive] = []
+    real = SimDrive.from_profile.__func__  # type: ignore[attr-defined]
+
+    def from_profile(cls, path, seed=None, realtime=False):  # noqa: ANN001
+        sim = real(cls, path, seed=seed, realtime=realtime)
+        sim.faults = type(sim.faults)(plan, sim.config.node_id)
+        made.append(sim)
+        return sim
+    monkeypatch.setattr(SimDrive, "from_profile", classmethod(from_profile))
+    r = CliRunner().invoke(main, ["tune", "--sim", "--profile", "profiles/paper-axis.toml",
+                                  *args])
+    return r, made[0]
+
+
+def test_cli_one_line_exit_1_and_the_drive_left_safe(tmp_path, monkeypatch):
+    r, sim = _cli_with(monkeypatch, FaultPlan(aborts=(Abort(0x2021, 0, "read"),)),
+                       "--out", str(tmp_path))
+    assert r.exit_code == 1 and "Traceback" not in r.stderr
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1, r.stderr
+    assert errors[0].startswith("error: excite failed: SDO abort 0x06060000")
+    # quick stop from Operation Enabled, then disable voltage: Switch On Disabled
+    assert "recorder_data (0x2021:0); drive left SWITCH ON DISABLED, old gains restored" in \
+        errors[0]
+    assert sim.state.name == "SWITCH_ON_DISABLED" and (tmp_path / "backup.json").exists()
+
+
+def test_cli_ctrl_c_exits_130(tmp_path, monkeypatch):
+    real = Drive.program_status
+    calls = [0]
+
+    def poll(self):  # noqa: ANN001
+        calls[0] += 1
+        if calls[0] == 2:
+            raise KeyboardInterrupt
+        return real(self)
+    monkeypatch.setattr(Drive, "program_status", poll)
+    r, sim = _cli_with(monkeypatch, FaultPlan(), "--out", str(tmp_path))
+    assert r.exit_code == 130, r.stderr
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    assert errors == ["error: excite failed: interrupted; drive left SWITCH ON DISABLED, old "
+                      "gains restored"], r.stderr
+    assert sim.state.name == "SWITCH_ON_DISABLED"
