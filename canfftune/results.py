@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from .errors import IdentificationError
+from .identify.current_loop import CurrentLoop, from_profile, identify_current_loop
 from .identify.fit import PARAMETER_NAMES, FitData, FitSettings, Identification, fit_axis
 from .identify.gains import Gains, compute_gains
 from .profile import Limits, Profile, Scaling
@@ -32,6 +33,10 @@ class Outcome:
     ident: Identification
     fit: FitData
     gains: Gains | None
+    #: the current loop (identified from command and measurement, else the profile's)
+    current_loop: CurrentLoop | None = None
+    #: whether the gains include the feedforward lead (the drive has such a parameter)
+    lead_applied: bool = False
 
 
 def fit_settings(profile: Profile | None, cutoff_hz: float | None = None,
@@ -80,10 +85,25 @@ def check_plausible(trace: Trace, limits: Limits | None = None) -> None:
                 "is the column in current counts or mA instead of A?")
 
 
+def current_loop_of(trace: Trace, fs_hz: float, tau_fallback_s: float) -> CurrentLoop:
+    """The current loop identified from the trace's command and measured current, or the
+    profile's time constant when the trace lacks one of them (or they do not identify it)."""
+    cmd, meas = trace.get("current_cmd_a"), trace.get("current_a")
+    if cmd is not None and meas is not None:
+        try:
+            return identify_current_loop(cmd, meas, fs_hz)
+        except IdentificationError:
+            pass
+    return from_profile(tau_fallback_s, fs_hz)
+
+
 def identify_trace(trace: Trace, kt_nm_per_a: float, settings: FitSettings,
-                   scaling: Scaling | None = None, limits: Limits | None = None) -> Outcome:
-    """Fit the trace; gains in the drive's units only if ``scaling`` is given. A trace outside
-    the plausible range (see :func:`check_plausible`) is refused before the fit."""
+                   scaling: Scaling | None = None, limits: Limits | None = None,
+                   with_lead: bool = False) -> Outcome:
+    """Fit the trace; gains in the drive's units only if ``scaling`` is given, with the
+    feedforward lead that cancels the current loop's lag if ``with_lead`` (the drive has a lead
+    parameter). A trace outside the plausible range (see :func:`check_plausible`) is refused
+    before the fit."""
     if len(trace) < 2:
         raise IdentificationError(f"the trace has {len(trace)} rows; record the whole test "
                                   "program")
@@ -96,11 +116,31 @@ def identify_trace(trace: Trace, kt_nm_per_a: float, settings: FitSettings,
     ident, data = fit_axis(fs_hz, trace.velocity_rad_s, kt_nm_per_a,
                            current_a=trace.get("current_a"),
                            current_cmd_a=trace.get("current_cmd_a"), settings=settings)
+    loop = current_loop_of(trace, fs_hz, settings.current_loop_tau_s)
     gains = None
     if scaling is not None:
         gains = compute_gains(ident.j_kgm2.value, ident.b_nms_per_rad.value, ident.mf_nm.value,
-                              ident.ma_nm.value, scaling)
-    return Outcome(ident, data, gains)
+                              ident.ma_nm.value, scaling,
+                              lead_s=loop.lead_s if with_lead else None)
+    return Outcome(ident, data, gains, loop, with_lead and scaling is not None)
+
+
+def current_loop_json(out: Outcome) -> dict[str, Any] | None:
+    loop = out.current_loop
+    if loop is None:
+        return None
+    doc: dict[str, Any] = {
+        "tau_s": loop.tau_s, "tau_stderr_s": loop.tau_stderr_s, "ci95_s": list(loop.tau_ci95_s),
+        "dead_cycles": loop.dead_cycles, "source": loop.source, "lead_s": loop.lead_s,
+        "lead_applied": out.lead_applied,
+    }
+    if not out.lead_applied:
+        j, b = out.ident.j_kgm2.value, out.ident.b_nms_per_rad.value
+        doc["note"] = (f"the drive has no feedforward-lead parameter: its feedforward torque acts "
+                       f"{loop.lead_s * 1e3:.2f} ms late (J*jerk*lag + B*acc*lag, e.g. "
+                       f"{b * loop.lead_s:.3g} N·m per rad/s² and {j * loop.lead_s:.3g} N·m per "
+                       "rad/s³); the validation's residual error is mostly this lag")
+    return doc
 
 
 def outcome_json(out: Outcome) -> dict[str, Any]:
@@ -112,6 +152,7 @@ def outcome_json(out: Outcome) -> dict[str, Any]:
         "ci95": {k: list(e.ci95) for k, e in zip(PARAMETER_NAMES, ident.estimates, strict=True)},
         "gains": {} if out.gains is None else {
             name: {"value": g.value, "unit": g.unit} for name, g in out.gains.as_dict().items()},
+        "current_loop": current_loop_json(out),
         "fit": {
             "r2": ident.r2,
             "rms_nm": ident.rms_nm,

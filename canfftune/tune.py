@@ -58,6 +58,8 @@ class TuneOptions:
     #: standstill at the start of each validation run, so the position loop (integrator) has
     #: settled with the gains in force before the move; not counted in the tracking error
     settle_s: float = 0.5
+    #: the test program is run this many times in one recording (averages noise)
+    repeat: int = 1
     #: a run may take this much longer than its program before it counts as stuck
     timeout_factor: float = 3.0
     timeout_margin_s: float = 5.0
@@ -126,19 +128,23 @@ def _samples_needed(profile: Profile, settle_s: float) -> tuple[float, float]:
     return ident_s * fs, val_s * fs
 
 
-def plan_programs(profile: Profile, settle_s: float = 0.0) -> tuple[Trajectory, Trajectory]:
-    """The identification program and the validation move (out and back, after ``settle_s``
-    [s] of standstill), checked against the profile's limits before anything moves."""
+def plan_programs(profile: Profile, settle_s: float = 0.0, repeat: int = 1
+                  ) -> tuple[Trajectory, Trajectory]:
+    """The identification program (``repeat`` times in one recording) and the validation move
+    (out and back, after ``settle_s`` [s] of standstill), checked against the profile's limits
+    and the recorder's size before anything moves."""
     pr, lim, fs = profile.program, profile.limits, profile.scaling.fs_hz
     limits = MoveLimits(lim.velocity_rad_s, lim.acceleration_rad_s2, lim.jerk_rad_s3)
     try:
-        for name, need in zip(("test program", "validation move"),
-                              _samples_needed(profile, settle_s), strict=True):
+        ident_need, val_need = _samples_needed(profile, settle_s)
+        for name, need in (("test program", ident_need * repeat), ("validation move", val_need)):
             if not math.isfinite(need) or need > profile.recorder.max_samples:
                 raise SafetyLimitError(f"{name} needs {need:.0f} samples, the recorder holds "
                                        f"{profile.recorder.max_samples}; shorten it ([program] "
                                        f"in {profile.path})")
         ident = build_program([_segment(s) for s in pr.segments], fs, pr.dwell_s, pr.rest_s)
+        if repeat > 1:
+            ident = concatenate([ident] * repeat)
         val = concatenate([hold(fs, settle_s),
                            build_program([_segment(pr.validation)], fs, pr.dwell_s, pr.rest_s)])
     except (ValueError, ArithmeticError) as err:
@@ -157,6 +163,24 @@ def plan_programs(profile: Profile, settle_s: float = 0.0) -> tuple[Trajectory, 
                                                profile.scaling.kt_nm_per_a),
                           profile, "the profile's rough inertia and torque")
     return ident, val
+
+
+def describe_program(profile: Profile, repeat: int, duration_s: float) -> list[str]:
+    """Lines that say which test program runs (printed before anything moves)."""
+    pr = profile.program
+    head = (f"test program {'designed from the limits' if pr.designed else 'from [program]'}: "
+            f"{len(pr.segments)} out-and-back segments"
+            + (f", {repeat} times" if repeat > 1 else "") + f", {duration_s:.2f} s")
+    lines = [head]
+    for i, m in enumerate(pr.segments, 1):
+        lines.append(f"  segment {i}: {m.distance_rad / (2 * math.pi):.2f} rev at "
+                     f"{m.velocity_rad_s:.4g} rad/s, {m.acceleration_rad_s2:.4g} rad/s², "
+                     f"{m.jerk_rad_s3:.4g} rad/s³")
+    v = pr.validation
+    lines.append(f"  validation: {v.distance_rad / (2 * math.pi):.2f} rev at "
+                 f"{v.velocity_rad_s:.4g} rad/s, {v.acceleration_rad_s2:.4g} rad/s²")
+    lines += [f"  note: {n}" for n in pr.notes]
+    return lines
 
 
 def _rough_mechanics(profile: Profile) -> tuple[float, float] | None:
@@ -286,7 +310,9 @@ class Run:
         identity = d.check_identity()
         self._step("check", "checking the test program and the validation move against the "
                    "limits, and that the axis stands still without a fault")
-        ident_prog, val_prog = plan_programs(prof, self.opts.settle_s)
+        ident_prog, val_prog = plan_programs(prof, self.opts.settle_s, self.opts.repeat)
+        for line in describe_program(prof, self.opts.repeat, ident_prog.duration_s):
+            self.ui.step(line)
         d.check_ready()
         travel = max(float(np.max(np.abs(ident_prog.position_rad))),
                      float(np.max(np.abs(val_prog.position_rad))))
@@ -313,7 +339,13 @@ class Run:
 
         self._step("identify", "identifying the axis")
         out = identify_trace(self.d.to_trace(rec, {}), prof.scaling.kt_nm_per_a,
-                             fit_settings(prof), prof.scaling, prof.limits)
+                             fit_settings(prof), prof.scaling, prof.limits,
+                             with_lead=d.has("ff_lead"))
+        if out.current_loop is not None:
+            cl = out.current_loop
+            self.ui.step(f"current loop ({cl.source}): tau {cl.tau_s * 1e3:.3f} ms, dead time "
+                         f"{cl.dead_cycles} cycles; feedforward lead {cl.lead_s * 1e3:.3f} ms"
+                         + ("" if d.has("ff_lead") else " (the drive has no lead parameter)"))
         assert out.gains is not None
         values = {n: float(v) for n, v in out.gains.values().items()}
         check_gains(values, prof)

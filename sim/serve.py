@@ -24,7 +24,7 @@ from urllib.parse import urlsplit
 import can
 import canopen
 
-from .node import SimDrive
+from .csp import SimCspDrive as SimDrive
 
 logger = logging.getLogger(__name__)
 

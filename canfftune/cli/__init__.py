@@ -89,12 +89,13 @@ def main(debug: bool) -> None:
 
 
 def _register() -> None:
-    from . import identify, restore, sim, tune
+    from . import identify, restore, scan, sim, tune
 
     main.add_command(identify.identify)
     main.add_command(tune.tune)
     main.add_command(restore.restore)
     main.add_command(sim.sim)
+    main.add_command(scan.scan)
 
 
 _register()

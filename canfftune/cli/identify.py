@@ -55,7 +55,8 @@ def identify(trace: Path, profile_path: Path | None, kt_nm_per_a: float | None,
     kt = _kt_from(dict(tr.metadata), profile, kt_nm_per_a)
     settings = fit_settings(profile, cutoff_hz=cutoff_hz, current=current)
     out = identify_trace(tr, kt, settings, profile.scaling if profile else None,
-                         profile.limits if profile else None)
+                         profile.limits if profile else None,
+                         with_lead=profile is not None and "ff_lead" in profile.objects)
     if as_json:
         click.echo(json.dumps(outcome_json(out)))
         return

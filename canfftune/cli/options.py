@@ -36,7 +36,7 @@ def simulated_drive(profile_path: Path, seed: int | None) -> Iterator[BusConfig]
     import canopen
 
     try:
-        from canfftune_sim.node import SimDrive
+        from canfftune_sim.csp import SimCspDrive as SimDrive
     except ImportError as err:  # pragma: no cover - installed with the distribution
         raise CanfftuneError(f"the simulated drive is not installed ({err})") from err
     channel = f"canfftune-sim-{uuid.uuid4().hex[:12]}"

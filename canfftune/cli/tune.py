@@ -11,11 +11,12 @@ from typing import Any
 import click
 
 from ..bus import BusConfig, network
-from ..drive import Drive
+from ..csp_drive import make_drive
 from ..profile import load_profile
 from ..results import outcome_json
 from ..tune import Run, TuneOptions, TuneResult, write_json
 from .console import console, err_console
+from .machine import tune_machine
 from .options import bus_options, simulated_drive
 from .render import fit_table, gains_table, parameter_table, tracking_table
 from .report import RichReporter
@@ -33,8 +34,12 @@ def result_json(res: TuneResult) -> dict[str, Any]:
 
 
 @click.command()
-@click.option("--profile", "profile_path", required=True,
-              type=click.Path(dir_okay=False, path_type=Path), help="Drive profile (TOML).")
+@click.option("--profile", "profile_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="Drive profile (TOML) of the axis to tune.")
+@click.option("--machine", "machine_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="Machine file (TOML): tune every axis it lists, one after another.")
+@click.option("--repeat", type=click.IntRange(1, 16), default=1, show_default=True,
+              help="Run the test program this many times in one recording (averages noise).")
 @bus_options
 @click.option("--sim", is_flag=True, help="Tune the simulated drive of the profile's [sim] "
               "table on an in-process virtual bus.")
@@ -49,7 +54,8 @@ def result_json(res: TuneResult) -> dict[str, Any]:
               help="Write the JSON report, both validation traces and (with the plot extra) "
                    "PNGs into this folder.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
-def tune(profile_path: Path, interface: str | None, channel: str | None, bitrate: int | None,
+def tune(profile_path: Path | None, machine_path: Path | None, repeat: int,
+         interface: str | None, channel: str | None, bitrate: int | None,
          sim: bool, seed: int | None, yes: bool, dry_run: bool, store: bool,
          out_dir: Path | None, report_dir: Path | None, as_json: bool) -> None:
     """Commission one axis: identify it, write tuned feedforward gains, validate them.
@@ -68,17 +74,29 @@ def tune(profile_path: Path, interface: str | None, channel: str | None, bitrate
     if out_dir is not None and report_dir is not None and out_dir != report_dir:
         raise click.UsageError("--report writes the trace and backup into its folder too: give "
                                "--out or --report, not both")
+    if (profile_path is None) == (machine_path is None):
+        raise click.UsageError("give --profile (one axis) or --machine (several axes), not both"
+                               if profile_path else "missing --profile (one axis) or --machine "
+                               "(several axes)")
+    if machine_path is not None:
+        if repeat != 1:
+            raise click.UsageError("--repeat applies to one axis (--profile)")
+        tune_machine(machine_path, bus=BusConfig(interface, channel, bitrate), sim=sim,
+                     seed=seed, as_json=as_json, out_dir=report_dir or out_dir, yes=yes,
+                     dry_run=dry_run, store=store)
+        return
+    assert profile_path is not None
     profile = load_profile(profile_path)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     out = report_dir or out_dir or Path("canfftune-runs") / f"{profile.drive.name}-{stamp}"
-    opts = TuneOptions(out_dir=out, store=store, dry_run=dry_run)
+    opts = TuneOptions(out_dir=out, store=store, dry_run=dry_run, repeat=repeat)
     ui = RichReporter()
     confirm = None if (sim or yes) else _ask
     with contextlib.ExitStack() as stack:
         cfg = stack.enter_context(simulated_drive(profile_path, seed)) if sim else \
             BusConfig(interface, channel, bitrate)
         net = stack.enter_context(network(cfg))
-        res = Run(Drive(net, profile), opts, ui, confirm).execute()
+        res = Run(make_drive(net, profile), opts, ui, confirm).execute()
     doc = result_json(res)
     if res.outcome is not None:
         doc["files"]["report"] = str(write_json(out / "report.json", doc))

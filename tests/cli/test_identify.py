@@ -37,7 +37,9 @@ def test_identify_json_with_profile(trace_file):
     assert p["Mf_nm"] == pytest.approx(PAPER["mf"], rel=0.01)
     assert p["Ma_nm"] == pytest.approx(PAPER["ma"], rel=0.01)
     assert set(out["stderr"]) == set(p)
-    assert set(out["gains"]) == {"kaff", "kb", "kfff", "kc"}
+    assert set(out["gains"]) == {"kaff", "kb", "kfff", "kc", "ff_lead"}  # the drive has a lead
+    assert out["gains"]["ff_lead"]["unit"] == "cycles"
+    assert out["current_loop"]["lead_applied"] is True
     assert out["gains"]["kfff"]["unit"] == "current counts"
     assert out["gains"]["kc"]["value"] == pytest.approx(2000 * p["Ma_nm"])
     assert {"r2", "rms_nm", "cond", "samples", "current"} <= set(out["fit"])

@@ -31,7 +31,7 @@ from can.interfaces import virtual
 
 from canfftune.bus import BusConfig, network
 from canfftune.drive import Drive
-from canfftune.profile import GAIN_NAMES, Profile, profile_from_dict
+from canfftune.profile import Profile, profile_from_dict
 from canfftune.trace import read_trace
 from canfftune.tune import Run, TuneFailed, TuneOptions, TuneResult, restore_backup
 from canfftune_sim.config import sim_config_from_dict
@@ -41,7 +41,9 @@ from canfftune_sim.node import SimDrive
 ROOT = Path(__file__).resolve().parents[2]
 BASE = tomllib.loads((ROOT / "profiles" / "paper-axis.toml").read_text())
 #: gains an earlier commissioning left in the drive (stored): the backup must hold these
-PRESET = {"kaff": 40.0, "kb": 2.0, "kfff": 100.0, "kc": 500.0}
+PRESET = {"kaff": 40.0, "kb": 2.0, "kfff": 100.0, "kc": 500.0, "ff_lead": 1.0}
+#: the tool's gain names -> the simulated axis' attributes
+SIM_ATTR = {"kaff": "kaff", "kb": "kb", "kfff": "kfff", "kc": "kc", "ff_lead": "ff_lead_cycles"}
 #: (table row, outcome) of every injected run of the session
 SUMMARY: list[tuple[str, str]] = []
 
@@ -122,7 +124,8 @@ def sim_on_bus(plan: FaultPlan | None, watchdog_s: float | None, channel: str,
                preset: dict[str, float] | None = None) -> Iterator[SimDrive]:
     sim = SimDrive(sim_config_from_dict(FAST, "fast-axis.toml"), faults=plan,
                    watchdog_s=watchdog_s)
-    sim.preset_gains(preset if preset is not None else PRESET)
+    sim.preset_gains({SIM_ATTR[n]: v for n, v in (preset if preset is not None
+                                                   else PRESET).items()})
     net = canopen.Network(sim.wrap_bus(can.Bus(interface="virtual", channel=channel)))
     net.NOTIFIER_CYCLE = 0.02
     try:
@@ -170,7 +173,8 @@ def run(plan: FaultPlan | None, tmp_path: Path, *, sdo_timeout_s: float = 0.15,
             _restore(cfg, out_dir / "backup.json", profile)
             restored = True
         state = sim.state.name
-        gains = {n: v for n, v in sim.gains().items() if n in GAIN_NAMES}
+        now = sim.gains()
+        gains = {n: now[attr] for n, attr in SIM_ATTR.items()}
         injected = Counter(sim.faults.injected)
     assert channel not in virtual.channels, "a bus on the test channel was left open"
     exit_code = 0 if error is None else error.exit_code

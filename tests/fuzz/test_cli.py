@@ -48,7 +48,8 @@ def files(tmp_path_factory):
 # (arguments, exit code, words the line must contain)
 CASES = [
     # tune
-    (["tune"], 2, ["Missing option '--profile'"]),
+    (["tune"], 2, ["--profile", "--machine"]),
+    (["tune", "--profile", P, "--machine", "profiles/sim-machine.toml"], 2, ["not both"]),
     (["tune", "--profile", "{dir}"], 2, ["is a directory"]),
     (["tune", "--profile", "nope.toml", "--sim"], 1, ["nope.toml", "cannot read"]),
     (["tune", "--profile", P, "--sim", "--interface", "virtual"], 2, ["--sim"]),
