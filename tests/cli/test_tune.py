@@ -53,6 +53,37 @@ def test_accuracy_and_tracking(runs, name, rtol, mf_rtol, cut):
     assert doc["tracking"]["peak_after_counts"] < doc["tracking"]["peak_before_counts"]
 
 
+@pytest.mark.parametrize("name,cut", [("paper-axis", 300), ("paper-axis-noisy", 100)])
+def test_lead_compensation_cuts_the_tracking_error_by_hundreds(runs, name, cut):
+    doc = runs[name]
+    loop = doc["current_loop"]
+    assert loop["source"] == "identified" and loop["lead_applied"] is True
+    assert loop["ci95_s"][0] <= 0.0008 <= loop["ci95_s"][1]  # the sim's 2*Tkt
+    assert doc["written"]["ff_lead"] == pytest.approx(0.0008 * 2500 + 0.5, rel=0.02)
+    assert doc["tracking"]["ratio"] >= cut, doc["tracking"]
+
+
+def test_repeat_runs_the_program_several_times_in_one_recording(tmp_path):
+    r = tune("--profile", "profiles/paper-axis-noisy.toml", "--repeat", 2, "--out", tmp_path)
+    assert r.exit_code == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert "2 times" in r.stderr
+    single = 14885  # samples of the paper program (tests/identify/test_scurve.py)
+    assert doc["fit"]["samples"] + doc["fit"]["samples_excluded"] == 2 * single - 1
+    truth = _truth("profiles/paper-axis-noisy.toml")
+    for k, v in truth.items():
+        assert doc["parameters"][k] == pytest.approx(v, rel=0.01), k
+
+
+def test_designed_program_is_printed_and_identifies(tmp_path):
+    r = tune("--profile", "profiles/paper-axis-designed.toml", "--out", tmp_path)
+    assert r.exit_code == 0, r.stderr
+    assert "designed from the limits" in r.stderr and "segment 3" in r.stderr
+    doc = json.loads(r.stdout)
+    for k, v in _truth("profiles/paper-axis-designed.toml").items():
+        assert doc["parameters"][k] == pytest.approx(v, rel=0.005), k
+
+
 def test_json_shape_and_files(runs):
     doc = runs["paper-axis"]
     assert {"parameters", "stderr", "gains", "fit", "tracking", "files"} <= set(doc)
