@@ -19,17 +19,9 @@ import can
 from canfftune.bus import network
 from canfftune.cli.options import simulated_drive
 from canfftune.drive import Drive
+from canfftune.motion import QuietReporter
 from canfftune.profile import load_profile
 from canfftune.tune import Run, TuneOptions
-
-
-class Quiet:
-    def step(self, text: str) -> None: ...
-
-    def progress(self, label, total, unit):  # type: ignore[no-untyped-def]
-        return lambda done, total: None
-
-    def end_progress(self) -> None: ...
 
 
 def crc15(bits: list[int]) -> list[int]:
@@ -102,7 +94,8 @@ def main(profile: str = "profiles/paper-axis.toml") -> None:
             spy = can.Bus(interface="virtual", channel=cfg.channel)
             notifier = can.Notifier(spy, [frames.append])
             with network(cfg) as net:
-                res = Run(Drive(net, prof), TuneOptions(out_dir=Path(tmp)), Quiet()).execute()
+                res = Run(Drive(net, prof), TuneOptions(out_dir=Path(tmp)),
+                          QuietReporter()).execute()
             notifier.stop()
             spy.shutdown()
         wall = time.perf_counter() - t0

@@ -29,6 +29,19 @@ class Reporter(Protocol):
     def end_progress(self) -> None: ...
 
 
+class QuietReporter:
+    """A Reporter that says nothing (benches, tests, scripted runs)."""
+
+    def step(self, text: str) -> None:
+        pass
+
+    def progress(self, label: str, total: float, unit: str) -> Callable[[float, float], None]:
+        return lambda done, total: None
+
+    def end_progress(self) -> None:
+        pass
+
+
 class MotionPath(Protocol):
     """Moves the axis along a trajectory and records the named channels."""
 

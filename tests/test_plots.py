@@ -6,21 +6,11 @@ import pytest
 from canfftune.bus import network
 from canfftune.cli.options import simulated_drive
 from canfftune.drive import Drive
+from canfftune.motion import QuietReporter
 from canfftune.profile import load_profile
 from canfftune.tune import Run, TuneOptions
 
 pytest.importorskip("matplotlib")
-
-
-class Quiet:
-    def step(self, text):
-        pass
-
-    def progress(self, label, total, unit):
-        return lambda done, total: None
-
-    def end_progress(self):
-        pass
 
 
 def test_report_pngs(tmp_path):
@@ -28,7 +18,7 @@ def test_report_pngs(tmp_path):
 
     prof = load_profile("profiles/paper-axis.toml")
     with simulated_drive(Path(prof.path), None) as cfg, network(cfg) as net:
-        res = Run(Drive(net, prof), TuneOptions(out_dir=tmp_path), Quiet()).execute()
+        res = Run(Drive(net, prof), TuneOptions(out_dir=tmp_path), QuietReporter()).execute()
     paths = write_plots(tmp_path, res, 10000 / (2 * math.pi))
     assert {p.name for p in paths} == {"fit.png", "recording.png", "tracking.png"}
     for p in paths:

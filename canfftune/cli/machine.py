@@ -34,6 +34,7 @@ from ..machine import (
 from ..motion import Reporter
 from ..tune import TuneOptions, write_json
 from .console import console
+from .options import check_run_options
 from .report import RichReporter
 
 
@@ -163,14 +164,7 @@ def tune_machine(machine_path: Path, bus: BusConfig | None = None, sim: bool = F
     without ``yes``; default: click's prompt). Returns the document; raises MachineFailed (exit
     1, or 130 after Ctrl-C) after printing if an axis failed."""
     bus = bus or BusConfig()
-    if sim and (bus.interface or bus.channel or bus.bitrate):
-        raise click.UsageError("--sim runs on its own in-process bus: leave out "
-                               "--interface/--channel/--bitrate")
-    if seed is not None and not sim:
-        raise click.UsageError("--seed sets the simulated drives' noise: it needs --sim")
-    if dry_run and store:
-        raise click.UsageError("--dry-run moves and writes nothing, so there is nothing to "
-                               "--store")
+    check_run_options(sim, bus, seed, dry_run, store)
     machine = load_machine(machine_path)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     out = out_dir or Path("canfftune-runs") / f"{machine.name.replace(' ', '-')}-{stamp}"

@@ -53,3 +53,16 @@ def simulated_drive(profile_path: Path, seed: int | None) -> Iterator[BusConfig]
     finally:
         sim.close()
         net.disconnect()
+
+
+def check_run_options(sim: bool, bus: BusConfig, seed: int | None, dry_run: bool,
+                      store: bool) -> None:
+    """Usage errors shared by `tune --profile` and `tune --machine`."""
+    if sim and (bus.interface or bus.channel or bus.bitrate):
+        raise click.UsageError("--sim runs on its own in-process bus: leave out "
+                               "--interface/--channel/--bitrate")
+    if seed is not None and not sim:
+        raise click.UsageError("--seed sets the simulated drive's noise: it needs --sim")
+    if dry_run and store:
+        raise click.UsageError("--dry-run moves and writes nothing, so there is nothing to "
+                               "--store")

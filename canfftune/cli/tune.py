@@ -17,7 +17,7 @@ from ..results import outcome_json
 from ..tune import Run, TuneOptions, TuneResult, write_json
 from .console import console, err_console
 from .machine import tune_machine
-from .options import bus_options, simulated_drive
+from .options import bus_options, check_run_options, simulated_drive
 from .render import fit_table, gains_table, parameter_table, tracking_table
 from .report import RichReporter
 
@@ -63,14 +63,7 @@ def tune(profile_path: Path | None, machine_path: Path | None, repeat: int,
     On any error or Ctrl-C the drive is stopped and disabled and the old gains are written back;
     trace and backup stay on disk.
     """
-    if sim and (interface or channel or bitrate):
-        raise click.UsageError("--sim runs on its own in-process bus: leave out "
-                               "--interface/--channel/--bitrate")
-    if seed is not None and not sim:
-        raise click.UsageError("--seed sets the simulated drive's noise: it needs --sim")
-    if dry_run and store:
-        raise click.UsageError("--dry-run moves and writes nothing, so there is nothing to "
-                               "--store")
+    check_run_options(sim, BusConfig(interface, channel, bitrate), seed, dry_run, store)
     if out_dir is not None and report_dir is not None and out_dir != report_dir:
         raise click.UsageError("--report writes the trace and backup into its folder too: give "
                                "--out or --report, not both")

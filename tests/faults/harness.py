@@ -31,6 +31,7 @@ from can.interfaces import virtual
 
 from canfftune.bus import BusConfig, network
 from canfftune.drive import Drive
+from canfftune.motion import QuietReporter
 from canfftune.profile import Profile, profile_from_dict
 from canfftune.trace import read_trace
 from canfftune.tune import Run, TuneFailed, TuneOptions, TuneResult, restore_backup
@@ -64,13 +65,7 @@ FAST = fast_profile_dict()
 FAST_PROFILE: Profile = profile_from_dict(FAST, "fast-axis.toml")
 
 
-class Quiet:
-    def step(self, text: str) -> None: ...
-
-    def progress(self, label: str, total: float, unit: str) -> Callable[[float, float], None]:
-        return lambda done, total: None
-
-    def end_progress(self) -> None: ...
+Quiet = QuietReporter
 
 
 @dataclass

@@ -10,6 +10,7 @@ from click.testing import CliRunner
 
 from canfftune.bus import network
 from canfftune.machine import load_machine, run_machine
+from canfftune.motion import QuietReporter
 from canfftune.tune import TuneOptions
 from canfftune_sim.config import load_sim_config
 
@@ -18,20 +19,6 @@ from .harness import axis, cli, sims
 MACHINE = Path("profiles/sim-machine.toml")
 SINGLE_TUNE_KEYS = {"parameters", "stderr", "ci95", "gains", "fit", "tracking", "files",
                     "written", "stored", "drive_state"}
-
-
-class Quiet:
-    def __init__(self, *_):
-        pass
-
-    def step(self, text):
-        pass
-
-    def progress(self, label, total, unit):
-        return lambda done, total: None
-
-    def end_progress(self):
-        pass
 
 
 def _truth(profile_path):
@@ -113,7 +100,8 @@ def test_continue_after_a_failure_leaves_the_failed_axis_safe(tmp_path):
     machine = load_machine(m)
     with sims(machine) as (drives, bus), network(bus) as net:
         drives["z"].preset_gains({"kc": 123.0})  # what an earlier commissioning left
-        outcomes = run_machine(machine, net, TuneOptions(out_dir=tmp_path / "o"), Quiet)
+        outcomes = run_machine(machine, net, TuneOptions(out_dir=tmp_path / "o"),
+                               lambda *_: QuietReporter())
         z = drives["z"]
         assert z.state.name == "READY_TO_SWITCH_ON" and z.gains()["kc"] == 123.0
         assert drives["y"].torque_offset != 0  # the offsets went out in y's validation
@@ -132,7 +120,7 @@ def test_independent_axes_move_together_with_the_same_results(machine_run, tmp_p
 
     def reporter(a, is_alone):
         alone.append(is_alone)
-        return Quiet()
+        return QuietReporter()
 
     with sims(machine) as (_, bus), network(bus) as net:
         outcomes = run_machine(machine, net, TuneOptions(out_dir=tmp_path / "o"), reporter)
