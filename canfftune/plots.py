@@ -95,4 +95,35 @@ def write_plots(report_dir: Path, res: TuneResult, counts_per_rad: float | None 
                      f"{tk.peak_after_counts:.1f} counts ({tk.ratio:.0f}x)")
         ax.legend(loc="upper right")
         out.append(_save(fig, report_dir / "tracking.png"))
+    out.append(write_summary(report_dir, res, [p.name for p in out]))
     return out
+
+
+def write_summary(report_dir: Path, res: TuneResult, images: list[str]) -> Path:
+    """A one-page Markdown summary (``summary.md``) that links the figures."""
+    lines = ["# canfftune report", ""]
+    if res.outcome is not None:
+        ident = res.outcome.ident
+        lines += ["| parameter | value | ±95 % |", "|---|---|---|"]
+        for name, est, unit in (("J", ident.j_kgm2, "kg·m²"), ("B", ident.b_nms_per_rad,
+                                "N·m·s/rad"), ("Mf", ident.mf_nm, "N·m"), ("Ma", ident.ma_nm,
+                                                                          "N·m")):
+            lines.append(f"| {name} | {est.value:.6g} {unit} | {est.ci95[1] - est.value:.2g} |")
+        lines += ["", f"Fit: R² {ident.r2:.6f}, residual {ident.rms_nm:.3g} N·m, condition "
+                  f"{ident.cond:.3g}, {ident.samples_used} samples ({ident.current} current).",
+                  ""]
+        if res.outcome.gains is not None:
+            lines += ["| gain | value | unit |", "|---|---|---|"]
+            lines += [f"| {g.name} | {g.value:.6g} | {g.unit} |"
+                      for g in res.outcome.gains.as_dict().values()]
+            lines.append("")
+    if res.tracking is not None:
+        tk = res.tracking
+        lines += [f"Validation move: peak tracking error {tk.peak_before_counts:.1f} -> "
+                  f"{tk.peak_after_counts:.2f} counts ({tk.ratio:.0f}x), RMS "
+                  f"{tk.rms_before_counts:.1f} -> {tk.rms_after_counts:.2f} counts.", ""]
+    lines += [f"Drive left {res.final_state}; stored: {'yes' if res.stored else 'no'}.", ""]
+    lines += [f"![{name}]({name})" for name in images]
+    path = report_dir / "summary.md"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path

@@ -20,6 +20,8 @@ def test_report_pngs(tmp_path):
     with simulated_drive(Path(prof.path), None) as cfg, network(cfg) as net:
         res = Run(Drive(net, prof), TuneOptions(out_dir=tmp_path), QuietReporter()).execute()
     paths = write_plots(tmp_path, res, 10000 / (2 * math.pi))
-    assert {p.name for p in paths} == {"fit.png", "recording.png", "tracking.png"}
-    for p in paths:
+    assert {p.name for p in paths} == {"fit.png", "recording.png", "tracking.png", "summary.md"}
+    summary = (tmp_path / "summary.md").read_text()
+    assert "![tracking.png](tracking.png)" in summary and "| J |" in summary
+    for p in paths[:-1]:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -94,7 +95,8 @@ def tune(profile_path: Path | None, machine_path: Path | None, repeat: int,
     if res.outcome is not None:
         doc["files"]["report"] = str(write_json(out / "report.json", doc))
         if report_dir is not None:
-            doc["files"]["plots"] = _plots(report_dir, res)
+            doc["files"]["plots"] = _plots(report_dir, res,
+                                           profile.scaling.position_counts_per_rev / (2 * math.pi))
             write_json(out / "report.json", doc)
     if as_json:
         click.echo(json.dumps(doc))
@@ -121,10 +123,10 @@ def _ask(text: str) -> bool:
         return False
 
 
-def _plots(report_dir: Path, res: TuneResult) -> list[str]:
+def _plots(report_dir: Path, res: TuneResult, counts_per_rad: float) -> list[str]:
     try:
         from ..plots import write_plots
     except ImportError:
         err_console.print("plots skipped: install the plot extra (pip install canfftune[plot])")
         return []
-    return [str(p) for p in write_plots(report_dir, res)]
+    return [str(p) for p in write_plots(report_dir, res, counts_per_rad)]
