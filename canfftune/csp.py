@@ -198,12 +198,6 @@ class CspPath:
             raise ProfileError(path, "csp.feedforward", "= 'torque_offset': the tool keeps the "
                                "gains for the upstream controller, which needs the drive built "
                                "by canfftune.csp.make_drive")
-        if cfg.cycle_hz != self.profile.scaling.fs_hz:
-            probe = drive.to_trace(Recording(cfg.cycle_hz, {"position_actual": np.zeros(4)}), {})
-            if abs(probe.fs_hz - cfg.cycle_hz) > 1e-6 * cfg.cycle_hz:
-                raise ProfileError(path, "csp.cycle_hz", f"= {cfg.cycle_hz:g}: a capture rate "
-                                   "other than scaling.fs_hz needs the drive built by "
-                                   "canfftune.csp.make_drive (traces timed at the capture rate)")
         self.stats: list[StreamStats] = []
         self.rated_torque_nm: float | None = None
         self._maps: list[PdoMap] = []

@@ -1,29 +1,24 @@
 """The Drive of a CSP profile (``[drive] motion = "csp"``, docs/csp.md).
 
-:class:`CspDrive` is a :class:`~canfftune.drive.Drive` that
-
-- times traces at the recording's own rate (the CSP capture rate may be below the drive's Fs,
-  which :meth:`Drive.to_trace` assumes), and
-- for ``csp.feedforward = "torque_offset"``, holds the gains of the upstream controller (the
-  tool streams them as torque offsets) instead of writing them to drive objects: they are read,
-  written, verified and stored-as like any gain, but never touch the bus, and are not part of a
-  backup (the drive has nothing to restore).
+:class:`CspDrive` is a :class:`~canfftune.drive.Drive` that, for
+``csp.feedforward = "torque_offset"``, holds the gains of the upstream controller (the tool
+streams them as torque offsets) instead of writing them to drive objects: they are read, written,
+verified and stored-as like any gain, but never touch the bus, and are not part of a backup (the
+drive has nothing to restore).
 
 :func:`make_drive` builds the Drive a profile needs.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
 import canopen
 
 from .csp_config import csp_config
-from .drive import Drive, Recording
-from .profile import GAIN_NAMES, Profile, Scaling
-from .trace import Trace
+from .drive import Drive
+from .profile import GAIN_NAMES, Profile
 
 
 class CspDrive(Drive):
@@ -62,17 +57,6 @@ class CspDrive(Drive):
 
     def stored_value(self, name: str, value: float) -> float | int:
         return float(value) if name in self.upstream_names else super().stored_value(name, value)
-
-    def to_trace(self, rec: Recording, metadata: Mapping[str, str]) -> Trace:
-        """As :meth:`Drive.to_trace`, timed at ``rec.fs_hz`` (the capture rate)."""
-        own: Scaling = self.profile.scaling
-        if rec.fs_hz == own.fs_hz:
-            return super().to_trace(rec, metadata)
-        self.scaling = dataclasses.replace(own, fs_hz=rec.fs_hz)
-        try:
-            return super().to_trace(rec, metadata)
-        finally:
-            self.scaling = own
 
 
 def make_drive(net: canopen.Network, profile: Profile, **kwargs: Any) -> Drive:

@@ -622,17 +622,19 @@ class Drive:
     def to_trace(self, rec: Recording, metadata: Mapping[str, str]) -> Trace:
         """SI trace from a recording: positions [rad], velocity [rad/s] re-timed by the
         profile's ``velocity_delay_s`` so that every column describes the same instant,
-        currents [A]."""
+        currents [A]. Timed at the recording's own rate ``rec.fs_hz`` (a cyclic capture may run
+        below the drive's loop rate)."""
         sc = self.scaling
+        fs = rec.fs_hz
         rad_per_count = TWO_PI / sc.position_counts_per_rev
         n = next(iter(rec.channels.values())).size
-        t = np.arange(n, dtype=np.float64) / sc.fs_hz
+        t = np.arange(n, dtype=np.float64) / fs
         cols: dict[str, np.ndarray] = {"t_s": t}
         ch = rec.channels
         if "velocity_actual" in ch:
             v = ch["velocity_actual"] * rad_per_count
             if self.profile.recorder.velocity_unit == "counts/sample":
-                v = v * sc.fs_hz
+                v = v * fs
             if sc.velocity_delay_s > 0 and n > 1:
                 v = np.interp(t + sc.velocity_delay_s, t, v)
             cols["velocity_rad_s"] = v
@@ -646,8 +648,8 @@ class Drive:
         if "velocity_rad_s" not in cols:
             if "position_rad" not in cols:
                 raise DriveError("the recording has neither velocity nor position actual")
-            cols["velocity_rad_s"] = np.gradient(cols["position_rad"], 1.0 / sc.fs_hz)
+            cols["velocity_rad_s"] = np.gradient(cols["position_rad"], 1.0 / fs)
         if not any(k in cols for k in ("current_a", "current_cmd_a")):
             cols["current_cmd_a"] = np.zeros(n)
-        meta = {"kt_nm_per_a": repr(sc.kt_nm_per_a), "fs_hz": repr(sc.fs_hz), **metadata}
+        meta = {"kt_nm_per_a": repr(sc.kt_nm_per_a), "fs_hz": repr(fs), **metadata}
         return make_trace(cols, meta, "recording")

@@ -166,10 +166,11 @@ def test_torque_offsets_are_streamed_from_the_upstream_gains():
         assert path.rated_torque_nm == pytest.approx(5.0)
 
 
-def test_plain_drive_refused_where_it_would_mistime_or_lose_gains():
+def test_plain_drive_times_at_the_capture_rate_but_cannot_keep_upstream_gains():
     with bench(profile(cycle_hz=500.0)) as b:
-        with pytest.raises(ProfileError, match=r"csp.cycle_hz: = 500: a capture rate other than"):
-            CspPath(Drive(b.net, b.profile))
+        tr = Drive(b.net, b.profile).to_trace(
+            Recording(500.0, {"position_actual": np.arange(10.0)}), {})
+        assert tr.fs_hz == pytest.approx(500.0) and tr.metadata["fs_hz"] == "500.0"
     with bench(profile(OFFSETS_PROFILE)) as b:
         with pytest.raises(ProfileError, match=r"csp.feedforward: = 'torque_offset'"):
             CspPath(Drive(b.net, b.profile))
