@@ -30,7 +30,7 @@ from canfftune.identify.fit import FitSettings
 from canfftune.identify.gains import compute_gains
 from canfftune.identify.scurve import Trajectory, concatenate
 from canfftune.profile import Profile, load_profile
-from canfftune.results import identify_trace
+from canfftune.results import fit_settings, identify_trace
 from canfftune.tune import plan_programs, tracking_of
 from canfftune_sim.axis import SimAxis
 from canfftune_sim.config import SimConfig, load_sim_config
@@ -98,10 +98,8 @@ PAPER_METHOD = FitSettings(min_speed_rad_s=0.0, guard_s=0.0, current="command",
 
 
 def ours(profile: Profile) -> FitSettings:
-    ids = profile.identify
-    return FitSettings(cutoff_hz=ids.cutoff_hz, filter_order=ids.filter_order,
-                       min_speed_rad_s=ids.min_speed_rad_s, guard_s=ids.guard_s,
-                       current="measured", current_loop_tau_s=profile.scaling.current_loop_tau_s)
+    """The tool's own settings for the profile, fitting the measured current."""
+    return fit_settings(profile, current="measured")
 
 
 def one(profile: Profile, cfg: SimConfig, seed: int, method: str, repeats: int = 1,

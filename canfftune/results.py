@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -49,11 +50,9 @@ def fit_settings(profile: Profile | None, cutoff_hz: float | None = None,
                            min_speed_rad_s=ids.min_speed_rad_s, guard_s=ids.guard_s,
                            current=ids.current,
                            current_loop_tau_s=profile.scaling.current_loop_tau_s)
-    return FitSettings(
-        cutoff_hz=base.cutoff_hz if cutoff_hz is None else cutoff_hz,
-        filter_order=base.filter_order, min_speed_rad_s=base.min_speed_rad_s,
-        guard_s=base.guard_s, current=base.current if current is None else current,
-        current_loop_tau_s=base.current_loop_tau_s, filter_sign=base.filter_sign)
+    return dataclasses.replace(
+        base, cutoff_hz=base.cutoff_hz if cutoff_hz is None else cutoff_hz,
+        current=base.current if current is None else current)
 
 
 def _peak(x: Any) -> float:

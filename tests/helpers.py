@@ -45,3 +45,12 @@ def smooth_velocity(fs_hz: float = FS, seed: int = 0):
         w_parts += [v0 + (v1 - v0) * s, np.full(n_hold, v1)]
         a_parts += [(v1 - v0) * ds, np.zeros(n_hold)]
     return np.concatenate(w_parts), np.concatenate(a_parts)
+
+
+def sim_truth(profile_path) -> dict[str, float]:
+    """The simulated axis' true J, B, Mf, Ma (the profile's [sim] table), JSON key names."""
+    from canfftune_sim.config import load_sim_config
+
+    c = load_sim_config(profile_path)
+    return {"J_kgm2": c.j_kgm2, "B_nms_per_rad": c.b_nms_per_rad, "Mf_nm": c.mf_nm,
+            "Ma_nm": c.ma_nm}

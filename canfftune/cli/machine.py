@@ -34,7 +34,7 @@ from ..machine import (
 from ..motion import Reporter
 from ..tune import TuneOptions, write_json
 from .console import console
-from .options import check_run_options
+from .options import ask, check_run_options
 from .report import RichReporter
 
 
@@ -169,11 +169,11 @@ def tune_machine(machine_path: Path, bus: BusConfig | None = None, sim: bool = F
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     out = out_dir or Path("canfftune-runs") / f"{machine.name.replace(' ', '-')}-{stamp}"
     opts = TuneOptions(out_dir=out, store=store, dry_run=dry_run)
-    ask = None if (sim or yes) else (confirm or _ask)
+    prompt = None if (sim or yes) else (confirm or ask)
     with contextlib.ExitStack() as stack:
         cfg = stack.enter_context(simulated_machine(machine, seed)) if sim else bus
         net = stack.enter_context(network(cfg))
-        outcomes = run_machine(machine, net, opts, _reporter, ask)
+        outcomes = run_machine(machine, net, opts, _reporter, prompt)
     doc = machine_json(machine, outcomes)
     doc["files"]["report"] = str(out / "report.json")
     for entry in doc["axes"]:
@@ -191,8 +191,3 @@ def tune_machine(machine_path: Path, bus: BusConfig | None = None, sim: bool = F
     return doc
 
 
-def _ask(text: str) -> bool:
-    try:
-        return click.confirm(text, default=False, err=True)
-    except click.Abort:
-        return False

@@ -66,3 +66,11 @@ def check_run_options(sim: bool, bus: BusConfig, seed: int | None, dry_run: bool
     if dry_run and store:
         raise click.UsageError("--dry-run moves and writes nothing, so there is nothing to "
                                "--store")
+
+
+def ask(text: str) -> bool:
+    """Ask the user on stderr; no answer (closed stdin, Ctrl-D) counts as no."""
+    try:
+        return click.confirm(text, default=False, err=True)
+    except click.Abort:
+        return False

@@ -18,7 +18,7 @@ from ..results import outcome_json
 from ..tune import Run, TuneOptions, TuneResult, write_json
 from .console import console, err_console
 from .machine import tune_machine
-from .options import bus_options, check_run_options, simulated_drive
+from .options import ask, bus_options, check_run_options, simulated_drive
 from .render import fit_table, gains_table, parameter_table, tracking_table
 from .report import RichReporter
 
@@ -85,7 +85,7 @@ def tune(profile_path: Path | None, machine_path: Path | None, repeat: int,
     out = report_dir or out_dir or Path("canfftune-runs") / f"{profile.drive.name}-{stamp}"
     opts = TuneOptions(out_dir=out, store=store, dry_run=dry_run, repeat=repeat)
     ui = RichReporter()
-    confirm = None if (sim or yes) else _ask
+    confirm = None if (sim or yes) else ask
     with contextlib.ExitStack() as stack:
         cfg = stack.enter_context(simulated_drive(profile_path, seed)) if sim else \
             BusConfig(interface, channel, bitrate)
@@ -116,11 +116,6 @@ def tune(profile_path: Path | None, machine_path: Path | None, repeat: int,
                   f"{res.final_state}")
 
 
-def _ask(text: str) -> bool:
-    try:
-        return click.confirm(text, default=False, err=True)
-    except click.Abort:
-        return False
 
 
 def _plots(report_dir: Path, res: TuneResult, counts_per_rad: float) -> list[str]:

@@ -7,7 +7,7 @@ import pytest
 from click.testing import CliRunner
 
 from canfftune.cli import main
-from canfftune_sim.config import load_sim_config
+from tests.helpers import sim_truth
 
 
 def tune(*args):
@@ -23,10 +23,6 @@ def error_line(stderr):
     return lines[0]
 
 
-def _truth(profile):
-    c = load_sim_config(profile)
-    return {"J_kgm2": c.j_kgm2, "B_nms_per_rad": c.b_nms_per_rad, "Mf_nm": c.mf_nm,
-            "Ma_nm": c.ma_nm}
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +41,7 @@ def runs(tmp_path_factory):
                                                   ("vertical-axis", 0.01, 0.02, 30)])
 def test_accuracy_and_tracking(runs, name, rtol, mf_rtol, cut):
     doc = runs[name]
-    truth = _truth(f"profiles/{name}.toml")
+    truth = sim_truth(f"profiles/{name}.toml")
     for k, v in truth.items():
         tol = mf_rtol if k == "Mf_nm" else rtol
         assert doc["parameters"][k] == pytest.approx(v, rel=tol), k
@@ -70,7 +66,7 @@ def test_repeat_runs_the_program_several_times_in_one_recording(tmp_path):
     assert "2 times" in r.stderr
     single = 14885  # samples of the paper program (tests/identify/test_scurve.py)
     assert doc["fit"]["samples"] + doc["fit"]["samples_excluded"] == 2 * single - 1
-    truth = _truth("profiles/paper-axis-noisy.toml")
+    truth = sim_truth("profiles/paper-axis-noisy.toml")
     for k, v in truth.items():
         assert doc["parameters"][k] == pytest.approx(v, rel=0.01), k
 
@@ -80,7 +76,7 @@ def test_designed_program_is_printed_and_identifies(tmp_path):
     assert r.exit_code == 0, r.stderr
     assert "designed from the limits" in r.stderr and "segment 3" in r.stderr
     doc = json.loads(r.stdout)
-    for k, v in _truth("profiles/paper-axis-designed.toml").items():
+    for k, v in sim_truth("profiles/paper-axis-designed.toml").items():
         assert doc["parameters"][k] == pytest.approx(v, rel=0.005), k
 
 

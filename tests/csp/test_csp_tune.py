@@ -10,18 +10,14 @@ from click.testing import CliRunner
 import canfftune_sim.node
 from canfftune.cli import main
 from canfftune.tune import Run, TuneOptions
-from canfftune_sim.config import load_sim_config
 from canfftune_sim.csp import SimCspDrive
+from tests.helpers import sim_truth
 
 from .harness import CSP_PROFILE, OFFSETS_PROFILE, Quiet, bench, profile
 
 TOL = {"J_kgm2": 0.01, "B_nms_per_rad": 0.01, "Mf_nm": 0.02, "Ma_nm": 0.01}
 
 
-def _truth(path):
-    c = load_sim_config(path)
-    return {"J_kgm2": c.j_kgm2, "B_nms_per_rad": c.b_nms_per_rad, "Mf_nm": c.mf_nm,
-            "Ma_nm": c.ma_nm}
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +38,7 @@ def cli_run(tmp_path_factory):
 
 def test_paper_axis_through_csp(cli_run):
     doc, stderr = cli_run
-    for k, v in _truth(CSP_PROFILE).items():
+    for k, v in sim_truth(CSP_PROFILE).items():
         assert doc["parameters"][k] == pytest.approx(v, rel=TOL[k]), k
     assert doc["tracking"]["ratio"] >= 30, doc["tracking"]
     assert doc["fit"]["fs_hz"] == 2500.0 and doc["fit"]["current"] == "measured"
@@ -59,7 +55,7 @@ def test_torque_offsets_at_500_hz(tmp_path):
         assert b.sim.torque_offset == 200  # Kc, at rest after the validation move
         assert b.sim.gains()["kc"] == 0.0  # the drive's own gains untouched
     assert res.outcome is not None and res.tracking is not None
-    for k, v in _truth(OFFSETS_PROFILE).items():
+    for k, v in sim_truth(OFFSETS_PROFILE).items():
         assert res.outcome.ident.values()[k] == pytest.approx(v, rel=TOL[k]), k
     assert res.outcome.ident.fs_hz == 500.0
     assert res.tracking.ratio >= 30

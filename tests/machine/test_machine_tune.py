@@ -12,7 +12,7 @@ from canfftune.bus import network
 from canfftune.machine import load_machine, run_machine
 from canfftune.motion import QuietReporter
 from canfftune.tune import TuneOptions
-from canfftune_sim.config import load_sim_config
+from tests.helpers import sim_truth
 
 from .harness import axis, cli, sims
 
@@ -21,10 +21,6 @@ SINGLE_TUNE_KEYS = {"parameters", "stderr", "ci95", "gains", "fit", "tracking", 
                     "written", "stored", "drive_state"}
 
 
-def _truth(profile_path):
-    c = load_sim_config(profile_path)
-    return {"J_kgm2": c.j_kgm2, "B_nms_per_rad": c.b_nms_per_rad, "Mf_nm": c.mf_nm,
-            "Ma_nm": c.ma_nm}
 
 
 def _error_line(stderr):
@@ -50,7 +46,7 @@ def test_one_json_object_with_one_entry_per_axis(machine_run):
         ("x", 1, "tuned", "table"), ("z", 2, "tuned", "table"), ("y", 3, "tuned", "csp")]
     for entry in doc["axes"]:
         assert SINGLE_TUNE_KEYS <= set(entry), entry.keys()
-        truth = _truth(entry["profile"])
+        truth = sim_truth(entry["profile"])
         for k, v in truth.items():
             assert entry["parameters"][k] == pytest.approx(v, rel=0.02 if k == "Mf_nm" else 0.01)
         assert entry["tracking"]["ratio"] >= 30
