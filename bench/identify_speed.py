@@ -18,9 +18,11 @@ FS = 2500.0
 
 
 def data(n: int) -> tuple[np.ndarray, np.ndarray]:
-    segs = [Segment(5 * 2 * math.pi, MoveLimits(50.0, 1000.0, 50000.0)),
-            Segment(15 * 2 * math.pi, MoveLimits(120.0, 2000.0, 100000.0)),
-            Segment(30 * 2 * math.pi, MoveLimits(200.0, 1000.0, 50000.0))]
+    segs = [
+        Segment(5 * 2 * math.pi, MoveLimits(50.0, 1000.0, 50000.0)),
+        Segment(15 * 2 * math.pi, MoveLimits(120.0, 2000.0, 100000.0)),
+        Segment(30 * 2 * math.pi, MoveLimits(200.0, 1000.0, 50000.0)),
+    ]
     prog = build_program(segs, FS, 0.05, 0.1)
     reps = math.ceil(n / prog.velocity_rad_s.size)
     w = np.tile(prog.velocity_rad_s, reps)[:n]

@@ -94,8 +94,9 @@ def main(profile: str = "profiles/paper-axis.toml") -> None:
             spy = can.Bus(interface="virtual", channel=cfg.channel)
             notifier = can.Notifier(spy, [frames.append])
             with network(cfg) as net:
-                res = Run(Drive(net, prof), TuneOptions(out_dir=Path(tmp)),
-                          QuietReporter()).execute()
+                res = Run(
+                    Drive(net, prof), TuneOptions(out_dir=Path(tmp)), QuietReporter()
+                ).execute()
             notifier.stop()
             spy.shutdown()
         wall = time.perf_counter() - t0
@@ -105,9 +106,11 @@ def main(profile: str = "profiles/paper-axis.toml") -> None:
     print(f"profile {profile}: wall time {wall:.2f} s (target < 15 s)")
     print(f"frames {len(frames)}")
     for rate in (500_000, 1_000_000):
-        print(f"  at {rate // 1000} kbit/s: all frames {total_bits / rate:.2f} s; block transfers "
-              f"{block_bits / rate:.3f} s against the payload minimum {seg_bits / rate:.3f} s "
-              f"(+{100 * (block_bits / seg_bits - 1):.2f} %)")
+        print(
+            f"  at {rate // 1000} kbit/s: all frames {total_bits / rate:.2f} s; block transfers "
+            f"{block_bits / rate:.3f} s against the payload minimum {seg_bits / rate:.3f} s "
+            f"(+{100 * (block_bits / seg_bits - 1):.2f} %)"
+        )
     print(f"tracking ratio {res.tracking.ratio:.1f}x")
 
 

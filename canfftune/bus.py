@@ -50,12 +50,16 @@ def open_bus(cfg: BusConfig) -> can.BusABC:
     try:
         return can.Bus(**cfg.kwargs())
     except can.CanInterfaceNotImplementedError as err:
-        raise BusError(f"CAN interface {cfg.interface!r} is not available ({err}); install its "
-                       "driver/python package or choose another --interface") from err
+        raise BusError(
+            f"CAN interface {cfg.interface!r} is not available ({err}); install its "
+            "driver/python package or choose another --interface"
+        ) from err
     except Exception as err:  # an interface's constructor raises what it likes
-        raise BusError(f"cannot open CAN bus {cfg.interface or '(configured)'}:"
-                       f"{cfg.channel or '(configured)'} ({type(err).__name__}: {err}); check "
-                       "--interface/--channel/--bitrate") from err
+        raise BusError(
+            f"cannot open CAN bus {cfg.interface or '(configured)'}:"
+            f"{cfg.channel or '(configured)'} ({type(err).__name__}: {err}); check "
+            "--interface/--channel/--bitrate"
+        ) from err
 
 
 @contextmanager

@@ -61,11 +61,24 @@ from .profile import ObjectRef
 __all__ = ["CspDrive", "CspPath", "StreamStats", "make_drive"]
 
 MODE_CSP = 8
-_NUMPY = {"int8": "i1", "uint8": "u1", "int16": "<i2", "uint16": "<u2", "int32": "<i4",
-          "uint32": "<u4", "real32": "<f4"}
-_OD_TYPES = {"int8": cod.INTEGER8, "uint8": cod.UNSIGNED8, "int16": cod.INTEGER16,
-             "uint16": cod.UNSIGNED16, "int32": cod.INTEGER32, "uint32": cod.UNSIGNED32,
-             "real32": cod.REAL32}
+_NUMPY = {
+    "int8": "i1",
+    "uint8": "u1",
+    "int16": "<i2",
+    "uint16": "<u2",
+    "int32": "<i4",
+    "uint32": "<u4",
+    "real32": "<f4",
+}
+_OD_TYPES = {
+    "int8": cod.INTEGER8,
+    "uint8": cod.UNSIGNED8,
+    "int16": cod.INTEGER16,
+    "uint16": cod.UNSIGNED16,
+    "int32": cod.INTEGER32,
+    "uint32": cod.UNSIGNED32,
+    "real32": cod.REAL32,
+}
 _MISSING_OBJECT = (0x06020000, 0x06090011)
 #: TPDO entries that a gap holds at the last value received (the others are interpolated)
 _HELD = ("statusword", "error_code", "modes_display", "sync_echo")
@@ -119,13 +132,15 @@ def _add_od(od: cod.ObjectDictionary, entries: Mapping[str, ObjectRef]) -> None:
             rec.add_member(var)
 
 
-def _add_pdo_params(od: cod.ObjectDictionary, numbers: Sequence[int], com: int, mapping: int
-                    ) -> None:
+def _add_pdo_params(
+    od: cod.ObjectDictionary, numbers: Sequence[int], com: int, mapping: int
+) -> None:
     """Describe the communication and mapping parameters of PDOs ``numbers``."""
     for n in numbers:
-        for index, subs in ((com + n - 1, ((1, cod.UNSIGNED32), (2, cod.UNSIGNED8))),
-                            (mapping + n - 1, ((0, cod.UNSIGNED8),
-                                               *((s, cod.UNSIGNED32) for s in range(1, 9))))):
+        for index, subs in (
+            (com + n - 1, ((1, cod.UNSIGNED32), (2, cod.UNSIGNED8))),
+            (mapping + n - 1, ((0, cod.UNSIGNED8), *((s, cod.UNSIGNED32) for s in range(1, 9)))),
+        ):
             if index in od:
                 continue
             rec = cod.ODRecord(f"PDO parameter 0x{index:04X}", index)
@@ -139,8 +154,7 @@ def _add_pdo_params(od: cod.ObjectDictionary, numbers: Sequence[int], com: int, 
 class _Capture:
     """TPDO frames of one run by cycle; the notifier thread adds, the streaming thread waits."""
 
-    def __init__(self, n_cycles: int, n_maps: int, echo: Mapping[int, int],
-                 overflow: int) -> None:
+    def __init__(self, n_cycles: int, n_maps: int, echo: Mapping[int, int], overflow: int) -> None:
         self.cond = threading.Condition()
         self.cycle = -1
         self.frames: list[list[bytes | None]] = [[None] * n_cycles for _ in range(n_maps)]
@@ -187,17 +201,27 @@ class CspPath:
     construction for a profile this drive object cannot serve (see :class:`CspDrive`).
     """
 
-    def __init__(self, drive: Drive, poll_s: float = 0.02, timeout_factor: float = 3.0,
-                 timeout_margin_s: float = 5.0) -> None:
+    def __init__(
+        self,
+        drive: Drive,
+        poll_s: float = 0.02,
+        timeout_factor: float = 3.0,
+        timeout_margin_s: float = 5.0,
+    ) -> None:
         self.d = drive
         self.profile = drive.profile
-        self.cfg: CspConfig = drive.csp if isinstance(drive, CspDrive) else \
-            csp_config(drive.profile)
+        self.cfg: CspConfig = (
+            drive.csp if isinstance(drive, CspDrive) else csp_config(drive.profile)
+        )
         cfg, path = self.cfg, self.profile.path
         if cfg.feedforward == "torque_offset" and not isinstance(drive, CspDrive):
-            raise ProfileError(path, "csp.feedforward", "= 'torque_offset': the tool keeps the "
-                               "gains for the upstream controller, which needs the drive built "
-                               "by canfftune.csp.make_drive")
+            raise ProfileError(
+                path,
+                "csp.feedforward",
+                "= 'torque_offset': the tool keeps the "
+                "gains for the upstream controller, which needs the drive built "
+                "by canfftune.csp.make_drive",
+            )
         self.stats: list[StreamStats] = []
         self.rated_torque_nm: float | None = None
         self._maps: list[PdoMap] = []
@@ -212,20 +236,27 @@ class CspPath:
         d, cfg, prof = self.d, self.cfg, self.profile
         node, net = d.node, d.node.network
         node_id = prof.drive.node_id
-        ui.step(f"configuring {len(cfg.rpdos)} RPDO(s) and {len(cfg.tpdos)} TPDO(s) for cyclic "
-                f"synchronous position at {cfg.cycle_hz:g} Hz")
+        ui.step(
+            f"configuring {len(cfg.rpdos)} RPDO(s) and {len(cfg.tpdos)} TPDO(s) for cyclic "
+            f"synchronous position at {cfg.cycle_hz:g} Hz"
+        )
         try:
-            modes = struct.unpack_from("<I", d.upload(0x6502, 0, "reading the supported drive "
-                                                      "modes (0x6502)").ljust(4, b"\0"))[0]
+            modes = struct.unpack_from(
+                "<I",
+                d.upload(0x6502, 0, "reading the supported drive modes (0x6502)").ljust(4, b"\0"),
+            )[0]
         except SdoAbort:
             modes = None  # not every drive has 0x6502: the mapping will tell
         if modes is not None and not modes & 0x80:
-            raise DriveError(f"node {node_id} does not support cyclic synchronous position "
-                             f"(0x6502 = 0x{modes:08X}, bit 7 clear); use motion = \"table\" or "
-                             "another drive")
+            raise DriveError(
+                f"node {node_id} does not support cyclic synchronous position "
+                f'(0x6502 = 0x{modes:08X}, bit 7 clear); use motion = "table" or '
+                "another drive"
+            )
         od = node.object_dictionary
-        _add_od(od, {name: cfg.ref(prof, name) for s in (*cfg.rpdos, *cfg.tpdos)
-                     for name in s.objects})
+        _add_od(
+            od, {name: cfg.ref(prof, name) for s in (*cfg.rpdos, *cfg.tpdos) for name in s.objects}
+        )
         numbers_r = sorted({1, 2, 3, 4} | {s.number for s in cfg.rpdos})
         numbers_t = sorted({1, 2, 3, 4} | {s.number for s in cfg.tpdos})
         _add_pdo_params(od, numbers_r, 0x1400, 0x1600)
@@ -239,20 +270,27 @@ class CspPath:
         for kind, com, base in (("r", 0x1400, 0x200), ("t", 0x1800, 0x180)):
             for n in range(1, 5):  # other PDOs off: their frames would look like ours
                 if (kind, n) not in used:
-                    self._write_ignoring_missing(com + n - 1, 1, struct.pack(
-                        "<I", 0x80000000 | (base + 0x100 * (n - 1) + node_id)))
-        self._rmaps = [self._save(node.rpdo[s.number], s, s.can_id("rpdo", node_id), "RPDO")
-                       for s in cfg.rpdos]
-        self._maps = [self._save(node.tpdo[s.number], s, s.can_id("tpdo", node_id), "TPDO")
-                      for s in cfg.tpdos]
+                    self._write_ignoring_missing(
+                        com + n - 1,
+                        1,
+                        struct.pack("<I", 0x80000000 | (base + 0x100 * (n - 1) + node_id)),
+                    )
+        self._rmaps = [
+            self._save(node.rpdo[s.number], s, s.can_id("rpdo", node_id), "RPDO") for s in cfg.rpdos
+        ]
+        self._maps = [
+            self._save(node.tpdo[s.number], s, s.can_id("tpdo", node_id), "TPDO") for s in cfg.tpdos
+        ]
         for i, m in enumerate(self._maps):
             m.add_callback(functools.partial(self._on_tpdo, i))
         self._write_sync_settings()
         if cfg.current_source == "torque_actual" or cfg.feedforward == "torque_offset":
             mnm = float(d.read("rated_torque"))
             if not mnm > 0:
-                raise DriveError(f"the drive reports a rated torque (0x6076) of {mnm:g} mN·m; "
-                                 "torque actual/offset need it > 0")
+                raise DriveError(
+                    f"the drive reports a rated torque (0x6076) of {mnm:g} mN·m; "
+                    "torque actual/offset need it > 0"
+                )
             self.rated_torque_nm = mnm / 1000.0
         _call("NMT start", lambda: self._nmt("OPERATIONAL"))
         self._configured = True
@@ -273,8 +311,10 @@ class CspPath:
             ref = self.cfg.ref(self.profile, name)
             m.add_variable(ref.index, ref.subindex)
         m.cob_id, m.trans_type, m.enabled, m.rtr_allowed = cob_id, 1, True, False
-        what = (f"saving the {kind}{spec.number} mapping ({', '.join(spec.objects)}) at COB-ID "
-                f"0x{cob_id:03X}")
+        what = (
+            f"saving the {kind}{spec.number} mapping ({', '.join(spec.objects)}) at COB-ID "
+            f"0x{cob_id:03X}"
+        )
         for attempt in range(self.d.retries + 1):  # the same writes again: safe to repeat
             try:
                 _call(what, m.save)
@@ -290,13 +330,21 @@ class CspPath:
         if cfg.period_object == "communication_cycle_period":
             d.download(0x1006, 0, struct.pack("<I", 0), "writing 0x1006 = 0 (before 0x1019)")
         if cfg.sync_counter_overflow:
-            d.download(0x1019, 0, bytes([cfg.sync_counter_overflow]),
-                       f"writing the SYNC counter overflow 0x1019 = {cfg.sync_counter_overflow}")
+            d.download(
+                0x1019,
+                0,
+                bytes([cfg.sync_counter_overflow]),
+                f"writing the SYNC counter overflow 0x1019 = {cfg.sync_counter_overflow}",
+            )
         else:
             self._write_ignoring_missing(0x1019, 0, b"\0")
         if cfg.sync_cob_id != 0x80:
-            d.download(0x1005, 0, struct.pack("<I", cfg.sync_cob_id),
-                       f"writing the SYNC COB-ID 0x1005 = 0x{cfg.sync_cob_id:03X}")
+            d.download(
+                0x1005,
+                0,
+                struct.pack("<I", cfg.sync_cob_id),
+                f"writing the SYNC COB-ID 0x1005 = 0x{cfg.sync_cob_id:03X}",
+            )
         if cfg.period_object == "communication_cycle_period":
             us = int(round(period_s * 1e6))
             d.download(0x1006, 0, struct.pack("<I", us), f"writing 0x1006 = {us} µs")
@@ -339,33 +387,50 @@ class CspPath:
         ts = traj.t_s
         w = np.interp(t, ts, traj.velocity_rad_s)
         a = np.interp(t, ts, traj.acceleration_rad_s2)
-        out = (gains["kaff"] * a / acceleration_unit_rad_s2(sc.kaff_input, sc)
-               + gains["kb"] * w / velocity_unit_rad_s(sc.kb_input, sc)
-               + gains["kfff"] * np.sign(w) + gains["kc"])
+        out = (
+            gains["kaff"] * a / acceleration_unit_rad_s2(sc.kaff_input, sc)
+            + gains["kb"] * w / velocity_unit_rad_s(sc.kb_input, sc)
+            + gains["kfff"] * np.sign(w)
+            + gains["kc"]
+        )
         assert self.rated_torque_nm is not None
-        per_mille = np.rint(out / output_per_amp(sc) * sc.kt_nm_per_a / self.rated_torque_nm
-                            * 1000.0)
+        per_mille = np.rint(
+            out / output_per_amp(sc) * sc.kt_nm_per_a / self.rated_torque_nm * 1000.0
+        )
         if np.max(np.abs(per_mille)) > 32767:
-            raise DriveError(f"the torque offset reaches {np.max(np.abs(per_mille)):.0f} per "
-                             "mille of the rated torque, beyond 0x60B2's int16")
+            raise DriveError(
+                f"the torque offset reaches {np.max(np.abs(per_mille)):.0f} per "
+                "mille of the rated torque, beyond 0x60B2's int16"
+            )
         return per_mille
 
-    def _payloads(self, targets: np.ndarray, offsets: np.ndarray | None
-                  ) -> list[tuple[PdoMap, bytes, int]]:
+    def _payloads(
+        self, targets: np.ndarray, offsets: np.ndarray | None
+    ) -> list[tuple[PdoMap, bytes, int]]:
         """Every cycle's data of each RPDO, as one buffer and the frame size."""
         out = []
         for spec, m in zip(self.cfg.rpdos, self._rmaps, strict=True):
-            fields = [(name, _NUMPY[self.cfg.ref(self.profile, name).type])
-                      for name in spec.objects]
+            fields = [
+                (name, _NUMPY[self.cfg.ref(self.profile, name).type]) for name in spec.objects
+            ]
             arr = np.zeros(targets.size, dtype=fields)
             for name, _ in fields:
-                arr[name] = targets if name == "target_position" else \
-                    (offsets if offsets is not None else 0)
+                arr[name] = (
+                    targets
+                    if name == "target_position"
+                    else (offsets if offsets is not None else 0)
+                )
             out.append((m, arr.tobytes(), arr.dtype.itemsize))
         return out
 
-    def play(self, traj: Trajectory, channels: Sequence[str], label: str, ui: Reporter,
-             fresh: bool = False) -> Recording:
+    def play(
+        self,
+        traj: Trajectory,
+        channels: Sequence[str],
+        label: str,
+        ui: Reporter,
+        fresh: bool = False,
+    ) -> Recording:
         d, cfg = self.d, self.cfg
         self._configure(ui)
         pos, _, _ = self._sample(traj)
@@ -379,23 +444,31 @@ class CspPath:
         if np.max(np.abs(targets)) >= 2**31:
             raise DriveError(f"the {label} leaves the int32 range of the target position")
         payloads = self._payloads(targets, offsets)
-        ui.step(f"{label}: streaming {n} setpoints at {cfg.cycle_hz:g} Hz"
-                + (" with torque offsets" if offsets is not None else ""))
+        ui.step(
+            f"{label}: streaming {n} setpoints at {cfg.cycle_hz:g} Hz"
+            + (" with torque offsets" if offsets is not None else "")
+        )
         d.enable()
         cap = self._stream(payloads, n, label, ui)
         d.disable()
         rec = self._recording(cap, targets, channels, label)
         st = self.stats[-1]
-        ui.step(f"{label}: {st.cycles} cycles, TPDO frames missed {st.missed}, late {st.late}, "
-                f"interpolated {st.interpolated}")
+        ui.step(
+            f"{label}: {st.cycles} cycles, TPDO frames missed {st.missed}, late {st.late}, "
+            f"interpolated {st.interpolated}"
+        )
         return rec
 
-    def _stream(self, payloads: list[tuple[PdoMap, bytes, int]], n: int, label: str,
-                ui: Reporter) -> _Capture:
+    def _stream(
+        self, payloads: list[tuple[PdoMap, bytes, int]], n: int, label: str, ui: Reporter
+    ) -> _Capture:
         d, cfg = self.d, self.cfg
         net = d.node.network
-        echo = {i: self._offset_of(spec, "sync_echo") for i, spec in enumerate(cfg.tpdos)
-                if "sync_echo" in spec.objects}
+        echo = {
+            i: self._offset_of(spec, "sync_echo")
+            for i, spec in enumerate(cfg.tpdos)
+            if "sync_echo" in spec.objects
+        }
         sw_map, sw_off = self._locate("statusword")
         ov = cfg.sync_counter_overflow
         syncs = [bytes([c % ov + 1]) for c in range(ov)] if ov else [b""]
@@ -408,7 +481,7 @@ class CspPath:
             t0 = time.monotonic()
             for k in range(n):
                 for m, buf, size in payloads:
-                    m.data = bytearray(buf[k * size:(k + 1) * size])
+                    m.data = bytearray(buf[k * size : (k + 1) * size])
                     m.transmit()
                 cap.begin(k)
                 net.send_message(cfg.sync_cob_id, syncs[k % len(syncs)])
@@ -437,9 +510,11 @@ class CspPath:
         if statusword & 0x6F != 0x27:
             st = cia402_state(statusword)
             code = self.d.error_code()
-            raise DriveError(f"drive left Operation Enabled ({st}, error code 0x{code:04X}) "
-                             f"during the {label}; check the following-error window and the "
-                             "setpoints")
+            raise DriveError(
+                f"drive left Operation Enabled ({st}, error code 0x{code:04X}) "
+                f"during the {label}; check the following-error window and the "
+                "setpoints"
+            )
 
     def _offset_of(self, spec: PdoSpec, name: str) -> int:
         pos = 0
@@ -455,8 +530,9 @@ class CspPath:
                 return i, self._offset_of(spec, name)
         raise KeyError(name)
 
-    def _recording(self, cap: _Capture, targets: np.ndarray, channels: Sequence[str],
-                   label: str) -> Recording:
+    def _recording(
+        self, cap: _Capture, targets: np.ndarray, channels: Sequence[str], label: str
+    ) -> Recording:
         cfg, prof = self.cfg, self.profile
         n = targets.size
         cols: dict[str, np.ndarray] = {}
@@ -466,29 +542,38 @@ class CspPath:
             frames = cap.frames[i]
             ok = np.array([f is not None for f in frames])
             blank = bytes(dtype.itemsize)
-            arr = np.frombuffer(b"".join(f[:dtype.itemsize].ljust(dtype.itemsize, b"\0")
-                                         if f is not None else blank for f in frames),
-                                dtype=dtype)
+            arr = np.frombuffer(
+                b"".join(
+                    f[: dtype.itemsize].ljust(dtype.itemsize, b"\0") if f is not None else blank
+                    for f in frames
+                ),
+                dtype=dtype,
+            )
             gaps = _runs(~ok)
             missed += int((~ok).sum())
             longest = max([longest, *(g for _, g in gaps)])
             if gaps and (cfg.gap == "refuse" or longest > cfg.max_gap_cycles):
                 first = gaps[0][0]
-                self.stats.append(StreamStats(label, n, cfg.cycle_hz, missed, cap.late, 0,
-                                              longest))
+                self.stats.append(StreamStats(label, n, cfg.cycle_hz, missed, cap.late, 0, longest))
                 raise DriveError(
                     f"the {label}: TPDO{spec.number} missing in {int((~ok).sum())} of {n} "
                     f"cycles ({cap.late} frames late), longest gap {longest} cycles, first at "
                     f"cycle {first}; csp.gap = {cfg.gap!r}"
-                    + (f", max_gap_cycles = {cfg.max_gap_cycles}" if cfg.gap == "interpolate"
-                       else "") + "; check the bus load and the drive's PDO timing")
+                    + (
+                        f", max_gap_cycles = {cfg.max_gap_cycles}"
+                        if cfg.gap == "interpolate"
+                        else ""
+                    )
+                    + "; check the bus load and the drive's PDO timing"
+                )
             idx = np.flatnonzero(ok)
             for o in spec.objects:
                 col = arr[o].astype(np.float64)
                 if gaps and idx.size:
                     if o in _HELD:  # a status is held, not interpolated
-                        col = col[idx[np.maximum(np.searchsorted(idx, np.arange(n), "right") - 1,
-                                                 0)]]
+                        col = col[
+                            idx[np.maximum(np.searchsorted(idx, np.arange(n), "right") - 1, 0)]
+                        ]
                     else:
                         col[~ok] = np.interp(np.flatnonzero(~ok), idx, col[idx])
                 cols[o] = col
@@ -498,13 +583,15 @@ class CspPath:
         if cfg.current_source == "torque_actual":
             assert self.rated_torque_nm is not None
             torque_nm = cols["torque_actual"] * self.rated_torque_nm / 1000.0
-            cols["current_actual"] = torque_nm / prof.scaling.kt_nm_per_a \
-                * prof.scaling.current_counts_per_a
+            cols["current_actual"] = (
+                torque_nm / prof.scaling.kt_nm_per_a * prof.scaling.current_counts_per_a
+            )
         cols["position_demand"] = targets.astype(np.float64)
         # velocity_source = "position": no velocity column, so the trace takes the central
         # difference of position actual at the capture rate (Drive.to_trace)
         recorded = ("position_demand", "position_actual", "current_actual") + (
-            ("velocity_actual",) if cfg.velocity_source == "velocity_actual" else ())
+            ("velocity_actual",) if cfg.velocity_source == "velocity_actual" else ()
+        )
         wanted = [c for c in recorded if c in channels]
         return Recording(cfg.cycle_hz, {c: cols[c] for c in wanted})
 

@@ -24,12 +24,19 @@ VELOCITY_SOURCES = ("position", "velocity_actual")
 FEEDFORWARDS = ("drive_gains", "torque_offset")
 PERIOD_OBJECTS = ("interpolation_time_period", "communication_cycle_period", "none")
 #: bytes of each mappable object type
-TYPE_BYTES = {"int8": 1, "uint8": 1, "int16": 2, "uint16": 2, "int32": 4, "uint32": 4,
-              "real32": 4}
+TYPE_BYTES = {"int8": 1, "uint8": 1, "int16": 2, "uint16": 2, "int32": 4, "uint32": 4, "real32": 4}
 #: what an RPDO may carry (the tool streams these), what a TPDO may carry (the tool records)
 RPDO_OBJECTS = ("target_position", "torque_offset")
-TPDO_OBJECTS = ("position_actual", "velocity_actual", "statusword", "current_actual",
-                "torque_actual", "error_code", "modes_display", "sync_echo")
+TPDO_OBJECTS = (
+    "position_actual",
+    "velocity_actual",
+    "statusword",
+    "current_actual",
+    "torque_actual",
+    "error_code",
+    "modes_display",
+    "sync_echo",
+)
 #: COB-IDs a PDO may use (the predefined connection set's PDO range)
 PDO_COB_RANGE = (0x181, 0x57F)
 _PDO_BASE = {"rpdo": 0x200, "tpdo": 0x180}
@@ -112,14 +119,16 @@ class _Csp:
         self.used.add(key)
         return self.data.get(key, default)
 
-    def number(self, key: str, default: float, lo: float, hi: float, lo_open: bool = False
-               ) -> float:
+    def number(
+        self, key: str, default: float, lo: float, hi: float, lo_open: bool = False
+    ) -> float:
         v = self.get(key, default)
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise self.fail(key, f"= {v!r}: expected a finite number")
         if v < lo or (lo_open and v == lo) or v > hi:
-            raise self.fail(key, f"= {v!r}: expected {'>' if lo_open else '>='} {lo:g} and "
-                            f"<= {hi:g}")
+            raise self.fail(
+                key, f"= {v!r}: expected {'>' if lo_open else '>='} {lo:g} and <= {hi:g}"
+            )
         return float(v)
 
     def integer(self, key: str, default: int | None, lo: int, hi: int) -> int:
@@ -137,8 +146,9 @@ class _Csp:
     def done(self) -> None:
         unknown = sorted(set(self.data) - self.used)
         if unknown:
-            raise self.fail(unknown[0], f"unknown key (value {self.data[unknown[0]]!r}); see "
-                            "docs/csp.md")
+            raise self.fail(
+                unknown[0], f"unknown key (value {self.data[unknown[0]]!r}); see docs/csp.md"
+            )
 
 
 def _echo(t: _Csp) -> ObjectRef | None:
@@ -146,16 +156,20 @@ def _echo(t: _Csp) -> ObjectRef | None:
     if raw is None:
         return None
     e = _Csp(t.path, "csp.sync_echo", raw)
-    ref = ObjectRef(e.integer("index", None, 0x1000, 0xFFFF), e.integer("subindex", 0, 0, 255),
-                    e.choice("type", "uint8", OBJECT_TYPES))
+    ref = ObjectRef(
+        e.integer("index", None, 0x1000, 0xFFFF),
+        e.integer("subindex", 0, 0, 255),
+        e.choice("type", "uint8", OBJECT_TYPES),
+    )
     e.done()
     if ref.type != "uint8":
         raise t.fail("sync_echo", f"type = {ref.type!r}: the SYNC counter is a uint8")
     return ref
 
 
-def _pdos(t: _Csp, direction: str, default: tuple[PdoSpec, ...], profile: Profile,
-          echo: ObjectRef | None) -> tuple[PdoSpec, ...]:
+def _pdos(
+    t: _Csp, direction: str, default: tuple[PdoSpec, ...], profile: Profile, echo: ObjectRef | None
+) -> tuple[PdoSpec, ...]:
     raw = t.get(direction, None)
     if raw is None:
         specs = default
@@ -168,28 +182,41 @@ def _pdos(t: _Csp, direction: str, default: tuple[PdoSpec, ...], profile: Profil
     for i, spec in enumerate(specs):
         key = f"{direction}[{i}]"
         if spec.number in numbers:
-            raise t.fail(f"{key}.number", f"= {spec.number}: two {direction.upper()}s with the "
-                         "same number")
+            raise t.fail(
+                f"{key}.number", f"= {spec.number}: two {direction.upper()}s with the same number"
+            )
         numbers.add(spec.number)
         if spec.cob_id is None and spec.number > 4:
-            raise t.fail(f"{key}.cob_id", f"missing: {direction.upper()} {spec.number} has no "
-                         "predefined COB-ID (only 1..4); give one")
+            raise t.fail(
+                f"{key}.cob_id",
+                f"missing: {direction.upper()} {spec.number} has no "
+                "predefined COB-ID (only 1..4); give one",
+            )
         size = 0
         for name in spec.objects:
             if name not in allowed:
-                raise t.fail(f"{key}.objects", f"= {list(spec.objects)!r}: {name!r} cannot go "
-                             f"in an {direction.upper()}; expected some of {', '.join(allowed)}")
+                raise t.fail(
+                    f"{key}.objects",
+                    f"= {list(spec.objects)!r}: {name!r} cannot go "
+                    f"in an {direction.upper()}; expected some of {', '.join(allowed)}",
+                )
             ref = echo if name == "sync_echo" else profile.objects.get(name)
             if ref is None:
-                raise t.fail(f"{key}.objects", f"= {list(spec.objects)!r}: {name!r} is not "
-                             "mapped; add it to [objects]" if name != "sync_echo" else
-                             f"= {list(spec.objects)!r}: 'sync_echo' needs csp.sync_echo")
+                raise t.fail(
+                    f"{key}.objects",
+                    f"= {list(spec.objects)!r}: {name!r} is not mapped; add it to [objects]"
+                    if name != "sync_echo"
+                    else f"= {list(spec.objects)!r}: 'sync_echo' needs csp.sync_echo",
+                )
             if ref.type not in TYPE_BYTES:
                 raise t.fail(f"{key}.objects", f"{name!r} is a {ref.type}: a PDO carries numbers")
             size += TYPE_BYTES[ref.type]
         if size > 8:
-            raise t.fail(f"{key}.objects", f"= {list(spec.objects)!r}: {size} bytes, a PDO "
-                         "carries at most 8; split them over two PDOs")
+            raise t.fail(
+                f"{key}.objects",
+                f"= {list(spec.objects)!r}: {size} bytes, a PDO "
+                "carries at most 8; split them over two PDOs",
+            )
     return specs
 
 
@@ -199,8 +226,7 @@ def _pdo(p: _Csp) -> PdoSpec:
     if cob is not None:
         cob = p.integer("cob_id", None, *PDO_COB_RANGE)
     objects = p.get("objects", None)
-    if not isinstance(objects, list) or not objects or not all(isinstance(o, str)
-                                                               for o in objects):
+    if not isinstance(objects, list) or not objects or not all(isinstance(o, str) for o in objects):
         raise p.fail("objects", f"= {objects!r}: expected a non-empty list of object names")
     p.done()
     return PdoSpec(number, cob, tuple(objects))
@@ -208,24 +234,32 @@ def _pdo(p: _Csp) -> PdoSpec:
 
 def _placement(t: _Csp, cfg: CspConfig) -> None:
     """Each object the path needs is carried exactly once; nothing is carried twice."""
-    need_r = ["target_position"] + (["torque_offset"] if cfg.feedforward == "torque_offset"
-                                    else [])
+    need_r = ["target_position"] + (["torque_offset"] if cfg.feedforward == "torque_offset" else [])
     need_t = ["position_actual", "statusword", cfg.current_source] + (
-        ["velocity_actual"] if cfg.velocity_source == "velocity_actual" else [])
+        ["velocity_actual"] if cfg.velocity_source == "velocity_actual" else []
+    )
     for direction, specs, need in (("rpdo", cfg.rpdos, need_r), ("tpdo", cfg.tpdos, need_t)):
         carried = [o for s in specs for o in s.objects]
         for name in sorted(set(carried) - {"sync_echo"}):  # the echo may go in every TPDO
             if carried.count(name) > 1:
-                raise t.fail(direction, f"{name!r} is carried {carried.count(name)} times; map "
-                             "it in one PDO")
+                raise t.fail(
+                    direction, f"{name!r} is carried {carried.count(name)} times; map it in one PDO"
+                )
         for name in need:
             if name not in carried:
-                raise t.fail(direction, f"no {direction.upper()} carries {name!r}; the CSP path "
-                             f"needs {', '.join(need)}")
-        if direction == "rpdo" and "torque_offset" in carried and \
-                cfg.feedforward != "torque_offset":
-            raise t.fail("rpdo", "'torque_offset' is streamed only with feedforward = "
-                         "\"torque_offset\"")
+                raise t.fail(
+                    direction,
+                    f"no {direction.upper()} carries {name!r}; the CSP path "
+                    f"needs {', '.join(need)}",
+                )
+        if (
+            direction == "rpdo"
+            and "torque_offset" in carried
+            and cfg.feedforward != "torque_offset"
+        ):
+            raise t.fail(
+                "rpdo", "'torque_offset' is streamed only with feedforward = \"torque_offset\""
+            )
 
 
 def period_value(period_s: float) -> tuple[int, int] | None:
@@ -240,13 +274,21 @@ def period_value(period_s: float) -> tuple[int, int] | None:
 def _check_period(t: _Csp, cfg: CspConfig) -> None:
     period_s = 1.0 / cfg.cycle_hz
     if cfg.period_object == "interpolation_time_period" and period_value(period_s) is None:
-        raise t.fail("cycle_hz", f"= {cfg.cycle_hz!r}: 0x60C2 cannot express 1/cycle_hz = "
-                     f"{period_s:.6g} s as 1..255 times a power of ten; choose another rate or "
-                     "period_object")
-    if cfg.period_object == "communication_cycle_period" and \
-            abs(period_s * 1e6 - round(period_s * 1e6)) > 1e-6:
-        raise t.fail("cycle_hz", f"= {cfg.cycle_hz!r}: 0x1006 takes whole microseconds, "
-                     f"1/cycle_hz = {period_s * 1e6:.6g} µs")
+        raise t.fail(
+            "cycle_hz",
+            f"= {cfg.cycle_hz!r}: 0x60C2 cannot express 1/cycle_hz = "
+            f"{period_s:.6g} s as 1..255 times a power of ten; choose another rate or "
+            "period_object",
+        )
+    if (
+        cfg.period_object == "communication_cycle_period"
+        and abs(period_s * 1e6 - round(period_s * 1e6)) > 1e-6
+    ):
+        raise t.fail(
+            "cycle_hz",
+            f"= {cfg.cycle_hz!r}: 0x1006 takes whole microseconds, "
+            f"1/cycle_hz = {period_s * 1e6:.6g} µs",
+        )
 
 
 def csp_config(profile: Profile) -> CspConfig:
@@ -255,37 +297,59 @@ def csp_config(profile: Profile) -> CspConfig:
     fs, cutoff = profile.scaling.fs_hz, profile.identify.cutoff_hz
     cycle = t.number("cycle_hz", fs, 0.0, fs, lo_open=True)
     if cycle <= 2.0 * cutoff:
-        raise t.fail("cycle_hz", f"= {cycle!r}: identification at the capture rate needs it above "
-                     f"twice identify.cutoff_hz ({cutoff:g} Hz)")
-    source = t.choice("current_source", "torque_actual" if "torque_actual" in profile.objects
-                      and "current_actual" not in profile.objects else "current_actual",
-                      CURRENT_SOURCES)
+        raise t.fail(
+            "cycle_hz",
+            f"= {cycle!r}: identification at the capture rate needs it above "
+            f"twice identify.cutoff_hz ({cutoff:g} Hz)",
+        )
+    source = t.choice(
+        "current_source",
+        "torque_actual"
+        if "torque_actual" in profile.objects and "current_actual" not in profile.objects
+        else "current_actual",
+        CURRENT_SOURCES,
+    )
     velocity = t.choice("velocity_source", "position", VELOCITY_SOURCES)
     ff = t.choice("feedforward", "drive_gains", FEEDFORWARDS)
     needs = [source] + (["rated_torque"] if source == "torque_actual" else [])
     needs += list(GAIN_NAMES) if ff == "drive_gains" else ["torque_offset", "rated_torque"]
     for name in needs:
         if name not in profile.objects:
-            key = "feedforward" if name in GAIN_NAMES or name == "torque_offset" else \
-                "current_source"
-            raise t.fail(key, f"= {ff if key == 'feedforward' else source!r}: needs "
-                         f"objects.{name}; add it to [objects]")
+            key = (
+                "feedforward" if name in GAIN_NAMES or name == "torque_offset" else "current_source"
+            )
+            raise t.fail(
+                key,
+                f"= {ff if key == 'feedforward' else source!r}: needs "
+                f"objects.{name}; add it to [objects]",
+            )
     overflow = t.get("sync_counter_overflow", 0)
-    if isinstance(overflow, bool) or not isinstance(overflow, int) or \
-            not (overflow == 0 or 2 <= overflow <= 240):
-        raise t.fail("sync_counter_overflow", f"= {overflow!r}: expected 0 (no counter) or "
-                     "2..240")
+    if (
+        isinstance(overflow, bool)
+        or not isinstance(overflow, int)
+        or not (overflow == 0 or 2 <= overflow <= 240)
+    ):
+        raise t.fail("sync_counter_overflow", f"= {overflow!r}: expected 0 (no counter) or 2..240")
     echo = _echo(t)
     if echo is not None and overflow == 0:
-        raise t.fail("sync_echo", "needs csp.sync_counter_overflow (2..240): without a counter "
-                     "there is nothing to echo")
-    default_r = (PdoSpec(1, None, ("target_position",) +
-                         (("torque_offset",) if ff == "torque_offset" else ())),)
+        raise t.fail(
+            "sync_echo",
+            "needs csp.sync_counter_overflow (2..240): without a counter there is nothing to echo",
+        )
+    default_r = (
+        PdoSpec(
+            1, None, ("target_position",) + (("torque_offset",) if ff == "torque_offset" else ())
+        ),
+    )
     vel: tuple[str, ...] = ("velocity_actual",) if velocity == "velocity_actual" else ()
-    default_t = (PdoSpec(1, None, ("position_actual", *vel)),
-                 PdoSpec(2, None, ("statusword", source))) if echo is None else \
-        (PdoSpec(1, None, ("position_actual", source, "sync_echo")),
-         PdoSpec(2, None, (*vel, "statusword", "sync_echo")))
+    default_t = (
+        (PdoSpec(1, None, ("position_actual", *vel)), PdoSpec(2, None, ("statusword", source)))
+        if echo is None
+        else (
+            PdoSpec(1, None, ("position_actual", source, "sync_echo")),
+            PdoSpec(2, None, (*vel, "statusword", "sync_echo")),
+        )
+    )
     cfg = CspConfig(
         cycle_hz=cycle,
         pacing=t.choice("pacing", "wall_clock", PACINGS),
@@ -307,19 +371,33 @@ def csp_config(profile: Profile) -> CspConfig:
     _placement(t, cfg)
     _check_period(t, cfg)
     if profile.recorder.velocity_unit != "counts/s":
-        raise ProfileError(profile.path, "recorder.velocity_unit", f"= "
-                           f"{profile.recorder.velocity_unit!r}: the CSP path records velocity "
-                           "actual (0x606C) in counts/s")
+        raise ProfileError(
+            profile.path,
+            "recorder.velocity_unit",
+            f"= "
+            f"{profile.recorder.velocity_unit!r}: the CSP path records velocity "
+            "actual (0x606C) in counts/s",
+        )
     for name in ("target_position", "position_actual", "velocity_actual"):
         if not profile.objects[name].type.startswith(("int", "uint")):
-            raise ProfileError(profile.path, f"objects.{name}", f"type = "
-                               f"{profile.objects[name].type!r}: the CSP path needs an integer")
-    cobs = [(d, s.cob_id) for d, specs in (("rpdo", cfg.rpdos), ("tpdo", cfg.tpdos))
-            for s in specs if s.cob_id is not None]
+            raise ProfileError(
+                profile.path,
+                f"objects.{name}",
+                f"type = {profile.objects[name].type!r}: the CSP path needs an integer",
+            )
+    cobs = [
+        (d, s.cob_id)
+        for d, specs in (("rpdo", cfg.rpdos), ("tpdo", cfg.tpdos))
+        for s in specs
+        if s.cob_id is not None
+    ]
     seen: dict[int, str] = {}
     for direction, cob in cobs:
         if cob in seen or cob == cfg.sync_cob_id:
-            raise t.fail(direction, f"COB-ID 0x{cob:03X} is used twice (also by "
-                         f"{seen.get(cob, 'the SYNC')}); give each PDO its own")
+            raise t.fail(
+                direction,
+                f"COB-ID 0x{cob:03X} is used twice (also by "
+                f"{seen.get(cob, 'the SYNC')}); give each PDO its own",
+            )
         seen[cob] = direction
     return cfg

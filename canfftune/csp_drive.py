@@ -28,9 +28,11 @@ class CspDrive(Drive):
         super().__init__(net, profile, **kwargs)
         self.csp = csp_config(profile)
         #: gains the tool keeps for the upstream controller (not objects of the drive)
-        self.upstream_names: tuple[str, ...] = tuple(
-            n for n in GAIN_NAMES if n not in profile.objects) \
-            if self.csp.feedforward == "torque_offset" else ()
+        self.upstream_names: tuple[str, ...] = (
+            tuple(n for n in GAIN_NAMES if n not in profile.objects)
+            if self.csp.feedforward == "torque_offset"
+            else ()
+        )
         self._upstream: dict[str, float] = {}
 
     def upstream_gains(self) -> dict[str, float] | None:
@@ -46,12 +48,12 @@ class CspDrive(Drive):
 
     def write_gains(self, values: Mapping[str, float | int]) -> None:
         super().write_gains({n: v for n, v in values.items() if n not in self.upstream_names})
-        self._upstream.update({n: float(v) for n, v in values.items()
-                               if n in self.upstream_names})
+        self._upstream.update({n: float(v) for n, v in values.items() if n in self.upstream_names})
 
     def verify_gains(self, values: Mapping[str, float | int]) -> dict[str, float | int]:
-        back = super().verify_gains({n: v for n, v in values.items()
-                                     if n not in self.upstream_names})
+        back = super().verify_gains(
+            {n: v for n, v in values.items() if n not in self.upstream_names}
+        )
         back.update({n: self._upstream[n] for n in values if n in self.upstream_names})
         return back
 

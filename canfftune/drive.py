@@ -56,22 +56,36 @@ from .profile import GAIN_NAMES, ObjectRef, Profile, Scaling
 from .trace import Trace, make_trace
 
 TWO_PI = 2.0 * math.pi
-_STRUCT = {"int8": "<b", "int16": "<h", "int32": "<i", "uint8": "<B", "uint16": "<H",
-           "uint32": "<I", "real32": "<f"}
+_STRUCT = {
+    "int8": "<b",
+    "int16": "<h",
+    "int32": "<i",
+    "uint8": "<B",
+    "uint16": "<H",
+    "uint32": "<I",
+    "real32": "<f",
+}
 #: CiA 301 0x1018 identity and 0x1010 "save" signature
 IDENTITY_INDEX = 0x1018
 SAVE_SIGNATURE = 0x65766173
 
 # CiA 402 controlword commands
 CW_SHUTDOWN, CW_SWITCH_ON, CW_ENABLE, CW_DISABLE_VOLTAGE, CW_QUICK_STOP, CW_FAULT_RESET = (
-    0x06, 0x07, 0x0F, 0x00, 0x02, 0x80)
+    0x06,
+    0x07,
+    0x0F,
+    0x00,
+    0x02,
+    0x80,
+)
 PROGRAM_IDLE, PROGRAM_RUNNING, PROGRAM_DONE, PROGRAM_ABORTED = 0, 1, 2, 3
 RECORDER_IDLE, RECORDER_ARMED, RECORDER_RECORDING, RECORDER_DONE = 0, 1, 2, 3
 _RECORDER_STATUS = {0: "idle", 1: "armed", 2: "recording", 3: "done"}
 FAULT_STATES = ("FAULT", "FAULT REACTION ACTIVE")
 #: SDO abort codes that report a transport problem (a lost or mangled frame), not a refusal
-TRANSPORT_ABORTS = frozenset({0x05030000, 0x05040000, 0x05040001, 0x05040002, 0x05040003,
-                              0x05040004})
+TRANSPORT_ABORTS = frozenset(
+    {0x05030000, 0x05040000, 0x05040001, 0x05040002, 0x05040003, 0x05040004}
+)
 
 
 def cia402_state(statusword: int) -> str:
@@ -103,15 +117,18 @@ def encode(ref: ObjectRef, value: float | int) -> bytes:
     try:
         return struct.pack(fmt, v)
     except (struct.error, OverflowError) as err:
-        raise DriveError(f"value {value!r} does not fit object 0x{ref.index:04X}:{ref.subindex} "
-                         f"({ref.type})") from err
+        raise DriveError(
+            f"value {value!r} does not fit object 0x{ref.index:04X}:{ref.subindex} ({ref.type})"
+        ) from err
 
 
 def decode(ref: ObjectRef, data: bytes) -> float | int:
     fmt = _STRUCT[ref.type]
     if len(data) < struct.calcsize(fmt):
-        raise DriveError(f"object 0x{ref.index:04X}:{ref.subindex} answered {len(data)} bytes, "
-                         f"a {ref.type} needs {struct.calcsize(fmt)}")
+        raise DriveError(
+            f"object 0x{ref.index:04X}:{ref.subindex} answered {len(data)} bytes, "
+            f"a {ref.type} needs {struct.calcsize(fmt)}"
+        )
     return struct.unpack_from(fmt, data)[0]
 
 
@@ -122,8 +139,9 @@ def as_stored(ref: ObjectRef, value: float) -> float | int:
 
 def same_value(a: float | int, b: float | int) -> bool:
     """Equal as stored values (two NaNs are the same stored value)."""
-    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a)
-                      and math.isnan(b))
+    return a == b or (
+        isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)
+    )
 
 
 @dataclass(frozen=True)
@@ -160,9 +178,15 @@ class Drive:
     may take to report "done" after the program ended.
     """
 
-    def __init__(self, net: canopen.Network, profile: Profile, sdo_timeout_s: float = 0.5,
-                 retries: int = 2, state_timeout_s: float = 1.0,
-                 recorder_timeout_s: float = 2.0) -> None:
+    def __init__(
+        self,
+        net: canopen.Network,
+        profile: Profile,
+        sdo_timeout_s: float = 0.5,
+        retries: int = 2,
+        state_timeout_s: float = 1.0,
+        recorder_timeout_s: float = 2.0,
+    ) -> None:
         self.profile = profile
         self.scaling: Scaling = profile.scaling
         self.node = canopen.RemoteNode(profile.drive.node_id, canopen.ObjectDictionary())
@@ -199,9 +223,11 @@ class Drive:
 
     def _check_reset(self) -> None:
         if self.was_reset:
-            raise DriveError(f"node {self.profile.drive.node_id} reset itself (boot-up message) "
-                             "during the run: its state, program and unsaved parameters are "
-                             "gone")
+            raise DriveError(
+                f"node {self.profile.drive.node_id} reset itself (boot-up message) "
+                "during the run: its state, program and unsaved parameters are "
+                "gone"
+            )
 
     # --- raw SDO access -------------------------------------------------------------------
     def _ref(self, name: str) -> ObjectRef:
@@ -213,8 +239,13 @@ class Drive:
     def has(self, name: str) -> bool:
         return name in self.profile.objects
 
-    def _sdo(self, what: str, fn: Callable[[], Any], idempotent: bool = True,
-             cleanup: Callable[[], None] | None = None) -> Any:
+    def _sdo(
+        self,
+        what: str,
+        fn: Callable[[], Any],
+        idempotent: bool = True,
+        cleanup: Callable[[], None] | None = None,
+    ) -> Any:
         """Run one SDO exchange ``fn``, repeated (if ``idempotent``) after a lost frame or a
         transport abort, ``cleanup`` after every failed try; errors become canfftune exceptions
         naming ``what``."""
@@ -236,11 +267,15 @@ class Drive:
                     continue
                 tries = f" ({attempts} attempts)" if attempts > 1 else ""
                 if isinstance(err, _NoAnswer) or str(err) == "No SDO response received":
-                    raise DriveTimeout(f"no SDO answer from node {self.profile.drive.node_id} on "
-                                       f"{what}{tries}; check power, wiring, node id and "
-                                       "bitrate") from err
-                raise DriveTimeout(f"SDO transfer failed on {what}{tries}: {err}; frames were "
-                                   "lost or mangled on the bus") from err
+                    raise DriveTimeout(
+                        f"no SDO answer from node {self.profile.drive.node_id} on "
+                        f"{what}{tries}; check power, wiring, node id and "
+                        "bitrate"
+                    ) from err
+                raise DriveTimeout(
+                    f"SDO transfer failed on {what}{tries}: {err}; frames were "
+                    "lost or mangled on the bus"
+                ) from err
             except can.CanError as err:  # the adapter did not send (or the bus is gone)
                 if not last:
                     time.sleep(0.01)
@@ -296,7 +331,7 @@ class Drive:
         if not command & EXPEDITED:  # longer than 4 bytes: a segmented upload
             return bytes(self.node.sdo.upload(index, subindex))
         size = 4 - ((command >> 2) & 0x3) if command & SIZE_SPECIFIED else 4
-        return answer[4:4 + size]
+        return answer[4 : 4 + size]
 
     def _download(self, index: int, subindex: int, data: bytes) -> None:
         if not 0 < len(data) <= 4:
@@ -309,37 +344,48 @@ class Drive:
     def upload(self, index: int, subindex: int, what: str) -> bytes:
         return bytes(self._sdo(what, lambda: self._upload(index, subindex)))
 
-    def download(self, index: int, subindex: int, data: bytes, what: str,
-                 idempotent: bool = True) -> None:
+    def download(
+        self, index: int, subindex: int, data: bytes, what: str, idempotent: bool = True
+    ) -> None:
         self._sdo(what, lambda: self._download(index, subindex, data), idempotent)
 
     def read(self, name: str) -> float | int:
         ref = self._ref(name)
-        return decode(ref, self.upload(ref.index, ref.subindex, f"reading {name} "
-                                       f"(0x{ref.index:04X}:{ref.subindex})"))
+        return decode(
+            ref,
+            self.upload(
+                ref.index, ref.subindex, f"reading {name} (0x{ref.index:04X}:{ref.subindex})"
+            ),
+        )
 
     def write(self, name: str, value: float | int, idempotent: bool = True) -> None:
         ref = self._ref(name)
-        self.download(ref.index, ref.subindex, encode(ref, value),
-                      f"writing {name} = {value!r} (0x{ref.index:04X}:{ref.subindex})",
-                      idempotent)
+        self.download(
+            ref.index,
+            ref.subindex,
+            encode(ref, value),
+            f"writing {name} = {value!r} (0x{ref.index:04X}:{ref.subindex})",
+            idempotent,
+        )
 
-    def block_download(self, name: str, data: bytes, progress: Progress | None = None,
-                       chunk: int = 7 * 127) -> None:
+    def block_download(
+        self, name: str, data: bytes, progress: Progress | None = None, chunk: int = 7 * 127
+    ) -> None:
         """Write a DOMAIN by SDO block transfer (CRC checked by the drive); restarted whole on
         a lost frame or a transport abort."""
         ref = self._ref(name)
         what = f"downloading {name} ({len(data)} bytes, 0x{ref.index:04X}:{ref.subindex})"
 
         def go() -> None:
-            raw = self.node.sdo.open(ref.index, ref.subindex, "wb", buffering=0,
-                                     size=len(data), block_transfer=True)
+            raw = self.node.sdo.open(
+                ref.index, ref.subindex, "wb", buffering=0, size=len(data), block_transfer=True
+            )
             view = memoryview(data)
             done = False
             try:
                 for pos in range(0, len(data), 7):
                     try:
-                        raw.write(view[pos:pos + 7])
+                        raw.write(view[pos : pos + 7])
                     except RuntimeError as err:  # canopen cannot resend a lost final segment
                         raise SdoCommunicationError(f"lost frames not recovered ({err})") from err
                     if progress and (pos + 7) % chunk == 0:
@@ -352,10 +398,12 @@ class Drive:
                     io.RawIOBase.close(raw)
             if progress:
                 progress(len(data), len(data))
+
         self._sdo(what, go, cleanup=lambda: self._abort_transfer(ref.index, ref.subindex))
 
-    def block_upload(self, name: str, size_hint: int, progress: Progress | None = None,
-                     chunk: int = 7 * 127) -> bytes:
+    def block_upload(
+        self, name: str, size_hint: int, progress: Progress | None = None, chunk: int = 7 * 127
+    ) -> bytes:
         """Read a DOMAIN by SDO block transfer (CRC checked here); restarted whole on a lost
         frame, a CRC mismatch or a transport abort."""
         ref = self._ref(name)
@@ -364,8 +412,7 @@ class Drive:
         def go() -> bytes:
             out = bytearray()
             try:
-                with self.node.sdo.open(ref.index, ref.subindex, "rb",
-                                        block_transfer=True) as f:
+                with self.node.sdo.open(ref.index, ref.subindex, "rb", block_transfer=True) as f:
                     while True:
                         b = f.read(chunk)
                         if not b:
@@ -376,8 +423,10 @@ class Drive:
             except AttributeError as err:  # canopen 2.4: a lost end frame calls a missing abort()
                 raise SdoCommunicationError(f"lost frames not recovered ({err})") from err
             return bytes(out)
-        return bytes(self._sdo(what, go,
-                               cleanup=lambda: self._abort_transfer(ref.index, ref.subindex)))
+
+        return bytes(
+            self._sdo(what, go, cleanup=lambda: self._abort_transfer(ref.index, ref.subindex))
+        )
 
     # --- identity, gains, store -----------------------------------------------------------
     def identity(self) -> tuple[int, int, int]:
@@ -393,12 +442,18 @@ class Drive:
     def check_identity(self) -> tuple[int, int, int]:
         got = self.identity()
         want = self.profile.drive.identity
-        for label, g, w in zip(("vendor_id", "product_code", "revision"), got,
-                               (want.vendor_id, want.product_code, want.revision), strict=True):
+        for label, g, w in zip(
+            ("vendor_id", "product_code", "revision"),
+            got,
+            (want.vendor_id, want.product_code, want.revision),
+            strict=True,
+        ):
             if w is not None and g != w:
-                raise DriveError(f"node {self.profile.drive.node_id} reports {label} 0x{g:08X}, "
-                                 f"the profile {self.profile.path} expects 0x{w:08X}: wrong node "
-                                 "or wrong profile; nothing was changed")
+                raise DriveError(
+                    f"node {self.profile.drive.node_id} reports {label} 0x{g:08X}, "
+                    f"the profile {self.profile.path} expects 0x{w:08X}: wrong node "
+                    "or wrong profile; nothing was changed"
+                )
         return got
 
     def gain_names(self) -> tuple[str, ...]:
@@ -438,8 +493,10 @@ class Drive:
             if st in want:
                 return st
             if time.monotonic() > deadline:
-                raise DriveError(f"drive stayed in {st} after controlword 0x{command:04X} "
-                                 f"(expected {' or '.join(want)}): it refused the transition")
+                raise DriveError(
+                    f"drive stayed in {st} after controlword 0x{command:04X} "
+                    f"(expected {' or '.join(want)}): it refused the transition"
+                )
             time.sleep(0.002)
 
     def fault_text(self) -> str:
@@ -458,8 +515,9 @@ class Drive:
         """Walk the CiA 402 state machine to Operation Enabled (a fault refuses)."""
         st = self.state()
         if st in FAULT_STATES:
-            raise DriveError(f"drive is in {st} ({self.fault_text()}); clear the cause, then "
-                             "reset the fault")
+            raise DriveError(
+                f"drive is in {st} ({self.fault_text()}); clear the cause, then reset the fault"
+            )
         if st == "OPERATION ENABLED":
             return
         if st not in ("READY TO SWITCH ON", "SWITCHED ON"):
@@ -508,21 +566,26 @@ class Drive:
         cycle)."""
         st = self.state()
         if st in FAULT_STATES:
-            raise DriveError(f"drive is in {st} ({self.fault_text()}); clear the cause and reset "
-                             "the fault before tuning")
+            raise DriveError(
+                f"drive is in {st} ({self.fault_text()}); clear the cause and reset "
+                "the fault before tuning"
+            )
         if self.has("program_status"):
             status = self.program_status()
             if status == PROGRAM_RUNNING:
-                raise DriveError("the drive is playing a program (program status 1); stop it "
-                                 "before tuning")
+                raise DriveError(
+                    "the drive is playing a program (program status 1); stop it before tuning"
+                )
         if self.has("velocity_actual"):
             v_counts_s = float(self.read("velocity_actual"))
             v_rad_s = v_counts_s * TWO_PI / self.scaling.position_counts_per_rev
             still_rad_s = 2.0 * TWO_PI / self.scaling.position_counts_per_rev * self.scaling.fs_hz
             if abs(v_rad_s) > still_rad_s:
-                raise DriveError(f"the axis is moving (velocity actual {v_counts_s:.0f} counts/s "
-                                 f"= {v_rad_s:.3g} rad/s, standstill is within "
-                                 f"{still_rad_s:.3g} rad/s); tune from standstill")
+                raise DriveError(
+                    f"the axis is moving (velocity actual {v_counts_s:.0f} counts/s "
+                    f"= {v_rad_s:.3g} rad/s, standstill is within "
+                    f"{still_rad_s:.3g} rad/s); tune from standstill"
+                )
 
     # --- program table and recorder ---------------------------------------------------------
     def counts_per_rad(self) -> float:
@@ -530,11 +593,16 @@ class Drive:
 
     def table_bytes(self, traj: Trajectory) -> bytes:
         """The trajectory as int32 program-table setpoints (LSBs, relative to the start)."""
-        lsb = np.rint((traj.position_rad - traj.position_rad[0]) * self.counts_per_rad()
-                      * self.scaling.program_lsb_per_count)
+        lsb = np.rint(
+            (traj.position_rad - traj.position_rad[0])
+            * self.counts_per_rad()
+            * self.scaling.program_lsb_per_count
+        )
         if not np.all(np.isfinite(lsb)) or np.max(np.abs(lsb)) >= 2**31:
-            raise DriveError("the program does not fit int32 setpoints; lower "
-                             "program_lsb_per_count or the travel")
+            raise DriveError(
+                "the program does not fit int32 setpoints; lower "
+                "program_lsb_per_count or the travel"
+            )
         return lsb.astype("<i4").tobytes()
 
     def load_program(self, traj: Trajectory, progress: Progress | None = None) -> None:
@@ -545,8 +613,10 @@ class Drive:
 
     def arm_recorder(self, channels: Sequence[str], samples: int) -> None:
         if samples > self.profile.recorder.max_samples:
-            raise DriveError(f"the recording needs {samples} samples, the recorder holds "
-                             f"{self.profile.recorder.max_samples}; shorten the program")
+            raise DriveError(
+                f"the recording needs {samples} samples, the recorder holds "
+                f"{self.profile.recorder.max_samples}; shorten the program"
+            )
         self._armed_samples = None
         self.write("recorder_control", 0)
         self.write("recorder_channels", self.channel_mask(channels))
@@ -594,18 +664,23 @@ class Drive:
                 break
             if time.monotonic() > deadline:
                 want = f" of {self._armed_samples}" if self._armed_samples else ""
-                raise DriveError(f"the recorder did not finish: status {status} "
-                                 f"({_RECORDER_STATUS.get(status, 'unknown')}), {count}{want} "
-                                 f"samples {self.recorder_timeout_s:g} s after the program "
-                                 "ended")
+                raise DriveError(
+                    f"the recorder did not finish: status {status} "
+                    f"({_RECORDER_STATUS.get(status, 'unknown')}), {count}{want} "
+                    f"samples {self.recorder_timeout_s:g} s after the program "
+                    "ended"
+                )
             time.sleep(0.005)
         if self._armed_samples is not None and count != self._armed_samples:
-            raise DriveError(f"the recorder holds {count} samples, {self._armed_samples} were "
-                             "armed; the recording is incomplete")
+            raise DriveError(
+                f"the recorder holds {count} samples, {self._armed_samples} were "
+                "armed; the recording is incomplete"
+            )
         return count
 
-    def read_recording(self, channels: Sequence[str], progress: Progress | None = None
-                       ) -> Recording:
+    def read_recording(
+        self, channels: Sequence[str], progress: Progress | None = None
+    ) -> Recording:
         """Upload the recorder's data once it is complete; columns in drive units, ordered by
         the profile's bits."""
         order = sorted(channels, key=lambda c: self.profile.recorder.bits[c])
@@ -613,8 +688,10 @@ class Drive:
         data = self.block_upload("recorder_data", count * 4 * len(order), progress)
         dtype = "<f4" if self.profile.recorder.sample_type == "real32" else "<i4"
         if len(data) != count * 4 * len(order):
-            raise DriveError(f"recorder data is {len(data)} bytes, {count} samples of "
-                             f"{len(order)} channels are {count * 4 * len(order)}")
+            raise DriveError(
+                f"recorder data is {len(data)} bytes, {count} samples of "
+                f"{len(order)} channels are {count * 4 * len(order)}"
+            )
         arr = np.frombuffer(data, dtype=dtype).astype(np.float64).reshape(-1, len(order))
         return Recording(self.scaling.fs_hz, {c: arr[:, k] for k, c in enumerate(order)})
 
@@ -641,8 +718,10 @@ class Drive:
         for src, dst in (("current_actual", "current_a"), ("current_command", "current_cmd_a")):
             if src in ch:
                 cols[dst] = ch[src] / sc.current_counts_per_a
-        for src, dst in (("position_actual", "position_rad"),
-                         ("position_demand", "position_demand_rad")):
+        for src, dst in (
+            ("position_actual", "position_rad"),
+            ("position_demand", "position_demand_rad"),
+        ):
             if src in ch:
                 cols[dst] = ch[src] * rad_per_count
         if "velocity_rad_s" not in cols:

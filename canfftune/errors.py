@@ -27,7 +27,6 @@ class CanfftuneError(Exception):
 class ProfileError(CanfftuneError, ValueError):
     """A drive profile that cannot be used: bad TOML, missing/unknown key, bad value."""
 
-
     def __init__(self, path: str, key: str, message: str) -> None:
         self.path = path
         self.key = key
@@ -38,15 +37,12 @@ class TraceError(CanfftuneError, ValueError):
     """A trace file that is missing, unreadable or not in the trace format."""
 
 
-
 class BusError(CanfftuneError):
     """The CAN bus or the CANopen stack failed (wraps can.CanError and canopen errors)."""
 
 
-
 class DriveTimeout(BusError, TimeoutError):
     """The node did not answer in time."""
-
 
 
 # CiA 301 table 22, the abort codes a drive may send.
@@ -88,7 +84,6 @@ SDO_ABORT_TEXT: dict[int, str] = {
 class SdoAbort(BusError):
     """The drive aborted an SDO transfer; ``code`` is the CiA 301 abort code."""
 
-
     def __init__(self, code: int, what: str) -> None:
         self.code = code
         self.what = what
@@ -100,15 +95,12 @@ class DriveError(CanfftuneError):
     """The drive is not the one expected, faulted, or refused a state change."""
 
 
-
 class IdentificationError(CanfftuneError):
     """The data cannot identify the axis; the message says what to change."""
 
 
-
 class SafetyLimitError(CanfftuneError):
     """A motion or a gain outside the profile's limits; nothing was moved or written."""
-
 
 
 class Interrupted(CanfftuneError):

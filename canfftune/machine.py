@@ -94,8 +94,11 @@ def _pdo_ids(axis: MachineAxis) -> list[int]:
     if axis.profile.drive.motion != "csp":
         return []
     cfg = csp_config(axis.profile)
-    return [s.can_id(d, axis.node_id) for d, specs in (("rpdo", cfg.rpdos), ("tpdo", cfg.tpdos))
-            for s in specs]
+    return [
+        s.can_id(d, axis.node_id)
+        for d, specs in (("rpdo", cfg.rpdos), ("tpdo", cfg.tpdos))
+        for s in specs
+    ]
 
 
 def machine_from_dict(data: Mapping[str, Any], path: str, base: Path) -> Machine:
@@ -103,8 +106,9 @@ def machine_from_dict(data: Mapping[str, Any], path: str, base: Path) -> Machine
     known = {"machine", "axis"}
     for key in data:
         if key not in known:
-            raise _fail(path, key, f"unknown table (value {data[key]!r}); expected [machine] and "
-                        "[[axis]]")
+            raise _fail(
+                path, key, f"unknown table (value {data[key]!r}); expected [machine] and [[axis]]"
+            )
     head = data.get("machine", {})
     if not isinstance(head, Mapping):
         raise _fail(path, "machine", f"= {head!r}: expected a table")
@@ -116,8 +120,9 @@ def machine_from_dict(data: Mapping[str, Any], path: str, base: Path) -> Machine
         raise _fail(path, "machine.name", f"= {name!r}: expected a non-empty string")
     on_failure = head.get("on_failure", "stop")
     if on_failure not in ON_FAILURE:
-        raise _fail(path, "machine.on_failure", f"= {on_failure!r}: expected one of "
-                    f"{', '.join(ON_FAILURE)}")
+        raise _fail(
+            path, "machine.on_failure", f"= {on_failure!r}: expected one of {', '.join(ON_FAILURE)}"
+        )
     raw = data.get("axis")
     if not isinstance(raw, list) or not raw:
         raise _fail(path, "axis", f"= {raw!r}: expected one or more [[axis]] tables")
@@ -132,13 +137,23 @@ def _axis(path: str, base: Path, i: int, a: Any) -> MachineAxis:
         raise _fail(path, key, f"= {a!r}: expected a table")
     for k in a:
         if k not in ("name", "profile", "node_id", "independent"):
-            raise _fail(path, f"{key}.{k}", f"unknown key (value {a[k]!r}); expected name, "
-                        "profile, node_id, independent")
+            raise _fail(
+                path,
+                f"{key}.{k}",
+                f"unknown key (value {a[k]!r}); expected name, profile, node_id, independent",
+            )
     name = a.get("name")
-    if not isinstance(name, str) or not name or not name.replace("-", "").replace("_", "") \
-            .isalnum():
-        raise _fail(path, f"{key}.name", f"= {name!r}: expected a name of letters, digits, - "
-                    "and _ (it names the axis' output folder)")
+    if (
+        not isinstance(name, str)
+        or not name
+        or not name.replace("-", "").replace("_", "").isalnum()
+    ):
+        raise _fail(
+            path,
+            f"{key}.name",
+            f"= {name!r}: expected a name of letters, digits, - "
+            "and _ (it names the axis' output folder)",
+        )
     prof_raw = a.get("profile")
     if not isinstance(prof_raw, str) or not prof_raw:
         raise _fail(path, f"{key}.profile", f"= {prof_raw!r}: expected the path of a profile")
@@ -152,8 +167,9 @@ def _axis(path: str, base: Path, i: int, a: Any) -> MachineAxis:
     group = a.get("independent")
     if group is not None and (not isinstance(group, str) or not group):
         raise _fail(path, f"{key}.independent", f"= {group!r}: expected a group name")
-    profile = dataclasses.replace(profile, drive=dataclasses.replace(profile.drive,
-                                                                     node_id=node_id))
+    profile = dataclasses.replace(
+        profile, drive=dataclasses.replace(profile.drive, node_id=node_id)
+    )
     if profile.drive.motion == "csp":
         csp_config(profile)  # refuse a bad [csp] before anything moves
     return MachineAxis(name, prof_path, node_id, profile, group)
@@ -164,20 +180,29 @@ def _check_axes(path: str, axes: Sequence[MachineAxis]) -> None:
     nodes: dict[int, str] = {}
     for i, a in enumerate(axes):
         if a.name in names:
-            raise _fail(path, f"axis[{i}].name", f"= {a.name!r}: axis[{names[a.name]}] has the "
-                        "same name")
+            raise _fail(
+                path, f"axis[{i}].name", f"= {a.name!r}: axis[{names[a.name]}] has the same name"
+            )
         names[a.name] = i
         if a.node_id in nodes:
-            raise _fail(path, f"axis[{i}].node_id", f"= {a.node_id}: axis {nodes[a.node_id]!r} "
-                        "is on the same node; one bus, one node per id")
+            raise _fail(
+                path,
+                f"axis[{i}].node_id",
+                f"= {a.node_id}: axis {nodes[a.node_id]!r} "
+                "is on the same node; one bus, one node per id",
+            )
         nodes[a.node_id] = a.name
     for group in {a.group for a in axes if a.group is not None}:
         csp = [a.name for a in axes if a.group == group and a.profile.drive.motion == "csp"]
         if len(csp) > 1:
             i = next(i for i, a in enumerate(axes) if a.name == csp[1])
-            raise _fail(path, f"axis[{i}].independent", f"= {group!r}: axes {', '.join(csp)} "
-                        "both stream CSP; a bus has one SYNC producer, so they cannot move at "
-                        "the same time")
+            raise _fail(
+                path,
+                f"axis[{i}].independent",
+                f"= {group!r}: axes {', '.join(csp)} "
+                "both stream CSP; a bus has one SYNC producer, so they cannot move at "
+                "the same time",
+            )
     used: dict[int, str] = {}
     for a in axes:
         for cob in _reserved_ids(a.node_id):
@@ -185,9 +210,13 @@ def _check_axes(path: str, axes: Sequence[MachineAxis]) -> None:
     for i, a in enumerate(axes):
         for cob in _pdo_ids(a):
             if cob in used:
-                raise _fail(path, f"axis[{i}]", f"PDO COB-ID 0x{cob:03X} of axis {a.name!r} is "
-                            f"also used by {used[cob]}; change csp.rpdo/tpdo cob_id in "
-                            f"{a.profile_path}")
+                raise _fail(
+                    path,
+                    f"axis[{i}]",
+                    f"PDO COB-ID 0x{cob:03X} of axis {a.name!r} is "
+                    f"also used by {used[cob]}; change csp.rpdo/tpdo cob_id in "
+                    f"{a.profile_path}",
+                )
             used[cob] = f"a PDO of axis {a.name!r}"
 
 
@@ -247,30 +276,46 @@ class _Cancellable:
         def update(done: float, total: float) -> None:
             self._check()
             cb(done, total)
+
         return update
 
     def end_progress(self) -> None:
         self.inner.end_progress()
 
 
-def _run_axis(axis: MachineAxis, net: canopen.Network, opts: TuneOptions, ui: Reporter,
-              confirm: Callable[[str], bool] | None) -> AxisOutcome:
+def _run_axis(
+    axis: MachineAxis,
+    net: canopen.Network,
+    opts: TuneOptions,
+    ui: Reporter,
+    confirm: Callable[[str], bool] | None,
+) -> AxisOutcome:
     out = opts.out_dir / axis.name
     axis_opts = dataclasses.replace(opts, out_dir=out)
     path = run = None
     try:
         drive = make_drive(net, axis.profile)
-        path = make_path(drive, axis_opts.poll_s, axis_opts.timeout_factor,
-                         axis_opts.timeout_margin_s)
+        path = make_path(
+            drive, axis_opts.poll_s, axis_opts.timeout_factor, axis_opts.timeout_margin_s
+        )
         ask = None if confirm is None else (lambda text: confirm(f"[{axis.name}] {text}"))
         run = Run(drive, axis_opts, ui, ask, path=path)
         res = run.execute()
     except TuneFailed as err:
-        return AxisOutcome(axis, FAILED, None, str(err), err.exit_code, _stats(path), out,
-                           dict(run.files) if run is not None else {})
+        return AxisOutcome(
+            axis,
+            FAILED,
+            None,
+            str(err),
+            err.exit_code,
+            _stats(path),
+            out,
+            dict(run.files) if run is not None else {},
+        )
     except CanfftuneError as err:  # before the run touched anything (e.g. a [csp] problem)
-        return AxisOutcome(axis, FAILED, None, f"{err}; drive left untouched", err.exit_code,
-                           _stats(path), out)
+        return AxisOutcome(
+            axis, FAILED, None, f"{err}; drive left untouched", err.exit_code, _stats(path), out
+        )
     status = DRY_RUN if res.outcome is None else TUNED
     return AxisOutcome(axis, status, res, None, 0, _stats(path), out, dict(res.files))
 
@@ -279,9 +324,13 @@ def _stats(path: object) -> tuple[StreamStats, ...]:
     return tuple(path.stats) if isinstance(path, CspPath) else ()
 
 
-def run_machine(machine: Machine, net: canopen.Network, opts: TuneOptions,
-                reporter: ReporterFactory, confirm: Callable[[str], bool] | None = None
-                ) -> tuple[AxisOutcome, ...]:
+def run_machine(
+    machine: Machine,
+    net: canopen.Network,
+    opts: TuneOptions,
+    reporter: ReporterFactory,
+    confirm: Callable[[str], bool] | None = None,
+) -> tuple[AxisOutcome, ...]:
     """Tune every axis on ``net`` (batch by batch, see :meth:`Machine.batches`); each axis
     writes into ``opts.out_dir / axis.name``. Never raises for one axis' failure: the outcome
     says it. Ctrl-C stops the machine (the running axes are made safe, the rest untouched)."""
@@ -302,14 +351,21 @@ def run_machine(machine: Machine, net: canopen.Network, opts: TuneOptions,
         interrupted = [r for r in failed if r.exit_code == 130]
         if interrupted or (failed and machine.on_failure == "stop"):
             names = ", ".join(r.axis.name for r in failed)
-            stop_reason = (f"not run: interrupted during {names}" if interrupted else
-                           f"not run: axis {names} failed (on_failure = \"stop\")")
+            stop_reason = (
+                f"not run: interrupted during {names}"
+                if interrupted
+                else f'not run: axis {names} failed (on_failure = "stop")'
+            )
     return tuple(outcomes[a.name] for a in machine.axes)
 
 
-def _run_group(batch: Sequence[MachineAxis], net: canopen.Network, opts: TuneOptions,
-               reporter: ReporterFactory, confirm: Callable[[str], bool] | None
-               ) -> list[AxisOutcome]:
+def _run_group(
+    batch: Sequence[MachineAxis],
+    net: canopen.Network,
+    opts: TuneOptions,
+    reporter: ReporterFactory,
+    confirm: Callable[[str], bool] | None,
+) -> list[AxisOutcome]:
     """Independent axes at the same time, one thread each."""
     cancel = threading.Event()
     results: dict[str, AxisOutcome] = {}
@@ -318,8 +374,9 @@ def _run_group(batch: Sequence[MachineAxis], net: canopen.Network, opts: TuneOpt
         ui = _Cancellable(reporter(axis, False), cancel)
         results[axis.name] = _run_axis(axis, net, opts, ui, None if confirm is None else confirm)
 
-    threads = [threading.Thread(target=work, args=(a,), name=f"canfftune-axis-{a.name}")
-               for a in batch]
+    threads = [
+        threading.Thread(target=work, args=(a,), name=f"canfftune-axis-{a.name}") for a in batch
+    ]
     for t in threads:
         t.start()
     try:
@@ -359,8 +416,9 @@ def _read_u32(node: canopen.RemoteNode, index: int, sub: int) -> int | None:
     return struct.unpack_from("<I", data.ljust(4, b"\0"))[0]
 
 
-def scan_bus(net: canopen.Network, wait_s: float = 0.5, sdo_timeout_s: float = 0.3,
-             limit: int = 127) -> list[NodeInfo]:
+def scan_bus(
+    net: canopen.Network, wait_s: float = 0.5, sdo_timeout_s: float = 0.3, limit: int = 127
+) -> list[NodeInfo]:
     """Ask every node id 1..``limit`` (canopen's NodeScanner: an SDO read of 0x1000), wait
     ``wait_s`` [s] for answers, then read each responder's identity by SDO."""
     already = set(net.scanner.nodes)
@@ -382,8 +440,11 @@ def scan_bus(net: canopen.Network, wait_s: float = 0.5, sdo_timeout_s: float = 0
             except (SdoAbortedError, SdoCommunicationError):
                 name = None
             vendor, product, revision, serial = (_read_u32(node, 0x1018, s) for s in range(1, 5))
-            out.append(NodeInfo(node_id, _read_u32(node, 0x1000, 0), vendor, product, revision,
-                                serial, name))
+            out.append(
+                NodeInfo(
+                    node_id, _read_u32(node, 0x1000, 0), vendor, product, revision, serial, name
+                )
+            )
         finally:
             del net[node_id]
     return out
@@ -397,7 +458,8 @@ def fitting_profiles(info: NodeInfo, profiles: Iterable[Profile]) -> list[Profil
         i = p.drive.identity
         want = (i.vendor_id, i.product_code, i.revision)
         if any(w is not None for w in want) and all(
-                w is None or g == w for g, w in zip(info.identity, want, strict=True)):
+            w is None or g == w for g, w in zip(info.identity, want, strict=True)
+        ):
             fits.append(p)
     return fits
 

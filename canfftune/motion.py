@@ -45,8 +45,14 @@ class QuietReporter:
 class MotionPath(Protocol):
     """Moves the axis along a trajectory and records the named channels."""
 
-    def play(self, traj: Trajectory, channels: Sequence[str], label: str, ui: Reporter,
-             fresh: bool = False) -> Recording:
+    def play(
+        self,
+        traj: Trajectory,
+        channels: Sequence[str],
+        label: str,
+        ui: Reporter,
+        fresh: bool = False,
+    ) -> Recording:
         """Run ``traj`` (relative to where the axis stands) and return the recording.
 
         ``fresh``: disable and re-enable first, so the run starts from a just-enabled position
@@ -57,15 +63,26 @@ class MotionPath(Protocol):
 class TablePath:
     """Program table + recorder: the drive plays the setpoints itself, one per cycle."""
 
-    def __init__(self, drive: Drive, poll_s: float = 0.02, timeout_factor: float = 3.0,
-                 timeout_margin_s: float = 5.0) -> None:
+    def __init__(
+        self,
+        drive: Drive,
+        poll_s: float = 0.02,
+        timeout_factor: float = 3.0,
+        timeout_margin_s: float = 5.0,
+    ) -> None:
         self.d = drive
         self.poll_s = poll_s
         self.timeout_factor = timeout_factor
         self.timeout_margin_s = timeout_margin_s
 
-    def play(self, traj: Trajectory, channels: Sequence[str], label: str, ui: Reporter,
-             fresh: bool = False) -> Recording:
+    def play(
+        self,
+        traj: Trajectory,
+        channels: Sequence[str],
+        label: str,
+        ui: Reporter,
+        fresh: bool = False,
+    ) -> Recording:
         d = self.d
         n = traj.position_rad.size
         ui.step(f"{label}: downloading {n} setpoints")
@@ -101,27 +118,33 @@ class TablePath:
                 if status == PROGRAM_DONE:
                     break
                 if status == PROGRAM_ABORTED or st in ("FAULT", "FAULT REACTION ACTIVE"):
-                    raise DriveError(f"drive faulted during the {label} (state {st}, error code "
-                                     f"0x{d.error_code():04X}); check the following-error window "
-                                     "and the program")
+                    raise DriveError(
+                        f"drive faulted during the {label} (state {st}, error code "
+                        f"0x{d.error_code():04X}); check the following-error window "
+                        "and the program"
+                    )
                 if status != PROGRAM_RUNNING:
-                    raise DriveError(f"program status {status} during the {label}: the drive "
-                                     "did not start it")
+                    raise DriveError(
+                        f"program status {status} during the {label}: the drive did not start it"
+                    )
                 if st != "OPERATION ENABLED":
                     raise DriveError(f"drive left Operation Enabled ({st}) during the {label}")
                 if d.has("program_position"):
                     cb(float(d.read("program_position")), n)
                 if time.monotonic() > deadline:
-                    raise DriveError(f"the {label} did not finish within {limit_s:.1f} s "
-                                     f"(program {traj.duration_s:.2f} s)")
+                    raise DriveError(
+                        f"the {label} did not finish within {limit_s:.1f} s "
+                        f"(program {traj.duration_s:.2f} s)"
+                    )
                 time.sleep(self.poll_s)
             cb(n, n)
         finally:
             ui.end_progress()
 
 
-def make_path(drive: Drive, poll_s: float = 0.02, timeout_factor: float = 3.0,
-              timeout_margin_s: float = 5.0) -> MotionPath:
+def make_path(
+    drive: Drive, poll_s: float = 0.02, timeout_factor: float = 3.0, timeout_margin_s: float = 5.0
+) -> MotionPath:
     """The motion path the profile asks for (the program table unless it says otherwise)."""
     if drive.profile.drive.motion == "csp":
         from .csp import CspPath  # the CSP path builds on this module's protocols

@@ -31,8 +31,9 @@ def _save(fig: plt.Figure, path: Path) -> Path:
     return path
 
 
-def write_plots(report_dir: Path, res: TuneResult, counts_per_rad: float | None = None
-                ) -> list[Path]:
+def write_plots(
+    report_dir: Path, res: TuneResult, counts_per_rad: float | None = None
+) -> list[Path]:
     """Write the PNGs of a finished tune into ``report_dir``; returns their paths. Tracking
     errors are drawn in position counts if ``counts_per_rad`` is given, else in rad."""
     report_dir.mkdir(parents=True, exist_ok=True)
@@ -40,17 +41,25 @@ def write_plots(report_dir: Path, res: TuneResult, counts_per_rad: float | None 
     if res.outcome is not None:
         fit = res.outcome.fit
         t = fit.t_s
-        fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True,
-                                       gridspec_kw={"height_ratios": [3, 1]})
+        fig, (ax1, ax2) = plt.subplots(
+            2, 1, figsize=(10, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
+        )
         ax1.plot(t, fit.torque_nm, lw=0.8, label="measured Kt·Iq (filtered)")
-        ax1.plot(t, np.where(fit.keep, fit.model_nm, np.nan), lw=0.8, ls="--",
-                 label="model J·dω/dt + B·ω + Mf·sign ω + Ma (fitted samples)")
+        ax1.plot(
+            t,
+            np.where(fit.keep, fit.model_nm, np.nan),
+            lw=0.8,
+            ls="--",
+            label="model J·dω/dt + B·ω + Mf·sign ω + Ma (fitted samples)",
+        )
         ax1.set_ylabel("torque [N·m]")
         ax1.legend(loc="upper right")
         ident = res.outcome.ident
-        ax1.set_title(f"fit: J {ident.j_kgm2.value:.5g} kg·m², B {ident.b_nms_per_rad.value:.4g} "
-                      f"N·m·s/rad, Mf {ident.mf_nm.value:.4g} N·m, Ma {ident.ma_nm.value:.4g} N·m"
-                      f" (R² {ident.r2:.5f})")
+        ax1.set_title(
+            f"fit: J {ident.j_kgm2.value:.5g} kg·m², B {ident.b_nms_per_rad.value:.4g} "
+            f"N·m·s/rad, Mf {ident.mf_nm.value:.4g} N·m, Ma {ident.ma_nm.value:.4g} N·m"
+            f" (R² {ident.r2:.5f})"
+        )
         resid = np.where(fit.keep, fit.torque_nm - fit.model_nm, np.nan)
         ax2.plot(t, resid, lw=0.6, color="k")
         ax2.set_ylabel("residual [N·m]")
@@ -72,8 +81,15 @@ def write_plots(report_dir: Path, res: TuneResult, counts_per_rad: float | None 
             a2.set_xlabel("time [s]")
             for ax in (a1, a2):
                 ymin, ymax = ax.get_ylim()
-                ax.fill_between(t, ymin, ymax, where=~fit.keep, color="0.85", step="mid",
-                                label="excluded (slow / guard)")
+                ax.fill_between(
+                    t,
+                    ymin,
+                    ymax,
+                    where=~fit.keep,
+                    color="0.85",
+                    step="mid",
+                    label="excluded (slow / guard)",
+                )
             a1.legend(loc="upper right")
             a1.set_title("identification run")
             out.append(_save(fig, report_dir / "recording.png"))
@@ -91,8 +107,10 @@ def write_plots(report_dir: Path, res: TuneResult, counts_per_rad: float | None 
         ax.set_ylabel(f"tracking error [{unit}]")
         ax.set_xlabel("time [s]")
         tk = res.tracking
-        ax.set_title(f"validation move: peak {tk.peak_before_counts:.0f} -> "
-                     f"{tk.peak_after_counts:.1f} counts ({tk.ratio:.0f}x)")
+        ax.set_title(
+            f"validation move: peak {tk.peak_before_counts:.0f} -> "
+            f"{tk.peak_after_counts:.1f} counts ({tk.ratio:.0f}x)"
+        )
         ax.legend(loc="upper right")
         out.append(_save(fig, report_dir / "tracking.png"))
     out.append(write_summary(report_dir, res, [p.name for p in out]))
@@ -105,23 +123,34 @@ def write_summary(report_dir: Path, res: TuneResult, images: list[str]) -> Path:
     if res.outcome is not None:
         ident = res.outcome.ident
         lines += ["| parameter | value | ±95 % |", "|---|---|---|"]
-        for name, est, unit in (("J", ident.j_kgm2, "kg·m²"), ("B", ident.b_nms_per_rad,
-                                "N·m·s/rad"), ("Mf", ident.mf_nm, "N·m"), ("Ma", ident.ma_nm,
-                                                                          "N·m")):
+        for name, est, unit in (
+            ("J", ident.j_kgm2, "kg·m²"),
+            ("B", ident.b_nms_per_rad, "N·m·s/rad"),
+            ("Mf", ident.mf_nm, "N·m"),
+            ("Ma", ident.ma_nm, "N·m"),
+        ):
             lines.append(f"| {name} | {est.value:.6g} {unit} | {est.ci95[1] - est.value:.2g} |")
-        lines += ["", f"Fit: R² {ident.r2:.6f}, residual {ident.rms_nm:.3g} N·m, condition "
-                  f"{ident.cond:.3g}, {ident.samples_used} samples ({ident.current} current).",
-                  ""]
+        lines += [
+            "",
+            f"Fit: R² {ident.r2:.6f}, residual {ident.rms_nm:.3g} N·m, condition "
+            f"{ident.cond:.3g}, {ident.samples_used} samples ({ident.current} current).",
+            "",
+        ]
         if res.outcome.gains is not None:
             lines += ["| gain | value | unit |", "|---|---|---|"]
-            lines += [f"| {g.name} | {g.value:.6g} | {g.unit} |"
-                      for g in res.outcome.gains.as_dict().values()]
+            lines += [
+                f"| {g.name} | {g.value:.6g} | {g.unit} |"
+                for g in res.outcome.gains.as_dict().values()
+            ]
             lines.append("")
     if res.tracking is not None:
         tk = res.tracking
-        lines += [f"Validation move: peak tracking error {tk.peak_before_counts:.1f} -> "
-                  f"{tk.peak_after_counts:.2f} counts ({tk.ratio:.0f}x), RMS "
-                  f"{tk.rms_before_counts:.1f} -> {tk.rms_after_counts:.2f} counts.", ""]
+        lines += [
+            f"Validation move: peak tracking error {tk.peak_before_counts:.1f} -> "
+            f"{tk.peak_after_counts:.2f} counts ({tk.ratio:.0f}x), RMS "
+            f"{tk.rms_before_counts:.1f} -> {tk.rms_after_counts:.2f} counts.",
+            "",
+        ]
     lines += [f"Drive left {res.final_state}; stored: {'yes' if res.stored else 'no'}.", ""]
     lines += [f"![{name}]({name})" for name in images]
     path = report_dir / "summary.md"

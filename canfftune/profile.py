@@ -39,20 +39,46 @@ MOTION_KINDS = ("table", "csp")
 BASE_OBJECTS = ("controlword", "statusword", "modes_of_operation", "error_code")
 #: objects each way of moving the axis needs (``[drive] motion``)
 REQUIRED_OBJECTS: dict[str, tuple[str, ...]] = {
-    "table": BASE_OBJECTS + (
-        "kaff", "kb", "kfff", "kc",
-        "program_table", "program_control", "program_status",
-        "recorder_channels", "recorder_length", "recorder_trigger", "recorder_control",
-        "recorder_status", "recorder_count", "recorder_data"),
+    "table": BASE_OBJECTS
+    + (
+        "kaff",
+        "kb",
+        "kfff",
+        "kc",
+        "program_table",
+        "program_control",
+        "program_status",
+        "recorder_channels",
+        "recorder_length",
+        "recorder_trigger",
+        "recorder_control",
+        "recorder_status",
+        "recorder_count",
+        "recorder_data",
+    ),
     "csp": BASE_OBJECTS + ("target_position", "position_actual", "velocity_actual"),
 }
 #: every other object name the tool knows; any of them may be mapped
 OPTIONAL_OBJECTS = (
-    "modes_display", "position_actual", "velocity_actual", "store_parameters", "ff_lead",
-    "program_position", "kaff", "kb", "kfff", "kc",
+    "modes_display",
+    "position_actual",
+    "velocity_actual",
+    "store_parameters",
+    "ff_lead",
+    "program_position",
+    "kaff",
+    "kb",
+    "kfff",
+    "kc",
     # CiA 402 cyclic synchronous position
-    "target_position", "velocity_offset", "torque_offset", "torque_actual", "rated_torque",
-    "current_actual", "motor_rated_current", "following_error_window",
+    "target_position",
+    "velocity_offset",
+    "torque_offset",
+    "torque_actual",
+    "rated_torque",
+    "current_actual",
+    "motor_rated_current",
+    "following_error_window",
 )
 
 
@@ -77,8 +103,13 @@ class DriveSection:
 
 
 #: recorder channels the tool knows, in SI after scaling: rad, rad, rad/s, A, A
-RECORDER_CHANNELS = ("position_demand", "position_actual", "velocity_actual",
-                     "current_command", "current_actual")
+RECORDER_CHANNELS = (
+    "position_demand",
+    "position_actual",
+    "velocity_actual",
+    "current_command",
+    "current_actual",
+)
 
 
 @dataclass(frozen=True)
@@ -90,8 +121,9 @@ class RecorderFormat:
 
     sample_type: str = "real32"
     velocity_unit: str = "counts/s"
-    bits: Mapping[str, int] = field(default_factory=lambda: {
-        name: bit for bit, name in enumerate(RECORDER_CHANNELS)})
+    bits: Mapping[str, int] = field(
+        default_factory=lambda: {name: bit for bit, name in enumerate(RECORDER_CHANNELS)}
+    )
     max_samples: int = 200_000
 
 
@@ -213,8 +245,15 @@ class _Table:
     def opt_table(self, key: str) -> _Table | None:
         return self.table(key) if key in self.data else None
 
-    def number(self, key: str, lo: float | None = None, hi: float | None = None, *,
-               default: Any = ..., lo_open: bool = False) -> float:
+    def number(
+        self,
+        key: str,
+        lo: float | None = None,
+        hi: float | None = None,
+        *,
+        default: Any = ...,
+        lo_open: bool = False,
+    ) -> float:
         v = self.raw(key, default)
         if v is None:
             return None  # type: ignore[return-value]
@@ -256,8 +295,10 @@ class _Table:
         has_rad, has_rev = f"{stem}_rad" in self.data, f"{stem}_rev" in self.data
         if has_rad == has_rev:
             self.used.update({f"{stem}_rad", f"{stem}_rev"})
-            raise self.fail(f"{stem}_rad", "give exactly one of "
-                            f"{self._name(stem)}_rad or {self._name(stem)}_rev")
+            raise self.fail(
+                f"{stem}_rad",
+                f"give exactly one of {self._name(stem)}_rad or {self._name(stem)}_rev",
+            )
         if has_rad:
             return self.number(f"{stem}_rad", 0.0, lo_open=lo_open)
         rev = self.number(f"{stem}_rev", 0.0, lo_open=lo_open)
@@ -268,8 +309,11 @@ class _Table:
     def done(self) -> None:
         unknown = sorted(set(self.data) - self.used)
         if unknown:
-            raise self.fail(unknown[0], f"unknown key (value {self.data[unknown[0]]!r}); "
-                            "check the spelling against profiles/README.md")
+            raise self.fail(
+                unknown[0],
+                f"unknown key (value {self.data[unknown[0]]!r}); "
+                "check the spelling against profiles/README.md",
+            )
 
 
 def _move(t: _Table) -> MoveSpec:
@@ -289,8 +333,12 @@ def _drive(t: _Table) -> DriveSection:
     ident = Identity()
     it = t.opt_table("identity")
     if it is not None:
-        ident = Identity(*(it.integer(k, 0, 0xFFFFFFFF) if k in it.data else None
-                           for k in ("vendor_id", "product_code", "revision")))
+        ident = Identity(
+            *(
+                it.integer(k, 0, 0xFFFFFFFF) if k in it.data else None
+                for k in ("vendor_id", "product_code", "revision")
+            )
+        )
         it.done()
     mode = t.integer("table_mode", -128, 127, default=-1)
     motion = t.string("motion", MOTION_KINDS, default="table")
@@ -339,8 +387,11 @@ def _limits(t: _Table) -> Limits:
 def _program(t: _Table) -> Program:
     raw = t.raw("segment")
     if not isinstance(raw, list) or not 2 <= len(raw) <= 3:
-        raise t.fail("segment", f"has {len(raw) if isinstance(raw, list) else raw!r} entries: "
-                     "expected 2 or 3 [[program.segment]] tables")
+        raise t.fail(
+            "segment",
+            f"has {len(raw) if isinstance(raw, list) else raw!r} entries: "
+            "expected 2 or 3 [[program.segment]] tables",
+        )
     segs = tuple(_move(_Table(t.path, f"program.segment[{i}]", s)) for i, s in enumerate(raw))
     v = t.table("validation")
     p = Program(segs, t.number("dwell_s", 0.0, 60.0), t.number("rest_s", 0.0, 60.0), _move(v))
@@ -351,12 +402,20 @@ def _program(t: _Table) -> Program:
 def _designed(path: str, lim: Limits, scaling: Scaling) -> Program:
     """The program designed from the limits (profile without [program])."""
     try:
-        d = design_program(lim.travel_rad, lim.velocity_rad_s, lim.acceleration_rad_s2,
-                           lim.jerk_rad_s3, lim.current_a, scaling.kt_nm_per_a,
-                           lim.rough_inertia_kgm2, lim.rough_torque_nm)
+        d = design_program(
+            lim.travel_rad,
+            lim.velocity_rad_s,
+            lim.acceleration_rad_s2,
+            lim.jerk_rad_s3,
+            lim.current_a,
+            scaling.kt_nm_per_a,
+            lim.rough_inertia_kgm2,
+            lim.rough_torque_nm,
+        )
     except ValueError as err:
-        raise ProfileError(path, "program", f"missing, and none can be designed from [limits]: "
-                           f"{err}") from err
+        raise ProfileError(
+            path, "program", f"missing, and none can be designed from [limits]: {err}"
+        ) from err
     return Program(d.segments, d.dwell_s, d.rest_s, d.validation, designed=True, notes=d.notes)
 
 
@@ -382,22 +441,28 @@ def _objects(t: _Table, motion: str) -> dict[str, ObjectRef]:
                 t.raw(name)  # raises "missing"
             continue
         o = t.table(name)
-        out[name] = ObjectRef(o.integer("index", 0x1000, 0xFFFF), o.integer("subindex", 0, 255),
-                              o.string("type", OBJECT_TYPES))
+        out[name] = ObjectRef(
+            o.integer("index", 0x1000, 0xFFFF),
+            o.integer("subindex", 0, 255),
+            o.string("type", OBJECT_TYPES),
+        )
         o.done()
     t.done()
     seen: dict[tuple[int, int], str] = {}
     for name, ref in out.items():
         if (ref.index, ref.subindex) in seen:
-            raise t.fail(name, f"= 0x{ref.index:04X}:{ref.subindex}: the same object as "
-                         f"objects.{seen[(ref.index, ref.subindex)]}; give each its own entry")
+            raise t.fail(
+                name,
+                f"= 0x{ref.index:04X}:{ref.subindex}: the same object as "
+                f"objects.{seen[(ref.index, ref.subindex)]}; give each its own entry",
+            )
         seen[(ref.index, ref.subindex)] = name
     for name in ("program_table", "recorder_data"):
         if name in out and out[name].type != "domain":
-            raise t.fail(name, f"type = {out[name].type!r}: expected \"domain\"")
+            raise t.fail(name, f'type = {out[name].type!r}: expected "domain"')
     for name in GAIN_NAMES:
         if name in out and out[name].type == "domain":
-            raise t.fail(name, "type = \"domain\": a gain must be a number type")
+            raise t.fail(name, 'type = "domain": a gain must be a number type')
     return out
 
 
@@ -414,8 +479,9 @@ def _recorder(t: _Table | None) -> RecorderFormat:
             raise t.fail("bits", f"= {bits}: each channel needs its own bit")
     r = RecorderFormat(
         sample_type=t.string("sample_type", ("real32", "int32"), default=default.sample_type),
-        velocity_unit=t.string("velocity_unit", ("counts/s", "counts/sample"),
-                               default=default.velocity_unit),
+        velocity_unit=t.string(
+            "velocity_unit", ("counts/s", "counts/sample"), default=default.velocity_unit
+        ),
         bits=bits,
         max_samples=t.integer("max_samples", 1, 2**31 - 1, default=default.max_samples),
     )
@@ -427,7 +493,8 @@ def profile_from_dict(data: Mapping[str, Any], path: str = "<profile>") -> Profi
     """Validate a parsed TOML document (a dict) into a :class:`Profile`."""
     top = _Table(path, "", dict(data))
     drive_t, scaling_t, limits_t, identify_t, objects_t = (
-        top.table(k) for k in ("drive", "scaling", "limits", "identify", "objects"))
+        top.table(k) for k in ("drive", "scaling", "limits", "identify", "objects")
+    )
     program_t = top.opt_table("program")
     recorder_t = top.opt_table("recorder")
     csp_raw = top.raw("csp", None)
@@ -443,8 +510,7 @@ def profile_from_dict(data: Mapping[str, Any], path: str = "<profile>") -> Profi
         drive=drive,
         scaling=scaling,
         limits=limits,
-        program=_program(program_t) if program_t is not None else
-        _designed(path, limits, scaling),
+        program=_program(program_t) if program_t is not None else _designed(path, limits, scaling),
         identify=_identify(identify_t, scaling.fs_hz),
         objects=_objects(objects_t, drive.motion),
         recorder=_recorder(recorder_t),
@@ -460,8 +526,11 @@ def load_profile(path: str | Path) -> Profile:
     except OSError as err:
         raise ProfileError(p, "", f"cannot read the profile ({err.strerror or err})") from err
     except UnicodeDecodeError as err:
-        raise ProfileError(p, "", f"not a UTF-8 text file ({err.reason} at byte {err.start}); "
-                           "a profile is TOML text") from err
+        raise ProfileError(
+            p,
+            "",
+            f"not a UTF-8 text file ({err.reason} at byte {err.start}); a profile is TOML text",
+        ) from err
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:

@@ -40,19 +40,26 @@ class Outcome:
     lead_applied: bool = False
 
 
-def fit_settings(profile: Profile | None, cutoff_hz: float | None = None,
-                 current: str | None = None) -> FitSettings:
+def fit_settings(
+    profile: Profile | None, cutoff_hz: float | None = None, current: str | None = None
+) -> FitSettings:
     """Identification settings from a profile (defaults without one), flags overriding."""
     base = FitSettings()
     if profile is not None:
         ids = profile.identify
-        base = FitSettings(cutoff_hz=ids.cutoff_hz, filter_order=ids.filter_order,
-                           min_speed_rad_s=ids.min_speed_rad_s, guard_s=ids.guard_s,
-                           current=ids.current,
-                           current_loop_tau_s=profile.scaling.current_loop_tau_s)
+        base = FitSettings(
+            cutoff_hz=ids.cutoff_hz,
+            filter_order=ids.filter_order,
+            min_speed_rad_s=ids.min_speed_rad_s,
+            guard_s=ids.guard_s,
+            current=ids.current,
+            current_loop_tau_s=profile.scaling.current_loop_tau_s,
+        )
     return dataclasses.replace(
-        base, cutoff_hz=base.cutoff_hz if cutoff_hz is None else cutoff_hz,
-        current=base.current if current is None else current)
+        base,
+        cutoff_hz=base.cutoff_hz if cutoff_hz is None else cutoff_hz,
+        current=base.current if current is None else current,
+    )
 
 
 def _peak(x: Any) -> float:
@@ -64,24 +71,28 @@ def check_plausible(trace: Trace, limits: Limits | None = None) -> None:
     """Refuse a trace whose velocity [rad/s] or current [A] no axis can have (another unit,
     e.g. counts/s or current counts, in an SI column); with ``limits`` the bounds are
     :data:`PLAUSIBLE_OVER_LIMIT` times the profile's velocity and current limits."""
-    v_top = MAX_PLAUSIBLE_SPEED_RAD_S if limits is None else \
-        PLAUSIBLE_OVER_LIMIT * limits.velocity_rad_s
-    i_top = MAX_PLAUSIBLE_CURRENT_A if limits is None else \
-        PLAUSIBLE_OVER_LIMIT * limits.current_a
+    v_top = (
+        MAX_PLAUSIBLE_SPEED_RAD_S
+        if limits is None
+        else PLAUSIBLE_OVER_LIMIT * limits.velocity_rad_s
+    )
+    i_top = MAX_PLAUSIBLE_CURRENT_A if limits is None else PLAUSIBLE_OVER_LIMIT * limits.current_a
     basis = "no feed axis" if limits is None else "the profile's limits"
     v = _peak(trace.velocity_rad_s)
     if math.isfinite(v) and v > v_top:
         raise IdentificationError(
             f"implausible velocity: velocity_rad_s reaches {v:.4g} rad/s ({v * 30 / math.pi:.3g} "
             f"rpm), above {v_top:.4g} rad/s ({basis}); is the column in counts/s or rpm instead "
-            "of rad/s?")
+            "of rad/s?"
+        )
     for name in ("current_a", "current_cmd_a"):
         col = trace.get(name)
         i = _peak(col) if col is not None else 0.0
         if math.isfinite(i) and i > i_top:
             raise IdentificationError(
                 f"implausible current: {name} reaches {i:.4g} A, above {i_top:.4g} A ({basis}); "
-                "is the column in current counts or mA instead of A?")
+                "is the column in current counts or mA instead of A?"
+            )
 
 
 def current_loop_of(trace: Trace, fs_hz: float, tau_fallback_s: float) -> CurrentLoop:
@@ -96,31 +107,47 @@ def current_loop_of(trace: Trace, fs_hz: float, tau_fallback_s: float) -> Curren
     return from_profile(tau_fallback_s, fs_hz)
 
 
-def identify_trace(trace: Trace, kt_nm_per_a: float, settings: FitSettings,
-                   scaling: Scaling | None = None, limits: Limits | None = None,
-                   with_lead: bool = False) -> Outcome:
+def identify_trace(
+    trace: Trace,
+    kt_nm_per_a: float,
+    settings: FitSettings,
+    scaling: Scaling | None = None,
+    limits: Limits | None = None,
+    with_lead: bool = False,
+) -> Outcome:
     """Fit the trace; gains in the drive's units only if ``scaling`` is given, with the
     feedforward lead that cancels the current loop's lag if ``with_lead`` (the drive has a lead
     parameter). A trace outside the plausible range (see :func:`check_plausible`) is refused
     before the fit."""
     if len(trace) < 2:
-        raise IdentificationError(f"the trace has {len(trace)} rows; record the whole test "
-                                  "program")
+        raise IdentificationError(f"the trace has {len(trace)} rows; record the whole test program")
     check_plausible(trace, limits)
     fs_hz = trace.fs_hz
     if not PLAUSIBLE_FS_HZ[0] <= fs_hz <= PLAUSIBLE_FS_HZ[1]:
-        raise IdentificationError(f"the trace is sampled at {fs_hz:.4g} Hz (from t_s), outside "
-                                  f"{PLAUSIBLE_FS_HZ[0]:g}..{PLAUSIBLE_FS_HZ[1]:g} Hz; is t_s in "
-                                  "seconds?")
-    ident, data = fit_axis(fs_hz, trace.velocity_rad_s, kt_nm_per_a,
-                           current_a=trace.get("current_a"),
-                           current_cmd_a=trace.get("current_cmd_a"), settings=settings)
+        raise IdentificationError(
+            f"the trace is sampled at {fs_hz:.4g} Hz (from t_s), outside "
+            f"{PLAUSIBLE_FS_HZ[0]:g}..{PLAUSIBLE_FS_HZ[1]:g} Hz; is t_s in "
+            "seconds?"
+        )
+    ident, data = fit_axis(
+        fs_hz,
+        trace.velocity_rad_s,
+        kt_nm_per_a,
+        current_a=trace.get("current_a"),
+        current_cmd_a=trace.get("current_cmd_a"),
+        settings=settings,
+    )
     loop = current_loop_of(trace, fs_hz, settings.current_loop_tau_s)
     gains = None
     if scaling is not None:
-        gains = compute_gains(ident.j_kgm2.value, ident.b_nms_per_rad.value, ident.mf_nm.value,
-                              ident.ma_nm.value, scaling,
-                              lead_s=loop.lead_s if with_lead else None)
+        gains = compute_gains(
+            ident.j_kgm2.value,
+            ident.b_nms_per_rad.value,
+            ident.mf_nm.value,
+            ident.ma_nm.value,
+            scaling,
+            lead_s=loop.lead_s if with_lead else None,
+        )
     return Outcome(ident, data, gains, loop, with_lead and scaling is not None)
 
 
@@ -129,16 +156,22 @@ def current_loop_json(out: Outcome) -> dict[str, Any] | None:
     if loop is None:
         return None
     doc: dict[str, Any] = {
-        "tau_s": loop.tau_s, "tau_stderr_s": loop.tau_stderr_s, "ci95_s": list(loop.tau_ci95_s),
-        "dead_cycles": loop.dead_cycles, "source": loop.source, "lead_s": loop.lead_s,
+        "tau_s": loop.tau_s,
+        "tau_stderr_s": loop.tau_stderr_s,
+        "ci95_s": list(loop.tau_ci95_s),
+        "dead_cycles": loop.dead_cycles,
+        "source": loop.source,
+        "lead_s": loop.lead_s,
         "lead_applied": out.lead_applied,
     }
     if not out.lead_applied:
         j, b = out.ident.j_kgm2.value, out.ident.b_nms_per_rad.value
-        doc["note"] = (f"the drive has no feedforward-lead parameter: its feedforward torque acts "
-                       f"{loop.lead_s * 1e3:.2f} ms late (J*jerk*lag + B*acc*lag, e.g. "
-                       f"{b * loop.lead_s:.3g} N·m per rad/s² and {j * loop.lead_s:.3g} N·m per "
-                       "rad/s³); the validation's residual error is mostly this lag")
+        doc["note"] = (
+            f"the drive has no feedforward-lead parameter: its feedforward torque acts "
+            f"{loop.lead_s * 1e3:.2f} ms late (J*jerk*lag + B*acc*lag, e.g. "
+            f"{b * loop.lead_s:.3g} N·m per rad/s² and {j * loop.lead_s:.3g} N·m per "
+            "rad/s³); the validation's residual error is mostly this lag"
+        )
     return doc
 
 
@@ -149,8 +182,9 @@ def outcome_json(out: Outcome) -> dict[str, Any]:
         "parameters": ident.values(),
         "stderr": ident.stderrs(),
         "ci95": {k: list(e.ci95) for k, e in zip(PARAMETER_NAMES, ident.estimates, strict=True)},
-        "gains": {} if out.gains is None else {
-            name: {"value": g.value, "unit": g.unit} for name, g in out.gains.as_dict().items()},
+        "gains": {}
+        if out.gains is None
+        else {name: {"value": g.value, "unit": g.unit} for name, g in out.gains.as_dict().items()},
         "current_loop": current_loop_json(out),
         "fit": {
             "r2": ident.r2,

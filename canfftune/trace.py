@@ -77,36 +77,47 @@ class Trace:
             raise TraceError(f"the trace has {t.size} rows; a trace needs many samples")
         bad = ~np.isfinite(t)
         if bad.any():
-            raise TraceError(f"t_s has {int(bad.sum())} NaN/inf values (first at row "
-                             f"{int(np.argmax(bad)) + 1}); repair or re-record the trace")
+            raise TraceError(
+                f"t_s has {int(bad.sum())} NaN/inf values (first at row "
+                f"{int(np.argmax(bad)) + 1}); repair or re-record the trace"
+            )
         dt = np.diff(t)
         step = (t[-1] - t[0]) / (t.size - 1)
         if not (math.isfinite(step) and step > 0):
             raise TraceError(f"t_s does not increase (step {step!r} s); check the time column")
         if np.max(np.abs(dt - step)) > 1e-3 * step:
             k = int(np.argmax(np.abs(dt - step)))
-            raise TraceError(f"t_s is not uniformly sampled (step {dt[k]:.6g} s at row {k + 1}, "
-                             f"mean {step:.6g} s); resample or re-record")
+            raise TraceError(
+                f"t_s is not uniformly sampled (step {dt[k]:.6g} s at row {k + 1}, "
+                f"mean {step:.6g} s); resample or re-record"
+            )
         return 1.0 / step
 
 
 def _check_columns(columns: Collection[str], source: str) -> None:
     unknown = sorted(set(columns) - set(COLUMNS))
     if unknown:
-        raise TraceError(f"{source}: unknown column {unknown[0]!r}; expected columns "
-                         f"{', '.join(COLUMNS)}")
+        raise TraceError(
+            f"{source}: unknown column {unknown[0]!r}; expected columns {', '.join(COLUMNS)}"
+        )
     missing = [c for c in REQUIRED if c not in columns]
     if missing:
-        raise TraceError(f"{source}: missing column {missing[0]!r} (have "
-                         f"{', '.join(columns) or 'none'}); a trace needs {', '.join(REQUIRED)} "
-                         "and current_a or current_cmd_a")
+        raise TraceError(
+            f"{source}: missing column {missing[0]!r} (have "
+            f"{', '.join(columns) or 'none'}); a trace needs {', '.join(REQUIRED)} "
+            "and current_a or current_cmd_a"
+        )
     if not any(c in columns for c in CURRENTS):
-        raise TraceError(f"{source}: no current column; a trace needs current_a (measured) or "
-                         "current_cmd_a")
+        raise TraceError(
+            f"{source}: no current column; a trace needs current_a (measured) or current_cmd_a"
+        )
 
 
-def make_trace(columns: Mapping[str, FloatArray], metadata: Mapping[str, str] | None = None,
-               source: str = "trace") -> Trace:
+def make_trace(
+    columns: Mapping[str, FloatArray],
+    metadata: Mapping[str, str] | None = None,
+    source: str = "trace",
+) -> Trace:
     """Check names and lengths and build a Trace."""
     _check_columns(columns, source)
     try:
@@ -137,33 +148,39 @@ def _parse_csv(f: IO[str], source: str) -> Trace:
         header = [h.strip() for h in s.split(",")]
         break
     if header is None:
-        raise TraceError(f"{source}: no header row; the first non-comment line must name the "
-                         f"columns ({', '.join(COLUMNS)})")
+        raise TraceError(
+            f"{source}: no header row; the first non-comment line must name the "
+            f"columns ({', '.join(COLUMNS)})"
+        )
     if len(set(header)) != len(header):
         raise TraceError(f"{source}: a column name appears twice in the header {header}")
     _check_columns(header, source)  # before any row is parsed
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
-            data = np.loadtxt(f, delimiter=",", dtype=np.float64, ndmin=2,
-                              max_rows=MAX_ROWS + 1)
+            data = np.loadtxt(f, delimiter=",", dtype=np.float64, ndmin=2, max_rows=MAX_ROWS + 1)
     except ValueError as err:
-        raise TraceError(f"{source}: a row is not {len(header)} comma-separated numbers "
-                         f"({err})") from err
+        raise TraceError(
+            f"{source}: a row is not {len(header)} comma-separated numbers ({err})"
+        ) from err
     if data.shape[0] > MAX_ROWS:
-        raise TraceError(f"{source}: more than {MAX_ROWS} rows; split the recording or record "
-                         "at a lower rate")
+        raise TraceError(
+            f"{source}: more than {MAX_ROWS} rows; split the recording or record at a lower rate"
+        )
     if data.size and data.shape[1] != len(header):
-        raise TraceError(f"{source}: rows have {data.shape[1]} values, the header names "
-                         f"{len(header)} columns")
+        raise TraceError(
+            f"{source}: rows have {data.shape[1]} values, the header names {len(header)} columns"
+        )
     if data.size == 0:
         data = np.zeros((0, len(header)))
     return make_trace({h: data[:, i] for i, h in enumerate(header)}, meta, source)
 
 
 def _too_big(source: str, what: str) -> TraceError:
-    return TraceError(f"{source}: {what}; a trace may have at most {MAX_ROWS} rows "
-                      f"({MAX_BYTES // 2**20} MB): split the recording or record at a lower rate")
+    return TraceError(
+        f"{source}: {what}; a trace may have at most {MAX_ROWS} rows "
+        f"({MAX_BYTES // 2**20} MB): split the recording or record at a lower rate"
+    )
 
 
 def _check_size(p: Path, source: str) -> None:
@@ -219,8 +236,14 @@ def read_trace(path: str | Path) -> Trace:
             return _parse_csv(f, src)
     except OSError as err:
         raise TraceError(f"{src}: cannot read the trace ({err.strerror or err})") from err
-    except (ValueError, UnicodeDecodeError, zipfile.BadZipFile, EOFError, KeyError,
-            TypeError) as err:
+    except (
+        ValueError,
+        UnicodeDecodeError,
+        zipfile.BadZipFile,
+        EOFError,
+        KeyError,
+        TypeError,
+    ) as err:
         if isinstance(err, TraceError):
             raise
         raise TraceError(f"{src}: not a trace file ({type(err).__name__}: {err})") from err
@@ -248,9 +271,14 @@ def write_trace(path: str | Path, trace: Trace) -> Path:
     p = Path(path)
     names = [c for c in COLUMNS if c in trace.columns]
     if p.suffix == ".npz":
+
         def write_npz(f: IO[bytes]) -> None:
-            np.savez_compressed(f, metadata=np.array(json.dumps(dict(trace.metadata))),
-                                **{k: trace.columns[k] for k in names})
+            np.savez_compressed(
+                f,
+                metadata=np.array(json.dumps(dict(trace.metadata))),
+                **{k: trace.columns[k] for k in names},
+            )
+
         return atomic_write(p, write_npz)
 
     def write_csv(f: IO[bytes]) -> None:
@@ -259,6 +287,8 @@ def write_trace(path: str | Path, trace: Trace) -> Path:
             text.write(f"# {k}: {v}\n")
         text.write(",".join(names) + "\n")
         f.write(text.getvalue().encode())
-        np.savetxt(f, np.column_stack([trace.columns[k] for k in names]), delimiter=",",
-                   fmt="%.17g")
+        np.savetxt(
+            f, np.column_stack([trace.columns[k] for k in names]), delimiter=",", fmt="%.17g"
+        )
+
     return atomic_write(p, write_csv)

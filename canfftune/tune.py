@@ -44,8 +44,13 @@ from .profile import GAIN_NAMES, MoveSpec, Profile
 from .results import Outcome, fit_settings, identify_trace
 from .trace import atomic_write, write_trace
 
-IDENT_CHANNELS = ("position_demand", "position_actual", "velocity_actual", "current_command",
-                  "current_actual")
+IDENT_CHANNELS = (
+    "position_demand",
+    "position_actual",
+    "velocity_actual",
+    "current_command",
+    "current_actual",
+)
 VALIDATION_CHANNELS = ("position_demand", "position_actual")
 
 
@@ -76,14 +81,20 @@ class Tracking:
 
     @property
     def ratio(self) -> float:
-        return (self.peak_before_counts / self.peak_after_counts
-                if self.peak_after_counts > 0 else math.inf)
+        return (
+            self.peak_before_counts / self.peak_after_counts
+            if self.peak_after_counts > 0
+            else math.inf
+        )
 
     def as_dict(self) -> dict[str, float]:
-        return {"peak_before_counts": self.peak_before_counts,
-                "peak_after_counts": self.peak_after_counts, "ratio": self.ratio,
-                "rms_before_counts": self.rms_before_counts,
-                "rms_after_counts": self.rms_after_counts}
+        return {
+            "peak_before_counts": self.peak_before_counts,
+            "peak_after_counts": self.peak_after_counts,
+            "ratio": self.ratio,
+            "rms_before_counts": self.rms_before_counts,
+            "rms_after_counts": self.rms_after_counts,
+        }
 
 
 @dataclass(frozen=True)
@@ -103,15 +114,21 @@ class TuneFailed(CanfftuneError):
 
     def __init__(self, step: str, cause: BaseException, left: str) -> None:
         self.step, self.cause, self.left = step, cause, left
-        self.exit_code = getattr(cause, "exit_code", 1) if isinstance(cause, CanfftuneError) \
-            else 130 if isinstance(cause, KeyboardInterrupt) else 1
+        self.exit_code = (
+            getattr(cause, "exit_code", 1)
+            if isinstance(cause, CanfftuneError)
+            else 130
+            if isinstance(cause, KeyboardInterrupt)
+            else 1
+        )
         what = "interrupted" if isinstance(cause, KeyboardInterrupt | Interrupted) else str(cause)
         super().__init__(f"{step} failed: {what}; drive left {left}")
 
 
 def _segment(m: MoveSpec) -> Segment:
-    return Segment(m.distance_rad, MoveLimits(m.velocity_rad_s, m.acceleration_rad_s2,
-                                              m.jerk_rad_s3))
+    return Segment(
+        m.distance_rad, MoveLimits(m.velocity_rad_s, m.acceleration_rad_s2, m.jerk_rad_s3)
+    )
 
 
 def _samples_needed(profile: Profile, settle_s: float) -> tuple[float, float]:
@@ -121,15 +138,18 @@ def _samples_needed(profile: Profile, settle_s: float) -> tuple[float, float]:
     pr, fs = profile.program, profile.scaling.fs_hz
 
     def move_s(m: MoveSpec) -> float:
-        return plan_move(m.distance_rad, MoveLimits(m.velocity_rad_s, m.acceleration_rad_s2,
-                                                    m.jerk_rad_s3)).duration_s
+        return plan_move(
+            m.distance_rad, MoveLimits(m.velocity_rad_s, m.acceleration_rad_s2, m.jerk_rad_s3)
+        ).duration_s
+
     ident_s = 2 * pr.rest_s + sum(2 * move_s(m) + 2 * pr.dwell_s for m in pr.segments)
     val_s = settle_s + 2 * pr.rest_s + 2 * move_s(pr.validation) + 2 * pr.dwell_s
     return ident_s * fs, val_s * fs
 
 
-def plan_programs(profile: Profile, settle_s: float = 0.0, repeat: int = 1
-                  ) -> tuple[Trajectory, Trajectory]:
+def plan_programs(
+    profile: Profile, settle_s: float = 0.0, repeat: int = 1
+) -> tuple[Trajectory, Trajectory]:
     """The identification program (``repeat`` times in one recording) and the validation move
     (out and back, after ``settle_s`` [s] of standstill), checked against the profile's limits
     and the recorder's size before anything moves."""
@@ -139,46 +159,66 @@ def plan_programs(profile: Profile, settle_s: float = 0.0, repeat: int = 1
         ident_need, val_need = _samples_needed(profile, settle_s)
         for name, need in (("test program", ident_need * repeat), ("validation move", val_need)):
             if not math.isfinite(need) or need > profile.recorder.max_samples:
-                raise SafetyLimitError(f"{name} needs {need:.0f} samples, the recorder holds "
-                                       f"{profile.recorder.max_samples}; shorten it ([program] "
-                                       f"in {profile.path})")
+                raise SafetyLimitError(
+                    f"{name} needs {need:.0f} samples, the recorder holds "
+                    f"{profile.recorder.max_samples}; shorten it ([program] "
+                    f"in {profile.path})"
+                )
         ident = build_program([_segment(s) for s in pr.segments], fs, pr.dwell_s, pr.rest_s)
         if repeat > 1:
             ident = concatenate([ident] * repeat)
-        val = concatenate([hold(fs, settle_s),
-                           build_program([_segment(pr.validation)], fs, pr.dwell_s, pr.rest_s)])
+        val = concatenate(
+            [
+                hold(fs, settle_s),
+                build_program([_segment(pr.validation)], fs, pr.dwell_s, pr.rest_s),
+            ]
+        )
     except (ValueError, ArithmeticError) as err:
         raise ProfileError(profile.path, "program", f"cannot be planned ({err})") from err
     for name, traj in (("test program", ident), ("validation move", val)):
         bad = check_within(traj, limits, lim.travel_rad)
         if bad:
-            raise SafetyLimitError(f"{name} exceeds the profile's limits ({bad[0]}); change "
-                                   f"[program] or [limits] in {profile.path}")
+            raise SafetyLimitError(
+                f"{name} exceeds the profile's limits ({bad[0]}); change "
+                f"[program] or [limits] in {profile.path}"
+            )
         if traj.position_rad.size > profile.recorder.max_samples:
-            raise SafetyLimitError(f"{name} needs {traj.position_rad.size} samples, the recorder "
-                                   f"holds {profile.recorder.max_samples}; shorten it")
+            raise SafetyLimitError(
+                f"{name} needs {traj.position_rad.size} samples, the recorder "
+                f"holds {profile.recorder.max_samples}; shorten it"
+            )
         rough = _rough_mechanics(profile)
         if rough is not None:
-            check_current(name, peak_current_a(traj, rough[0], 0.0, rough[1], 0.0,
-                                               profile.scaling.kt_nm_per_a),
-                          profile, "the profile's rough inertia and torque")
+            check_current(
+                name,
+                peak_current_a(traj, rough[0], 0.0, rough[1], 0.0, profile.scaling.kt_nm_per_a),
+                profile,
+                "the profile's rough inertia and torque",
+            )
     return ident, val
 
 
 def describe_program(profile: Profile, repeat: int, duration_s: float) -> list[str]:
     """Lines that say which test program runs (printed before anything moves)."""
     pr = profile.program
-    head = (f"test program {'designed from the limits' if pr.designed else 'from [program]'}: "
-            f"{len(pr.segments)} out-and-back segments"
-            + (f", {repeat} times" if repeat > 1 else "") + f", {duration_s:.2f} s")
+    head = (
+        f"test program {'designed from the limits' if pr.designed else 'from [program]'}: "
+        f"{len(pr.segments)} out-and-back segments"
+        + (f", {repeat} times" if repeat > 1 else "")
+        + f", {duration_s:.2f} s"
+    )
     lines = [head]
     for i, m in enumerate(pr.segments, 1):
-        lines.append(f"  segment {i}: {m.distance_rad / (2 * math.pi):.2f} rev at "
-                     f"{m.velocity_rad_s:.4g} rad/s, {m.acceleration_rad_s2:.4g} rad/s², "
-                     f"{m.jerk_rad_s3:.4g} rad/s³")
+        lines.append(
+            f"  segment {i}: {m.distance_rad / (2 * math.pi):.2f} rev at "
+            f"{m.velocity_rad_s:.4g} rad/s, {m.acceleration_rad_s2:.4g} rad/s², "
+            f"{m.jerk_rad_s3:.4g} rad/s³"
+        )
     v = pr.validation
-    lines.append(f"  validation: {v.distance_rad / (2 * math.pi):.2f} rev at "
-                 f"{v.velocity_rad_s:.4g} rad/s, {v.acceleration_rad_s2:.4g} rad/s²")
+    lines.append(
+        f"  validation: {v.distance_rad / (2 * math.pi):.2f} rev at "
+        f"{v.velocity_rad_s:.4g} rad/s, {v.acceleration_rad_s2:.4g} rad/s²"
+    )
     lines += [f"  note: {n}" for n in pr.notes]
     return lines
 
@@ -192,8 +232,14 @@ def _rough_mechanics(profile: Profile) -> tuple[float, float] | None:
     return float(j), float(profile.limits.rough_torque_nm)
 
 
-def peak_current_a(traj: Trajectory, j_kgm2: float, b_nms_per_rad: float, mf_nm: float,
-                   ma_nm: float, kt_nm_per_a: float) -> float:
+def peak_current_a(
+    traj: Trajectory,
+    j_kgm2: float,
+    b_nms_per_rad: float,
+    mf_nm: float,
+    ma_nm: float,
+    kt_nm_per_a: float,
+) -> float:
     """Largest |current| [A] the trajectory needs on an axis with these mechanics (SI):
     ``|J*a + B*w + Mf*sign(w) + Ma| / Kt``; ``Mf`` counts at standstill too (breakaway)."""
     w, a = traj.velocity_rad_s, traj.acceleration_rad_s2
@@ -207,16 +253,23 @@ def check_current(name: str, i_peak_a: float, profile: Profile, basis: str) -> N
     """Refuse a move whose estimated peak current exceeds ``[limits] current_a``."""
     top = profile.limits.current_a
     if not i_peak_a <= top:
-        raise SafetyLimitError(f"the {name} needs about {i_peak_a:.3g} A (estimated from "
-                               f"{basis}), the profile limits the current to {top:g} A; lower "
-                               f"the move's acceleration or speed in {profile.path}")
+        raise SafetyLimitError(
+            f"the {name} needs about {i_peak_a:.3g} A (estimated from "
+            f"{basis}), the profile limits the current to {top:g} A; lower "
+            f"the move's acceleration or speed in {profile.path}"
+        )
 
 
 def check_validation_current(val: Trajectory, ident: Identification, profile: Profile) -> None:
     """Before the validation moves: their peak current from the identified mechanics."""
-    i_peak = peak_current_a(val, ident.j_kgm2.value, ident.b_nms_per_rad.value,
-                            abs(ident.mf_nm.value), ident.ma_nm.value,
-                            profile.scaling.kt_nm_per_a)
+    i_peak = peak_current_a(
+        val,
+        ident.j_kgm2.value,
+        ident.b_nms_per_rad.value,
+        abs(ident.mf_nm.value),
+        ident.ma_nm.value,
+        profile.scaling.kt_nm_per_a,
+    )
     check_current("validation move", i_peak, profile, "the identified J, B, Mf, Ma")
 
 
@@ -226,9 +279,11 @@ def check_gains(values: Mapping[str, float], profile: Profile) -> None:
     for name in GAIN_NAMES:
         v, top = values[name], getattr(lim, name)
         if not math.isfinite(v) or abs(v) > top:
-            raise SafetyLimitError(f"computed {name} = {v:.6g} exceeds the profile's limit "
-                                   f"{top:g} ([limits.gains] in {profile.path}); nothing was "
-                                   "written; check the trace and the scaling")
+            raise SafetyLimitError(
+                f"computed {name} = {v:.6g} exceeds the profile's limit "
+                f"{top:g} ([limits.gains] in {profile.path}); nothing was "
+                "written; check the trace and the scaling"
+            )
 
 
 def write_json(path: Path, obj: Any) -> Path:
@@ -236,20 +291,29 @@ def write_json(path: Path, obj: Any) -> Path:
     return atomic_write(path, lambda f: f.write(text))
 
 
-def backup_document(profile: Profile, identity: tuple[int, int, int],
-                    values: Mapping[str, float | int]) -> dict[str, Any]:
+def backup_document(
+    profile: Profile, identity: tuple[int, int, int], values: Mapping[str, float | int]
+) -> dict[str, Any]:
     return {
         "canfftune_backup": 1,
         "created": datetime.now(UTC).isoformat(),
         "profile": profile.path,
         "drive": profile.drive.name,
         "node_id": profile.drive.node_id,
-        "identity": {"vendor_id": identity[0], "product_code": identity[1],
-                     "revision": identity[2]},
-        "objects": {n: {"index": profile.objects[n].index,
-                        "subindex": profile.objects[n].subindex,
-                        "type": profile.objects[n].type, "value": v}
-                    for n, v in values.items()},
+        "identity": {
+            "vendor_id": identity[0],
+            "product_code": identity[1],
+            "revision": identity[2],
+        },
+        "objects": {
+            n: {
+                "index": profile.objects[n].index,
+                "subindex": profile.objects[n].subindex,
+                "type": profile.objects[n].type,
+                "value": v,
+            }
+            for n, v in values.items()
+        },
     }
 
 
@@ -266,12 +330,18 @@ def tracking_of(rec: Recording) -> tuple[float, float]:
 class Run:
     """One tune run on one drive; :meth:`execute` does the whole job."""
 
-    def __init__(self, drive: Drive, opts: TuneOptions, ui: Reporter,
-                 confirm: Callable[[str], bool] | None = None,
-                 path: MotionPath | None = None) -> None:
+    def __init__(
+        self,
+        drive: Drive,
+        opts: TuneOptions,
+        ui: Reporter,
+        confirm: Callable[[str], bool] | None = None,
+        path: MotionPath | None = None,
+    ) -> None:
         self.d, self.opts, self.ui, self.confirm = drive, opts, ui, confirm
-        self.path = path or make_path(drive, opts.poll_s, opts.timeout_factor,
-                                      opts.timeout_margin_s)
+        self.path = path or make_path(
+            drive, opts.poll_s, opts.timeout_factor, opts.timeout_margin_s
+        )
         self.profile = drive.profile
         self.files: dict[str, str] = {}
         self.backup: dict[str, float | int] | None = None
@@ -282,13 +352,21 @@ class Run:
         self.step_name = name
         self.ui.step(text)
 
-    def _play(self, traj: Trajectory, channels: Sequence[str], label: str,
-              fresh: bool = False) -> Recording:
+    def _play(
+        self, traj: Trajectory, channels: Sequence[str], label: str, fresh: bool = False
+    ) -> Recording:
         return self.path.play(traj, channels, label, self.ui, fresh=fresh)
 
     def _save_trace(self, key: str, rec: Recording, note: str) -> None:
-        tr = self.d.to_trace(rec, {"drive": self.profile.drive.name, "profile": self.profile.path,
-                                   "run": note, "created": datetime.now(UTC).isoformat()})
+        tr = self.d.to_trace(
+            rec,
+            {
+                "drive": self.profile.drive.name,
+                "profile": self.profile.path,
+                "run": note,
+                "created": datetime.now(UTC).isoformat(),
+            },
+        )
         self.files[key] = str(write_trace(self.opts.out_dir / f"{key}.csv", tr))
 
     def execute(self) -> TuneResult:
@@ -297,37 +375,52 @@ class Run:
         except BaseException as err:
             left = self._make_safe()
             cause: BaseException = err
-            if self.d.boot_ups and isinstance(err, CanfftuneError) and \
-                    "boot-up message" not in str(err):
+            if (
+                self.d.boot_ups
+                and isinstance(err, CanfftuneError)
+                and "boot-up message" not in str(err)
+            ):
                 # the node reset: that explains what the tool saw first (an aborted program...)
-                cause = DriveError(f"node {self.profile.drive.node_id} reset itself (boot-up "
-                                   f"message) during the run ({err})")
+                cause = DriveError(
+                    f"node {self.profile.drive.node_id} reset itself (boot-up "
+                    f"message) during the run ({err})"
+                )
             raise TuneFailed(self.step_name, cause, left) from err
 
     def _execute(self) -> TuneResult:
         d, prof = self.d, self.profile
         self._step("connect", f"connecting to node {prof.drive.node_id} ({prof.drive.name})")
         identity = d.check_identity()
-        self._step("check", "checking the test program and the validation move against the "
-                   "limits, and that the axis stands still without a fault")
+        self._step(
+            "check",
+            "checking the test program and the validation move against the "
+            "limits, and that the axis stands still without a fault",
+        )
         ident_prog, val_prog = plan_programs(prof, self.opts.settle_s, self.opts.repeat)
         for line in describe_program(prof, self.opts.repeat, ident_prog.duration_s):
             self.ui.step(line)
         d.check_ready()
-        travel = max(float(np.max(np.abs(ident_prog.position_rad))),
-                     float(np.max(np.abs(val_prog.position_rad))))
+        travel = max(
+            float(np.max(np.abs(ident_prog.position_rad))),
+            float(np.max(np.abs(val_prog.position_rad))),
+        )
         if self.confirm is not None and not self.confirm(
-                f"The axis will move up to {travel:.1f} rad ({travel / (2 * math.pi):.1f} rev) "
-                f"from where it stands, both ways. Continue?"):
+            f"The axis will move up to {travel:.1f} rad ({travel / (2 * math.pi):.1f} rev) "
+            f"from where it stands, both ways. Continue?"
+        ):
             raise Interrupted("not confirmed: nothing moved")
         self._step("backup", "backing up the gains")
         self.backup = d.read_gains()
-        self.files["backup"] = str(write_json(self.opts.out_dir / "backup.json",
-                                              backup_document(prof, identity, self.backup)))
+        self.files["backup"] = str(
+            write_json(
+                self.opts.out_dir / "backup.json", backup_document(prof, identity, self.backup)
+            )
+        )
         self.ui.step(f"backup written to {self.files['backup']}")
         if self.opts.dry_run:
-            return TuneResult(None, {}, None, dict(self.files), False, d.state(), identity,
-                              dict(self.backup))
+            return TuneResult(
+                None, {}, None, dict(self.files), False, d.state(), identity, dict(self.backup)
+            )
 
         self._step("excite", "zeroing the feedforward gains")
         self.touched = True
@@ -338,14 +431,21 @@ class Run:
         self._save_trace("trace", rec, "identification")
 
         self._step("identify", "identifying the axis")
-        out = identify_trace(self.d.to_trace(rec, {}), prof.scaling.kt_nm_per_a,
-                             fit_settings(prof), prof.scaling, prof.limits,
-                             with_lead=d.has("ff_lead"))
+        out = identify_trace(
+            self.d.to_trace(rec, {}),
+            prof.scaling.kt_nm_per_a,
+            fit_settings(prof),
+            prof.scaling,
+            prof.limits,
+            with_lead=d.has("ff_lead"),
+        )
         if out.current_loop is not None:
             cl = out.current_loop
-            self.ui.step(f"current loop ({cl.source}): tau {cl.tau_s * 1e3:.3f} ms, dead time "
-                         f"{cl.dead_cycles} cycles; feedforward lead {cl.lead_s * 1e3:.3f} ms"
-                         + ("" if d.has("ff_lead") else " (the drive has no lead parameter)"))
+            self.ui.step(
+                f"current loop ({cl.source}): tau {cl.tau_s * 1e3:.3f} ms, dead time "
+                f"{cl.dead_cycles} cycles; feedforward lead {cl.lead_s * 1e3:.3f} ms"
+                + ("" if d.has("ff_lead") else " (the drive has no lead parameter)")
+            )
         assert out.gains is not None
         values = {n: float(v) for n, v in out.gains.values().items()}
         check_gains(values, prof)
@@ -353,8 +453,7 @@ class Run:
         target = {n: d.stored_value(n, v) for n, v in values.items()}
 
         self._step("validate", "validation move without feedforward")
-        before = self._play(val_prog, VALIDATION_CHANNELS, "validation move (no FF)",
-                            fresh=True)
+        before = self._play(val_prog, VALIDATION_CHANNELS, "validation move (no FF)", fresh=True)
         d.disable()  # the gains are written without torque
         self._save_trace("validation_before", before, "validation without feedforward")
 
@@ -363,12 +462,13 @@ class Run:
         back = d.verify_gains(target)
         for n, v in target.items():
             if not same_value(back[n], v):
-                raise DriveError(f"{n} reads back {back[n]!r} after writing {v!r}; the drive "
-                                 "did not take the gain")
+                raise DriveError(
+                    f"{n} reads back {back[n]!r} after writing {v!r}; the drive "
+                    "did not take the gain"
+                )
 
         self._step("validate", "validation move with the new feedforward")
-        after = self._play(val_prog, VALIDATION_CHANNELS, "validation move (with FF)",
-                           fresh=True)
+        after = self._play(val_prog, VALIDATION_CHANNELS, "validation move (with FF)", fresh=True)
         self.ui.step("disabling the drive")
         final = d.disable()
         self._save_trace("validation_after", after, "validation with feedforward")
@@ -376,15 +476,18 @@ class Run:
         pa, ra = tracking_of(after)
         tracking = Tracking(pb, pa, rb, ra)
         if not pa < pb:
-            raise DriveError(f"the new gains did not reduce the tracking error (peak {pb:.1f} -> "
-                             f"{pa:.1f} counts); the old gains were restored")
+            raise DriveError(
+                f"the new gains did not reduce the tracking error (peak {pb:.1f} -> "
+                f"{pa:.1f} counts); the old gains were restored"
+            )
         stored = False
         if self.opts.store and d.has("store_parameters"):
             self._step("store", "storing the parameters in non-volatile memory")
             d.store()
             stored = True
-        return TuneResult(out, target, tracking, dict(self.files), stored, final, identity,
-                          dict(self.backup))
+        return TuneResult(
+            out, target, tracking, dict(self.files), stored, final, identity, dict(self.backup)
+        )
 
     def _make_safe(self) -> str:
         """Stop, disable, restore the backed-up gains; returns the state the drive is left in.
@@ -432,16 +535,20 @@ class Run:
             try:
                 back = d.verify_gains(backup)
             except BaseException as err:  # noqa: BLE001
-                return (f"old gains NOT verified ({_short(err)}); run canfftune restore "
-                        f"{self.files.get('backup', 'BACKUP.json')}")
+                return (
+                    f"old gains NOT verified ({_short(err)}); run canfftune restore "
+                    f"{self.files.get('backup', 'BACKUP.json')}"
+                )
             todo = {n: v for n, v in backup.items() if not same_value(back[n], v)}
             if not todo:
                 return "old gains restored"
         n = next(iter(todo))
         why = f": {_short(errors[n])}" if n in errors else ""
-        return (f"old gains NOT restored ({n} reads {back[n]!r}, the backup holds "
-                f"{backup[n]!r}{why}); run canfftune restore "
-                f"{self.files.get('backup', 'BACKUP.json')}")
+        return (
+            f"old gains NOT restored ({n} reads {back[n]!r}, the backup holds "
+            f"{backup[n]!r}{why}); run canfftune restore "
+            f"{self.files.get('backup', 'BACKUP.json')}"
+        )
 
 
 def _short(err: BaseException) -> str:
@@ -468,14 +575,23 @@ def backup_values(doc: Mapping[str, Any], profile: Profile) -> dict[str, float |
     values: dict[str, float | int] = {}
     for name, o in objects.items():
         ref = profile.objects.get(name)
-        if not isinstance(o, Mapping) or ref is None or name not in GAIN_NAMES + ("ff_lead",) \
-                or (ref.index, ref.subindex, ref.type) != (o.get("index"), o.get("subindex"),
-                                                           o.get("type")):
-            raise DriveError(f"backup object {name!r} ({o!r}) is not a gain the profile's "
-                             "[objects] maps the same way; refusing")
+        if (
+            not isinstance(o, Mapping)
+            or ref is None
+            or name not in GAIN_NAMES + ("ff_lead",)
+            or (ref.index, ref.subindex, ref.type)
+            != (o.get("index"), o.get("subindex"), o.get("type"))
+        ):
+            raise DriveError(
+                f"backup object {name!r} ({o!r}) is not a gain the profile's "
+                "[objects] maps the same way; refusing"
+            )
         v = o.get("value")
-        if isinstance(v, bool) or not isinstance(v, int | float) or \
-                (ref.type != "real32" and not isinstance(v, int)):
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, int | float)
+            or (ref.type != "real32" and not isinstance(v, int))
+        ):
             raise DriveError(f"backup object {name!r} holds {v!r}, not a {ref.type} value")
         values[name] = v
     return values
@@ -487,14 +603,17 @@ def restore_backup(drive: Drive, doc: Mapping[str, Any]) -> dict[str, float | in
     got = drive.identity()
     want = (ident.get("vendor_id"), ident.get("product_code"), ident.get("revision"))
     if tuple(got) != tuple(want):
-        raise DriveError(f"node {drive.profile.drive.node_id} reports identity "
-                         f"{tuple(hex(x) for x in got)}, the backup was taken from "
-                         f"{tuple(hex(x) if isinstance(x, int) else x for x in want)}; refusing")
+        raise DriveError(
+            f"node {drive.profile.drive.node_id} reports identity "
+            f"{tuple(hex(x) for x in got)}, the backup was taken from "
+            f"{tuple(hex(x) if isinstance(x, int) else x for x in want)}; refusing"
+        )
     values = backup_values(doc, drive.profile)
     drive.write_gains(values)
     back = drive.verify_gains(values)
     bad = [n for n, v in values.items() if not same_value(back[n], v)]
     if bad:
-        raise DriveError(f"{bad[0]} reads back {back[bad[0]]!r}, the backup holds "
-                         f"{values[bad[0]]!r}")
+        raise DriveError(
+            f"{bad[0]} reads back {back[bad[0]]!r}, the backup holds {values[bad[0]]!r}"
+        )
     return values

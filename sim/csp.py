@@ -70,19 +70,31 @@ class SimCspDrive(SimDrive):
     SYNC and RPDO frames count as communication for the watchdog.
     """
 
-    def __init__(self, config: SimConfig, seed: int | None = None, realtime: bool = False, *,
-                 chunk_cycles: int = 100, eds_path: str | Path = EDS_PATH,
-                 rated_torque_nm: float | None = None, tpdo_fault: TpdoFault | None = None,
-                 **kwargs: Any) -> None:
-        rated = config.kt_nm_per_a * config.current_limit_a / 3.0 if rated_torque_nm is None \
+    def __init__(
+        self,
+        config: SimConfig,
+        seed: int | None = None,
+        realtime: bool = False,
+        *,
+        chunk_cycles: int = 100,
+        eds_path: str | Path = EDS_PATH,
+        rated_torque_nm: float | None = None,
+        tpdo_fault: TpdoFault | None = None,
+        **kwargs: Any,
+    ) -> None:
+        rated = (
+            config.kt_nm_per_a * config.current_limit_a / 3.0
+            if rated_torque_nm is None
             else rated_torque_nm
+        )
         self.rated_torque_mnm = int(round(rated * 1000.0))
         if not 1 <= self.rated_torque_mnm < 2**32:
             raise ValueError(f"rated_torque_nm (={rated_torque_nm!r}) must be 0.001..4e6 N·m")
         self.tpdo_fault = tpdo_fault
         self._subscribed: dict[int, Callable[..., None]] = {}
-        super().__init__(config, seed, realtime, chunk_cycles=chunk_cycles, eds_path=eds_path,
-                         **kwargs)
+        super().__init__(
+            config, seed, realtime, chunk_cycles=chunk_cycles, eds_path=eds_path, **kwargs
+        )
         add_csp_objects(self.node.object_dictionary, config.node_id)
         self._fa, self._fv = unit_factors(config)
         self._one = np.zeros(1, dtype=np.int32)
@@ -149,13 +161,19 @@ class SimCspDrive(SimDrive):
     @property
     def cycles_per_sync(self) -> float:
         """Drive cycles per SYNC period, ``Fs * period``."""
-        period_s = self.cycle_period_us * 1e-6 if self.cycle_period_us else \
-            self.ipol[0] * 10.0 ** self.ipol[1]
+        period_s = (
+            self.cycle_period_us * 1e-6
+            if self.cycle_period_us
+            else self.ipol[0] * 10.0 ** self.ipol[1]
+        )
         return period_s * self.config.fs_hz
 
     def _following(self) -> bool:
-        return (self.mode == CSP_MODE and self.state is State.OPERATION_ENABLED
-                and not self.axis.fault_code)
+        return (
+            self.mode == CSP_MODE
+            and self.state is State.OPERATION_ENABLED
+            and not self.axis.fault_code
+        )
 
     # ---------------------------------------------------------------- state changes
     def _set_state(self, state: State) -> None:
@@ -185,7 +203,7 @@ class SimCspDrive(SimDrive):
     def _apply_rpdo(self, data: bytes, mapped: list[tuple[int, int, int]]) -> None:
         pos = 0
         for index, _sub, bits in mapped:
-            raw = data[pos: pos + bits // 8]
+            raw = data[pos : pos + bits // 8]
             pos += bits // 8
             if len(raw) < bits // 8:
                 return  # short frame: ignored, as a drive would
@@ -242,8 +260,14 @@ class SimCspDrive(SimDrive):
         for j in range(math.ceil(s0), math.ceil(s0 + r)):
             f = (j - s0) / r
             vel = (c1 + 2.0 * c2 * (f + lead)) / r
-            axis.kc = (g["kc"] + o1 + f * (o0 - o1) + acc + g["kb"] * vel * self._fv
-                       + g["kfff"] * float(np.sign(vel)))
+            axis.kc = (
+                g["kc"]
+                + o1
+                + f * (o0 - o1)
+                + acc
+                + g["kb"] * vel * self._fv
+                + g["kfff"] * float(np.sign(vel))
+            )
             demand = p1 + f * (c1 + f * c2)
             self._one[0] = round((demand - axis.demand_counts) * lsb)
             axis.start_program(self._one)
@@ -282,8 +306,12 @@ class SimCspDrive(SimDrive):
 
     # ---------------------------------------------------------------- SDO: readers / writers
     def _torque_actual(self) -> int:
-        torque_mnm = self.axis.current_counts / self.config.current_counts_per_a \
-            * self.config.kt_nm_per_a * 1000.0
+        torque_mnm = (
+            self.axis.current_counts
+            / self.config.current_counts_per_a
+            * self.config.kt_nm_per_a
+            * 1000.0
+        )
         return int(min(max(round(torque_mnm * 1000.0 / self.rated_torque_mnm), -32768), 32767))
 
     def _read_csp(self, index: int, sub: int) -> Any:
@@ -345,12 +373,29 @@ class SimCspDrive(SimDrive):
             self._csp_reset_motion()
         self.mode = value
 
-    _CSP_INDICES = (0x1005, 0x1006, 0x1019, 0x2030, 0x6076, 0x6077, 0x607A, 0x60B2,
-                    0x60C2, 0x6502,
-                    *(b + n for b in (0x1400, 0x1600, 0x1800, 0x1A00) for n in range(4)))
-    _readers = {**SimDrive._readers,
-                **{i: (lambda s, sub, i=i: s._read_csp(i, sub)) for i in _CSP_INDICES}}
-    _writers = {**SimDrive._writers,
-                **{i: (lambda s, sub, v, i=i: s._write_csp(i, sub, v)) for i in _CSP_INDICES
-                   if i not in (0x2030, 0x6076, 0x6077, 0x6502)},
-                0x6060: _write_mode_csp}
+    _CSP_INDICES = (
+        0x1005,
+        0x1006,
+        0x1019,
+        0x2030,
+        0x6076,
+        0x6077,
+        0x607A,
+        0x60B2,
+        0x60C2,
+        0x6502,
+        *(b + n for b in (0x1400, 0x1600, 0x1800, 0x1A00) for n in range(4)),
+    )
+    _readers = {
+        **SimDrive._readers,
+        **{i: (lambda s, sub, i=i: s._read_csp(i, sub)) for i in _CSP_INDICES},
+    }
+    _writers = {
+        **SimDrive._writers,
+        **{
+            i: (lambda s, sub, v, i=i: s._write_csp(i, sub, v))
+            for i in _CSP_INDICES
+            if i not in (0x2030, 0x6076, 0x6077, 0x6502)
+        },
+        0x6060: _write_mode_csp,
+    }

@@ -36,13 +36,31 @@ _ABORT_PDO_LENGTH = 0x06040042
 #: objects a master may write through an RPDO
 RPDO_MAPPABLE = frozenset({(0x607A, 0), (0x60B2, 0)})
 #: objects the drive may send in a TPDO
-TPDO_MAPPABLE = frozenset({(0x6041, 0), (0x6064, 0), (0x606C, 0), (0x6077, 0), (0x6078, 0),
-                           (0x603F, 0), (0x6061, 0), (0x607A, 0), (0x2030, 0)})
+TPDO_MAPPABLE = frozenset(
+    {
+        (0x6041, 0),
+        (0x6064, 0),
+        (0x606C, 0),
+        (0x6077, 0),
+        (0x6078, 0),
+        (0x603F, 0),
+        (0x6061, 0),
+        (0x607A, 0),
+        (0x2030, 0),
+    }
+)
 
 
-def _var(name: str, index: int, sub: int, data_type: int, access: str = "rw",
-         default: int | None = None, lo: int | None = None, hi: int | None = None
-         ) -> od.ODVariable:
+def _var(
+    name: str,
+    index: int,
+    sub: int,
+    data_type: int,
+    access: str = "rw",
+    default: int | None = None,
+    lo: int | None = None,
+    hi: int | None = None,
+) -> od.ODVariable:
     v = od.ODVariable(name, index, sub)
     v.data_type = data_type
     v.access_type = access
@@ -71,28 +89,48 @@ def add_csp_objects(dictionary: od.ObjectDictionary, node_id: int) -> None:
         _var("Target position", 0x607A, 0, od.INTEGER32, default=0),
         _var("Torque offset", 0x60B2, 0, od.INTEGER16, default=0),
         _var("Supported drive modes", 0x6502, 0, u32, "ro"),
-        _record("Interpolation time period", 0x60C2, [
-            _var("Highest sub-index supported", 0x60C2, 0, u8, "ro", default=2),
-            _var("Interpolation time period value", 0x60C2, 1, u8, default=1),
-            _var("Interpolation time index", 0x60C2, 2, od.INTEGER8, default=-3, lo=-6, hi=0),
-        ]),
+        _record(
+            "Interpolation time period",
+            0x60C2,
+            [
+                _var("Highest sub-index supported", 0x60C2, 0, u8, "ro", default=2),
+                _var("Interpolation time period value", 0x60C2, 1, u8, default=1),
+                _var("Interpolation time index", 0x60C2, 2, od.INTEGER8, default=-3, lo=-6, hi=0),
+            ],
+        ),
     ]
     for n in range(PDO_COUNT):
-        for com, mapping, base, kind, top in ((0x1400, 0x1600, 0x200, "RPDO", 2),
-                                              (0x1800, 0x1A00, 0x180, "TPDO", 6)):
-            members = [_var("Highest sub-index supported", com + n, 0, u8, "ro", default=top),
-                       _var("COB-ID", com + n, 1, u32,
-                            default=PDO_NOT_VALID | (base + 0x100 * n + node_id)),
-                       _var("Transmission type", com + n, 2, u8, default=255)]
+        for com, mapping, base, kind, top in (
+            (0x1400, 0x1600, 0x200, "RPDO", 2),
+            (0x1800, 0x1A00, 0x180, "TPDO", 6),
+        ):
+            members = [
+                _var("Highest sub-index supported", com + n, 0, u8, "ro", default=top),
+                _var(
+                    "COB-ID", com + n, 1, u32, default=PDO_NOT_VALID | (base + 0x100 * n + node_id)
+                ),
+                _var("Transmission type", com + n, 2, u8, default=255),
+            ]
             if kind == "TPDO":
-                members += [_var("Inhibit time", com + n, 3, u16, default=0),
-                            _var("Event timer", com + n, 5, u16, default=0),
-                            _var("SYNC start value", com + n, 6, u8, default=0)]
+                members += [
+                    _var("Inhibit time", com + n, 3, u16, default=0),
+                    _var("Event timer", com + n, 5, u16, default=0),
+                    _var("SYNC start value", com + n, 6, u8, default=0),
+                ]
             objs.append(_record(f"{kind}{n + 1} communication parameter", com + n, members))
-            objs.append(_record(f"{kind}{n + 1} mapping parameter", mapping + n, [
-                _var("Number of mapped objects", mapping + n, 0, u8, default=0, lo=0, hi=8),
-                *(_var(f"Mapped object {s}", mapping + n, s, u32, default=0)
-                  for s in range(1, 9))]))
+            objs.append(
+                _record(
+                    f"{kind}{n + 1} mapping parameter",
+                    mapping + n,
+                    [
+                        _var("Number of mapped objects", mapping + n, 0, u8, default=0, lo=0, hi=8),
+                        *(
+                            _var(f"Mapped object {s}", mapping + n, s, u32, default=0)
+                            for s in range(1, 9)
+                        ),
+                    ],
+                )
+            )
     for obj in objs:
         dictionary.add_object(obj)
     for index, sub in RPDO_MAPPABLE | TPDO_MAPPABLE:
@@ -133,15 +171,23 @@ class PdoTable:
 
     def __init__(self, dictionary: od.ObjectDictionary, node_id: int) -> None:
         self.od = dictionary
-        self.rpdo = [Pdo(n + 1, False, PDO_NOT_VALID | (0x200 + 0x100 * n + node_id))
-                     for n in range(PDO_COUNT)]
-        self.tpdo = [Pdo(n + 1, True, PDO_NOT_VALID | (0x180 + 0x100 * n + node_id))
-                     for n in range(PDO_COUNT)]
+        self.rpdo = [
+            Pdo(n + 1, False, PDO_NOT_VALID | (0x200 + 0x100 * n + node_id))
+            for n in range(PDO_COUNT)
+        ]
+        self.tpdo = [
+            Pdo(n + 1, True, PDO_NOT_VALID | (0x180 + 0x100 * n + node_id))
+            for n in range(PDO_COUNT)
+        ]
 
     def _find(self, index: int) -> tuple[Pdo, bool]:
         """The PDO of a parameter index, and whether it is the mapping (not communication)."""
-        for base, pdos, mapping in ((0x1400, self.rpdo, False), (0x1600, self.rpdo, True),
-                                    (0x1800, self.tpdo, False), (0x1A00, self.tpdo, True)):
+        for base, pdos, mapping in (
+            (0x1400, self.rpdo, False),
+            (0x1600, self.rpdo, True),
+            (0x1800, self.tpdo, False),
+            (0x1A00, self.tpdo, True),
+        ):
             if base <= index < base + PDO_COUNT:
                 return pdos[index - base], mapping
         raise KeyError(index)
@@ -154,8 +200,13 @@ class PdoTable:
         pdo, mapping = self._find(index)
         if mapping:
             return pdo.count if sub == 0 else pdo.entries[sub - 1]
-        return {1: pdo.cob_id, 2: pdo.trans_type, 3: pdo.inhibit, 5: pdo.event_timer,
-                6: pdo.sync_start}.get(sub)
+        return {
+            1: pdo.cob_id,
+            2: pdo.trans_type,
+            3: pdo.inhibit,
+            5: pdo.event_timer,
+            6: pdo.sync_start,
+        }.get(sub)
 
     def write(self, index: int, sub: int, value: int) -> None:
         """Apply an SDO write; raises SdoAbortedError as a slave would."""
@@ -180,8 +231,7 @@ class PdoTable:
                 raise SdoAbortedError(_ABORT_INVALID_VALUE)
             pdo.cob_id = value & ~(1 << 30)
         elif sub == 2:
-            allowed = (*range(241), 252, 253, 254, 255) if pdo.transmit else \
-                (*range(241), 254, 255)
+            allowed = (*range(241), 252, 253, 254, 255) if pdo.transmit else (*range(241), 254, 255)
             if value not in allowed:
                 raise SdoAbortedError(_ABORT_INVALID_VALUE)
             pdo.trans_type = value

@@ -115,8 +115,9 @@ class FaultPlan:
     @property
     def on_frames(self) -> bool:
         """True if the plan needs :class:`FaultyBus` between the drive and its bus."""
-        return bool(self.drop or self.duplicate or self.delay or self.corrupt_crc
-                    or self.silent is not None)
+        return bool(
+            self.drop or self.duplicate or self.delay or self.corrupt_crc or self.silent is not None
+        )
 
 
 class FaultState:
@@ -160,8 +161,11 @@ class FaultState:
                 at: At | None = getattr(self.plan, name)
                 if at is None or name in self._fired or at.index is None:
                     continue
-                if (at.index, at.subindex) == (index, subindex) and at.op in (op, ANY) and \
-                        (n_any if at.op == ANY else n_op) >= at.nth:
+                if (
+                    (at.index, at.subindex) == (index, subindex)
+                    and at.op in (op, ANY)
+                    and (n_any if at.op == ANY else n_op) >= at.nth
+                ):
                     fired.append(self._fire(name))
             return code, fired
 
@@ -198,9 +202,11 @@ class FaultState:
         """A number in [0, 1) fixed by the seed, the frame and how often it was seen."""
         key = (kind, direction, msg.arbitration_id, bytes(msg.data))
         self._seen[key] += 1
-        h = hashlib.blake2b(f"{self.plan.seed}|{kind}|{direction}|{msg.arbitration_id}|"
-                            f"{bytes(msg.data).hex()}|{self._seen[key]}".encode(),
-                            digest_size=8).digest()
+        h = hashlib.blake2b(
+            f"{self.plan.seed}|{kind}|{direction}|{msg.arbitration_id}|"
+            f"{bytes(msg.data).hex()}|{self._seen[key]}".encode(),
+            digest_size=8,
+        ).digest()
         return int.from_bytes(h, "little") / 2.0**64
 
     def frames(self, msg: can.Message, direction: str) -> tuple[list[can.Message], float]:
@@ -227,9 +233,13 @@ class FaultState:
 
 
 def _copy(msg: can.Message, data: bytes | None = None) -> can.Message:
-    return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
-                       data=bytes(msg.data) if data is None else data, timestamp=msg.timestamp,
-                       channel=msg.channel)
+    return can.Message(
+        arbitration_id=msg.arbitration_id,
+        is_extended_id=msg.is_extended_id,
+        data=bytes(msg.data) if data is None else data,
+        timestamp=msg.timestamp,
+        channel=msg.channel,
+    )
 
 
 class _BlockTracker:

@@ -235,8 +235,9 @@ class SimDrive:
                 self._fault(FOLLOWING_ERROR)
         if self.watchdog_s is not None and self._watchdog is None:
             self._watch_stop.clear()
-            self._watchdog = threading.Thread(target=self._watch, name=f"SimDrive-{self.node.id}"
-                                              "-watchdog", daemon=True)
+            self._watchdog = threading.Thread(
+                target=self._watch, name=f"SimDrive-{self.node.id}-watchdog", daemon=True
+            )
             self._watchdog.start()
         self._boot()
 
@@ -315,8 +316,9 @@ class SimDrive:
 
     # ---------------------------------------------------------------- injected faults
     def _background(self, target: Callable[[], None]) -> None:
-        thread = threading.Thread(target=target, name=f"SimDrive-{self.node.id}-helper",
-                                  daemon=True)
+        thread = threading.Thread(
+            target=target, name=f"SimDrive-{self.node.id}-helper", daemon=True
+        )
         self._helpers.append(thread)
         thread.start()
 
@@ -610,8 +612,7 @@ class SimDrive:
         plan = self.faults.plan
         if (index, subindex) in _FF_GAINS:
             if plan.stale_reads:
-                self._stale[(index, subindex)] = (float(getattr(self.axis, attr)),
-                                                  plan.stale_reads)
+                self._stale[(index, subindex)] = (float(getattr(self.axis, attr)), plan.stale_reads)
             clamp = plan.gain_clamp
             if clamp is not None and abs(value) > clamp:
                 self.faults.count("clamp")

@@ -16,6 +16,7 @@ def no_leaked_threads():
     """A test must not leave python-can notifier or simulator threads running."""
     before = {t.ident for t in threading.enumerate()}
     yield
-    leaked = [t for t in threading.enumerate()
-              if t.ident not in before and t.is_alive() and not t.daemon]
+    leaked = [
+        t for t in threading.enumerate() if t.ident not in before and t.is_alive() and not t.daemon
+    ]
     assert not leaked, f"threads left running: {[t.name for t in leaked]}"

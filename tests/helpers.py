@@ -52,5 +52,9 @@ def sim_truth(profile_path) -> dict[str, float]:
     from canfftune_sim.config import load_sim_config
 
     c = load_sim_config(profile_path)
-    return {"J_kgm2": c.j_kgm2, "B_nms_per_rad": c.b_nms_per_rad, "Mf_nm": c.mf_nm,
-            "Ma_nm": c.ma_nm}
+    return {
+        "J_kgm2": c.j_kgm2,
+        "B_nms_per_rad": c.b_nms_per_rad,
+        "Mf_nm": c.mf_nm,
+        "Ma_nm": c.ma_nm,
+    }

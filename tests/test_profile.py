@@ -63,7 +63,8 @@ def test_segments_count_and_objects():
     msg = _broken(lambda d: d["objects"].__setitem__("kb", dict(d["objects"]["kaff"])))
     assert "same object" in msg
     assert "program.segment[1].distance_rad" in _broken(
-        lambda d: d["program"]["segment"][1].__setitem__("distance_rad", 3.0))
+        lambda d: d["program"]["segment"][1].__setitem__("distance_rad", 3.0)
+    )
 
 
 def test_bad_toml_and_missing_file(tmp_path):

@@ -49,8 +49,9 @@ def test_rough_mechanics_check_the_test_program_before_motion(j, refused):
     d["limits"]["rough_torque_nm"] = 2.0
     profile = profile_from_dict(d, "rough.toml")
     if refused:  # 0.01 * 2000 rad/s² + 2 N·m = 22 N·m = 44 A > 25 A
-        with pytest.raises(SafetyLimitError, match="test program needs about 4.* A .*rough "
-                           "inertia"):
+        with pytest.raises(
+            SafetyLimitError, match="test program needs about 4.* A .*rough inertia"
+        ):
             plan_programs(profile, 0.5)
     else:
         plan_programs(profile, 0.5)

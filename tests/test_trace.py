@@ -9,8 +9,10 @@ from canfftune.trace import make_trace, read_trace, write_trace
 def _trace(n=100):
     t = np.arange(n) / 2500.0
     rng = np.random.default_rng(0)
-    return make_trace({"t_s": t, "velocity_rad_s": rng.normal(size=n),
-                       "current_a": rng.normal(size=n)}, {"kt_nm_per_a": "0.5"})
+    return make_trace(
+        {"t_s": t, "velocity_rad_s": rng.normal(size=n), "current_a": rng.normal(size=n)},
+        {"kt_nm_per_a": "0.5"},
+    )
 
 
 @pytest.mark.parametrize("suffix", [".csv", ".npz"])

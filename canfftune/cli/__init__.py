@@ -24,8 +24,13 @@ class OneLineUsageError(click.UsageError):
 
     def show(self, file: IO[Any] | None = None) -> None:
         hint = f" (see '{self.ctx.command_path} --help')" if self.ctx is not None else ""
-        err_console.print(f"error: {self.format_message()}{hint}", style="bold red",
-                          markup=False, highlight=False, soft_wrap=True)
+        err_console.print(
+            f"error: {self.format_message()}{hint}",
+            style="bold red",
+            markup=False,
+            highlight=False,
+            soft_wrap=True,
+        )
 
 
 def _one_line(err: click.UsageError) -> OneLineUsageError:
@@ -62,8 +67,9 @@ class _Group(click.Group):
         except CanfftuneError as err:
             if debug:
                 raise
-            err_console.print(f"error: {err}", style="bold red", markup=False, highlight=False,
-                              soft_wrap=True)
+            err_console.print(
+                f"error: {err}", style="bold red", markup=False, highlight=False, soft_wrap=True
+            )
             ctx.exit(err.exit_code)
         except KeyboardInterrupt:
             if debug:
@@ -75,9 +81,13 @@ class _Group(click.Group):
         except Exception as err:  # never a traceback for the user
             if debug:
                 raise
-            err_console.print(f"internal error: {type(err).__name__}: {err} (rerun with --debug "
-                              "and report it)", style="bold red", markup=False, highlight=False,
-                              soft_wrap=True)
+            err_console.print(
+                f"internal error: {type(err).__name__}: {err} (rerun with --debug and report it)",
+                style="bold red",
+                markup=False,
+                highlight=False,
+                soft_wrap=True,
+            )
             ctx.exit(1)
 
 

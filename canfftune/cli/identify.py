@@ -29,23 +29,39 @@ def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | 
             kt = math.nan
         if math.isfinite(kt) and kt != 0:
             return kt
-        raise TraceError(f"the trace's metadata kt_nm_per_a = {raw!r} is not a number; pass "
-                         "--kt-nm-per-a")
-    raise click.UsageError("Kt is unknown: pass --kt-nm-per-a or --profile (or record it in the "
-                           "trace's '# kt_nm_per_a:' metadata line)")
+        raise TraceError(
+            f"the trace's metadata kt_nm_per_a = {raw!r} is not a number; pass --kt-nm-per-a"
+        )
+    raise click.UsageError(
+        "Kt is unknown: pass --kt-nm-per-a or --profile (or record it in the "
+        "trace's '# kt_nm_per_a:' metadata line)"
+    )
 
 
 @click.command()
 @click.argument("trace", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--profile", "profile_path", type=click.Path(dir_okay=False, path_type=Path),
-              help="Drive profile (TOML): Kt, identification settings, gain units.")
+@click.option(
+    "--profile",
+    "profile_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Drive profile (TOML): Kt, identification settings, gain units.",
+)
 @click.option("--kt-nm-per-a", type=float, help="Torque constant [N·m/A] (overrides the profile).")
 @click.option("--cutoff-hz", type=float, help="Filter cutoff [Hz] (overrides the profile).")
-@click.option("--current", type=click.Choice(["auto", "measured", "command"]),
-              help="Which current to fit (overrides the profile).")
+@click.option(
+    "--current",
+    type=click.Choice(["auto", "measured", "command"]),
+    help="Which current to fit (overrides the profile).",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
-def identify(trace: Path, profile_path: Path | None, kt_nm_per_a: float | None,
-             cutoff_hz: float | None, current: str | None, as_json: bool) -> None:
+def identify(
+    trace: Path,
+    profile_path: Path | None,
+    kt_nm_per_a: float | None,
+    cutoff_hz: float | None,
+    current: str | None,
+    as_json: bool,
+) -> None:
     """Identify J, B, Mf and Ma from TRACE (CSV or .npz) and compute the feedforward gains.
 
     Without --profile the flags suffice; gains then need the profile's scaling and are omitted.
@@ -54,9 +70,14 @@ def identify(trace: Path, profile_path: Path | None, kt_nm_per_a: float | None,
     tr = read_trace(trace)
     kt = _kt_from(dict(tr.metadata), profile, kt_nm_per_a)
     settings = fit_settings(profile, cutoff_hz=cutoff_hz, current=current)
-    out = identify_trace(tr, kt, settings, profile.scaling if profile else None,
-                         profile.limits if profile else None,
-                         with_lead=profile is not None and "ff_lead" in profile.objects)
+    out = identify_trace(
+        tr,
+        kt,
+        settings,
+        profile.scaling if profile else None,
+        profile.limits if profile else None,
+        with_lead=profile is not None and "ff_lead" in profile.objects,
+    )
     if as_json:
         click.echo(json.dumps(outcome_json(out)))
         return

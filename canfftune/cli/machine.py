@@ -66,8 +66,7 @@ def simulated_machine(machine: Machine, seed: int | None = None) -> Iterator[Bus
     try:
         for axis in machine.axes:
             try:
-                cfg = dataclasses.replace(load_sim_config(axis.profile_path),
-                                          node_id=axis.node_id)
+                cfg = dataclasses.replace(load_sim_config(axis.profile_path), node_id=axis.node_id)
                 sim = SimCspDrive(cfg, seed=seed)
             except (ValueError, OSError) as err:
                 raise CanfftuneError(f"{axis.profile_path}: [sim]: {err}") from err
@@ -108,37 +107,68 @@ def axis_json(o: AxisOutcome) -> dict[str, Any]:
     """One axis in the format of a single `tune --json`, plus which axis and what happened."""
     from .tune import result_json  # here: the tune command imports this module
 
-    doc: dict[str, Any] = result_json(o.result) if o.result is not None else {
-        "parameters": None, "gains": None, "tracking": None, "written": {}, "stored": False,
-        "drive_state": None,
-        "files": {"trace": o.files.get("trace"), "backup": o.files.get("backup")}}
-    doc.update({"axis": o.axis.name, "node_id": o.axis.node_id,
-                "profile": str(o.axis.profile_path), "motion": o.axis.profile.drive.motion,
-                "status": o.status, "error": o.error})
+    doc: dict[str, Any] = (
+        result_json(o.result)
+        if o.result is not None
+        else {
+            "parameters": None,
+            "gains": None,
+            "tracking": None,
+            "written": {},
+            "stored": False,
+            "drive_state": None,
+            "files": {"trace": o.files.get("trace"), "backup": o.files.get("backup")},
+        }
+    )
+    doc.update(
+        {
+            "axis": o.axis.name,
+            "node_id": o.axis.node_id,
+            "profile": str(o.axis.profile_path),
+            "motion": o.axis.profile.drive.motion,
+            "status": o.status,
+            "error": o.error,
+        }
+    )
     if o.csp:
         doc["csp"] = [s.as_dict() for s in o.csp]
     return doc
 
 
 def machine_json(machine: Machine, outcomes: tuple[AxisOutcome, ...]) -> dict[str, Any]:
-    return {"machine": machine.name, "file": machine.path,
-            "ok": all(o.status not in (FAILED, UNTOUCHED) for o in outcomes),
-            "axes": [axis_json(o) for o in outcomes], "files": {}}
+    return {
+        "machine": machine.name,
+        "file": machine.path,
+        "ok": all(o.status not in (FAILED, UNTOUCHED) for o in outcomes),
+        "axes": [axis_json(o) for o in outcomes],
+        "files": {},
+    }
 
 
 def _summary(doc: dict[str, Any]) -> Table:
-    t = Table(title=f"Machine {doc['machine']}", title_justify="left",
-              caption="J kg·m², B N·m·s/rad, Mf and Ma N·m; cut: peak tracking error without / "
-                      "with feedforward", caption_justify="left")
+    t = Table(
+        title=f"Machine {doc['machine']}",
+        title_justify="left",
+        caption="J kg·m², B N·m·s/rad, Mf and Ma N·m; cut: peak tracking error without / "
+        "with feedforward",
+        caption_justify="left",
+    )
     for col in ("axis", "node", "profile", "status", "J", "B", "Mf", "Ma", "cut"):
         t.add_column(col, justify="left" if col in ("axis", "profile", "status") else "right")
     for a in doc["axes"]:
         p = a.get("parameters") or {}
         tr = a.get("tracking") or {}
-        vals = [f"{p[k]:.4g}" if k in p else "" for k in ("J_kgm2", "B_nms_per_rad", "Mf_nm",
-                                                           "Ma_nm")]
-        t.add_row(a["axis"], str(a["node_id"]), Path(a["profile"]).stem, a["status"], *vals,
-                  f"{tr['ratio']:.3g}x" if tr else "")
+        vals = [
+            f"{p[k]:.4g}" if k in p else "" for k in ("J_kgm2", "B_nms_per_rad", "Mf_nm", "Ma_nm")
+        ]
+        t.add_row(
+            a["axis"],
+            str(a["node_id"]),
+            Path(a["profile"]).stem,
+            a["status"],
+            *vals,
+            f"{tr['ratio']:.3g}x" if tr else "",
+        )
     return t
 
 
@@ -147,16 +177,25 @@ def _failure(outcomes: tuple[AxisOutcome, ...]) -> MachineFailed | None:
     if not failed:
         return None
     others = [f"{o.axis.name} {o.status}" for o in outcomes if o.status != FAILED]
-    text = "; ".join(f"axis {o.axis.name} (node {o.axis.node_id}) failed: {o.error}"
-                     for o in failed)
+    text = "; ".join(
+        f"axis {o.axis.name} (node {o.axis.node_id}) failed: {o.error}" for o in failed
+    )
     code = 130 if any(o.exit_code == 130 for o in failed) else 1
     return MachineFailed(text + (f"; {', '.join(others)}" if others else ""), code)
 
 
-def tune_machine(machine_path: Path, bus: BusConfig | None = None, sim: bool = False,
-                 seed: int | None = None, as_json: bool = False, out_dir: Path | None = None,
-                 yes: bool = False, dry_run: bool = False, store: bool = False,
-                 confirm: Callable[[str], bool] | None = None) -> dict[str, Any]:
+def tune_machine(
+    machine_path: Path,
+    bus: BusConfig | None = None,
+    sim: bool = False,
+    seed: int | None = None,
+    as_json: bool = False,
+    out_dir: Path | None = None,
+    yes: bool = False,
+    dry_run: bool = False,
+    store: bool = False,
+    confirm: Callable[[str], bool] | None = None,
+) -> dict[str, Any]:
     """Tune every axis of the machine file on one bus (``bus``, or with ``sim`` the simulated
     drives); print a summary (or with ``as_json`` one JSON object with an ``axes`` list), write
     one ``report.json`` into ``out_dir`` (default ``canfftune-runs/MACHINE-TIME``), each axis'
@@ -189,5 +228,3 @@ def tune_machine(machine_path: Path, bus: BusConfig | None = None, sim: bool = F
     if failure is not None:
         raise failure
     return doc
-
-

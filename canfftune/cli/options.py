@@ -18,14 +18,24 @@ F = Callable[..., Any]
 
 def bus_options(f: F) -> F:
     """--interface/--channel/--bitrate (python-can's config file and CAN_* env as defaults)."""
-    f = click.option("--bitrate", type=int, default=None,
-                     help="Bit rate [bit/s] (default: python-can config / CAN_BITRATE).")(f)
-    f = click.option("--channel", default=None,
-                     help="python-can channel, e.g. vcan0, can0, 127.0.0.1:54701 for remote "
-                          "(default: python-can config / CAN_CHANNEL).")(f)
-    f = click.option("--interface", default=None,
-                     help="python-can interface, e.g. socketcan, pcan, remote, virtual "
-                          "(default: python-can config / CAN_INTERFACE).")(f)
+    f = click.option(
+        "--bitrate",
+        type=int,
+        default=None,
+        help="Bit rate [bit/s] (default: python-can config / CAN_BITRATE).",
+    )(f)
+    f = click.option(
+        "--channel",
+        default=None,
+        help="python-can channel, e.g. vcan0, can0, 127.0.0.1:54701 for remote "
+        "(default: python-can config / CAN_CHANNEL).",
+    )(f)
+    f = click.option(
+        "--interface",
+        default=None,
+        help="python-can interface, e.g. socketcan, pcan, remote, virtual "
+        "(default: python-can config / CAN_INTERFACE).",
+    )(f)
     return f
 
 
@@ -55,17 +65,18 @@ def simulated_drive(profile_path: Path, seed: int | None) -> Iterator[BusConfig]
         net.disconnect()
 
 
-def check_run_options(sim: bool, bus: BusConfig, seed: int | None, dry_run: bool,
-                      store: bool) -> None:
+def check_run_options(
+    sim: bool, bus: BusConfig, seed: int | None, dry_run: bool, store: bool
+) -> None:
     """Usage errors shared by `tune --profile` and `tune --machine`."""
     if sim and (bus.interface or bus.channel or bus.bitrate):
-        raise click.UsageError("--sim runs on its own in-process bus: leave out "
-                               "--interface/--channel/--bitrate")
+        raise click.UsageError(
+            "--sim runs on its own in-process bus: leave out --interface/--channel/--bitrate"
+        )
     if seed is not None and not sim:
         raise click.UsageError("--seed sets the simulated drive's noise: it needs --sim")
     if dry_run and store:
-        raise click.UsageError("--dry-run moves and writes nothing, so there is nothing to "
-                               "--store")
+        raise click.UsageError("--dry-run moves and writes nothing, so there is nothing to --store")
 
 
 def ask(text: str) -> bool:

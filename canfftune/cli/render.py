@@ -52,9 +52,17 @@ def tracking_table(tr: Tracking) -> Table:
     t.add_column("without FF", justify="right")
     t.add_column("with FF", justify="right")
     t.add_column("ratio", justify="right")
-    t.add_row("peak [counts]", f"{tr.peak_before_counts:.4g}", f"{tr.peak_after_counts:.4g}",
-              f"{tr.ratio:.3g}x")
+    t.add_row(
+        "peak [counts]",
+        f"{tr.peak_before_counts:.4g}",
+        f"{tr.peak_after_counts:.4g}",
+        f"{tr.ratio:.3g}x",
+    )
     ratio_rms = tr.rms_before_counts / tr.rms_after_counts if tr.rms_after_counts else 0.0
-    t.add_row("RMS [counts]", f"{tr.rms_before_counts:.4g}", f"{tr.rms_after_counts:.4g}",
-              f"{ratio_rms:.3g}x")
+    t.add_row(
+        "RMS [counts]",
+        f"{tr.rms_before_counts:.4g}",
+        f"{tr.rms_after_counts:.4g}",
+        f"{ratio_rms:.3g}x",
+    )
     return t

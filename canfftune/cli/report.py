@@ -34,8 +34,11 @@ class RichReporter:
         if self.quiet:
             return lambda done, total: None
         cols = [TextColumn(f"  {label}"), BarColumn(), TaskProgressColumn()]
-        cols += [DownloadColumn(), TransferSpeedColumn()] if unit == "B" else \
-            [MofNCompleteColumn(), TimeElapsedColumn()]
+        cols += (
+            [DownloadColumn(), TransferSpeedColumn()]
+            if unit == "B"
+            else [MofNCompleteColumn(), TimeElapsedColumn()]
+        )
         prog = Progress(*cols, console=err_console, transient=False)
         prog.start()
         task = prog.add_task(label, total=total)
@@ -43,6 +46,7 @@ class RichReporter:
 
         def update(done: float, total: float) -> None:
             prog.update(task, completed=done, total=total)
+
         return update
 
     def end_progress(self) -> None:

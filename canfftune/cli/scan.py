@@ -23,45 +23,81 @@ def _hex(v: int | None) -> str | None:
 
 @click.command()
 @bus_options
-@click.option("--profiles", "profile_paths", multiple=True,
-              type=click.Path(exists=True, path_type=Path),
-              help="Profile files or folders to match against (repeatable; default: ./profiles "
-                   "if it exists).")
-@click.option("--sim", is_flag=True, help="Scan the simulated drives of --machine on an "
-              "in-process virtual bus.")
-@click.option("--machine", "machine_path", type=click.Path(dir_okay=False, path_type=Path),
-              help="With --sim: the machine file whose axes are simulated.")
-@click.option("--wait-s", type=click.FloatRange(0.01, 10.0), default=0.5, show_default=True,
-              help="How long to wait for answers [s].")
+@click.option(
+    "--profiles",
+    "profile_paths",
+    multiple=True,
+    type=click.Path(exists=True, path_type=Path),
+    help="Profile files or folders to match against (repeatable; default: ./profiles "
+    "if it exists).",
+)
+@click.option(
+    "--sim",
+    is_flag=True,
+    help="Scan the simulated drives of --machine on an in-process virtual bus.",
+)
+@click.option(
+    "--machine",
+    "machine_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="With --sim: the machine file whose axes are simulated.",
+)
+@click.option(
+    "--wait-s",
+    type=click.FloatRange(0.01, 10.0),
+    default=0.5,
+    show_default=True,
+    help="How long to wait for answers [s].",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
-def scan(interface: str | None, channel: str | None, bitrate: int | None,
-         profile_paths: tuple[Path, ...], sim: bool, machine_path: Path | None, wait_s: float,
-         as_json: bool) -> None:
+def scan(
+    interface: str | None,
+    channel: str | None,
+    bitrate: int | None,
+    profile_paths: tuple[Path, ...],
+    sim: bool,
+    machine_path: Path | None,
+    wait_s: float,
+    as_json: bool,
+) -> None:
     """List the CANopen nodes on the bus with their identity and the profiles that fit."""
     if sim and (interface or channel or bitrate):
-        raise click.UsageError("--sim runs on its own in-process bus: leave out "
-                               "--interface/--channel/--bitrate")
+        raise click.UsageError(
+            "--sim runs on its own in-process bus: leave out --interface/--channel/--bitrate"
+        )
     if sim != (machine_path is not None):
-        raise click.UsageError("--sim and --machine go together (the machine file says which "
-                               "drives to simulate)")
+        raise click.UsageError(
+            "--sim and --machine go together (the machine file says which drives to simulate)"
+        )
     paths = list(profile_paths) or ([Path("profiles")] if Path("profiles").is_dir() else [])
     profiles, problems = load_profiles(paths)
     for text in problems:
         err_console.print(f"skipped {text}", style="yellow", markup=False, highlight=False)
     with contextlib.ExitStack() as stack:
-        cfg = stack.enter_context(simulated_machine(load_machine(machine_path))) \
-            if machine_path is not None else BusConfig(interface, channel, bitrate)
+        cfg = (
+            stack.enter_context(simulated_machine(load_machine(machine_path)))
+            if machine_path is not None
+            else BusConfig(interface, channel, bitrate)
+        )
         net = stack.enter_context(network(cfg))
         nodes = scan_bus(net, wait_s)
     rows: list[dict[str, Any]] = []
     for n in nodes:
         fits = fitting_profiles(n, profiles)
-        rows.append({"node_id": n.node_id, "device_type": _hex(n.device_type),
-                     "vendor_id": _hex(n.vendor_id), "product_code": _hex(n.product_code),
-                     "revision": _hex(n.revision), "serial": _hex(n.serial),
-                     "device_name": n.device_name,
-                     "profiles": [{"name": p.drive.name, "path": p.path,
-                                   "motion": p.drive.motion} for p in fits]})
+        rows.append(
+            {
+                "node_id": n.node_id,
+                "device_type": _hex(n.device_type),
+                "vendor_id": _hex(n.vendor_id),
+                "product_code": _hex(n.product_code),
+                "revision": _hex(n.revision),
+                "serial": _hex(n.serial),
+                "device_name": n.device_name,
+                "profiles": [
+                    {"name": p.drive.name, "path": p.path, "motion": p.drive.motion} for p in fits
+                ],
+            }
+        )
     if as_json:
         click.echo(json.dumps({"nodes": rows}))
         return
@@ -72,7 +108,13 @@ def scan(interface: str | None, channel: str | None, bitrate: int | None,
     for col in ("node", "vendor", "product", "revision", "name", "fitting profiles"):
         t.add_column(col, justify="right" if col == "node" else "left")
     for n, r in zip(nodes, rows, strict=True):
-        t.add_row(str(n.node_id), *(f"0x{v:X}" if v is not None else "?"
-                                    for v in (n.vendor_id, n.product_code, n.revision)),
-                  n.device_name or "", ", ".join(p["name"] for p in r["profiles"]) or "none")
+        t.add_row(
+            str(n.node_id),
+            *(
+                f"0x{v:X}" if v is not None else "?"
+                for v in (n.vendor_id, n.product_code, n.revision)
+            ),
+            n.device_name or "",
+            ", ".join(p["name"] for p in r["profiles"]) or "none",
+        )
     console.print(t)

@@ -12,13 +12,22 @@ from .options import bus_options
 
 
 @click.command()
-@click.option("--profile", "profile_path", required=True,
-              type=click.Path(dir_okay=False, path_type=Path),
-              help="Profile whose [sim] table describes the simulated axis.")
+@click.option(
+    "--profile",
+    "profile_path",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Profile whose [sim] table describes the simulated axis.",
+)
 @bus_options
 @click.option("--realtime", is_flag=True, help="Pace programs like the real drive.")
-def sim(profile_path: Path, interface: str | None, channel: str | None, bitrate: int | None,
-        realtime: bool) -> None:
+def sim(
+    profile_path: Path,
+    interface: str | None,
+    channel: str | None,
+    bitrate: int | None,
+    realtime: bool,
+) -> None:
     """Serve a simulated drive (e.g. --interface remote --channel 127.0.0.1:54701, or
     --interface socketcan --channel vcan0 on Linux with vcan) until Ctrl-C."""
     import can
@@ -30,23 +39,34 @@ def sim(profile_path: Path, interface: str | None, channel: str | None, bitrate:
             cfg = can.util.load_config(config={"interface": interface, "channel": channel})
         except can.CanInterfaceNotImplementedError as err:
             if interface is not None:
-                raise CanfftuneError(f"CAN interface {interface!r} is not available ({err}); "
-                                     "install its driver/python package or choose another "
-                                     "--interface") from err
-            raise CanfftuneError(f"no usable CAN interface configured ({err}); pass "
-                                 "--interface") from err
+                raise CanfftuneError(
+                    f"CAN interface {interface!r} is not available ({err}); "
+                    "install its driver/python package or choose another "
+                    "--interface"
+                ) from err
+            raise CanfftuneError(
+                f"no usable CAN interface configured ({err}); pass --interface"
+            ) from err
         interface, channel = cfg.get("interface"), cfg.get("channel")
     if interface is None:
         raise click.UsageError("no CAN interface: pass --interface (e.g. remote)")
+
     def ready(description: str) -> None:
-        err_console.print(f"{description} (from {profile_path}); Ctrl-C stops it",
-                          highlight=False)
+        err_console.print(f"{description} (from {profile_path}); Ctrl-C stops it", highlight=False)
 
     try:
-        serve(str(profile_path), interface, channel, bitrate=bitrate, realtime=realtime,
-              on_ready=ready)
+        serve(
+            str(profile_path),
+            interface,
+            channel,
+            bitrate=bitrate,
+            realtime=realtime,
+            on_ready=ready,
+        )
     except KeyboardInterrupt:
         err_console.print("stopped")
     except (OSError, ValueError, ImportError, can.CanError) as err:
-        raise CanfftuneError(f"cannot serve the simulated drive on {interface}:{channel} "
-                             f"({type(err).__name__}: {err})") from err
+        raise CanfftuneError(
+            f"cannot serve the simulated drive on {interface}:{channel} "
+            f"({type(err).__name__}: {err})"
+        ) from err

@@ -26,8 +26,11 @@ from .report import RichReporter
 def result_json(res: TuneResult) -> dict[str, Any]:
     out: dict[str, Any] = outcome_json(res.outcome) if res.outcome is not None else {}
     out["tracking"] = res.tracking.as_dict() if res.tracking is not None else None
-    out["files"] = {"trace": res.files.get("trace"), "backup": res.files.get("backup"),
-                    "report": res.files.get("report")}
+    out["files"] = {
+        "trace": res.files.get("trace"),
+        "backup": res.files.get("backup"),
+        "report": res.files.get("report"),
+    }
     out["written"] = dict(res.written)
     out["stored"] = res.stored
     out["drive_state"] = res.final_state
@@ -35,30 +38,69 @@ def result_json(res: TuneResult) -> dict[str, Any]:
 
 
 @click.command()
-@click.option("--profile", "profile_path", type=click.Path(dir_okay=False, path_type=Path),
-              help="Drive profile (TOML) of the axis to tune.")
-@click.option("--machine", "machine_path", type=click.Path(dir_okay=False, path_type=Path),
-              help="Machine file (TOML): tune every axis it lists, one after another.")
-@click.option("--repeat", type=click.IntRange(1, 16), default=1, show_default=True,
-              help="Run the test program this many times in one recording (averages noise).")
+@click.option(
+    "--profile",
+    "profile_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Drive profile (TOML) of the axis to tune.",
+)
+@click.option(
+    "--machine",
+    "machine_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Machine file (TOML): tune every axis it lists, one after another.",
+)
+@click.option(
+    "--repeat",
+    type=click.IntRange(1, 16),
+    default=1,
+    show_default=True,
+    help="Run the test program this many times in one recording (averages noise).",
+)
 @bus_options
-@click.option("--sim", is_flag=True, help="Tune the simulated drive of the profile's [sim] "
-              "table on an in-process virtual bus.")
+@click.option(
+    "--sim",
+    is_flag=True,
+    help="Tune the simulated drive of the profile's [sim] table on an in-process virtual bus.",
+)
 @click.option("--seed", type=int, default=None, help="With --sim: noise seed (default: [sim].)")
 @click.option("--yes", is_flag=True, help="Do not ask before moving the axis.")
 @click.option("--dry-run", is_flag=True, help="Everything before the first motion, then stop.")
-@click.option("--store", is_flag=True, help="Save to non-volatile memory (0x1010) after a "
-              "successful validation.")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
-              help="Folder for trace and backup (default canfftune-runs/NAME-TIME).")
-@click.option("--report", "report_dir", type=click.Path(file_okay=False, path_type=Path),
-              help="Write the JSON report, both validation traces and (with the plot extra) "
-                   "PNGs into this folder.")
+@click.option(
+    "--store",
+    is_flag=True,
+    help="Save to non-volatile memory (0x1010) after a successful validation.",
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Folder for trace and backup (default canfftune-runs/NAME-TIME).",
+)
+@click.option(
+    "--report",
+    "report_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Write the JSON report, both validation traces and (with the plot extra) "
+    "PNGs into this folder.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
-def tune(profile_path: Path | None, machine_path: Path | None, repeat: int,
-         interface: str | None, channel: str | None, bitrate: int | None,
-         sim: bool, seed: int | None, yes: bool, dry_run: bool, store: bool,
-         out_dir: Path | None, report_dir: Path | None, as_json: bool) -> None:
+def tune(
+    profile_path: Path | None,
+    machine_path: Path | None,
+    repeat: int,
+    interface: str | None,
+    channel: str | None,
+    bitrate: int | None,
+    sim: bool,
+    seed: int | None,
+    yes: bool,
+    dry_run: bool,
+    store: bool,
+    out_dir: Path | None,
+    report_dir: Path | None,
+    as_json: bool,
+) -> None:
     """Commission one axis: identify it, write tuned feedforward gains, validate them.
 
     On any error or Ctrl-C the drive is stopped and disabled and the old gains are written back;
@@ -66,18 +108,30 @@ def tune(profile_path: Path | None, machine_path: Path | None, repeat: int,
     """
     check_run_options(sim, BusConfig(interface, channel, bitrate), seed, dry_run, store)
     if out_dir is not None and report_dir is not None and out_dir != report_dir:
-        raise click.UsageError("--report writes the trace and backup into its folder too: give "
-                               "--out or --report, not both")
+        raise click.UsageError(
+            "--report writes the trace and backup into its folder too: give "
+            "--out or --report, not both"
+        )
     if (profile_path is None) == (machine_path is None):
-        raise click.UsageError("give --profile (one axis) or --machine (several axes), not both"
-                               if profile_path else "missing --profile (one axis) or --machine "
-                               "(several axes)")
+        raise click.UsageError(
+            "give --profile (one axis) or --machine (several axes), not both"
+            if profile_path
+            else "missing --profile (one axis) or --machine (several axes)"
+        )
     if machine_path is not None:
         if repeat != 1:
             raise click.UsageError("--repeat applies to one axis (--profile)")
-        tune_machine(machine_path, bus=BusConfig(interface, channel, bitrate), sim=sim,
-                     seed=seed, as_json=as_json, out_dir=report_dir or out_dir, yes=yes,
-                     dry_run=dry_run, store=store)
+        tune_machine(
+            machine_path,
+            bus=BusConfig(interface, channel, bitrate),
+            sim=sim,
+            seed=seed,
+            as_json=as_json,
+            out_dir=report_dir or out_dir,
+            yes=yes,
+            dry_run=dry_run,
+            store=store,
+        )
         return
     assert profile_path is not None
     profile = load_profile(profile_path)
@@ -87,23 +141,28 @@ def tune(profile_path: Path | None, machine_path: Path | None, repeat: int,
     ui = RichReporter()
     confirm = None if (sim or yes) else ask
     with contextlib.ExitStack() as stack:
-        cfg = stack.enter_context(simulated_drive(profile_path, seed)) if sim else \
-            BusConfig(interface, channel, bitrate)
+        cfg = (
+            stack.enter_context(simulated_drive(profile_path, seed))
+            if sim
+            else BusConfig(interface, channel, bitrate)
+        )
         net = stack.enter_context(network(cfg))
         res = Run(make_drive(net, profile), opts, ui, confirm).execute()
     doc = result_json(res)
     if res.outcome is not None:
         doc["files"]["report"] = str(write_json(out / "report.json", doc))
         if report_dir is not None:
-            doc["files"]["plots"] = _plots(report_dir, res,
-                                           profile.scaling.position_counts_per_rev / (2 * math.pi))
+            doc["files"]["plots"] = _plots(
+                report_dir, res, profile.scaling.position_counts_per_rev / (2 * math.pi)
+            )
             write_json(out / "report.json", doc)
     if as_json:
         click.echo(json.dumps(doc))
         return
     if res.outcome is None:
-        console.print(f"dry run: nothing moved; backup at {res.files.get('backup')}; drive "
-                      f"{res.final_state}")
+        console.print(
+            f"dry run: nothing moved; backup at {res.files.get('backup')}; drive {res.final_state}"
+        )
         return
     console.print(parameter_table(res.outcome.ident))
     if res.outcome.gains is not None:
@@ -111,11 +170,11 @@ def tune(profile_path: Path | None, machine_path: Path | None, repeat: int,
     console.print(fit_table(res.outcome.ident))
     if res.tracking is not None:
         console.print(tracking_table(res.tracking))
-    console.print(f"trace {res.files.get('trace')}, backup {res.files.get('backup')}, report "
-                  f"{doc['files']['report']}; stored: {'yes' if res.stored else 'no'}; drive "
-                  f"{res.final_state}")
-
-
+    console.print(
+        f"trace {res.files.get('trace')}, backup {res.files.get('backup')}, report "
+        f"{doc['files']['report']}; stored: {'yes' if res.stored else 'no'}; drive "
+        f"{res.final_state}"
+    )
 
 
 def _plots(report_dir: Path, res: TuneResult, counts_per_rad: float) -> list[str]:

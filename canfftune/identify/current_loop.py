@@ -65,21 +65,25 @@ def from_profile(tau_s: float, fs_hz: float) -> CurrentLoop:
     return CurrentLoop(tau_s, math.nan, 0, math.nan, float(fs_hz), "profile")
 
 
-def identify_current_loop(command_a: FloatArray, current_a: FloatArray, fs_hz: float,
-                          max_tau_s: float | None = None) -> CurrentLoop:
+def identify_current_loop(
+    command_a: FloatArray, current_a: FloatArray, fs_hz: float, max_tau_s: float | None = None
+) -> CurrentLoop:
     """Fit tau [s] and the dead time [cycles] of the current loop to command and measurement
     [A]. Raises IdentificationError if the command does not excite the loop."""
     u = np.asarray(command_a, dtype=np.float64)
     y = np.asarray(current_a, dtype=np.float64)
     if u.shape != y.shape or u.size < 100:
-        raise IdentificationError("current-loop identification needs command and measured "
-                                  f"current of equal length (>= 100 samples), got {u.size}")
+        raise IdentificationError(
+            "current-loop identification needs command and measured "
+            f"current of equal length (>= 100 samples), got {u.size}"
+        )
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
         raise IdentificationError("current command or measurement has NaN/inf samples")
     du = np.diff(u)
     if float(np.std(du)) == 0.0:
-        raise IdentificationError("the current command never changes: nothing to identify the "
-                                  "current loop from")
+        raise IdentificationError(
+            "the current command never changes: nothing to identify the current loop from"
+        )
     dt = 1.0 / fs_hz
     hi = max_tau_s if max_tau_s is not None else 50.0 * dt
     lo = 0.02 * dt
@@ -92,22 +96,31 @@ def identify_current_loop(command_a: FloatArray, current_a: FloatArray, fs_hz: f
 
     best: tuple[float, float, int] | None = None
     for dead in range(MAX_DEAD_CYCLES + 1):
-        res = optimize.minimize_scalar(rss, bounds=(math.log(lo), math.log(hi)), args=(dead,),
-                                       method="bounded", options={"xatol": 1e-8})
+        res = optimize.minimize_scalar(
+            rss,
+            bounds=(math.log(lo), math.log(hi)),
+            args=(dead,),
+            method="bounded",
+            options={"xatol": 1e-8},
+        )
         if best is None or res.fun < best[0]:
             best = (float(res.fun), float(res.x), dead)
     assert best is not None
     _, log_tau, dead = best
     tau = math.exp(log_tau)
     if tau >= 0.99 * hi or tau <= 1.01 * lo:
-        raise IdentificationError(f"current-loop time constant at the search bound ({tau:.3g} s):"
-                                  " check that the recorded command and current belong together")
+        raise IdentificationError(
+            f"current-loop time constant at the search bound ({tau:.3g} s):"
+            " check that the recorded command and current belong together"
+        )
     # standard error: Gauss-Newton on tau with batch-means residual variance
     a = math.exp(-dt / tau)
     resid = y - _response(u, a, dead, i0)
     h = tau * 1e-4
-    sens = (_response(u, math.exp(-dt / (tau + h)), dead, i0)
-            - _response(u, math.exp(-dt / (tau - h)), dead, i0)) / (2 * h)
+    sens = (
+        _response(u, math.exp(-dt / (tau + h)), dead, i0)
+        - _response(u, math.exp(-dt / (tau - h)), dead, i0)
+    ) / (2 * h)
     g = sens * resid
     block = max(1, int(round(20 * tau * fs_hz)))
     nb = g.size // block
@@ -118,5 +131,6 @@ def identify_current_loop(command_a: FloatArray, current_a: FloatArray, fs_hz: f
         omega = float(g @ g)
     jtj = float(sens @ sens)
     se = math.sqrt(omega) / jtj if jtj > 0 else math.inf
-    return CurrentLoop(tau, se, dead, math.sqrt(float(resid @ resid) / y.size), float(fs_hz),
-                       "identified")
+    return CurrentLoop(
+        tau, se, dead, math.sqrt(float(resid @ resid) / y.size), float(fs_hz), "identified"
+    )

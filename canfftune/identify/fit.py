@@ -109,21 +109,27 @@ def _require_finite(name: str, x: FloatArray) -> None:
         k = int(np.argmax(bad))
         raise IdentificationError(
             f"{name} has {int(bad.sum())} NaN/inf values (first at sample {k}); "
-            "repair or re-record the trace")
+            "repair or re-record the trace"
+        )
 
 
-def choose_current(current_a: FloatArray | None, command_a: FloatArray | None, fs_hz: float,
-                   settings: FitSettings) -> tuple[FloatArray, str]:
+def choose_current(
+    current_a: FloatArray | None, command_a: FloatArray | None, fs_hz: float, settings: FitSettings
+) -> tuple[FloatArray, str]:
     """The current to fit [A] and its name ("measured" or "command-model")."""
     want = settings.current
     if want in ("auto", "measured") and current_a is not None:
         return np.asarray(current_a, dtype=np.float64), "measured"
     if want == "measured":
-        raise IdentificationError("the trace has no measured current (current_a); record it, "
-                                  "or choose current = \"command\"")
+        raise IdentificationError(
+            "the trace has no measured current (current_a); record it, "
+            'or choose current = "command"'
+        )
     if command_a is None:
-        raise IdentificationError("the trace has neither measured current (current_a) nor a "
-                                  "current command (current_cmd_a); record one of them")
+        raise IdentificationError(
+            "the trace has neither measured current (current_a) nor a "
+            "current command (current_cmd_a); record one of them"
+        )
     cmd = np.asarray(command_a, dtype=np.float64)
     return current_loop_model(cmd, fs_hz, settings.current_loop_tau_s), "command-model"
 
@@ -151,7 +157,8 @@ def _check_plausible(a_mat: FloatArray, torque_nm: FloatArray, x: FloatArray, r2
         raise IdentificationError(
             f"the model explains too little of the torque (R² = {r2:.3g} < {MIN_R2:g}): current "
             "and velocity do not fit together; check units (rad/s, A), Kt, the current column "
-            "and the time alignment")
+            "and the time alignment"
+        )
     t_peak = float(np.max(np.abs(torque_nm)))
     for name, col, value in zip(("J*a", "B*w", "Mf", "Ma"), a_mat.T, x, strict=True):
         term = abs(float(value)) * float(np.max(np.abs(col)))
@@ -159,12 +166,18 @@ def _check_plausible(a_mat: FloatArray, torque_nm: FloatArray, x: FloatArray, r2
             raise IdentificationError(
                 f"implausible fit: the {name} term reaches {term:.4g} N·m, more than "
                 f"{MAX_TERM_RATIO:g} times the largest measured torque {t_peak:.4g} N·m; check "
-                "units (rad/s, A) and Kt")
+                "units (rad/s, A) and Kt"
+            )
 
 
-def fit_axis(fs_hz: float, velocity_rad_s: FloatArray, kt_nm_per_a: float,
-             current_a: FloatArray | None = None, current_cmd_a: FloatArray | None = None,
-             settings: FitSettings | None = None) -> tuple[Identification, FitData]:
+def fit_axis(
+    fs_hz: float,
+    velocity_rad_s: FloatArray,
+    kt_nm_per_a: float,
+    current_a: FloatArray | None = None,
+    current_cmd_a: FloatArray | None = None,
+    settings: FitSettings | None = None,
+) -> tuple[Identification, FitData]:
     """Identify J [kg·m²], B [N·m·s/rad], Mf [N·m], Ma [N·m] from uniformly sampled velocity
     [rad/s] and current [A] (measured, or the command, see :func:`choose_current`).
 
@@ -173,15 +186,18 @@ def fit_axis(fs_hz: float, velocity_rad_s: FloatArray, kt_nm_per_a: float,
     s = settings or FitSettings()
     w = np.asarray(velocity_rad_s, dtype=np.float64)
     if w.ndim != 1 or w.size < MIN_SAMPLES:
-        raise IdentificationError(f"the trace has {w.size} samples; at least {MIN_SAMPLES} are "
-                                  "needed (record the whole test program)")
-    if not (math.isfinite(fs_hz) and fs_hz > 0 and math.isfinite(kt_nm_per_a)
-            and kt_nm_per_a != 0):
-        raise IdentificationError(f"Fs = {fs_hz} Hz and Kt = {kt_nm_per_a} N·m/A must be "
-                                  "finite and non-zero")
+        raise IdentificationError(
+            f"the trace has {w.size} samples; at least {MIN_SAMPLES} are "
+            "needed (record the whole test program)"
+        )
+    if not (math.isfinite(fs_hz) and fs_hz > 0 and math.isfinite(kt_nm_per_a) and kt_nm_per_a != 0):
+        raise IdentificationError(
+            f"Fs = {fs_hz} Hz and Kt = {kt_nm_per_a} N·m/A must be finite and non-zero"
+        )
     if not 0 < s.cutoff_hz < 0.5 * fs_hz:
-        raise IdentificationError(f"cutoff {s.cutoff_hz} Hz must lie between 0 and Fs/2 = "
-                                  f"{0.5 * fs_hz} Hz")
+        raise IdentificationError(
+            f"cutoff {s.cutoff_hz} Hz must lie between 0 and Fs/2 = {0.5 * fs_hz} Hz"
+        )
     _require_finite("velocity_rad_s", w)
     for name, x in (("current_a", current_a), ("current_cmd_a", current_cmd_a)):
         if x is not None:
@@ -191,8 +207,7 @@ def fit_axis(fs_hz: float, velocity_rad_s: FloatArray, kt_nm_per_a: float,
     i, which = choose_current(current_a, current_cmd_a, fs_hz, s)
 
     dt = 1.0 / fs_hz
-    filt = lowpass_zero_phase(np.vstack([kt_nm_per_a * i, w]), fs_hz, s.cutoff_hz,
-                              s.filter_order)
+    filt = lowpass_zero_phase(np.vstack([kt_nm_per_a * i, w]), fs_hz, s.cutoff_hz, s.filter_order)
     torque, wf = filt[0], filt[1]
     sign = np.sign(wf)
     sf = lowpass_zero_phase(sign, fs_hz, s.cutoff_hz, s.filter_order) if s.filter_sign else sign
@@ -208,25 +223,30 @@ def fit_axis(fs_hz: float, velocity_rad_s: FloatArray, kt_nm_per_a: float,
         raise IdentificationError(
             f"only {n_keep} samples move faster than {s.min_speed_rad_s} rad/s away from "
             f"standstill (at least {MIN_SAMPLES} needed); use a longer/faster test program or a "
-            "lower min_speed_rad_s / guard_s")
+            "lower min_speed_rad_s / guard_s"
+        )
     n_pos = int(np.count_nonzero(wf[keep] > 0))
     if min(n_pos, n_keep - n_pos) < MIN_PER_DIRECTION:
         raise IdentificationError(
             f"no reversal: {n_pos} samples move forward, {n_keep - n_pos} backward; Coulomb "
-            "friction and constant torque need motion in both directions (out-and-back moves)")
+            "friction and constant torque need motion in both directions (out-and-back moves)"
+        )
     a_k = acc[keep]
     steady = np.abs(a_k) < 0.05 * float(np.max(np.abs(a_k)))
     if int(np.count_nonzero(steady)) < max(MIN_PER_DIRECTION, 0.05 * n_keep):
         raise IdentificationError(
             "no constant-velocity phase: viscous friction needs the axis to cruise at constant "
-            "speed; use segments long enough to reach their velocity")
+            "speed; use segments long enough to reach their velocity"
+        )
 
     a_mat = np.column_stack([a_k, wf[keep], sf[keep], np.ones(n_keep)])
     b_vec = torque[keep]
     scale = np.sqrt(np.mean(a_mat**2, axis=0))
     if np.any(scale == 0):
-        raise IdentificationError("a regressor is identically zero; the program does not excite "
-                                  "the axis (no acceleration or no motion)")
+        raise IdentificationError(
+            "a regressor is identically zero; the program does not excite "
+            "the axis (no acceleration or no motion)"
+        )
     a_s = a_mat / scale
     q, r = linalg.qr(a_s, mode="economic", check_finite=False)
     diag = np.abs(np.diag(r))
@@ -235,7 +255,8 @@ def fit_axis(fs_hz: float, velocity_rad_s: FloatArray, kt_nm_per_a: float,
         raise IdentificationError(
             f"ill-conditioned fit (condition number {cond:.3g} > {MAX_CONDITION:g}): the program "
             "does not separate inertia, viscous and Coulomb friction; vary speed and acceleration "
-            "across segments")
+            "across segments"
+        )
     x_s = linalg.solve_triangular(r, q.T @ b_vec, check_finite=False)
     x = x_s / scale
     model_k = a_mat @ x
@@ -252,20 +273,31 @@ def fit_axis(fs_hz: float, velocity_rad_s: FloatArray, kt_nm_per_a: float,
     if j <= 0:
         raise IdentificationError(
             f"implausible inertia J = {j:.4g} kg·m² (must be > 0): check the sign and unit of "
-            "Kt, current and velocity (rad/s, A)")
+            "Kt, current and velocity (rad/s, A)"
+        )
     if b < 0 and -b > 3.0 * float(se[1]):
         raise IdentificationError(
             f"implausible viscous friction B = {b:.4g} N·m·s/rad (negative): check velocity units "
-            "(rad/s) and that current and velocity are time-aligned")
+            "(rad/s) and that current and velocity are time-aligned"
+        )
     _check_plausible(a_mat, b_vec, x, r2)
     est = [Estimate(float(v), float(e)) for v, e in zip(x, se, strict=True)]
     ident = Identification(
-        j_kgm2=est[0], b_nms_per_rad=est[1], mf_nm=est[2], ma_nm=est[3],
-        r2=r2, rms_nm=math.sqrt(rss / n_keep), cond=cond,
-        samples_used=n_keep, samples_excluded=int(w.size - n_keep),
-        current=which, cutoff_hz=s.cutoff_hz, fs_hz=fs_hz,
+        j_kgm2=est[0],
+        b_nms_per_rad=est[1],
+        mf_nm=est[2],
+        ma_nm=est[3],
+        r2=r2,
+        rms_nm=math.sqrt(rss / n_keep),
+        cond=cond,
+        samples_used=n_keep,
+        samples_excluded=int(w.size - n_keep),
+        current=which,
+        cutoff_hz=s.cutoff_hz,
+        fs_hz=fs_hz,
     )
     model = acc * x[0] + wf * x[1] + sf * x[2] + x[3]
-    data = FitData(t_s=np.arange(w.size, dtype=np.float64) * dt, torque_nm=torque,
-                   model_nm=model, keep=keep)
+    data = FitData(
+        t_s=np.arange(w.size, dtype=np.float64) * dt, torque_nm=torque, model_nm=model, keep=keep
+    )
     return ident, data

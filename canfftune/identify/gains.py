@@ -79,8 +79,14 @@ def output_per_amp(scaling: Scaling) -> float:
     return scaling.current_counts_per_a if scaling.gain_output == "current_counts" else 1.0
 
 
-def compute_gains(j_kgm2: float, b_nms_per_rad: float, mf_nm: float, ma_nm: float,
-                  scaling: Scaling, lead_s: float | None = None) -> Gains:
+def compute_gains(
+    j_kgm2: float,
+    b_nms_per_rad: float,
+    mf_nm: float,
+    ma_nm: float,
+    scaling: Scaling,
+    lead_s: float | None = None,
+) -> Gains:
     """Unit-correct feedforward gains for the drive described by ``scaling``; with ``lead_s``
     [s] also the feedforward lead in the drive's ``ff_lead_unit`` (cycles or s)."""
     out_unit = "current counts" if scaling.gain_output == "current_counts" else "A"
@@ -92,15 +98,26 @@ def compute_gains(j_kgm2: float, b_nms_per_rad: float, mf_nm: float, ma_nm: floa
         kb=Gain("kb", b_nms_per_rad * c_vel * per_nm, f"{out_unit} per {scaling.kb_input}"),
         kfff=Gain("kfff", mf_nm * per_nm, out_unit),
         kc=Gain("kc", ma_nm * per_nm, out_unit),
-        ff_lead=None if lead_s is None else Gain(
-            "ff_lead", lead_s * scaling.fs_hz if scaling.ff_lead_unit == "cycles" else lead_s,
-            scaling.ff_lead_unit),
+        ff_lead=None
+        if lead_s is None
+        else Gain(
+            "ff_lead",
+            lead_s * scaling.fs_hz if scaling.ff_lead_unit == "cycles" else lead_s,
+            scaling.ff_lead_unit,
+        ),
     )
 
 
-def paper_gains(j_kgm2: float, b_nms_per_rad: float, mf_nm: float, ma_nm: float,
-                kt_nm_per_a: float, current_counts_per_a: float, position_counts_per_rev: float,
-                fs_hz: float) -> dict[str, float]:
+def paper_gains(
+    j_kgm2: float,
+    b_nms_per_rad: float,
+    mf_nm: float,
+    ma_nm: float,
+    kt_nm_per_a: float,
+    current_counts_per_a: float,
+    position_counts_per_rev: float,
+    fs_hz: float,
+) -> dict[str, float]:
     """The paper's eq. 7, for comparison with its table 3 only: it measures Kaff's angle in
     revolutions and KB's velocity in rad/s, so these are not gains for a drive."""
     k = current_counts_per_a / kt_nm_per_a
@@ -110,4 +127,3 @@ def paper_gains(j_kgm2: float, b_nms_per_rad: float, mf_nm: float, ma_nm: float,
         "kfff": mf_nm * k,
         "kc": ma_nm * k,
     }
-

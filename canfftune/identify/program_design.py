@@ -55,36 +55,48 @@ def _move(v: float, a: float, j: float, travel: float, cruise_s: float) -> MoveS
     raise ValueError(f"travel {travel:.3g} rad is too short for any useful test move")
 
 
-def design_program(travel_rad: float, velocity_rad_s: float, acceleration_rad_s2: float,
-                   jerk_rad_s3: float, current_a: float, kt_nm_per_a: float,
-                   rough_inertia_kgm2: float | None = None, rough_torque_nm: float = 0.0,
-                   margin: float = 0.2) -> Design:
+def design_program(
+    travel_rad: float,
+    velocity_rad_s: float,
+    acceleration_rad_s2: float,
+    jerk_rad_s3: float,
+    current_a: float,
+    kt_nm_per_a: float,
+    rough_inertia_kgm2: float | None = None,
+    rough_torque_nm: float = 0.0,
+    margin: float = 0.2,
+) -> Design:
     """Design the 3-segment test program and the validation move inside every limit, each
     reduced by ``margin`` (0.2 = 20 %). With a rough inertia [kg·m²] (and a rough friction +
     gravity torque [N·m]) the acceleration is also kept within the current limit."""
     keep = 1.0 - margin
-    travel, v_max, a_max, j_max = (keep * x for x in (travel_rad, velocity_rad_s,
-                                                      acceleration_rad_s2, jerk_rad_s3))
+    travel, v_max, a_max, j_max = (
+        keep * x for x in (travel_rad, velocity_rad_s, acceleration_rad_s2, jerk_rad_s3)
+    )
     notes = []
     if rough_inertia_kgm2 is not None and rough_inertia_kgm2 > 0:
         a_current = (keep * current_a * kt_nm_per_a - abs(rough_torque_nm)) / rough_inertia_kgm2
         if a_current <= 0:
-            raise ValueError(f"the current limit {current_a} A cannot even hold the rough torque "
-                             f"{rough_torque_nm} N·m with Kt {kt_nm_per_a} N·m/A")
+            raise ValueError(
+                f"the current limit {current_a} A cannot even hold the rough torque "
+                f"{rough_torque_nm} N·m with Kt {kt_nm_per_a} N·m/A"
+            )
         if a_current < a_max:
-            notes.append(f"acceleration limited by the current: {a_current:.4g} rad/s² "
-                         f"(rough J {rough_inertia_kgm2:g} kg·m²)")
+            notes.append(
+                f"acceleration limited by the current: {a_current:.4g} rad/s² "
+                f"(rough J {rough_inertia_kgm2:g} kg·m²)"
+            )
             a_max = a_current
     else:
         notes.append("no rough inertia in [limits]: current not checked in advance")
+
     def seg(v: float, a: float) -> MoveSpec:
         return _move(v, a, min(j_max, a / JERK_PHASE_S), travel, CRUISE_S)
 
     top = seg(v_max, 0.5 * a_max)  # the fastest segment sets the speed scale for the others
     if top.velocity_rad_s < v_max:
         notes.append(f"speed limited by the travel: {top.velocity_rad_s:.4g} rad/s")
-    moves = [seg(0.25 * top.velocity_rad_s, 0.5 * a_max), seg(0.6 * top.velocity_rad_s, a_max),
-             top]
+    moves = [seg(0.25 * top.velocity_rad_s, 0.5 * a_max), seg(0.6 * top.velocity_rad_s, a_max), top]
     a_val = 0.5 * a_max
     validation = _move(v_max, a_val, min(j_max, a_val / 0.03), travel, 1.0)
     return Design(tuple(moves), validation, dwell_s=0.05, rest_s=0.1, notes=tuple(notes))

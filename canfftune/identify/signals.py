@@ -56,12 +56,14 @@ def current_loop_model(command_a: FloatArray, fs_hz: float, tau_s: float) -> Flo
     return np.asarray(out, dtype=np.float64)
 
 
-def keep_mask(speed_rad_s: FloatArray, min_speed_rad_s: float,
-              guard_samples: int) -> NDArray[np.bool_]:
+def keep_mask(
+    speed_rad_s: FloatArray, min_speed_rad_s: float, guard_samples: int
+) -> NDArray[np.bool_]:
     """Samples to keep: |speed| >= min_speed, and no slower sample within ``guard_samples``
     either side (static friction and reversals break the model there)."""
     slow = np.abs(speed_rad_s) < min_speed_rad_s
     if guard_samples > 0 and slow.any():
-        slow = ndimage.maximum_filter1d(slow.astype(np.uint8), size=2 * guard_samples + 1,
-                                        mode="constant", cval=0).astype(bool)
+        slow = ndimage.maximum_filter1d(
+            slow.astype(np.uint8), size=2 * guard_samples + 1, mode="constant", cval=0
+        ).astype(bool)
     return np.asarray(~slow)

@@ -18,8 +18,10 @@ def trace_file(tmp_path_factory):
     traj = paper_program()
     rng = np.random.default_rng(3)
     i = model_current(traj, **PAPER) + rng.normal(0, 0.05, traj.velocity_rad_s.size)
-    tr = make_trace({"t_s": traj.t_s, "velocity_rad_s": traj.velocity_rad_s, "current_a": i},
-                    {"kt_nm_per_a": "0.5", "fs_hz": str(FS)})
+    tr = make_trace(
+        {"t_s": traj.t_s, "velocity_rad_s": traj.velocity_rad_s, "current_a": i},
+        {"kt_nm_per_a": "0.5", "fs_hz": str(FS)},
+    )
     return write_trace(tmp_path_factory.mktemp("tr") / "trace.csv", tr)
 
 
@@ -76,18 +78,25 @@ def test_error_paths(tmp_path, trace_file):
     bad.write_text("[drive]\nname='x'\n")
     _one_line_error(run("identify", trace_file, "--profile", bad), "bad.toml", "missing")
     t = np.arange(2000) / FS
-    flat = write_trace(tmp_path / "flat.csv", make_trace(
-        {"t_s": t, "velocity_rad_s": np.full(t.size, 50.0), "current_a": np.ones(t.size)}))
+    flat = write_trace(
+        tmp_path / "flat.csv",
+        make_trace(
+            {"t_s": t, "velocity_rad_s": np.full(t.size, 50.0), "current_a": np.ones(t.size)}
+        ),
+    )
     _one_line_error(run("identify", flat, "--kt-nm-per-a", 0.5), "no reversal")
     nan = tmp_path / "nan.csv"
-    nan.write_text("t_s,velocity_rad_s,current_a\n" + "".join(
-        f"{k / FS},{'nan' if k == 5 else 1.0},1.0\n" for k in range(500)))
+    nan.write_text(
+        "t_s,velocity_rad_s,current_a\n"
+        + "".join(f"{k / FS},{'nan' if k == 5 else 1.0},1.0\n" for k in range(500))
+    )
     _one_line_error(run("identify", nan, "--kt-nm-per-a", 0.5), "NaN")
 
 
 def test_usage_error_without_kt(trace_file, tmp_path):
-    tr = make_trace({"t_s": np.arange(300) / FS, "velocity_rad_s": np.ones(300),
-                     "current_a": np.ones(300)})
+    tr = make_trace(
+        {"t_s": np.arange(300) / FS, "velocity_rad_s": np.ones(300), "current_a": np.ones(300)}
+    )
     f = write_trace(tmp_path / "nokt.csv", tr)
     r = run("identify", f)
     assert r.exit_code == 2 and "kt-nm-per-a" in r.output + r.stderr
@@ -99,12 +108,28 @@ def test_debug_shows_traceback(tmp_path):
 
 
 def test_python_m_subprocess(trace_file):
-    p = subprocess.run([sys.executable, "-m", "canfftune", "identify", str(trace_file),
-                        "--profile", PROFILE, "--json"], capture_output=True, text=True,
-                       timeout=120)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "canfftune",
+            "identify",
+            str(trace_file),
+            "--profile",
+            PROFILE,
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout)["fit"]["samples"] > 5000
-    p = subprocess.run([sys.executable, "-m", "canfftune", "identify", "missing.csv",
-                        "--kt-nm-per-a", "1"], capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-m", "canfftune", "identify", "missing.csv", "--kt-nm-per-a", "1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 1 and len(p.stderr.strip().splitlines()) == 1
     assert "Traceback" not in p.stderr

@@ -19,10 +19,23 @@ def _free_port():
 def test_tune_over_remote_against_sim_in_another_process(tmp_path):
     pytest.importorskip("can_remote")
     port = _free_port()
-    sim = subprocess.Popen([sys.executable, "-m", "canfftune", "sim", "--profile",
-                            "profiles/paper-axis.toml", "--interface", "remote", "--channel",
-                            f"127.0.0.1:{port}"], stdout=subprocess.PIPE,
-                           stderr=subprocess.STDOUT, text=True)
+    sim = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "canfftune",
+            "sim",
+            "--profile",
+            "profiles/paper-axis.toml",
+            "--interface",
+            "remote",
+            "--channel",
+            f"127.0.0.1:{port}",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:  # wait for the hub to accept connections
@@ -32,10 +45,27 @@ def test_tune_over_remote_against_sim_in_another_process(tmp_path):
             except OSError:
                 assert sim.poll() is None, sim.stdout.read()
                 time.sleep(0.05)
-        p = subprocess.run([sys.executable, "-m", "canfftune", "tune", "--profile",
-                            "profiles/paper-axis.toml", "--interface", "remote", "--channel",
-                            f"ws://127.0.0.1:{port}/", "--yes", "--json", "--out", str(tmp_path)],
-                           capture_output=True, text=True, timeout=180)
+        p = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "canfftune",
+                "tune",
+                "--profile",
+                "profiles/paper-axis.toml",
+                "--interface",
+                "remote",
+                "--channel",
+                f"ws://127.0.0.1:{port}/",
+                "--yes",
+                "--json",
+                "--out",
+                str(tmp_path),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=180,
+        )
         assert p.returncode == 0, p.stderr[-2000:]
         doc = json.loads(p.stdout)
         assert doc["parameters"]["J_kgm2"] == pytest.approx(0.001, rel=0.005)

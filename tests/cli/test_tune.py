@@ -23,8 +23,6 @@ def error_line(stderr):
     return lines[0]
 
 
-
-
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     out = {}
@@ -36,9 +34,14 @@ def runs(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("name,rtol,mf_rtol,cut", [("paper-axis", 0.005, 0.005, 50),
-                                                  ("paper-axis-noisy", 0.01, 0.02, 30),
-                                                  ("vertical-axis", 0.01, 0.02, 30)])
+@pytest.mark.parametrize(
+    "name,rtol,mf_rtol,cut",
+    [
+        ("paper-axis", 0.005, 0.005, 50),
+        ("paper-axis-noisy", 0.01, 0.02, 30),
+        ("vertical-axis", 0.01, 0.02, 30),
+    ],
+)
 def test_accuracy_and_tracking(runs, name, rtol, mf_rtol, cut):
     doc = runs[name]
     truth = sim_truth(f"profiles/{name}.toml")
@@ -83,8 +86,13 @@ def test_designed_program_is_printed_and_identifies(tmp_path):
 def test_json_shape_and_files(runs):
     doc = runs["paper-axis"]
     assert {"parameters", "stderr", "gains", "fit", "tracking", "files"} <= set(doc)
-    assert set(doc["tracking"]) == {"peak_before_counts", "peak_after_counts", "ratio",
-                                    "rms_before_counts", "rms_after_counts"}
+    assert set(doc["tracking"]) == {
+        "peak_before_counts",
+        "peak_after_counts",
+        "ratio",
+        "rms_before_counts",
+        "rms_after_counts",
+    }
     for key in ("trace", "backup", "report"):
         with open(doc["files"][key]):
             pass
@@ -94,8 +102,16 @@ def test_json_shape_and_files(runs):
 
 def test_trace_reidentifies_offline_to_the_same_numbers(runs):
     doc = runs["paper-axis-noisy"]
-    r = CliRunner().invoke(main, ["identify", doc["files"]["trace"], "--profile",
-                                  "profiles/paper-axis-noisy.toml", "--json"])
+    r = CliRunner().invoke(
+        main,
+        [
+            "identify",
+            doc["files"]["trace"],
+            "--profile",
+            "profiles/paper-axis-noisy.toml",
+            "--json",
+        ],
+    )
     assert r.exit_code == 0, r.output
     off = json.loads(r.stdout)
     for k, v in doc["parameters"].items():
@@ -117,8 +133,9 @@ def test_dry_run_moves_nothing(tmp_path):
 
 
 def test_limits_refused_before_motion(tmp_path):
-    text = open("profiles/paper-axis.toml").read().replace("travel_rad = 400.0",
-                                                          "travel_rad = 100.0")
+    text = (
+        open("profiles/paper-axis.toml").read().replace("travel_rad = 400.0", "travel_rad = 100.0")
+    )
     p = tmp_path / "short.toml"
     p.write_text(text)
     r = tune("--profile", p, "--out", tmp_path / "o")

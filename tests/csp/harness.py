@@ -63,8 +63,9 @@ class Bench:
 
 
 @contextlib.contextmanager
-def bench(prof: Profile | None = None, doc: dict[str, Any] | None = None, **sim_kw: Any
-          ) -> Iterator[Bench]:
+def bench(
+    prof: Profile | None = None, doc: dict[str, Any] | None = None, **sim_kw: Any
+) -> Iterator[Bench]:
     """The sim of the profile's [sim] table and a tool-side drive (make_drive) on one bus."""
     prof = prof or profile()
     doc = doc or tomllib.loads(Path(prof.path).read_text())

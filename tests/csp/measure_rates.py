@@ -26,8 +26,10 @@ RATES = (2500.0, 1250.0, 1000.0, 625.0, 500.0, 250.0)
 TRUTH = {"J_kgm2": 0.001, "B_nms_per_rad": 0.02, "Mf_nm": 0.5, "Ma_nm": 1.0}
 
 
-VELOCITY_TPDOS = [{"number": 1, "objects": ["position_actual", "torque_actual", "sync_echo"]},
-                  {"number": 2, "objects": ["velocity_actual", "statusword", "sync_echo"]}]
+VELOCITY_TPDOS = [
+    {"number": 1, "objects": ["position_actual", "torque_actual", "sync_echo"]},
+    {"number": 2, "objects": ["velocity_actual", "statusword", "sync_echo"]},
+]
 
 
 def run(path: Path, rate: float, noisy: bool, seed: int, velocity: str = "position") -> str:
@@ -48,22 +50,30 @@ def run(path: Path, rate: float, noisy: bool, seed: int, velocity: str = "positi
     assert res.outcome is not None and res.tracking is not None
     errs = [f"{(res.outcome.ident.values()[k] / v - 1) * 100:+.3f}" for k, v in TRUTH.items()]
     tr = res.tracking
-    return (f"| {path.stem} | {'noisy' if noisy else 'clean'} | {velocity} | {seed} | {rate:g} | "
-            f"{b.sim.cycles_per_sync:g} | {res.outcome.ident.samples_used} | "
-            + " | ".join(errs) + f" | {tr.peak_before_counts:.0f} | {tr.peak_after_counts:.0f} "
-            f"| {tr.ratio:.0f} | {wall:.1f} |")
+    return (
+        f"| {path.stem} | {'noisy' if noisy else 'clean'} | {velocity} | {seed} | {rate:g} | "
+        f"{b.sim.cycles_per_sync:g} | {res.outcome.ident.samples_used} | "
+        + " | ".join(errs)
+        + f" | {tr.peak_before_counts:.0f} | {tr.peak_after_counts:.0f} "
+        f"| {tr.ratio:.0f} | {wall:.1f} |"
+    )
 
 
 def main() -> None:
     quick = "--quick" in sys.argv
     seeds = (1,) if quick else (1, 2, 3)
-    print("| profile | data | velocity | seed | capture Hz | drive cycles/SYNC | samples used "
-          "| J % | B % | Mf % | Ma % | peak before | peak after | cut | wall s |")
+    print(
+        "| profile | data | velocity | seed | capture Hz | drive cycles/SYNC | samples used "
+        "| J % | B % | Mf % | Ma % | peak before | peak after | cut | wall s |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    variants = [(CSP_PROFILE, False, "position", (1,)), (CSP_PROFILE, True, "position", seeds),
-                (CSP_PROFILE, True, "velocity_actual", seeds),
-                (OFFSETS_PROFILE, False, "position", (1,)), (OFFSETS_PROFILE, True, "position",
-                                                             (1,))]
+    variants = [
+        (CSP_PROFILE, False, "position", (1,)),
+        (CSP_PROFILE, True, "position", seeds),
+        (CSP_PROFILE, True, "velocity_actual", seeds),
+        (OFFSETS_PROFILE, False, "position", (1,)),
+        (OFFSETS_PROFILE, True, "position", (1,)),
+    ]
     for path, noisy, velocity, run_seeds in variants:
         for seed in run_seeds:
             for rate in RATES:

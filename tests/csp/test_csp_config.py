@@ -24,7 +24,11 @@ def _config(path=CSP_PROFILE, objects=None, **csp):
 def test_shipped_profiles():
     cfg = csp_config(load_profile(CSP_PROFILE))
     assert (cfg.cycle_hz, cfg.pacing, cfg.feedforward, cfg.current_source) == (
-        2500.0, "lockstep", "drive_gains", "torque_actual")
+        2500.0,
+        "lockstep",
+        "drive_gains",
+        "torque_actual",
+    )
     assert cfg.rpdos == (PdoSpec(1, None, ("target_position",)),)
     assert [t.objects[-1] for t in cfg.tpdos] == ["sync_echo", "sync_echo"]
     assert cfg.velocity_source == "position"
@@ -42,8 +46,10 @@ def test_defaults_fill_a_minimal_table():
     assert cfg.current_source == "torque_actual"  # the one mapped
     assert cfg.sync_counter_overflow == 0
     assert cfg.velocity_source == "position"
-    assert cfg.tpdos == (PdoSpec(1, None, ("position_actual",)),
-                         PdoSpec(2, None, ("statusword", "torque_actual")))
+    assert cfg.tpdos == (
+        PdoSpec(1, None, ("position_actual",)),
+        PdoSpec(2, None, ("statusword", "torque_actual")),
+    )
     doc["csp"] = {"velocity_source": "velocity_actual"}
     cfg = csp_config(profile_from_dict(doc, "axis.toml"))
     assert cfg.tpdos[0] == PdoSpec(1, None, ("position_actual", "velocity_actual"))
@@ -59,58 +65,135 @@ def test_missing_table_is_all_defaults():
 U16 = {"index": 0x2030, "subindex": 0, "type": "uint16"}
 
 
-@pytest.mark.parametrize("csp,objects,key,text", [
-    ({"cycle_hz": 0}, None, "csp.cycle_hz", "= 0: expected > 0"),
-    ({"cycle_hz": 5000.0}, None, "csp.cycle_hz", "= 5000.0: expected > 0 and <= 2500"),
-    ({"cycle_hz": 150.0}, None, "csp.cycle_hz", "twice identify.cutoff_hz (88 Hz)"),
-    ({"cycle_hz": 2400.0}, None, "csp.cycle_hz", "0x60C2 cannot express"),
-    ({"cycle_hz": 2400.0, "period_object": "communication_cycle_period"}, None,
-     "csp.cycle_hz", "0x1006 takes whole microseconds"),
-    ({"cycle_hz": "fast"}, None, "csp.cycle_hz", "= 'fast': expected a finite number"),
-    ({"pacing": "asap"}, None, "csp.pacing", "'asap': expected one of wall_clock, lockstep"),
-    ({"gap": "skip"}, None, "csp.gap", "'skip': expected one of refuse, interpolate"),
-    ({"max_gap_cycles": 0}, None, "csp.max_gap_cycles", "= 0: expected an integer 1..1000"),
-    ({"tpdo_timeout_s": -1}, None, "csp.tpdo_timeout_s", "= -1"),
-    ({"sync_counter_overflow": 1}, None, "csp.sync_counter_overflow", "= 1: expected 0"),
-    ({"sync_echo": U16}, None, "csp.sync_echo", "'uint16': the SYNC counter is a uint8"),
-    ({"sync_counter_overflow": 0}, None, "csp.sync_echo", "needs csp.sync_counter_overflow"),
-    ({"sync_cob_id": 0x800}, None, "csp.sync_cob_id", "= 2048: expected an integer 1..2047"),
-    ({"turbo": True}, None, "csp.turbo", "unknown key (value True)"),
-    ({"current_source": "torque_actual"}, {"rated_torque": None}, "csp.current_source",
-     "needs objects.rated_torque"),
-    ({"feedforward": "drive_gains"}, {"kaff": None}, "csp.feedforward", "needs objects.kaff"),
-    ({"feedforward": "torque_offset"}, None, "csp.feedforward", "needs objects.torque_offset"),
-    ({"rpdo": [{"number": 1, "objects": ["target_position", "torque_offset"]}]},
-     {"torque_offset": {"index": 0x60B2, "subindex": 0, "type": "int16"}}, "csp.rpdo",
-     "only with feedforward = \"torque_offset\""),
-    ({"rpdo": [{"number": 1, "objects": ["position_actual"]}]}, None, "csp.rpdo[0].objects",
-     "'position_actual' cannot go in an RPDO"),
-    ({"rpdo": []}, None, "csp.rpdo", "expected [[csp.rpdo]] tables"),
-    ({"rpdo": [{"number": 1, "objects": ["target_position"], "cob_id": 0x7FF}]}, None,
-     "csp.rpdo[0].cob_id", "= 2047: expected an integer 385..1407"),
-    ({"rpdo": [{"number": 5, "objects": ["target_position"]}]}, None, "csp.rpdo[0].cob_id",
-     "RPDO 5 has no predefined COB-ID"),
-    ({"rpdo": [{"number": 1, "objects": ["target_position"], "inhibit": 3}]}, None,
-     "csp.rpdo[0].inhibit", "unknown key (value 3)"),
-    ({"tpdo": [{"number": 1, "objects": ["position_actual", "velocity_actual",
-                                         "statusword"]}]}, None, "csp.tpdo[0].objects",
-     "10 bytes, a PDO carries at most 8"),
-    ({"tpdo": [{"number": 1, "objects": ["position_actual", "velocity_actual"]},
-               {"number": 1, "objects": ["statusword", "torque_actual"]}]}, None,
-     "csp.tpdo[1].number", "= 1: two TPDOs with the same number"),
-    ({"tpdo": [{"number": 1, "objects": ["position_actual", "velocity_actual"]},
-               {"number": 2, "objects": ["torque_actual", "sync_echo"]}]}, None, "csp.tpdo",
-     "no TPDO carries 'statusword'"),
-    ({"tpdo": [{"number": 1, "objects": ["position_actual", "statusword"]},
-               {"number": 2, "objects": ["velocity_actual", "statusword", "torque_actual"]}]},
-     None, "csp.tpdo", "'statusword' is carried 2 times"),
-    ({"tpdo": [{"number": 1, "objects": ["position_actual", "current_actual"]}]}, None,
-     "csp.tpdo[0].objects", "'current_actual' is not mapped; add it to [objects]"),
-    ({"tpdo": [{"number": 1, "cob_id": 0x201, "objects": ["position_actual", "velocity_actual"]},
-               {"number": 2, "objects": ["statusword", "torque_actual"]}],
-      "rpdo": [{"number": 1, "cob_id": 0x201, "objects": ["target_position"]}]}, None,
-     "csp.tpdo", "COB-ID 0x201 is used twice (also by rpdo)"),
-])
+@pytest.mark.parametrize(
+    "csp,objects,key,text",
+    [
+        ({"cycle_hz": 0}, None, "csp.cycle_hz", "= 0: expected > 0"),
+        ({"cycle_hz": 5000.0}, None, "csp.cycle_hz", "= 5000.0: expected > 0 and <= 2500"),
+        ({"cycle_hz": 150.0}, None, "csp.cycle_hz", "twice identify.cutoff_hz (88 Hz)"),
+        ({"cycle_hz": 2400.0}, None, "csp.cycle_hz", "0x60C2 cannot express"),
+        (
+            {"cycle_hz": 2400.0, "period_object": "communication_cycle_period"},
+            None,
+            "csp.cycle_hz",
+            "0x1006 takes whole microseconds",
+        ),
+        ({"cycle_hz": "fast"}, None, "csp.cycle_hz", "= 'fast': expected a finite number"),
+        ({"pacing": "asap"}, None, "csp.pacing", "'asap': expected one of wall_clock, lockstep"),
+        ({"gap": "skip"}, None, "csp.gap", "'skip': expected one of refuse, interpolate"),
+        ({"max_gap_cycles": 0}, None, "csp.max_gap_cycles", "= 0: expected an integer 1..1000"),
+        ({"tpdo_timeout_s": -1}, None, "csp.tpdo_timeout_s", "= -1"),
+        ({"sync_counter_overflow": 1}, None, "csp.sync_counter_overflow", "= 1: expected 0"),
+        ({"sync_echo": U16}, None, "csp.sync_echo", "'uint16': the SYNC counter is a uint8"),
+        ({"sync_counter_overflow": 0}, None, "csp.sync_echo", "needs csp.sync_counter_overflow"),
+        ({"sync_cob_id": 0x800}, None, "csp.sync_cob_id", "= 2048: expected an integer 1..2047"),
+        ({"turbo": True}, None, "csp.turbo", "unknown key (value True)"),
+        (
+            {"current_source": "torque_actual"},
+            {"rated_torque": None},
+            "csp.current_source",
+            "needs objects.rated_torque",
+        ),
+        ({"feedforward": "drive_gains"}, {"kaff": None}, "csp.feedforward", "needs objects.kaff"),
+        ({"feedforward": "torque_offset"}, None, "csp.feedforward", "needs objects.torque_offset"),
+        (
+            {"rpdo": [{"number": 1, "objects": ["target_position", "torque_offset"]}]},
+            {"torque_offset": {"index": 0x60B2, "subindex": 0, "type": "int16"}},
+            "csp.rpdo",
+            'only with feedforward = "torque_offset"',
+        ),
+        (
+            {"rpdo": [{"number": 1, "objects": ["position_actual"]}]},
+            None,
+            "csp.rpdo[0].objects",
+            "'position_actual' cannot go in an RPDO",
+        ),
+        ({"rpdo": []}, None, "csp.rpdo", "expected [[csp.rpdo]] tables"),
+        (
+            {"rpdo": [{"number": 1, "objects": ["target_position"], "cob_id": 0x7FF}]},
+            None,
+            "csp.rpdo[0].cob_id",
+            "= 2047: expected an integer 385..1407",
+        ),
+        (
+            {"rpdo": [{"number": 5, "objects": ["target_position"]}]},
+            None,
+            "csp.rpdo[0].cob_id",
+            "RPDO 5 has no predefined COB-ID",
+        ),
+        (
+            {"rpdo": [{"number": 1, "objects": ["target_position"], "inhibit": 3}]},
+            None,
+            "csp.rpdo[0].inhibit",
+            "unknown key (value 3)",
+        ),
+        (
+            {
+                "tpdo": [
+                    {"number": 1, "objects": ["position_actual", "velocity_actual", "statusword"]}
+                ]
+            },
+            None,
+            "csp.tpdo[0].objects",
+            "10 bytes, a PDO carries at most 8",
+        ),
+        (
+            {
+                "tpdo": [
+                    {"number": 1, "objects": ["position_actual", "velocity_actual"]},
+                    {"number": 1, "objects": ["statusword", "torque_actual"]},
+                ]
+            },
+            None,
+            "csp.tpdo[1].number",
+            "= 1: two TPDOs with the same number",
+        ),
+        (
+            {
+                "tpdo": [
+                    {"number": 1, "objects": ["position_actual", "velocity_actual"]},
+                    {"number": 2, "objects": ["torque_actual", "sync_echo"]},
+                ]
+            },
+            None,
+            "csp.tpdo",
+            "no TPDO carries 'statusword'",
+        ),
+        (
+            {
+                "tpdo": [
+                    {"number": 1, "objects": ["position_actual", "statusword"]},
+                    {"number": 2, "objects": ["velocity_actual", "statusword", "torque_actual"]},
+                ]
+            },
+            None,
+            "csp.tpdo",
+            "'statusword' is carried 2 times",
+        ),
+        (
+            {"tpdo": [{"number": 1, "objects": ["position_actual", "current_actual"]}]},
+            None,
+            "csp.tpdo[0].objects",
+            "'current_actual' is not mapped; add it to [objects]",
+        ),
+        (
+            {
+                "tpdo": [
+                    {
+                        "number": 1,
+                        "cob_id": 0x201,
+                        "objects": ["position_actual", "velocity_actual"],
+                    },
+                    {"number": 2, "objects": ["statusword", "torque_actual"]},
+                ],
+                "rpdo": [{"number": 1, "cob_id": 0x201, "objects": ["target_position"]}],
+            },
+            None,
+            "csp.tpdo",
+            "COB-ID 0x201 is used twice (also by rpdo)",
+        ),
+    ],
+)
 def test_bad_values_name_file_key_value(csp, objects, key, text):
     with pytest.raises(ProfileError) as err:
         _config(objects=objects, **csp)
@@ -127,8 +210,11 @@ def test_counts_per_second_velocity_required():
 
 
 def test_echo_may_go_in_every_tpdo_and_explicit_cob_ids_are_kept():
-    cfg = _config(tpdo=[
-        {"number": 1, "cob_id": 0x190, "objects": ["position_actual", "sync_echo"]},
-        {"number": 3, "objects": ["velocity_actual", "sync_echo"]},
-        {"number": 2, "objects": ["statusword", "torque_actual", "sync_echo"]}])
+    cfg = _config(
+        tpdo=[
+            {"number": 1, "cob_id": 0x190, "objects": ["position_actual", "sync_echo"]},
+            {"number": 3, "objects": ["velocity_actual", "sync_echo"]},
+            {"number": 2, "objects": ["statusword", "torque_actual", "sync_echo"]},
+        ]
+    )
     assert [t.can_id("tpdo", 7) for t in cfg.tpdos] == [0x190, 0x387, 0x287]

@@ -15,8 +15,13 @@ from canfftune.motion import make_path
 
 from .harness import OFFSETS_PROFILE, Quiet, bench, profile
 
-CHANNELS = ("position_demand", "position_actual", "velocity_actual", "current_actual",
-            "current_command")
+CHANNELS = (
+    "position_demand",
+    "position_actual",
+    "velocity_actual",
+    "current_actual",
+    "current_command",
+)
 #: a short out-and-back move (about 0.3 s)
 MOVE = build_program([Segment(2 * math.pi, MoveLimits(60.0, 2000.0, 1e5))], 2500.0, 0.02, 0.02)
 
@@ -36,6 +41,7 @@ def _fault_at(cycles, pdo, kind):
         if seen["first"] is None:
             seen["first"] = k
         return kind if number == pdo and k in cycles else None
+
     return fault
 
 
@@ -55,7 +61,7 @@ def test_records_at_the_capture_rate_what_it_sent():
     demand = rec.channels["position_demand"]
     assert np.all(demand == np.rint(demand))  # integer counts, as sent
     counts = np.rint(MOVE.position_rad * 10000 / (2 * math.pi))
-    np.testing.assert_array_equal(demand[:-1] - demand[0], counts[:5 * (n - 1):5] - counts[0])
+    np.testing.assert_array_equal(demand[:-1] - demand[0], counts[: 5 * (n - 1) : 5] - counts[0])
     assert demand[-1] - demand[0] == counts[-1] - counts[0]  # the last one at the end
     err = demand - rec.channels["position_actual"]
     assert np.max(np.abs(err)) < 2000  # it followed (no feedforward: gravity sags it)
@@ -68,9 +74,14 @@ def test_records_at_the_capture_rate_what_it_sent():
 
 
 def test_velocity_actual_when_asked_for():
-    prof = profile(cycle_hz=500.0, velocity_source="velocity_actual", tpdo=[
-        {"number": 1, "objects": ["position_actual", "torque_actual", "sync_echo"]},
-        {"number": 2, "objects": ["velocity_actual", "statusword", "sync_echo"]}])
+    prof = profile(
+        cycle_hz=500.0,
+        velocity_source="velocity_actual",
+        tpdo=[
+            {"number": 1, "objects": ["position_actual", "torque_actual", "sync_echo"]},
+            {"number": 2, "objects": ["velocity_actual", "statusword", "sync_echo"]},
+        ],
+    )
     with bench(prof) as b:
         _, rec = _play(b)
         assert rec.channels["velocity_actual"][-1] == b.sim.axis.velocity_counts_s
@@ -101,16 +112,16 @@ def test_missing_tpdos_interpolated():
     clean = None
     with bench(profile()) as b:
         clean = _play(b)[1]
-    with bench(profile(tpdo_timeout_s=0.02, gap="interpolate"),
-               tpdo_fault=_fault_at({300, 301}, 1, "drop")) as b:
+    with bench(
+        profile(tpdo_timeout_s=0.02, gap="interpolate"), tpdo_fault=_fault_at({300, 301}, 1, "drop")
+    ) as b:
         path, rec = _play(b)
     st = path.stats[-1]
     assert (st.missed, st.interpolated, st.longest_gap) == (2, 2, 2)
     for name in ("position_actual", "current_actual"):  # both in TPDO1
         v, v0 = rec.channels[name], clean.channels[name]
-        np.testing.assert_allclose(v[300:302], np.interp([300, 301], [299, 302],
-                                                         v0[[299, 302]]))
-        keep = np.r_[0:300, 302:v.size]
+        np.testing.assert_allclose(v[300:302], np.interp([300, 301], [299, 302], v0[[299, 302]]))
+        keep = np.r_[0:300, 302 : v.size]
         np.testing.assert_array_equal(v[keep], v0[keep])  # the rest is untouched
 
 
@@ -133,10 +144,13 @@ def test_late_tpdos_are_counted_and_placed_by_the_sync_counter():
 
 
 def test_without_an_echo_a_late_frame_is_a_missed_cycle():
-    tpdo = [{"number": 1, "objects": ["position_actual", "velocity_actual"]},
-            {"number": 2, "objects": ["statusword", "torque_actual"]}]
-    prof = profile(tpdo=tpdo, sync_echo=None, sync_counter_overflow=0, tpdo_timeout_s=0.3,
-                   gap="interpolate")
+    tpdo = [
+        {"number": 1, "objects": ["position_actual", "velocity_actual"]},
+        {"number": 2, "objects": ["statusword", "torque_actual"]},
+    ]
+    prof = profile(
+        tpdo=tpdo, sync_echo=None, sync_counter_overflow=0, tpdo_timeout_s=0.3, gap="interpolate"
+    )
     with bench(prof, tpdo_fault=_fault_at({150}, 2, "delay")) as b:
         path, _ = _play(b)
     st = path.stats[-1]
@@ -146,8 +160,11 @@ def test_without_an_echo_a_late_frame_is_a_missed_cycle():
 def test_a_fault_during_the_stream_stops_it():
     with bench(profile()) as b:
         b.sim.axis.following_error_counts = 50.0
-        with pytest.raises(DriveError, match=r"drive left Operation Enabled \(FAULT, error code "
-                           r"0x8611\) during the move"):
+        with pytest.raises(
+            DriveError,
+            match=r"drive left Operation Enabled \(FAULT, error code "
+            r"0x8611\) during the move",
+        ):
             _play(b)
 
 
@@ -169,7 +186,8 @@ def test_torque_offsets_are_streamed_from_the_upstream_gains():
 def test_plain_drive_times_at_the_capture_rate_but_cannot_keep_upstream_gains():
     with bench(profile(cycle_hz=500.0)) as b:
         tr = Drive(b.net, b.profile).to_trace(
-            Recording(500.0, {"position_actual": np.arange(10.0)}), {})
+            Recording(500.0, {"position_actual": np.arange(10.0)}), {}
+        )
         assert tr.fs_hz == pytest.approx(500.0) and tr.metadata["fs_hz"] == "500.0"
     with bench(profile(OFFSETS_PROFILE)) as b:
         with pytest.raises(ProfileError, match=r"csp.feedforward: = 'torque_offset'"):
@@ -179,8 +197,9 @@ def test_plain_drive_times_at_the_capture_rate_but_cannot_keep_upstream_gains():
 
 def test_cspdrive_times_traces_at_the_recording_rate():
     with bench(profile(cycle_hz=1000.0)) as b:
-        rec = Recording(1000.0, {"position_actual": np.arange(50.0),
-                                 "velocity_actual": np.full(50, 1000.0)})
+        rec = Recording(
+            1000.0, {"position_actual": np.arange(50.0), "velocity_actual": np.full(50, 1000.0)}
+        )
         tr = b.drive.to_trace(rec, {})
         assert tr.fs_hz == pytest.approx(1000.0) and tr.metadata["fs_hz"] == "1000.0"
         assert b.drive.scaling.fs_hz == 2500.0  # restored
@@ -191,15 +210,22 @@ def test_a_drive_without_csp_is_refused_before_any_mapping(monkeypatch):
 
     monkeypatch.setattr(canfftune_sim.csp, "SUPPORTED_MODES", 1 << 16)
     with bench(profile()) as b:
-        with pytest.raises(DriveError, match=r"node 1 does not support cyclic synchronous "
-                           r"position \(0x6502 = 0x00010000, bit 7 clear\)"):
+        with pytest.raises(
+            DriveError,
+            match=r"node 1 does not support cyclic synchronous "
+            r"position \(0x6502 = 0x00010000, bit 7 clear\)",
+        ):
             _play(b)
         assert not b.sim.pdos.rpdo[0].valid
 
 
 def test_sync_cob_id_and_cycle_period_object_are_written():
-    prof = profile(cycle_hz=500.0, sync_cob_id=0x90, period_object="communication_cycle_period",
-                   rpdo=[{"number": 2, "cob_id": 0x333, "objects": ["target_position"]}])
+    prof = profile(
+        cycle_hz=500.0,
+        sync_cob_id=0x90,
+        period_object="communication_cycle_period",
+        rpdo=[{"number": 2, "cob_id": 0x333, "objects": ["target_position"]}],
+    )
     with bench(prof) as b:
         path, rec = _play(b)
         assert (b.sim.sync_cob_id, b.sim.cycle_period_us, b.sim.sync_overflow) == (0x90, 2000, 240)

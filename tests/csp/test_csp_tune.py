@@ -18,8 +18,6 @@ from .harness import CSP_PROFILE, OFFSETS_PROFILE, Quiet, bench, profile
 TOL = {"J_kgm2": 0.01, "B_nms_per_rad": 0.01, "Mf_nm": 0.02, "Ma_nm": 0.01}
 
 
-
-
 @pytest.fixture(scope="module")
 def cli_run(tmp_path_factory):
     """`canfftune tune --sim --profile profiles/paper-axis-csp.toml --json`."""
@@ -28,8 +26,9 @@ def cli_run(tmp_path_factory):
     # cli/options.py builds SimDrive; the CSP-capable one is a drop-in (until it builds that)
     mp.setattr(canfftune_sim.node, "SimDrive", SimCspDrive)
     try:
-        r = CliRunner().invoke(main, ["tune", "--sim", "--profile", str(CSP_PROFILE), "--out",
-                                      str(out), "--json"])
+        r = CliRunner().invoke(
+            main, ["tune", "--sim", "--profile", str(CSP_PROFILE), "--out", str(out), "--json"]
+        )
     finally:
         mp.undo()
     assert r.exit_code == 0, r.output + r.stderr

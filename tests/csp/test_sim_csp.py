@@ -98,30 +98,39 @@ def test_pdo_mapping_rules():
     with client() as (sim, net, node):
         node.nmt.state = "PRE-OPERATIONAL"
         _map(node, "t", 1, 0x181, 0x6064, 0x606C)
-        assert sim.pdos.tpdo[0].valid and sim.pdos.tpdo[0].mapped() == [(0x6064, 0, 32),
-                                                                        (0x606C, 0, 32)]
+        assert sim.pdos.tpdo[0].valid and sim.pdos.tpdo[0].mapped() == [
+            (0x6064, 0, 32),
+            (0x606C, 0, 32),
+        ]
         # a valid PDO: mapping and COB-ID cannot change
         assert _abort(lambda: node.sdo.download(0x1A00, 0, b"\0")) == 0x08000022
-        assert _abort(lambda: node.sdo.download(0x1800, 1, struct.pack("<I", 0x191))) \
-            == 0x06090030
+        assert _abort(lambda: node.sdo.download(0x1800, 1, struct.pack("<I", 0x191))) == 0x06090030
         node.sdo.download(0x1800, 1, struct.pack("<I", 0x80000181))  # invalid first: fine
         node.sdo.download(0x1A00, 0, b"\0")
         # not mappable (a gain), or in the wrong direction, or wrong length
-        assert _abort(lambda: node.sdo.download(0x1A00, 1, struct.pack(
-            "<I", 0x20010120))) == 0x06040041
-        assert _abort(lambda: node.sdo.download(0x1600, 1, struct.pack(
-            "<I", 0x60640020))) == 0x06040041
-        assert _abort(lambda: node.sdo.download(0x1A00, 1, struct.pack(
-            "<I", 0x60640010))) == 0x06040041
+        assert (
+            _abort(lambda: node.sdo.download(0x1A00, 1, struct.pack("<I", 0x20010120)))
+            == 0x06040041
+        )
+        assert (
+            _abort(lambda: node.sdo.download(0x1600, 1, struct.pack("<I", 0x60640020)))
+            == 0x06040041
+        )
+        assert (
+            _abort(lambda: node.sdo.download(0x1A00, 1, struct.pack("<I", 0x60640010)))
+            == 0x06040041
+        )
         # more than 64 bits
         for sub, entry in enumerate((0x60640020, 0x606C0020, 0x60410010), start=1):
             node.sdo.download(0x1A00, sub, struct.pack("<I", entry))
         assert _abort(lambda: node.sdo.download(0x1A00, 0, b"\x03")) == 0x06040042
         # entries only while the count is 0
         node.sdo.download(0x1A00, 0, b"\x02")
-        assert _abort(lambda: node.sdo.download(0x1A00, 1, struct.pack(
-            "<I", 0x60410010))) == 0x08000022
-        assert _abort(lambda: node.sdo.download(0x1800, 2, b"\xF1")) == 0x06090030
+        assert (
+            _abort(lambda: node.sdo.download(0x1A00, 1, struct.pack("<I", 0x60410010)))
+            == 0x08000022
+        )
+        assert _abort(lambda: node.sdo.download(0x1800, 2, b"\xf1")) == 0x06090030
 
 
 def test_modes_and_periods():
@@ -145,9 +154,9 @@ def test_modes_and_periods():
         assert _abort(lambda: node.sdo.download(0x60C2, 1, b"\x02")) == 0x08000022
 
 
-@pytest.mark.parametrize("period,per_sync", [((4, -4), [1, 1, 1, 1]),
-                                             ((1, -3), [3, 2, 3, 2]),
-                                             ((2, -3), [5, 5, 5, 5])])
+@pytest.mark.parametrize(
+    "period,per_sync", [((4, -4), [1, 1, 1, 1]), ((1, -3), [3, 2, 3, 2]), ((2, -3), [5, 5, 5, 5])]
+)
 def test_each_sync_advances_fs_times_the_period(period, per_sync):
     with client() as (sim, net, node):
         node.nmt.state = "PRE-OPERATIONAL"
@@ -218,8 +227,8 @@ def test_the_table_drive_is_unchanged():
             drive = Drive(net, load_profile("profiles/paper-axis.toml"), sdo_timeout_s=0.5)
             drive.write_gains({"kaff": 7854.0, "kc": 2000.0})
             rec = TablePath(drive, poll_s=0.001).play(
-                traj, ("position_demand", "position_actual", "current_actual"), "move",
-                Quiet())
+                traj, ("position_demand", "position_actual", "current_actual"), "move", Quiet()
+            )
             assert drive.read_gains()["kaff"] == 7854.0
             out.append(rec)
     for name in out[0].channels:

@@ -21,8 +21,9 @@ def pytest_terminal_summary(terminalreporter) -> None:  # noqa: ANN001 - pytest'
     tr.write_line("| fault | runs | outcome |")
     tr.write_line("|---|---|---|")
     for row, outcomes in rows.items():
-        text = "; ".join(f"{n}x {o}" if len(outcomes) > 1 or n > 1 else o
-                         for o, n in outcomes.most_common())
+        text = "; ".join(
+            f"{n}x {o}" if len(outcomes) > 1 or n > 1 else o for o, n in outcomes.most_common()
+        )
         tr.write_line(f"| {row} | {sum(outcomes.values())} | {text} |")
     path = os.environ.get("CANFFTUNE_FAULT_SUMMARY")
     if path:

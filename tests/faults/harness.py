@@ -100,8 +100,11 @@ class Outcome:
         if self.error.left.startswith("untouched"):
             return f"stopped at {self.step} (exit {self.exit_code}), drive untouched"
         left = "drive disabled" if self.state != "FAULT" else "drive in FAULT"
-        gains = "old gains back by `canfftune restore`" if self.restored_by_command else \
-            "old gains restored"
+        gains = (
+            "old gains back by `canfftune restore`"
+            if self.restored_by_command
+            else "old gains restored"
+        )
         return f"stopped at {self.step} (exit {self.exit_code}), {left}, {gains}"
 
 
@@ -115,12 +118,16 @@ def _wait(cond: Callable[[], bool], timeout_s: float) -> bool:
 
 
 @contextmanager
-def sim_on_bus(plan: FaultPlan | None, watchdog_s: float | None, channel: str,
-               preset: dict[str, float] | None = None) -> Iterator[SimDrive]:
-    sim = SimDrive(sim_config_from_dict(FAST, "fast-axis.toml"), faults=plan,
-                   watchdog_s=watchdog_s)
-    sim.preset_gains({SIM_ATTR[n]: v for n, v in (preset if preset is not None
-                                                   else PRESET).items()})
+def sim_on_bus(
+    plan: FaultPlan | None,
+    watchdog_s: float | None,
+    channel: str,
+    preset: dict[str, float] | None = None,
+) -> Iterator[SimDrive]:
+    sim = SimDrive(sim_config_from_dict(FAST, "fast-axis.toml"), faults=plan, watchdog_s=watchdog_s)
+    sim.preset_gains(
+        {SIM_ATTR[n]: v for n, v in (preset if preset is not None else PRESET).items()}
+    )
     net = canopen.Network(sim.wrap_bus(can.Bus(interface="virtual", channel=channel)))
     net.NOTIFIER_CYCLE = 0.02
     try:
@@ -132,12 +139,19 @@ def sim_on_bus(plan: FaultPlan | None, watchdog_s: float | None, channel: str,
         net.disconnect()
 
 
-def run(plan: FaultPlan | None, tmp_path: Path, *, sdo_timeout_s: float = 0.15,
-        state_timeout_s: float = 0.3, watchdog_s: float | None = 0.5,
-        opts: dict[str, Any] | None = None, preset: dict[str, float] | None = None,
-        patch: Callable[[Drive, Run], None] | None = None,
-        tool_bus: Callable[[can.BusABC], can.BusABC] | None = None,
-        profile: Profile = FAST_PROFILE) -> Outcome:
+def run(
+    plan: FaultPlan | None,
+    tmp_path: Path,
+    *,
+    sdo_timeout_s: float = 0.15,
+    state_timeout_s: float = 0.3,
+    watchdog_s: float | None = 0.5,
+    opts: dict[str, Any] | None = None,
+    preset: dict[str, float] | None = None,
+    patch: Callable[[Drive, Run], None] | None = None,
+    tool_bus: Callable[[can.BusABC], can.BusABC] | None = None,
+    profile: Profile = FAST_PROFILE,
+) -> Outcome:
     """One tune run with ``plan`` injected; see the module docstring."""
     channel = f"faults-{uuid.uuid4().hex[:12]}"
     out_dir = tmp_path / "run"
@@ -146,8 +160,14 @@ def run(plan: FaultPlan | None, tmp_path: Path, *, sdo_timeout_s: float = 0.15,
         error: TuneFailed | None = None
         cfg = BusConfig("virtual", channel)
         with _tool_network(cfg, tool_bus) as net:
-            drive = Drive(net, profile, sdo_timeout_s=sdo_timeout_s, retries=2,
-                          state_timeout_s=state_timeout_s, recorder_timeout_s=0.3)
+            drive = Drive(
+                net,
+                profile,
+                sdo_timeout_s=sdo_timeout_s,
+                retries=2,
+                state_timeout_s=state_timeout_s,
+                recorder_timeout_s=0.3,
+            )
             tune = Run(drive, TuneOptions(out_dir=out_dir, **(opts or {})), Quiet())
             if patch is not None:
                 patch(drive, tune)
@@ -158,8 +178,10 @@ def run(plan: FaultPlan | None, tmp_path: Path, *, sdo_timeout_s: float = 0.15,
         if error is not None and "unknown state" in error.left:
             # the tool could not reach the drive (silent node, lost bus): the drive's own
             # watchdog must remove the torque
-            _wait(lambda: sim.state.name not in ("OPERATION_ENABLED", "QUICK_STOP_ACTIVE"),
-                  10 * (watchdog_s or 0.5))
+            _wait(
+                lambda: sim.state.name not in ("OPERATION_ENABLED", "QUICK_STOP_ACTIVE"),
+                10 * (watchdog_s or 0.5),
+            )
         restored = False
         if error is not None and "canfftune restore" in error.left:
             # the tool said so: once the node answers again, `canfftune restore` brings the old
@@ -174,13 +196,13 @@ def run(plan: FaultPlan | None, tmp_path: Path, *, sdo_timeout_s: float = 0.15,
     assert channel not in virtual.channels, "a bus on the test channel was left open"
     exit_code = 0 if error is None else error.exit_code
     line = "ok" if error is None else f"error: {error}"
-    return Outcome(result, error, exit_code, line, state, gains, injected, out_dir, restored,
-                   sim)
+    return Outcome(result, error, exit_code, line, state, gains, injected, out_dir, restored, sim)
 
 
 @contextmanager
-def _tool_network(cfg: BusConfig, wrap: Callable[[can.BusABC], can.BusABC] | None
-                  ) -> Iterator[canopen.Network]:
+def _tool_network(
+    cfg: BusConfig, wrap: Callable[[can.BusABC], can.BusABC] | None
+) -> Iterator[canopen.Network]:
     if wrap is None:
         with network(cfg) as net:
             yield net
@@ -235,8 +257,9 @@ def check_guarantees(out: Outcome, row: str | None = None) -> None:
         assert out.exit_code in (1, 130), out.exit_code
         if not out.error.left.startswith("untouched"):
             assert "old gains restored" in line or out.restored_by_command, line
-    alive = [t.name for t in threading.enumerate() if t.name.startswith("SimDrive-")
-             and t.is_alive()]
+    alive = [
+        t.name for t in threading.enumerate() if t.name.startswith("SimDrive-") and t.is_alive()
+    ]
     assert not alive, alive
     if row is not None:
         SUMMARY.append((row, out.describe()))

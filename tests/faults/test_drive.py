@@ -13,17 +13,36 @@ from canfftune_sim.faults import At
 from .harness import check_guarantees, plan, run
 
 #: every object a tune run reads or writes (measured on a clean run of the fast axis), by name
-READS = {"identity vendor id": (0x1018, 1), "identity product code": (0x1018, 2),
-         "identity revision": (0x1018, 3), "kaff": (0x2001, 1), "kb": (0x2001, 2),
-         "kfff": (0x2001, 3), "kc": (0x2001, 4), "program_status": (0x2011, 2),
-         "program_position": (0x2011, 4), "recorder_status": (0x2020, 5),
-         "recorder_count": (0x2020, 6), "recorder_data": (0x2021, 0), "statusword": (0x6041, 0),
-         "velocity_actual": (0x606C, 0)}
-WRITES = {"kaff": (0x2001, 1), "kb": (0x2001, 2), "kfff": (0x2001, 3), "kc": (0x2001, 4),
-          "program_table": (0x2010, 0), "program_control": (0x2011, 1),
-          "recorder_channels": (0x2020, 1), "recorder_length": (0x2020, 2),
-          "recorder_trigger": (0x2020, 3), "recorder_control": (0x2020, 4),
-          "controlword": (0x6040, 0), "modes_of_operation": (0x6060, 0)}
+READS = {
+    "identity vendor id": (0x1018, 1),
+    "identity product code": (0x1018, 2),
+    "identity revision": (0x1018, 3),
+    "kaff": (0x2001, 1),
+    "kb": (0x2001, 2),
+    "kfff": (0x2001, 3),
+    "kc": (0x2001, 4),
+    "program_status": (0x2011, 2),
+    "program_position": (0x2011, 4),
+    "recorder_status": (0x2020, 5),
+    "recorder_count": (0x2020, 6),
+    "recorder_data": (0x2021, 0),
+    "statusword": (0x6041, 0),
+    "velocity_actual": (0x606C, 0),
+}
+WRITES = {
+    "kaff": (0x2001, 1),
+    "kb": (0x2001, 2),
+    "kfff": (0x2001, 3),
+    "kc": (0x2001, 4),
+    "program_table": (0x2010, 0),
+    "program_control": (0x2011, 1),
+    "recorder_channels": (0x2020, 1),
+    "recorder_length": (0x2020, 2),
+    "recorder_trigger": (0x2020, 3),
+    "recorder_control": (0x2020, 4),
+    "controlword": (0x6040, 0),
+    "modes_of_operation": (0x6060, 0),
+}
 CASES = [(op, name) for op, table in (("read", READS), ("write", WRITES)) for name in table]
 
 
@@ -32,9 +51,12 @@ CASES = [(op, name) for op, table in (("read", READS), ("write", WRITES)) for na
 def test_sdo_abort_from_the_first_access(tmp_path, op, name, times):
     index, sub = (READS if op == "read" else WRITES)[name]
     out = run(plan(aborts=(AbortRule(index, sub, op, times=times),)), tmp_path)
-    check_guarantees(out, f"SDO abort on an object from its first access, {op}"
-                     f" ({len(READS) if op == 'read' else len(WRITES)} objects, once and for "
-                     "good)")
+    check_guarantees(
+        out,
+        f"SDO abort on an object from its first access, {op}"
+        f" ({len(READS) if op == 'read' else len(WRITES)} objects, once and for "
+        "good)",
+    )
     assert out.injected["abort"] >= 1
     assert not out.ok, "an abort is the drive's refusal: never retried"
     assert "SDO abort 0x06060000 (access failed due to a hardware error) on " in out.line
@@ -97,7 +119,9 @@ REFUSALS = {
     "enable operation": [("SWITCHED_ON", "OPERATION_ENABLED")],
     "disable (shutdown from Operation Enabled)": [("OPERATION_ENABLED", "READY_TO_SWITCH_ON")],
     "disable (shutdown and disable voltage from Operation Enabled)": [
-        ("OPERATION_ENABLED", "READY_TO_SWITCH_ON"), ("OPERATION_ENABLED", "SWITCH_ON_DISABLED")],
+        ("OPERATION_ENABLED", "READY_TO_SWITCH_ON"),
+        ("OPERATION_ENABLED", "SWITCH_ON_DISABLED"),
+    ],
 }
 
 
@@ -117,8 +141,13 @@ def test_drive_refuses_a_cia402_transition(tmp_path, which):
 def test_drive_refuses_quick_stop_in_the_rollback(tmp_path):
     # a fault while the program runs (an abort on a status poll) makes the tool stop the axis
     # from Operation Enabled: quick stop refused, the program stop and shutdown still work
-    out = run(plan(refuse=(("OPERATION_ENABLED", "QUICK_STOP_ACTIVE"),),
-                   aborts=(AbortRule(0x2011, 2, "read", nth=2, times=1),)), tmp_path)
+    out = run(
+        plan(
+            refuse=(("OPERATION_ENABLED", "QUICK_STOP_ACTIVE"),),
+            aborts=(AbortRule(0x2011, 2, "read", nth=2, times=1),),
+        ),
+        tmp_path,
+    )
     check_guarantees(out, f"drive refuses a CiA 402 transition ({len(REFUSALS) + 1} kinds)")
     assert out.injected["refuse"] == 1
     assert not out.ok and "drive left READY TO SWITCH ON, old gains restored" in out.line

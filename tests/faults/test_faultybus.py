@@ -34,6 +34,7 @@ def bench():
         net.connect(interface="virtual", channel=channel)
         made.append((ctx, net))
         return sim, net
+
     yield make
     for ctx, net in made:
         net.disconnect()
@@ -76,8 +77,10 @@ def test_download_crc_corrupted_is_refused_by_the_drive(bench):
 
 def test_frame_decisions_depend_on_content_and_occurrence_not_on_order():
     a, b = FaultState(FaultPlan(seed=7, drop=0.3), 1), FaultState(FaultPlan(seed=7, drop=0.3), 1)
-    frames = [can.Message(arbitration_id=0x601, data=bytes([0x40, k, 0x20, 1, 0, 0, 0, 0]))
-              for k in range(200)]
+    frames = [
+        can.Message(arbitration_id=0x601, data=bytes([0x40, k, 0x20, 1, 0, 0, 0, 0]))
+        for k in range(200)
+    ]
     polls = [can.Message(arbitration_id=0x601, data=bytes([0x40, 0x41, 0x60, 0, 0, 0, 0, 0]))]
     # b sees extra poll frames in between (thread timing): the same data frames are lost
     lost_a = [k for k, m in enumerate(frames) if not a.frames(m, "rx")[0]]
@@ -119,6 +122,7 @@ def test_late_answer_for_another_object_is_skipped(bench):
     def send(request):  # a late answer to an earlier read of the statusword arrives first
         sdo.responses.put(bytes([0x4B, 0x41, 0x60, 0x00, 0x27, 0x06, 0, 0]))
         real_send(request)
+
     sdo.send_request = send
     assert drive.read("kaff") == PRESET["kaff"]
 
@@ -129,7 +133,8 @@ def test_stale_write_answer_never_confirms_a_lost_write(bench):
     sim, drive = _drive(bench)
     sdo = drive.node.sdo
     sdo.send_request = lambda request: sdo.responses.put(
-        bytes([0x60, 0x01, 0x20, 0x02, 0, 0, 0, 0]))  # lost request; kb's old answer arrives
+        bytes([0x60, 0x01, 0x20, 0x02, 0, 0, 0, 0])
+    )  # lost request; kb's old answer arrives
     with pytest.raises(DriveTimeout, match="no SDO answer .* writing kaff"):
         drive.write("kaff", 1.0)
     assert sim.gains()["kaff"] == PRESET["kaff"]
@@ -152,6 +157,7 @@ def test_start_is_not_sent_twice_after_a_lost_answer(bench):
         if request[:4] == bytes([0x2F, 0x11, 0x20, 0x01]) and not dropped:
             dropped.append(request)
             sdo.responses.get(timeout=1.0)  # the drive answered: lose that answer
+
     sdo.send_request = send
     drive.start_program()
     starts = [r for r in sim.requests if r == ("value", 0x2011, 1, 1)]

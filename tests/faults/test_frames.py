@@ -53,15 +53,33 @@ def test_frames_delayed_within_the_timeout(tmp_path):
 
 # block transfers in a run: 1 program download, 2 recorder upload (test program),
 # 3 + 4 (validation without FF), 5 + 6 (with FF); a retry is the next ordinal
-@pytest.mark.parametrize("ordinals,completes", [
-    ((1,), True), ((2,), True), ((6,), True), ((1, 3, 5), True),
-    ((1, 2, 3), False), ((2, 3, 4), False),
-], ids=["download-once", "upload-once", "last-upload-once", "every-download-once",
-        "download-thrice", "upload-thrice"])
+@pytest.mark.parametrize(
+    "ordinals,completes",
+    [
+        ((1,), True),
+        ((2,), True),
+        ((6,), True),
+        ((1, 3, 5), True),
+        ((1, 2, 3), False),
+        ((2, 3, 4), False),
+    ],
+    ids=[
+        "download-once",
+        "upload-once",
+        "last-upload-once",
+        "every-download-once",
+        "download-thrice",
+        "upload-thrice",
+    ],
+)
 def test_block_crc_corrupted(tmp_path, ordinals, completes):
     out = run(plan(corrupt_crc=ordinals), tmp_path)
-    check_guarantees(out, "block transfer CRC corrupted once (restarted whole)" if completes
-                     else "block transfer CRC corrupted on every attempt")
+    check_guarantees(
+        out,
+        "block transfer CRC corrupted once (restarted whole)"
+        if completes
+        else "block transfer CRC corrupted on every attempt",
+    )
     # (a slow machine may time a transfer out and shift the ordinals: at least one was hit)
     assert 1 <= out.injected["crc"] <= len(ordinals)
     assert out.ok is completes, out.line
@@ -110,8 +128,7 @@ class BreakingBus(can.BusABC):
         self.sent += 1
         if self.nth == 0 and bytes(msg.data) == START:
             self.nth = self.sent + 1
-        if 0 < self.nth <= self.sent and (self.count is None or
-                                           self.sent < self.nth + self.count):
+        if 0 < self.nth <= self.sent and (self.count is None or self.sent < self.nth + self.count):
             raise can.CanOperationError("adapter unplugged (injected)")
         self._bus.send(msg, timeout)
 
@@ -123,9 +140,17 @@ class BreakingBus(can.BusABC):
         self._bus.shutdown()
 
 
-@pytest.mark.parametrize("nth,count", [(5, None), (60, None), (0, None), (60, 1), (400, 3)],
-                         ids=["at-connect-for-good", "in-a-download-for-good",
-                              "in-motion-for-good", "one-frame", "three-frames"])
+@pytest.mark.parametrize(
+    "nth,count",
+    [(5, None), (60, None), (0, None), (60, 1), (400, 3)],
+    ids=[
+        "at-connect-for-good",
+        "in-a-download-for-good",
+        "in-motion-for-good",
+        "one-frame",
+        "three-frames",
+    ],
+)
 def test_tool_bus_lost(tmp_path, nth, count):
     out = run(None, tmp_path, tool_bus=lambda b: BreakingBus(b, nth, count), watchdog_s=0.3)
     if count is None:

@@ -28,6 +28,7 @@ def _interrupt_on_call(obj: object, name: str, nth: int) -> None:
         if calls[0] == nth:
             raise KeyboardInterrupt
         return real(*a, **kw)
+
     setattr(obj, name, wrapped)
 
 
@@ -35,7 +36,7 @@ def _after_last(requests, op, index, sub):
     """The drive's requests after the last ``op`` of ``index:sub``."""
     reqs = list(requests)
     last = max(i for i, r in enumerate(reqs) if r[:3] == (op, index, sub))
-    return reqs[last + 1:]
+    return reqs[last + 1 :]
 
 
 def test_ctrl_c_in_a_status_poll_quick_stops_before_the_next_poll(tmp_path):
@@ -59,6 +60,7 @@ def test_ctrl_c_between_polls(tmp_path, monkeypatch):
             if state["n"] == 2:
                 raise KeyboardInterrupt
         real_sleep(seconds)
+
     monkeypatch.setattr(time, "sleep", sleep)
     out = run(None, tmp_path)
     check_guarantees(out, "Ctrl-C during the motion (in a poll, between polls, twice)")
@@ -69,10 +71,12 @@ def test_ctrl_c_again_during_the_rollback(tmp_path):
     def patch(d: Drive, r) -> None:  # noqa: ANN001
         _interrupt_on_call(d, "program_status", 3)
         _interrupt_on_call(d, "quick_stop", 1)  # the second Ctrl-C hits the quick stop
+
     out = run(None, tmp_path, patch=patch)
     check_guarantees(out, "Ctrl-C during the motion (in a poll, between polls, twice)")
-    assert out.exit_code == 130 and "drive left READY TO SWITCH ON, old gains restored" in \
-        out.line, out.line
+    assert (
+        out.exit_code == 130 and "drive left READY TO SWITCH ON, old gains restored" in out.line
+    ), out.line
 
 
 class _InterruptingUI:
@@ -88,6 +92,7 @@ class _InterruptingUI:
         def cb(done, total):  # noqa: ANN001
             if label.startswith(self.label) and done >= total / 2:
                 raise KeyboardInterrupt
+
         return cb
 
     def end_progress(self) -> None: ...
@@ -111,22 +116,24 @@ def _cli_with(monkeypatch, plan: FaultPlan, *args: str):
         sim.faults = type(sim.faults)(plan, sim.config.node_id)
         made.append(sim)
         return sim
+
     monkeypatch.setattr(SimDrive, "from_profile", classmethod(from_profile))
-    r = CliRunner().invoke(main, ["tune", "--sim", "--profile", "profiles/paper-axis.toml",
-                                  *args])
+    r = CliRunner().invoke(main, ["tune", "--sim", "--profile", "profiles/paper-axis.toml", *args])
     return r, made[0]
 
 
 def test_cli_one_line_exit_1_and_the_drive_left_safe(tmp_path, monkeypatch):
-    r, sim = _cli_with(monkeypatch, FaultPlan(aborts=(Abort(0x2021, 0, "read"),)),
-                       "--out", str(tmp_path))
+    r, sim = _cli_with(
+        monkeypatch, FaultPlan(aborts=(Abort(0x2021, 0, "read"),)), "--out", str(tmp_path)
+    )
     assert r.exit_code == 1 and "Traceback" not in r.stderr
     errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
     assert len(errors) == 1, r.stderr
     assert errors[0].startswith("error: excite failed: SDO abort 0x06060000")
     # quick stop from Operation Enabled, then disable voltage: Switch On Disabled
-    assert "recorder_data (0x2021:0); drive left SWITCH ON DISABLED, old gains restored" in \
-        errors[0]
+    assert (
+        "recorder_data (0x2021:0); drive left SWITCH ON DISABLED, old gains restored" in errors[0]
+    )
     assert sim.state.name == "SWITCH_ON_DISABLED" and (tmp_path / "backup.json").exists()
 
 
@@ -139,10 +146,12 @@ def test_cli_ctrl_c_exits_130(tmp_path, monkeypatch):
         if calls[0] == 2:
             raise KeyboardInterrupt
         return real(self)
+
     monkeypatch.setattr(Drive, "program_status", poll)
     r, sim = _cli_with(monkeypatch, FaultPlan(), "--out", str(tmp_path))
     assert r.exit_code == 130, r.stderr
     errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
-    assert errors == ["error: excite failed: interrupted; drive left SWITCH ON DISABLED, old "
-                      "gains restored"], r.stderr
+    assert errors == [
+        "error: excite failed: interrupted; drive left SWITCH ON DISABLED, old gains restored"
+    ], r.stderr
     assert sim.state.name == "SWITCH_ON_DISABLED"

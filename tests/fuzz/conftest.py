@@ -9,8 +9,10 @@ def pytest_terminal_summary(terminalreporter) -> None:  # noqa: ANN001 - pytest'
     if not FUZZ:
         return
     tr = terminalreporter
-    tr.write_sep("-", f"fuzzed inputs: {sum(FUZZ.values())}, every one a clean error or a "
-                 "valid result")
+    tr.write_sep(
+        "-", f"fuzzed inputs: {sum(FUZZ.values())}, every one a clean error or a valid result"
+    )
     for kind, n in sorted(FUZZ.items()):
-        tr.write_line(f"  {kind}: {n} tried, {VALID[kind]} valid results, "
-                      f"{n - VALID[kind]} clean errors")
+        tr.write_line(
+            f"  {kind}: {n} tried, {VALID[kind]} valid results, {n - VALID[kind]} clean errors"
+        )

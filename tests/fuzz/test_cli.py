@@ -21,26 +21,41 @@ P = "profiles/paper-axis.toml"
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("bad")
-    f = {"dir": d / "a-dir", "binary": d / "binary.bin", "empty": d / "empty.csv",
-         "notjson": d / "not.json", "notbackup": d / "other.json", "noprofile": d / "np.json",
-         "badprofile": d / "bp.json", "wrongnode": d / "wn.json", "badobjects": d / "bo.json",
-         "nosim": d / "nosim.toml", "trace": d / "t.csv", "nokt": d / "nokt.csv"}
+    f = {
+        "dir": d / "a-dir",
+        "binary": d / "binary.bin",
+        "empty": d / "empty.csv",
+        "notjson": d / "not.json",
+        "notbackup": d / "other.json",
+        "noprofile": d / "np.json",
+        "badprofile": d / "bp.json",
+        "wrongnode": d / "wn.json",
+        "badobjects": d / "bo.json",
+        "nosim": d / "nosim.toml",
+        "trace": d / "t.csv",
+        "nokt": d / "nokt.csv",
+    }
     f["dir"].mkdir()
     f["binary"].write_bytes(b"\x00\xff\xd0\xcf\x11\xe0" * 20)
     f["empty"].write_text("")
     f["notjson"].write_text("{not json")
     f["notbackup"].write_text(json.dumps({"hello": 1}))
-    backup = {"canfftune_backup": 1, "node_id": 1, "profile": P,
-              "identity": {"vendor_id": 0xCAF, "product_code": 0xFEED01, "revision": 0x10000},
-              "objects": {"kaff": {"index": 0x2001, "subindex": 1, "type": "real32",
-                                   "value": 0.0}}}
+    backup = {
+        "canfftune_backup": 1,
+        "node_id": 1,
+        "profile": P,
+        "identity": {"vendor_id": 0xCAF, "product_code": 0xFEED01, "revision": 0x10000},
+        "objects": {"kaff": {"index": 0x2001, "subindex": 1, "type": "real32", "value": 0.0}},
+    }
     f["noprofile"].write_text(json.dumps({**backup, "profile": None}))
     f["badprofile"].write_text(json.dumps({**backup, "profile": str(d / "missing.toml")}))
     f["wrongnode"].write_text(json.dumps({**backup, "node_id": 5}))
     f["badobjects"].write_text(json.dumps({**backup, "objects": {"kaff": 3}}))
     f["nosim"].write_text(open(P).read().split("[sim]")[0])
-    f["trace"].write_text("t_s,velocity_rad_s,current_a\n" + "".join(
-        f"{k / 2500},{(k % 50) - 25},{k % 7}\n" for k in range(400)))
+    f["trace"].write_text(
+        "t_s,velocity_rad_s,current_a\n"
+        + "".join(f"{k / 2500},{(k % 50) - 25},{k % 7}\n" for k in range(400))
+    )
     f["nokt"].write_text("t_s,velocity_rad_s,current_a\n0,1,2\n0.1,1,2\n")
     return f
 
@@ -60,16 +75,61 @@ CASES = [
     (["tune", "--profile", P, "--bitrate", "fast"], 2, ["--bitrate"]),
     (["tune", "--profile", P, "--frobnicate"], 2, ["No such option"]),
     (["tune", "--profile", "{nosim}", "--sim", "--dry-run"], 1, ["[sim]"]),
-    (["tune", "--profile", P, "--interface", "nosuchinterface", "--yes", "--dry-run"], 1,
-     ["nosuchinterface", "not available"]),
-    (["tune", "--profile", P, "--interface", "pcan", "--yes", "--dry-run"], 1,
-     ["cannot open CAN bus pcan"]),
-    (["tune", "--profile", P, "--interface", "socketcan", "--channel", "nosuch0", "--yes",
-      "--dry-run"], 1, ["cannot open CAN bus socketcan:nosuch0"]),
-    (["tune", "--profile", P, "--interface", "remote", "--channel", "127.0.0.1:1", "--yes",
-      "--dry-run"], 1, ["cannot open CAN bus remote:127.0.0.1:1"]),
-    (["tune", "--profile", P, "--interface", "virtual", "--channel", "nobody-listens", "--yes",
-      "--dry-run"], 1, ["connect failed: no SDO answer from node 1", "untouched"]),
+    (
+        ["tune", "--profile", P, "--interface", "nosuchinterface", "--yes", "--dry-run"],
+        1,
+        ["nosuchinterface", "not available"],
+    ),
+    (
+        ["tune", "--profile", P, "--interface", "pcan", "--yes", "--dry-run"],
+        1,
+        ["cannot open CAN bus pcan"],
+    ),
+    (
+        [
+            "tune",
+            "--profile",
+            P,
+            "--interface",
+            "socketcan",
+            "--channel",
+            "nosuch0",
+            "--yes",
+            "--dry-run",
+        ],
+        1,
+        ["cannot open CAN bus socketcan:nosuch0"],
+    ),
+    (
+        [
+            "tune",
+            "--profile",
+            P,
+            "--interface",
+            "remote",
+            "--channel",
+            "127.0.0.1:1",
+            "--yes",
+            "--dry-run",
+        ],
+        1,
+        ["cannot open CAN bus remote:127.0.0.1:1"],
+    ),
+    (
+        [
+            "tune",
+            "--profile",
+            P,
+            "--interface",
+            "virtual",
+            "--channel",
+            "nobody-listens",
+            "--yes",
+            "--dry-run",
+        ],
+        1,
+        ["connect failed: no SDO answer from node 1", "untouched"],
+    ),
     # identify
     (["identify"], 2, ["Missing argument 'TRACE'"]),
     (["identify", "{dir}"], 2, ["is a directory"]),
@@ -96,18 +156,33 @@ CASES = [
     (["restore", "{badprofile}", "--interface", "nosuchinterface"], 1, ["missing.toml"]),
     # sim
     (["sim"], 2, ["Missing option '--profile'"]),
-    (["sim", "--profile", "nope.toml", "--interface", "virtual", "--channel", "x"], 1,
-     ["cannot serve", "nope.toml"]),
+    (
+        ["sim", "--profile", "nope.toml", "--interface", "virtual", "--channel", "x"],
+        1,
+        ["cannot serve", "nope.toml"],
+    ),
     (["sim", "--profile", P, "--interface", "nosuchinterface"], 1, ["not available"]),
-    (["sim", "--profile", "{nosim}", "--interface", "virtual", "--channel", "x"], 1,
-     ["no [sim] table"]),
-    (["sim", "--profile", P, "--interface", "remote", "--channel", "ftp://x"], 1,
-     ["remote channel"]),
-    (["sim", "--profile", P, "--interface", "remote", "--channel", "10.255.255.1:1"], 1,
-     ["cannot serve"]),
+    (
+        ["sim", "--profile", "{nosim}", "--interface", "virtual", "--channel", "x"],
+        1,
+        ["no [sim] table"],
+    ),
+    (
+        ["sim", "--profile", P, "--interface", "remote", "--channel", "ftp://x"],
+        1,
+        ["remote channel"],
+    ),
+    (
+        ["sim", "--profile", P, "--interface", "remote", "--channel", "10.255.255.1:1"],
+        1,
+        ["cannot serve"],
+    ),
     # the hub binds 127.0.0.1 only: an address of all interfaces is refused, not served
-    (["sim", "--profile", P, "--interface", "remote", "--channel", "0.0.0.0:54799"], 1,
-     ["only on this machine"]),
+    (
+        ["sim", "--profile", P, "--interface", "remote", "--channel", "0.0.0.0:54799"],
+        1,
+        ["only on this machine"],
+    ),
     # the group
     (["frobnicate"], 2, ["No such command 'frobnicate'"]),
     (["--frobnicate"], 2, ["No such option"]),
@@ -133,19 +208,33 @@ def test_bad_command_line(files, args, code, words):
     assert not any(ln.startswith(("Usage:", "Try ")) for ln in lines), r.stderr
 
 
-@pytest.mark.parametrize("command", ["identify {trace} --profile {binary}",
-                                     "tune --profile {binary} --sim --dry-run"])
+@pytest.mark.parametrize(
+    "command", ["identify {trace} --profile {binary}", "tune --profile {binary} --sim --dry-run"]
+)
 def test_binary_profile_is_a_profile_error(files, command):
-    r = CliRunner().invoke(main, command.format(**{k: str(v) for k, v in files.items()})
-                           .split())
+    r = CliRunner().invoke(main, command.format(**{k: str(v) for k, v in files.items()}).split())
     assert r.exit_code == 1 and r.stderr.startswith("error: ") and "binary.bin" in r.stderr
 
 
 def test_interface_warnings_do_not_reach_stderr():
     # python-can's pcan module logs a warning at import: the CLI keeps stderr to one line
-    p = subprocess.run([sys.executable, "-m", "canfftune", "tune", "--profile",
-                        P, "--interface", "pcan", "--yes", "--dry-run"],
-                       capture_output=True, text=True, timeout=60)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "canfftune",
+            "tune",
+            "--profile",
+            P,
+            "--interface",
+            "pcan",
+            "--yes",
+            "--dry-run",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert p.returncode == 1
     assert p.stderr.strip().splitlines() == [p.stderr.strip()], p.stderr
     assert p.stderr.startswith("error: cannot open CAN bus pcan")

@@ -23,14 +23,43 @@ from canfftune.tune import plan_programs
 from .summary import record
 
 ROOT = Path(__file__).resolve().parents[2]
-SHIPPED = {name: tomllib.loads((ROOT / "profiles" / f"{name}.toml").read_text())
-           for name in ("paper-axis", "paper-axis-noisy", "vertical-axis")}
+SHIPPED = {
+    name: tomllib.loads((ROOT / "profiles" / f"{name}.toml").read_text())
+    for name in ("paper-axis", "paper-axis-noisy", "vertical-axis")
+}
 FILE = "fuzz.toml"
 
 BAD_VALUES: list[Any] = [
-    "fast", "", True, False, [], [1, 2], {}, {"x": 1}, -1, 0, -0.0, 0.5, -1e-300, 1e-300, 1e308,
-    -1e308, math.nan, math.inf, -math.inf, 2**63, 2**1100, -(2**70), 128, 255, 256, 0x10000,
-    0xFFFF, 0x0FFF, "0x2001", 1e9,
+    "fast",
+    "",
+    True,
+    False,
+    [],
+    [1, 2],
+    {},
+    {"x": 1},
+    -1,
+    0,
+    -0.0,
+    0.5,
+    -1e-300,
+    1e-300,
+    1e308,
+    -1e308,
+    math.nan,
+    math.inf,
+    -math.inf,
+    2**63,
+    2**1100,
+    -(2**70),
+    128,
+    255,
+    256,
+    0x10000,
+    0xFFFF,
+    0x0FFF,
+    "0x2001",
+    1e9,
 ]
 
 
@@ -73,17 +102,20 @@ def mutation(draw: st.DrawFn) -> tuple[str, dict[str, Any], list[str]]:
             parent[key]  # noqa: B018 - still there after an earlier mutation?
         except (KeyError, IndexError, TypeError):
             continue
-        kind = draw(st.sampled_from(["delete", "unknown", "value", "scale", "overlap",
-                                     "index"]))
+        kind = draw(st.sampled_from(["delete", "unknown", "value", "scale", "overlap", "index"]))
         if kind == "delete":
             del parent[key]
         elif kind == "unknown" and isinstance(parent, dict):
             parent[f"{key}_typo"] = parent[key]
         elif kind == "value":
-            parent[key] = draw(st.sampled_from(BAD_VALUES) | st.floats() | st.integers() |
-                               st.text(max_size=5))
-        elif kind == "scale" and isinstance(parent[key], int | float) and \
-                not isinstance(parent[key], bool):
+            parent[key] = draw(
+                st.sampled_from(BAD_VALUES) | st.floats() | st.integers() | st.text(max_size=5)
+            )
+        elif (
+            kind == "scale"
+            and isinstance(parent[key], int | float)
+            and not isinstance(parent[key], bool)
+        ):
             parent[key] = parent[key] * draw(st.sampled_from([1e3, 1e-6, -1.0, 0.0, 1e300]))
         elif kind in ("overlap", "index") and path[0] == "objects" and len(path) >= 2:
             objs = doc["objects"]
@@ -94,8 +126,9 @@ def mutation(draw: st.DrawFn) -> tuple[str, dict[str, Any], list[str]]:
                 if isinstance(objs[other], dict):
                     objs[path[1]] = dict(objs[other])
             else:
-                objs[path[1]]["index"] = draw(st.sampled_from([0, -1, 0x0FFF, 0x10000, 2**40,
-                                                               0x1018, 0x6041]))
+                objs[path[1]]["index"] = draw(
+                    st.sampled_from([0, -1, 0x0FFF, 0x10000, 2**40, 0x1018, 0x6041])
+                )
         else:
             continue
         done.append(f"{kind} {'.'.join(map(str, path))}")
@@ -118,8 +151,13 @@ def test_mutated_profile_is_refused_by_key_or_valid(case):
         return
     # accepted: it must be usable as far as anything goes before the drive is touched
     assert 1 <= profile.drive.node_id <= 127, done
-    for v in (profile.scaling.fs_hz, profile.scaling.kt_nm_per_a, profile.limits.travel_rad,
-              profile.limits.current_a, profile.limits.velocity_rad_s):
+    for v in (
+        profile.scaling.fs_hz,
+        profile.scaling.kt_nm_per_a,
+        profile.limits.travel_rad,
+        profile.limits.current_a,
+        profile.limits.velocity_rad_s,
+    ):
         assert math.isfinite(v) and v > 0, (done, v)
     seen = {(o.index, o.subindex) for o in profile.objects.values()}
     assert len(seen) == len(profile.objects), done
@@ -132,8 +170,7 @@ def test_mutated_profile_is_refused_by_key_or_valid(case):
     record(kind, True)
 
 
-_LINES = {name: (ROOT / "profiles" / f"{name}.toml").read_text().splitlines()
-          for name in SHIPPED}
+_LINES = {name: (ROOT / "profiles" / f"{name}.toml").read_text().splitlines() for name in SHIPPED}
 
 
 @st.composite
@@ -155,8 +192,10 @@ def mangled_text(draw: st.DrawFn) -> str:
     return "\n".join(lines) + "\n"
 
 
-@settings(max_examples=200, suppress_health_check=[HealthCheck.too_slow,
-                                                   HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=200,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(mangled_text())
 def test_mangled_profile_text_is_refused_or_valid(tmp_path, text):
     kind = "profiles (mangled TOML text)"

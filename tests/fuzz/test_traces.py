@@ -26,15 +26,19 @@ from .summary import record
 
 PROFILE = load_profile("profiles/paper-axis.toml")
 TRAJ = paper_program()
-CLEAN = {"t_s": TRAJ.t_s, "velocity_rad_s": TRAJ.velocity_rad_s,
-         "current_a": model_current(TRAJ, **PAPER)}
+CLEAN = {
+    "t_s": TRAJ.t_s,
+    "velocity_rad_s": TRAJ.velocity_rad_s,
+    "current_a": model_current(TRAJ, **PAPER),
+}
 COUNTS_PER_RAD = 10000 / (2 * math.pi)
 
 
 def _identify(tr, with_profile: bool = True):
     if with_profile:
-        return identify_trace(tr, PROFILE.scaling.kt_nm_per_a, fit_settings(PROFILE),
-                              PROFILE.scaling, PROFILE.limits)
+        return identify_trace(
+            tr, PROFILE.scaling.kt_nm_per_a, fit_settings(PROFILE), PROFILE.scaling, PROFILE.limits
+        )
     return identify_trace(tr, 0.5, FitSettings())
 
 
@@ -65,18 +69,21 @@ def _csv(tmp_path, text: str, name: str = "t.csv"):
     return f
 
 
-@pytest.mark.parametrize("text,match", [
-    ("", "no header"),
-    ("# kt_nm_per_a: 0.5\n", "no header"),
-    ("t_s,velocity_rad_s,current_a\n", "no rows"),
-    ("t_s,velocity_rad_s,current_a\n0,1,2\n", "1 rows"),
-    ("time,speed,amps\n0,1,2\n", "unknown column 'amps'"),
-    ("t_s,velocity_rad_s\n0,1\n", "no current column"),
-    ("t_s,velocity_rad_s,current_a,current_a\n0,1,2,3\n", "appears twice"),
-    ("t_s;velocity_rad_s;current_a\n0;1;2\n", "unknown column"),
-    ("t_s,velocity_rad_s,current_a\n0,1,2\n0.1,1\n", "comma-separated numbers"),
-    ("t_s,velocity_rad_s,current_a\n0,1,2\n1,x,3\n", "comma-separated numbers"),
-])
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("", "no header"),
+        ("# kt_nm_per_a: 0.5\n", "no header"),
+        ("t_s,velocity_rad_s,current_a\n", "no rows"),
+        ("t_s,velocity_rad_s,current_a\n0,1,2\n", "1 rows"),
+        ("time,speed,amps\n0,1,2\n", "unknown column 'amps'"),
+        ("t_s,velocity_rad_s\n0,1\n", "no current column"),
+        ("t_s,velocity_rad_s,current_a,current_a\n0,1,2,3\n", "appears twice"),
+        ("t_s;velocity_rad_s;current_a\n0;1;2\n", "unknown column"),
+        ("t_s,velocity_rad_s,current_a\n0,1,2\n0.1,1\n", "comma-separated numbers"),
+        ("t_s,velocity_rad_s,current_a\n0,1,2\n1,x,3\n", "comma-separated numbers"),
+    ],
+)
 def test_bad_csv_files(tmp_path, text, match):
     record("traces (named bad files)", False)
     with pytest.raises(CanfftuneError, match=match):
@@ -88,26 +95,50 @@ def _mutated(**cols):
     return make_trace({**CLEAN, **cols})
 
 
-@pytest.mark.parametrize("name,cols,match", [
-    ("NaN in the velocity", {"velocity_rad_s": np.where(np.arange(TRAJ.t_s.size) == 900,
-                                                        np.nan, CLEAN["velocity_rad_s"])},
-     "NaN/inf"),
-    ("inf in the current", {"current_a": np.where(np.arange(TRAJ.t_s.size) == 5, np.inf,
-                                                  CLEAN["current_a"])}, "NaN/inf"),
-    ("NaN in the time", {"t_s": np.where(np.arange(TRAJ.t_s.size) == 7, np.nan,
-                                         CLEAN["t_s"])}, "t_s"),
-    ("constant velocity only", {"velocity_rad_s": np.full(TRAJ.t_s.size, 50.0)},
-     "no reversal"),
-    ("no reversal", {"velocity_rad_s": np.abs(CLEAN["velocity_rad_s"])}, "no reversal"),
-    ("velocity in counts/s", {"velocity_rad_s": CLEAN["velocity_rad_s"] * COUNTS_PER_RAD},
-     "implausible velocity.*counts/s"),
-    ("current in current counts", {"current_a": CLEAN["current_a"] * 1000}, "implausible current"),
-    ("current of another axis", {"current_a": np.random.default_rng(0).normal(
-        0, 5, TRAJ.t_s.size)}, "R²|implausible|ill-conditioned|inertia"),
-    ("time in ms", {"t_s": CLEAN["t_s"] * 1000}, "Hz"),
-    ("time not uniform", {"t_s": CLEAN["t_s"] ** 1.01}, "uniformly sampled"),
-    ("standing still", {"velocity_rad_s": np.zeros(TRAJ.t_s.size)}, "faster than"),
-])
+@pytest.mark.parametrize(
+    "name,cols,match",
+    [
+        (
+            "NaN in the velocity",
+            {
+                "velocity_rad_s": np.where(
+                    np.arange(TRAJ.t_s.size) == 900, np.nan, CLEAN["velocity_rad_s"]
+                )
+            },
+            "NaN/inf",
+        ),
+        (
+            "inf in the current",
+            {"current_a": np.where(np.arange(TRAJ.t_s.size) == 5, np.inf, CLEAN["current_a"])},
+            "NaN/inf",
+        ),
+        (
+            "NaN in the time",
+            {"t_s": np.where(np.arange(TRAJ.t_s.size) == 7, np.nan, CLEAN["t_s"])},
+            "t_s",
+        ),
+        ("constant velocity only", {"velocity_rad_s": np.full(TRAJ.t_s.size, 50.0)}, "no reversal"),
+        ("no reversal", {"velocity_rad_s": np.abs(CLEAN["velocity_rad_s"])}, "no reversal"),
+        (
+            "velocity in counts/s",
+            {"velocity_rad_s": CLEAN["velocity_rad_s"] * COUNTS_PER_RAD},
+            "implausible velocity.*counts/s",
+        ),
+        (
+            "current in current counts",
+            {"current_a": CLEAN["current_a"] * 1000},
+            "implausible current",
+        ),
+        (
+            "current of another axis",
+            {"current_a": np.random.default_rng(0).normal(0, 5, TRAJ.t_s.size)},
+            "R²|implausible|ill-conditioned|inertia",
+        ),
+        ("time in ms", {"t_s": CLEAN["t_s"] * 1000}, "Hz"),
+        ("time not uniform", {"t_s": CLEAN["t_s"] ** 1.01}, "uniformly sampled"),
+        ("standing still", {"velocity_rad_s": np.zeros(TRAJ.t_s.size)}, "faster than"),
+    ],
+)
 def test_bad_signals(name, cols, match):
     record("traces (named bad signals)", False)
     with pytest.raises(CanfftuneError, match=match):
@@ -144,12 +175,14 @@ def test_ten_million_rows_are_refused_by_size_without_loading(tmp_path):
 def test_npz_with_a_huge_column_is_refused_from_its_header(tmp_path):
     f = tmp_path / "huge.npz"
     header = io.BytesIO()
-    np.lib.format.write_array_header_1_0(header, {"descr": "<f8", "fortran_order": False,
-                                                  "shape": (10_000_000,)})
+    np.lib.format.write_array_header_1_0(
+        header, {"descr": "<f8", "fortran_order": False, "shape": (10_000_000,)}
+    )
     with zipfile.ZipFile(f, "w") as z:
         for name in ("t_s", "velocity_rad_s", "current_a"):
-            z.writestr(f"{name}.npy", b"\x93NUMPY" + struct.pack("<BB", 1, 0)
-                       + header.getvalue()[8:])
+            z.writestr(
+                f"{name}.npy", b"\x93NUMPY" + struct.pack("<BB", 1, 0) + header.getvalue()[8:]
+            )
     with pytest.raises(TraceError, match="shape \\(10000000,\\)"):
         read_trace(f)
 
@@ -162,29 +195,41 @@ def test_npz_that_is_not_a_zip(tmp_path):
 
 
 # --- hypothesis: CSV files ------------------------------------------------------------------
-CELLS = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr),
-                  st.integers(-10**6, 10**6).map(str),
-                  st.sampled_from(["", "nan", "inf", "-inf", "1e999", "x", " ", "1,2", "0x10"]))
+CELLS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.integers(-(10**6), 10**6).map(str),
+    st.sampled_from(["", "nan", "inf", "-inf", "1e999", "x", " ", "1,2", "0x10"]),
+)
 
 
 @st.composite
 def csv_text(draw: st.DrawFn) -> str:
-    columns = draw(st.one_of(
-        st.just(["t_s", "velocity_rad_s", "current_a"]),
-        st.lists(st.sampled_from([*COLUMNS, "speed", "t", ""]), min_size=0, max_size=7)))
-    meta = draw(st.lists(st.sampled_from(["# kt_nm_per_a: 0.5", "# fs_hz: 2500", "#",
-                                          "# kt_nm_per_a: x", "# :", ""]), max_size=3))
+    columns = draw(
+        st.one_of(
+            st.just(["t_s", "velocity_rad_s", "current_a"]),
+            st.lists(st.sampled_from([*COLUMNS, "speed", "t", ""]), min_size=0, max_size=7),
+        )
+    )
+    meta = draw(
+        st.lists(
+            st.sampled_from(
+                ["# kt_nm_per_a: 0.5", "# fs_hz: 2500", "#", "# kt_nm_per_a: x", "# :", ""]
+            ),
+            max_size=3,
+        )
+    )
     n = draw(st.integers(0, 40))
     if draw(st.booleans()):  # rows that parse: uniform time, random signals
-        rows = [",".join([f"{k / FS!r}"] + [draw(CELLS) for _ in columns[1:]])
-                for k in range(n)]
+        rows = [",".join([f"{k / FS!r}"] + [draw(CELLS) for _ in columns[1:]]) for k in range(n)]
     else:
         rows = [",".join(draw(CELLS) for _ in columns) for _ in range(n)]
     return "\n".join([*meta, ",".join(columns), *rows]) + "\n"
 
 
-@settings(max_examples=300, suppress_health_check=[HealthCheck.too_slow,
-                                                   HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=300,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(csv_text())
 def test_generated_csv_files(tmp_path, text):
     f = tmp_path / "g.csv"
@@ -205,12 +250,28 @@ def mutated_signals(draw: st.DrawFn) -> dict[str, np.ndarray]:
     n = cols["t_s"].size
     for _ in range(draw(st.integers(1, 3))):
         name = draw(st.sampled_from(sorted(cols)))
-        kind = draw(st.sampled_from(["scale", "offset", "nan", "spike", "truncate", "shift",
-                                     "noise", "constant", "flip"]))
+        kind = draw(
+            st.sampled_from(
+                [
+                    "scale",
+                    "offset",
+                    "nan",
+                    "spike",
+                    "truncate",
+                    "shift",
+                    "noise",
+                    "constant",
+                    "flip",
+                ]
+            )
+        )
         x = cols[name]
         if kind == "scale":
-            x *= draw(st.sampled_from([-1.0, 0.0, 1e-6, 1e-3, 2.0, 60 / (2 * math.pi),
-                                       COUNTS_PER_RAD, 1e3, 1e9]))
+            x *= draw(
+                st.sampled_from(
+                    [-1.0, 0.0, 1e-6, 1e-3, 2.0, 60 / (2 * math.pi), COUNTS_PER_RAD, 1e3, 1e9]
+                )
+            )
         elif kind == "offset":
             x += draw(st.sampled_from([-1e6, -1.0, 1.0, 1e3, 1e12]))
         elif kind == "nan":

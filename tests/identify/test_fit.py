@@ -30,13 +30,15 @@ def test_exact_scurve_data_recovered():
     # 1e-5 level there, whatever the derivative; the paper program still comes out within 1e-5
     traj = paper_program()
     i = model_current(traj, **PAPER)
-    ident, _ = fit_axis(FS, traj.velocity_rad_s, PAPER["kt"], current_a=i,
-                        settings=FitSettings(guard_s=0.05))
+    ident, _ = fit_axis(
+        FS, traj.velocity_rad_s, PAPER["kt"], current_a=i, settings=FitSettings(guard_s=0.05)
+    )
     assert_allclose(_values(ident), TRUE, rtol=1e-5)
 
 
-@pytest.mark.parametrize("j,b,mf,ma", [(0.01, 0.1, 2.0, -5.0), (2e-4, 0.0, 0.05, 0.0),
-                                       (0.05, 0.5, 0.0, 3.0)])
+@pytest.mark.parametrize(
+    "j,b,mf,ma", [(0.01, 0.1, 2.0, -5.0), (2e-4, 0.0, 0.05, 0.0), (0.05, 0.5, 0.0, 3.0)]
+)
 def test_other_axes_exact(j, b, mf, ma):
     w, a = smooth_velocity(seed=3)
     i = (j * a + b * w + mf * np.sign(w) + ma) / 1.2
@@ -54,25 +56,46 @@ def test_command_through_current_loop_model_removes_lag_bias():
     cmd[:-1] = (i[1:] - a * i[:-1]) / (1 - a)
     cmd[-1] = i[-1]
     assert_allclose(current_loop_model(cmd, FS, tau)[1:], i[1:], rtol=1e-9, atol=1e-9)
-    ident, _ = fit_axis(FS, traj.velocity_rad_s, PAPER["kt"], current_cmd_a=cmd,
-                        settings=FitSettings(guard_s=0.05, current_loop_tau_s=tau))
+    ident, _ = fit_axis(
+        FS,
+        traj.velocity_rad_s,
+        PAPER["kt"],
+        current_cmd_a=cmd,
+        settings=FitSettings(guard_s=0.05, current_loop_tau_s=tau),
+    )
     assert ident.current == "command-model"
     assert_allclose(_values(ident), TRUE, rtol=1e-5)
     # the raw command (no model) is biased on J by roughly tau*B/J
-    raw, _ = fit_axis(FS, traj.velocity_rad_s, PAPER["kt"], current_cmd_a=cmd,
-                      settings=FitSettings(guard_s=0.05, current_loop_tau_s=0.0))
+    raw, _ = fit_axis(
+        FS,
+        traj.velocity_rad_s,
+        PAPER["kt"],
+        current_cmd_a=cmd,
+        settings=FitSettings(guard_s=0.05, current_loop_tau_s=0.0),
+    )
     assert abs(raw.j_kgm2.value / PAPER["j"] - 1) > 0.01
 
 
 def test_measured_current_preferred_over_command():
     traj = paper_program()
     i = model_current(traj, **PAPER)
-    ident, _ = fit_axis(FS, traj.velocity_rad_s, PAPER["kt"], current_a=i,
-                        current_cmd_a=np.zeros_like(i), settings=FitSettings(guard_s=0.05))
+    ident, _ = fit_axis(
+        FS,
+        traj.velocity_rad_s,
+        PAPER["kt"],
+        current_a=i,
+        current_cmd_a=np.zeros_like(i),
+        settings=FitSettings(guard_s=0.05),
+    )
     assert ident.current == "measured"
     with pytest.raises(IdentificationError, match="no measured current"):
-        fit_axis(FS, traj.velocity_rad_s, PAPER["kt"], current_cmd_a=i,
-                 settings=FitSettings(current="measured"))
+        fit_axis(
+            FS,
+            traj.velocity_rad_s,
+            PAPER["kt"],
+            current_cmd_a=i,
+            settings=FitSettings(current="measured"),
+        )
 
 
 def test_noise_gives_honest_intervals():
@@ -83,8 +106,13 @@ def test_noise_gives_honest_intervals():
     runs = 20
     for _ in range(runs):
         noisy = i + rng.normal(0, 0.2, i.size)
-        ident, _ = fit_axis(FS, traj.velocity_rad_s, PAPER["kt"], current_a=noisy,
-                            settings=FitSettings(guard_s=0.05))
+        ident, _ = fit_axis(
+            FS,
+            traj.velocity_rad_s,
+            PAPER["kt"],
+            current_a=noisy,
+            settings=FitSettings(guard_s=0.05),
+        )
         lo, hi = ident.j_kgm2.ci95
         covered += lo <= PAPER["j"] <= hi
         z = (_values(ident) - TRUE) / [e.stderr for e in ident.estimates]
@@ -106,8 +134,12 @@ def test_derivative_and_mask():
 def _err(**kw):
     traj = paper_program()
     i = model_current(traj, **PAPER)
-    args = {"fs_hz": FS, "velocity_rad_s": traj.velocity_rad_s, "kt_nm_per_a": PAPER["kt"],
-            "current_a": i}
+    args = {
+        "fs_hz": FS,
+        "velocity_rad_s": traj.velocity_rad_s,
+        "kt_nm_per_a": PAPER["kt"],
+        "current_a": i,
+    }
     args.update(kw)
     with pytest.raises(IdentificationError) as exc:
         fit_axis(**args)

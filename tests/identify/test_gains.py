@@ -13,8 +13,16 @@ SCALING = load_profile("profiles/paper-axis.toml").scaling
 
 
 def test_paper_variant_reproduces_table_3():
-    g = paper_gains(0.00101, 0.0197, 0.515, 1.003, kt_nm_per_a=0.5, current_counts_per_a=1000,
-                    position_counts_per_rev=10000, fs_hz=2500)
+    g = paper_gains(
+        0.00101,
+        0.0197,
+        0.515,
+        1.003,
+        kt_nm_per_a=0.5,
+        current_counts_per_a=1000,
+        position_counts_per_rev=10000,
+        fs_hz=2500,
+    )
     table3 = {"kaff": 1265.6, "kfff": 1030.1, "kb": 39.5, "kc": 2006.4}
     for k, v in table3.items():
         assert g[k] == pytest.approx(v, rel=0.005), k
@@ -40,12 +48,21 @@ def test_gains_times_drive_trajectory_reproduce_torque(acc_unit, vel_unit, out):
     w, acc = traj.velocity_rad_s, traj.acceleration_rad_s2
     kdp, fs = sc.position_counts_per_rev, sc.fs_hz
     rad_to_counts = kdp / (2 * math.pi)
-    des_acc = {"counts/sample^2": acc * rad_to_counts / fs**2, "counts/s^2": acc * rad_to_counts,
-               "rad/s^2": acc, "rev/s^2": acc / (2 * math.pi)}[acc_unit]
-    des_vel = {"counts/sample": w * rad_to_counts / fs, "counts/s": w * rad_to_counts,
-               "rad/s": w, "rev/s": w / (2 * math.pi)}[vel_unit]
-    ff = g.kaff.value * des_acc + g.kb.value * des_vel + g.kfff.value * np.sign(des_vel) \
-        + g.kc.value
+    des_acc = {
+        "counts/sample^2": acc * rad_to_counts / fs**2,
+        "counts/s^2": acc * rad_to_counts,
+        "rad/s^2": acc,
+        "rev/s^2": acc / (2 * math.pi),
+    }[acc_unit]
+    des_vel = {
+        "counts/sample": w * rad_to_counts / fs,
+        "counts/s": w * rad_to_counts,
+        "rad/s": w,
+        "rev/s": w / (2 * math.pi),
+    }[vel_unit]
+    ff = (
+        g.kaff.value * des_acc + g.kb.value * des_vel + g.kfff.value * np.sign(des_vel) + g.kc.value
+    )
     per_amp = sc.current_counts_per_a if out == "current_counts" else 1.0
     expected = per_amp / sc.kt_nm_per_a * (j * acc + b * w + mf * np.sign(w) + ma)
     assert_allclose(ff, expected, rtol=1e-9, atol=1e-9 * np.max(np.abs(expected)))

@@ -8,14 +8,29 @@ from canfftune.identify.program_design import design_program
 from canfftune.identify.scurve import MoveLimits, Segment, build_program, check_within
 
 
-@given(travel=st.floats(20, 2000), v=st.floats(20, 500), a=st.floats(200, 20000),
-       j=st.floats(1e4, 1e7), j_rough=st.one_of(st.none(), st.floats(1e-4, 1e-2)))
+@given(
+    travel=st.floats(20, 2000),
+    v=st.floats(20, 500),
+    a=st.floats(200, 20000),
+    j=st.floats(1e4, 1e7),
+    j_rough=st.one_of(st.none(), st.floats(1e-4, 1e-2)),
+)
 def test_designed_program_stays_inside_every_limit(travel, v, a, j, j_rough):
-    d = design_program(travel, v, a, j, current_a=30.0, kt_nm_per_a=0.5,
-                       rough_inertia_kgm2=j_rough, rough_torque_nm=1.0)
+    d = design_program(
+        travel,
+        v,
+        a,
+        j,
+        current_a=30.0,
+        kt_nm_per_a=0.5,
+        rough_inertia_kgm2=j_rough,
+        rough_torque_nm=1.0,
+    )
     limits = MoveLimits(v, a, j)
-    segs = [Segment(m.distance_rad, MoveLimits(m.velocity_rad_s, m.acceleration_rad_s2,
-                                                m.jerk_rad_s3)) for m in d.segments]
+    segs = [
+        Segment(m.distance_rad, MoveLimits(m.velocity_rad_s, m.acceleration_rad_s2, m.jerk_rad_s3))
+        for m in d.segments
+    ]
     prog = build_program(segs, 2500.0, d.dwell_s, d.rest_s)
     assert check_within(prog, limits, 0.8 * travel) == []
     speeds = [m.velocity_rad_s for m in d.segments]
@@ -30,8 +45,11 @@ def test_designed_program_stays_inside_every_limit(travel, v, a, j, j_rough):
 def test_paper_limits_give_cruise_and_acceleration_phases():
     d = design_program(400.0, 250.0, 3000.0, 2e5, 25.0, 0.5, 0.0011, 1.6)
     for m in d.segments:
-        cruise = m.distance_rad / m.velocity_rad_s - m.velocity_rad_s / m.acceleration_rad_s2 \
+        cruise = (
+            m.distance_rad / m.velocity_rad_s
+            - m.velocity_rad_s / m.acceleration_rad_s2
             - m.acceleration_rad_s2 / m.jerk_rad_s3
+        )
         assert cruise >= 0.15 - 1e-9
     assert any("current" in n for n in d.notes) or d.segments[1].acceleration_rad_s2 == 2400.0
 

@@ -37,8 +37,10 @@ cli = type(main)(name="canfftune", commands={"tune-machine": _tune_machine, "sca
 
 
 def axis(name: str, profile: str, node_id: int, extra: str = "") -> str:
-    return f'[[axis]]\nname = "{name}"\nprofile = "{PROFILES / profile}"\nnode_id = {node_id}\n' \
-           f"{extra}\n"
+    return (
+        f'[[axis]]\nname = "{name}"\nprofile = "{PROFILES / profile}"\nnode_id = {node_id}\n'
+        f"{extra}\n"
+    )
 
 
 @contextlib.contextmanager
@@ -51,8 +53,9 @@ def sims(machine: Machine) -> Iterator[tuple[dict[str, SimCspDrive], BusConfig]]
     out: dict[str, SimCspDrive] = {}
     try:
         for a in machine.axes:
-            sim = SimCspDrive(dataclasses.replace(load_sim_config(a.profile_path),
-                                                  node_id=a.node_id))
+            sim = SimCspDrive(
+                dataclasses.replace(load_sim_config(a.profile_path), node_id=a.node_id)
+            )
             out[a.name] = sim
             sim.attach(net)
         yield out, BusConfig("virtual", channel)

@@ -17,10 +17,18 @@ from tests.helpers import sim_truth
 from .harness import axis, cli, sims
 
 MACHINE = Path("profiles/sim-machine.toml")
-SINGLE_TUNE_KEYS = {"parameters", "stderr", "ci95", "gains", "fit", "tracking", "files",
-                    "written", "stored", "drive_state"}
-
-
+SINGLE_TUNE_KEYS = {
+    "parameters",
+    "stderr",
+    "ci95",
+    "gains",
+    "fit",
+    "tracking",
+    "files",
+    "written",
+    "stored",
+    "drive_state",
+}
 
 
 def _error_line(stderr):
@@ -33,8 +41,9 @@ def _error_line(stderr):
 @pytest.fixture(scope="module")
 def machine_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("machine")
-    r = CliRunner().invoke(cli, ["tune-machine", "--sim", "--machine", str(MACHINE), "--out",
-                                 str(out), "--json"])
+    r = CliRunner().invoke(
+        cli, ["tune-machine", "--sim", "--machine", str(MACHINE), "--out", str(out), "--json"]
+    )
     assert r.exit_code == 0, r.output + r.stderr
     return json.loads(r.stdout), out, r.stderr
 
@@ -43,7 +52,10 @@ def test_one_json_object_with_one_entry_per_axis(machine_run):
     doc, out, stderr = machine_run
     assert doc["machine"] == "sim-machine" and doc["ok"] is True
     assert [(a["axis"], a["node_id"], a["status"], a["motion"]) for a in doc["axes"]] == [
-        ("x", 1, "tuned", "table"), ("z", 2, "tuned", "table"), ("y", 3, "tuned", "csp")]
+        ("x", 1, "tuned", "table"),
+        ("z", 2, "tuned", "table"),
+        ("y", 3, "tuned", "csp"),
+    ]
     for entry in doc["axes"]:
         assert SINGLE_TUNE_KEYS <= set(entry), entry.keys()
         truth = sim_truth(entry["profile"])
@@ -55,23 +67,36 @@ def test_one_json_object_with_one_entry_per_axis(machine_run):
     assert doc["axes"][2]["csp"][0]["cycles"] > 0 and doc["axes"][2]["csp"][0]["missed"] == 0
     assert json.loads((out / "report.json").read_text()) == doc  # the one report
     # one after another: an axis starts after the one before has been disabled
-    pos = {t: stderr.index(t) for t in ("[x] connecting to node 1", "[x] disabling the drive",
-                                        "[z] connecting to node 2", "[z] disabling the drive",
-                                        "[y] connecting to node 3")}
+    pos = {
+        t: stderr.index(t)
+        for t in (
+            "[x] connecting to node 1",
+            "[x] disabling the drive",
+            "[z] connecting to node 2",
+            "[z] disabling the drive",
+            "[y] connecting to node 3",
+        )
+    }
     assert list(pos.values()) == sorted(pos.values())
 
 
 def test_a_failure_stops_the_machine_and_says_which(tmp_path):
-    tight = (Path("profiles/paper-axis.toml").read_text()
-             .replace("kc = 10000.0", "kc = 100.0").replace("product_code = 0x00FEED01",
-                                                             "product_code = 0x00FEED07"))
+    tight = (
+        Path("profiles/paper-axis.toml")
+        .read_text()
+        .replace("kc = 10000.0", "kc = 100.0")
+        .replace("product_code = 0x00FEED01", "product_code = 0x00FEED07")
+    )
     (tmp_path / "tight.toml").write_text(tight)
     m = tmp_path / "m-machine.toml"
-    m.write_text(axis("x", "paper-axis.toml", 1) +
-                 f'[[axis]]\nname = "z"\nprofile = "{tmp_path / "tight.toml"}"\nnode_id = 2\n\n'
-                 + axis("y", "vertical-axis.toml", 3))
-    r = CliRunner().invoke(cli, ["tune-machine", "--sim", "--machine", str(m), "--out",
-                                 str(tmp_path / "o"), "--json"])
+    m.write_text(
+        axis("x", "paper-axis.toml", 1)
+        + f'[[axis]]\nname = "z"\nprofile = "{tmp_path / "tight.toml"}"\nnode_id = 2\n\n'
+        + axis("y", "vertical-axis.toml", 3)
+    )
+    r = CliRunner().invoke(
+        cli, ["tune-machine", "--sim", "--machine", str(m), "--out", str(tmp_path / "o"), "--json"]
+    )
     assert r.exit_code == 1
     line = _error_line(r.stderr)
     assert line.startswith("error: axis z (node 2) failed: identify failed: computed kc")
@@ -90,14 +115,17 @@ def test_continue_after_a_failure_leaves_the_failed_axis_safe(tmp_path):
     tight = Path("profiles/vertical-axis.toml").read_text().replace("kc = 20000.0", "kc = 100.0")
     (tmp_path / "tight.toml").write_text(tight)
     m = tmp_path / "m-machine.toml"
-    m.write_text('[machine]\non_failure = "continue"\n' +
-                 f'[[axis]]\nname = "z"\nprofile = "{tmp_path / "tight.toml"}"\nnode_id = 2\n\n'
-                 + axis("y", "paper-axis-csp-offsets.toml", 3))
+    m.write_text(
+        '[machine]\non_failure = "continue"\n'
+        + f'[[axis]]\nname = "z"\nprofile = "{tmp_path / "tight.toml"}"\nnode_id = 2\n\n'
+        + axis("y", "paper-axis-csp-offsets.toml", 3)
+    )
     machine = load_machine(m)
     with sims(machine) as (drives, bus), network(bus) as net:
         drives["z"].preset_gains({"kc": 123.0})  # what an earlier commissioning left
-        outcomes = run_machine(machine, net, TuneOptions(out_dir=tmp_path / "o"),
-                               lambda *_: QuietReporter())
+        outcomes = run_machine(
+            machine, net, TuneOptions(out_dir=tmp_path / "o"), lambda *_: QuietReporter()
+        )
         z = drives["z"]
         assert z.state.name == "READY_TO_SWITCH_ON" and z.gains()["kc"] == 123.0
         assert drives["y"].torque_offset != 0  # the offsets went out in y's validation
@@ -108,8 +136,10 @@ def test_continue_after_a_failure_leaves_the_failed_axis_safe(tmp_path):
 
 def test_independent_axes_move_together_with_the_same_results(machine_run, tmp_path):
     m = tmp_path / "g-machine.toml"
-    m.write_text(axis("x", "paper-axis.toml", 1, 'independent = "g"') +
-                 axis("z", "vertical-axis.toml", 2, 'independent = "g"'))
+    m.write_text(
+        axis("x", "paper-axis.toml", 1, 'independent = "g"')
+        + axis("z", "vertical-axis.toml", 2, 'independent = "g"')
+    )
     machine = load_machine(m)
     assert len(machine.batches()) == 1
     alone: list[bool] = []
@@ -133,5 +163,6 @@ def test_a_bad_machine_file_is_one_error_line(tmp_path):
     m.write_text(axis("x", "paper-axis.toml", 1) + axis("z", "vertical-axis.toml", 1))
     r = CliRunner().invoke(cli, ["tune-machine", "--sim", "--machine", str(m), "--json"])
     assert r.exit_code == 1 and r.stdout == ""
-    assert _error_line(r.stderr) == (f"error: {m}: axis[1].node_id: = 1: axis 'x' is on the "
-                                     "same node; one bus, one node per id")
+    assert _error_line(r.stderr) == (
+        f"error: {m}: axis[1].node_id: = 1: axis 'x' is on the same node; one bus, one node per id"
+    )

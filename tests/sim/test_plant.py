@@ -157,8 +157,9 @@ def test_reversals_and_sticking_are_exact(cfg: SimConfig) -> None:
     assert np.max(np.abs(theta - ref)) < 1e-9 * np.max(np.abs(ref))
 
 
-@settings(max_examples=20, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=20, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
 @given(
     mf=st.floats(0.0, 2.0),
     excess=st.floats(0.0, 0.5),
