@@ -1,0 +1,149 @@
+"""The position loop's response from disturbance torque to tracking error, fitted from data.
+
+No knowledge of the drive's PID is needed: a run without feedforward is a record of the torque
+the axis needed (the identified model evaluated on the demanded trajectory, N·m) and of the
+tracking error it caused (demand - actual, rad). A low-order discrete model between the two,
+
+    e[n] = -a1*e[n-1] - ... - a_na*e[n-na] + b0*tau[n-d] + ... + b_(nb-1)*tau[n-d-nb+1]
+
+is fitted by least squares (equation error), for every dead time ``d`` up to a bound, and the
+one whose *simulation* (driven by the torque alone) matches the error best is kept: it must be
+stable, since it is used to predict the error other torques leave (e.g. the part of the torque
+the feedforward does not cancel) and to pass the feedforward's basis signals through the loop
+when the gains are refined from a measured error.
+
+Pure numpy/scipy on SI arrays sampled at one rate; no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+from ..errors import IdentificationError
+from .signals import FloatArray
+
+#: default model orders (poles, zeros), largest dead time tried [samples], Steiglitz-McBride
+#: iterations
+NA, NB, MAX_DELAY, ITERATIONS = 3, 4, 2, 25
+#: a response whose simulation explains less than this of the error's variance is refused
+MIN_SIM_R2 = 0.95
+
+
+@dataclass(frozen=True)
+class LoopResponse:
+    """Discrete model ``E(z)/T(z) = z^-d B(z)/A(z)`` from torque [N·m] to tracking error
+    [rad] at ``fs_hz`` [Hz]. ``sim_r2`` is the share of the error's variance its simulation
+    explains on the data it was fitted to, ``rms_rad`` the simulation's residual RMS [rad]."""
+
+    b: tuple[float, ...]
+    a: tuple[float, ...]
+    delay: int
+    fs_hz: float
+    sim_r2: float
+    rms_rad: float
+
+    def apply(self, torque_nm: FloatArray) -> FloatArray:
+        """The tracking error [rad] the loop answers ``torque_nm`` [N·m] with (from rest)."""
+        x = np.asarray(torque_nm, dtype=np.float64)
+        if self.delay:
+            x = np.concatenate([np.zeros(self.delay), x[: x.size - self.delay]])
+        return np.asarray(signal.lfilter(self.b, self.a, x), dtype=np.float64)
+
+    def dc_gain_rad_per_nm(self) -> float:
+        """Steady-state error per N·m of constant torque [rad/N·m] (0 with integral action)."""
+        return float(sum(self.b) / sum(self.a))
+
+
+def _lagged(x: FloatArray, start: int, lags: range) -> FloatArray:
+    n = x.size
+    return np.column_stack([x[start - k : n - k] for k in lags])
+
+
+def _stable(a: FloatArray) -> FloatArray:
+    """``a`` with every root outside the unit circle reflected inside (same magnitude
+    response up to a constant, a stable simulation)."""
+    roots = np.roots(a)
+    big = np.abs(roots) >= 1.0
+    if not big.any():
+        return a
+    roots[big] = 1.0 / np.conj(roots[big])
+    return np.real(np.poly(roots))
+
+
+def _fit_b(a: FloatArray, u: FloatArray, y: FloatArray, nb: int, d: int) -> FloatArray:
+    """Output-error numerator for fixed poles: y = z^-d B(z)/A(z) u is linear in B."""
+    uf = signal.lfilter([1.0], a, u)
+    start = d + nb - 1
+    x = _lagged(uf, start, range(d, d + nb))
+    b, *_ = np.linalg.lstsq(x, y[start:], rcond=None)
+    return np.asarray(b, dtype=np.float64)
+
+
+def _steiglitz_mcbride(
+    u: FloatArray, y: FloatArray, na: int, nb: int, d: int, iterations: int
+) -> tuple[FloatArray, FloatArray]:
+    """Poles and zeros by Steiglitz-McBride (equation error on data prefiltered by the last
+    1/A, which converges to the output-error fit), poles kept stable."""
+    a = np.array([1.0])
+    start = max(na, d + nb - 1)
+    for _ in range(iterations):
+        uf, yf = signal.lfilter([1.0], a, u), signal.lfilter([1.0], a, y)
+        x = np.column_stack(
+            [-_lagged(yf, start, range(1, na + 1)), _lagged(uf, start, range(d, d + nb))]
+        )
+        theta, *_ = np.linalg.lstsq(x, yf[start:], rcond=None)
+        a = _stable(np.concatenate([[1.0], theta[:na]]))
+    return a, _fit_b(a, u, y, nb, d)
+
+
+def fit_loop_response(
+    torque_nm: FloatArray,
+    error_rad: FloatArray,
+    fs_hz: float,
+    na: int = NA,
+    nb: int = NB,
+    max_delay: int = MAX_DELAY,
+    iterations: int = ITERATIONS,
+) -> LoopResponse:
+    """Fit the response from ``torque_nm`` [N·m] to ``error_rad`` [rad], both sampled at
+    ``fs_hz`` [Hz] from the instant the loop was enabled (at rest, zero error). The torque is
+    what the axis needed (use the sign of the *actual* velocity for the friction: the loop is
+    linear in that input). Raises IdentificationError when no stable model explains the
+    error."""
+    tau = np.asarray(torque_nm, dtype=np.float64)
+    e = np.asarray(error_rad, dtype=np.float64)
+    if tau.shape != e.shape or tau.ndim != 1 or tau.size < 20 * (na + nb + max_delay):
+        raise IdentificationError(
+            f"the loop response needs torque and error of one length (>= "
+            f"{20 * (na + nb + max_delay)} samples), got {tau.size} and {e.size}"
+        )
+    if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(e))):
+        raise IdentificationError("torque or tracking error has NaN/inf samples")
+    energy = float(e @ e)
+    if energy == 0.0 or float(np.ptp(tau)) == 0.0:
+        raise IdentificationError("the run without feedforward shows no tracking error to fit")
+    t_scale, e_scale = float(np.max(np.abs(tau))), float(np.sqrt(energy / e.size))
+    tn, en = tau / t_scale, e / e_scale
+    best: LoopResponse | None = None
+    for d in range(max_delay + 1):
+        a, bn = _steiglitz_mcbride(tn, en, na, nb, d, iterations)
+        b = bn * e_scale / t_scale
+        cand = LoopResponse(
+            tuple(float(v) for v in b), tuple(float(v) for v in a), d, float(fs_hz), 0.0, 0.0
+        )
+        resid = e - cand.apply(tau)
+        r2 = 1.0 - float(resid @ resid) / energy
+        cand = LoopResponse(cand.b, cand.a, d, float(fs_hz), r2, float(np.sqrt(np.mean(resid**2))))
+        if best is None or cand.sim_r2 > best.sim_r2:
+            best = cand
+    assert best is not None
+    if best.sim_r2 < MIN_SIM_R2:
+        raise IdentificationError(
+            f"the tracking error of the run without feedforward is not explained by the torque "
+            f"the identified model needs (R² {best.sim_r2:.3f}, need {MIN_SIM_R2}): the "
+            "identification or the recording is wrong"
+        )
+    return best
