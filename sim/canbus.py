@@ -21,6 +21,7 @@ Endpoints:
 from __future__ import annotations
 
 import collections
+import functools
 import queue
 import threading
 import time
@@ -74,15 +75,26 @@ def frame_bits(msg: can.Message) -> int:
     if msg.is_fd:
         raise ValueError("CAN FD frames are not simulated")
     n = 0 if msg.is_remote_frame else len(msg.data)
-    dlc = msg.dlc if msg.is_remote_frame else n
-    rtr = 1 if msg.is_remote_frame else 0
-    data = [b for byte in bytes(msg.data[:n]) for b in _field(byte, 8)]
-    if msg.is_extended_id:
-        ident = msg.arbitration_id & 0x1FFFFFFF
+    return _bits(
+        msg.arbitration_id,
+        msg.is_extended_id,
+        msg.is_remote_frame,
+        msg.dlc if msg.is_remote_frame else n,
+        bytes(msg.data[:n]),
+    )
+
+
+@functools.lru_cache(maxsize=65536)
+def _bits(arbitration_id: int, extended: bool, remote: bool, dlc: int, data: bytes) -> int:
+    """:func:`frame_bits` of one frame (cached: a stream repeats its frames)."""
+    rtr = 1 if remote else 0
+    payload = [b for byte in data for b in _field(byte, 8)]
+    if extended:
+        ident = arbitration_id & 0x1FFFFFFF
         head = [0, *_field(ident >> 18, 11), 1, 1, *_field(ident & 0x3FFFF, 18), rtr, 0, 0]
     else:
-        head = [0, *_field(msg.arbitration_id & 0x7FF, 11), rtr, 0, 0]
-    bits = head + _field(dlc, 4) + data
+        head = [0, *_field(arbitration_id & 0x7FF, 11), rtr, 0, 0]
+    bits = head + _field(dlc, 4) + payload
     bits += _field(_crc15(bits), 15)
     return len(bits) + _stuff_bits(bits) + _TAIL_BITS
 
@@ -201,7 +213,7 @@ class Wire:
         winner = min(heads, key=lambda ep: _priority(ep.tx[0]))
         msg = winner.tx.popleft()
         bits = frame_bits(msg)
-        end = now + bits / self.bitrate_bit_s
+        end = now + bits / self.bitrate_bit_s  # the frame's last bit, intermission included
         self._flight = (msg, winner, end)
         st = self.stats
         st.frames += 1
