@@ -169,37 +169,28 @@ def _once(fn: Callable[[], Any], cleanup: Callable[[], None] | None) -> Any:
         raise
 
 
-class Drive:
-    """One drive on a canopen.Network, described by a profile.
+class DriveNode:
+    """One CANopen node on a canopen.Network, without a profile: the SDO exchange policy (module
+    docstring), typed objects by :class:`~canfftune.profile.ObjectRef`, the identity and the
+    node-reset check. :class:`Drive` adds what a profile describes; ``canfftune restore`` of a
+    self-contained backup needs only this.
 
     ``sdo_timeout_s`` [s] is how long one SDO request waits for its answer, ``retries`` how
-    often a lost exchange is repeated (see the module docstring for what is), ``state_timeout_s``
-    [s] how long a CiA 402 transition may take, ``recorder_timeout_s`` [s] how long the recorder
-    may take to report "done" after the program ended.
+    often a lost exchange is repeated.
     """
 
     def __init__(
-        self,
-        net: canopen.Network,
-        profile: Profile,
-        sdo_timeout_s: float = 0.5,
-        retries: int = 2,
-        state_timeout_s: float = 1.0,
-        recorder_timeout_s: float = 2.0,
+        self, net: canopen.Network, node_id: int, sdo_timeout_s: float = 0.5, retries: int = 2
     ) -> None:
-        self.profile = profile
-        self.scaling: Scaling = profile.scaling
-        self.node = canopen.RemoteNode(profile.drive.node_id, canopen.ObjectDictionary())
+        self.node_id = node_id
+        self.node = canopen.RemoteNode(node_id, canopen.ObjectDictionary())
         net.add_node(self.node)
         self.node.sdo.RESPONSE_TIMEOUT = sdo_timeout_s
         self.node.sdo.MAX_RETRIES = 1  # one try inside canopen: _sdo repeats
         self.sdo_timeout_s = sdo_timeout_s
         self.retries = retries
-        self.state_timeout_s = state_timeout_s
-        self.recorder_timeout_s = recorder_timeout_s
         self._boot_ups = 0
         self._boot_ups_accepted = 0
-        self._armed_samples: int | None = None
         self.node.nmt.add_heartbeat_callback(self._on_nmt_state)
 
     # --- node reset -----------------------------------------------------------------------
@@ -224,21 +215,34 @@ class Drive:
     def _check_reset(self) -> None:
         if self.was_reset:
             raise DriveError(
-                f"node {self.profile.drive.node_id} reset itself (boot-up message) "
+                f"node {self.node_id} reset itself (boot-up message) "
                 "during the run: its state, program and unsaved parameters are "
                 "gone"
             )
 
+    def read_ref(self, ref: ObjectRef, name: str) -> float | int:
+        """Read one numeric object (``name`` for messages)."""
+        what = f"reading {name} (0x{ref.index:04X}:{ref.subindex})"
+        return decode(ref, self.upload(ref.index, ref.subindex, what))
+
+    def write_ref(
+        self, ref: ObjectRef, name: str, value: float | int, idempotent: bool = True
+    ) -> None:
+        """Write one numeric object (``name`` for messages)."""
+        what = f"writing {name} = {value!r} (0x{ref.index:04X}:{ref.subindex})"
+        self.download(ref.index, ref.subindex, encode(ref, value), what, idempotent)
+
+    def identity(self) -> tuple[int, int, int]:
+        """0x1018 vendor id, product code, revision. First aborts any SDO transfer an earlier
+        session left open (a server stuck in a block transfer reads every request as data)."""
+        self._abort_transfer(0, 0)
+        vals = []
+        for sub, name in ((1, "vendor id"), (2, "product code"), (3, "revision")):
+            data = self.upload(IDENTITY_INDEX, sub, f"reading identity {name} (0x1018:{sub})")
+            vals.append(struct.unpack_from("<I", data.ljust(4, b"\0"))[0])
+        return vals[0], vals[1], vals[2]
+
     # --- raw SDO access -------------------------------------------------------------------
-    def _ref(self, name: str) -> ObjectRef:
-        try:
-            return self.profile.objects[name]
-        except KeyError:
-            raise DriveError(f"the profile maps no object {name!r}; add it to [objects]") from None
-
-    def has(self, name: str) -> bool:
-        return name in self.profile.objects
-
     def _sdo(
         self,
         what: str,
@@ -268,7 +272,7 @@ class Drive:
                 tries = f" ({attempts} attempts)" if attempts > 1 else ""
                 if isinstance(err, _NoAnswer) or str(err) == "No SDO response received":
                     raise DriveTimeout(
-                        f"no SDO answer from node {self.profile.drive.node_id} on "
+                        f"no SDO answer from node {self.node_id} on "
                         f"{what}{tries}; check power, wiring, node id and "
                         "bitrate"
                     ) from err
@@ -349,31 +353,16 @@ class Drive:
     ) -> None:
         self._sdo(what, lambda: self._download(index, subindex, data), idempotent)
 
-    def read(self, name: str) -> float | int:
-        ref = self._ref(name)
-        return decode(
-            ref,
-            self.upload(
-                ref.index, ref.subindex, f"reading {name} (0x{ref.index:04X}:{ref.subindex})"
-            ),
-        )
-
-    def write(self, name: str, value: float | int, idempotent: bool = True) -> None:
-        ref = self._ref(name)
-        self.download(
-            ref.index,
-            ref.subindex,
-            encode(ref, value),
-            f"writing {name} = {value!r} (0x{ref.index:04X}:{ref.subindex})",
-            idempotent,
-        )
-
     def block_download(
-        self, name: str, data: bytes, progress: Progress | None = None, chunk: int = 7 * 127
+        self,
+        ref: ObjectRef,
+        name: str,
+        data: bytes,
+        progress: Progress | None = None,
+        chunk: int = 7 * 127,
     ) -> None:
         """Write a DOMAIN by SDO block transfer (CRC checked by the drive); restarted whole on
         a lost frame or a transport abort."""
-        ref = self._ref(name)
         what = f"downloading {name} ({len(data)} bytes, 0x{ref.index:04X}:{ref.subindex})"
 
         def go() -> None:
@@ -402,11 +391,15 @@ class Drive:
         self._sdo(what, go, cleanup=lambda: self._abort_transfer(ref.index, ref.subindex))
 
     def block_upload(
-        self, name: str, size_hint: int, progress: Progress | None = None, chunk: int = 7 * 127
+        self,
+        ref: ObjectRef,
+        name: str,
+        size_hint: int,
+        progress: Progress | None = None,
+        chunk: int = 7 * 127,
     ) -> bytes:
         """Read a DOMAIN by SDO block transfer (CRC checked here); restarted whole on a lost
         frame, a CRC mismatch or a transport abort."""
-        ref = self._ref(name)
         what = f"uploading {name} (0x{ref.index:04X}:{ref.subindex})"
 
         def go() -> bytes:
@@ -428,17 +421,47 @@ class Drive:
             self._sdo(what, go, cleanup=lambda: self._abort_transfer(ref.index, ref.subindex))
         )
 
-    # --- identity, gains, store -----------------------------------------------------------
-    def identity(self) -> tuple[int, int, int]:
-        """0x1018 vendor id, product code, revision. First aborts any SDO transfer an earlier
-        session left open (a server stuck in a block transfer reads every request as data)."""
-        self._abort_transfer(0, 0)
-        vals = []
-        for sub, name in ((1, "vendor id"), (2, "product code"), (3, "revision")):
-            data = self.upload(IDENTITY_INDEX, sub, f"reading identity {name} (0x1018:{sub})")
-            vals.append(struct.unpack_from("<I", data.ljust(4, b"\0"))[0])
-        return vals[0], vals[1], vals[2]
 
+class Drive(DriveNode):
+    """One drive on a canopen.Network, described by a profile.
+
+    ``sdo_timeout_s`` and ``retries`` as :class:`DriveNode`; ``state_timeout_s`` [s] how long a
+    CiA 402 transition may take, ``recorder_timeout_s`` [s] how long the recorder may take to
+    report "done" after the program ended.
+    """
+
+    def __init__(
+        self,
+        net: canopen.Network,
+        profile: Profile,
+        sdo_timeout_s: float = 0.5,
+        retries: int = 2,
+        state_timeout_s: float = 1.0,
+        recorder_timeout_s: float = 2.0,
+    ) -> None:
+        super().__init__(net, profile.drive.node_id, sdo_timeout_s, retries)
+        self.profile = profile
+        self.scaling: Scaling = profile.scaling
+        self.state_timeout_s = state_timeout_s
+        self.recorder_timeout_s = recorder_timeout_s
+        self._armed_samples: int | None = None
+
+    def _ref(self, name: str) -> ObjectRef:
+        try:
+            return self.profile.objects[name]
+        except KeyError:
+            raise DriveError(f"the profile maps no object {name!r}; add it to [objects]") from None
+
+    def has(self, name: str) -> bool:
+        return name in self.profile.objects
+
+    def read(self, name: str) -> float | int:
+        return self.read_ref(self._ref(name), name)
+
+    def write(self, name: str, value: float | int, idempotent: bool = True) -> None:
+        self.write_ref(self._ref(name), name, value, idempotent)
+
+    # --- identity, gains, store -----------------------------------------------------------
     def check_identity(self) -> tuple[int, int, int]:
         got = self.identity()
         want = self.profile.drive.identity
@@ -606,7 +629,9 @@ class Drive:
         return lsb.astype("<i4").tobytes()
 
     def load_program(self, traj: Trajectory, progress: Progress | None = None) -> None:
-        self.block_download("program_table", self.table_bytes(traj), progress)
+        self.block_download(
+            self._ref("program_table"), "program_table", self.table_bytes(traj), progress
+        )
 
     def channel_mask(self, channels: Sequence[str]) -> int:
         return sum(1 << self.profile.recorder.bits[c] for c in channels)
@@ -685,7 +710,9 @@ class Drive:
         the profile's bits."""
         order = sorted(channels, key=lambda c: self.profile.recorder.bits[c])
         count = self.wait_recorder()
-        data = self.block_upload("recorder_data", count * 4 * len(order), progress)
+        data = self.block_upload(
+            self._ref("recorder_data"), "recorder_data", count * 4 * len(order), progress
+        )
         dtype = "<f4" if self.profile.recorder.sample_type == "real32" else "<i4"
         if len(data) != count * 4 * len(order):
             raise DriveError(

@@ -11,10 +11,16 @@ line and exits non-zero (``--debug`` shows the traceback)::
      │   └─ SdoAbort                   .code and its CiA 301 text
      ├─ DriveError                     identity mismatch, fault (0x603F), refused state change
      ├─ IdentificationError            too little excitation, ill-conditioned, implausible
-     └─ SafetyLimitError               a program or gain outside the profile's limits
+     ├─ SafetyLimitError               a program or gain outside the profile's limits
+     ├─ BackupError(ValueError)        a backup file that cannot be used or does not match
+     └─ Interrupted                    Ctrl-C / SIGTERM / SIGHUP (exit 128 + the signal)
+
+    InterruptSignal(KeyboardInterrupt) what the signal handler raises (canfftune.interrupts)
 """
 
 from __future__ import annotations
+
+import signal
 
 
 class CanfftuneError(Exception):
@@ -103,7 +109,42 @@ class SafetyLimitError(CanfftuneError):
     """A motion or a gain outside the profile's limits; nothing was moved or written."""
 
 
-class Interrupted(CanfftuneError):
-    """The user stopped the run (Ctrl-C)."""
+def signal_name(signum: int) -> str:
+    """``"SIGINT"`` for 2, and so on."""
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
 
-    exit_code = 130
+
+def interrupt_text(signum: int) -> str:
+    """How a stop by ``signum`` reads in the one error line: "interrupted" for Ctrl-C,
+    "interrupted (SIGTERM)" for the others."""
+    return "interrupted" if signum == signal.SIGINT else f"interrupted ({signal_name(signum)})"
+
+
+class InterruptSignal(KeyboardInterrupt):
+    """Ctrl-C, SIGTERM or SIGHUP arrived (raised by :mod:`canfftune.interrupts`); a
+    KeyboardInterrupt so that no library's ``except Exception`` swallows it."""
+
+    def __init__(self, signum: int = signal.SIGINT) -> None:
+        super().__init__(signal_name(signum))
+        self.signum = signum
+
+
+def signum_of(err: BaseException) -> int:
+    """The signal behind an interrupt (SIGINT for a plain KeyboardInterrupt)."""
+    return getattr(err, "signum", signal.SIGINT)
+
+
+class BackupError(CanfftuneError, ValueError):
+    """A backup file that cannot be read, is not a backup, or does not match the drive."""
+
+
+class Interrupted(CanfftuneError):
+    """The user stopped the run (Ctrl-C, SIGTERM, SIGHUP); exit code 128 + the signal."""
+
+    def __init__(self, message: str = "interrupted", signum: int = signal.SIGINT) -> None:
+        super().__init__(message)
+        self.signum = signum
+        self.exit_code = 128 + signum

@@ -348,7 +348,7 @@ def run_machine(
         for r in results:
             outcomes[r.axis.name] = r
         failed = [r for r in results if r.status == FAILED]
-        interrupted = [r for r in failed if r.exit_code == 130]
+        interrupted = [r for r in failed if r.exit_code > 128]
         if interrupted or (failed and machine.on_failure == "stop"):
             names = ", ".join(r.axis.name for r in failed)
             stop_reason = (
@@ -393,7 +393,10 @@ def _run_group(
 # --- scanning ------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class NodeInfo:
-    """A node that answered, and what it says about itself (None: not readable)."""
+    """A node that answered, and what it says about itself (None: not readable).
+
+    ``answers`` counts the frames that answered the scan's one request to this node id: more
+    than one means two devices share the id, and what was read from it may be mangled."""
 
     node_id: int
     device_type: int | None
@@ -402,10 +405,47 @@ class NodeInfo:
     revision: int | None
     serial: int | None
     device_name: str | None
+    answers: int = 1
 
     @property
     def identity(self) -> tuple[int | None, int | None, int | None]:
         return self.vendor_id, self.product_code, self.revision
+
+    @property
+    def warning(self) -> str | None:
+        """Why this row cannot be trusted, if it cannot."""
+        if self.answers <= 1:
+            return None
+        return (
+            f"{self.answers} answers to one request: two devices with node id {self.node_id}? "
+            "identity reads may be mangled; give each device its own node id"
+        )
+
+
+#: the first bytes of a node's answer to the scan's request (upload of 0x1000:0, or its abort)
+_SCAN_OBJECT = b"\x00\x10\x00"
+
+
+class _AnswerCounter:
+    """Counts the SDO answers (0x580 + id) to the scan's request, per node id."""
+
+    def __init__(self, net: canopen.Network, limit: int) -> None:
+        self.net, self.ids = net, range(1, limit + 1)
+        self.counts: dict[int, int] = {}
+
+    def _on(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if bytes(data[1:4]) == _SCAN_OBJECT:
+            node_id = can_id - 0x580
+            self.counts[node_id] = self.counts.get(node_id, 0) + 1
+
+    def __enter__(self) -> _AnswerCounter:
+        for i in self.ids:
+            self.net.subscribe(0x580 + i, self._on)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for i in self.ids:
+            self.net.unsubscribe(0x580 + i, self._on)
 
 
 def _read_u32(node: canopen.RemoteNode, index: int, sub: int) -> int | None:
@@ -420,11 +460,13 @@ def scan_bus(
     net: canopen.Network, wait_s: float = 0.5, sdo_timeout_s: float = 0.3, limit: int = 127
 ) -> list[NodeInfo]:
     """Ask every node id 1..``limit`` (canopen's NodeScanner: an SDO read of 0x1000), wait
-    ``wait_s`` [s] for answers, then read each responder's identity by SDO."""
+    ``wait_s`` [s] for answers (counted per node id, see :attr:`NodeInfo.answers`), then read
+    each responder's identity by SDO."""
     already = set(net.scanner.nodes)
     net.scanner.reset()
-    net.scanner.search(limit)
-    threading.Event().wait(wait_s)  # the answers arrive on the notifier thread
+    with _AnswerCounter(net, limit) as counter:
+        net.scanner.search(limit)
+        threading.Event().wait(wait_s)  # the answers arrive on the notifier thread
     found = sorted(set(net.scanner.nodes) | already)
     out = []
     for node_id in found:
@@ -442,7 +484,14 @@ def scan_bus(
             vendor, product, revision, serial = (_read_u32(node, 0x1018, s) for s in range(1, 5))
             out.append(
                 NodeInfo(
-                    node_id, _read_u32(node, 0x1000, 0), vendor, product, revision, serial, name
+                    node_id,
+                    _read_u32(node, 0x1000, 0),
+                    vendor,
+                    product,
+                    revision,
+                    serial,
+                    name,
+                    counter.counts.get(node_id, 1),
                 )
             )
         finally:

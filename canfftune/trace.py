@@ -266,6 +266,47 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
     return p
 
 
+def write_new(path: str | Path, data: bytes) -> Path:
+    """Create ``path`` with ``data``, atomically, refusing an existing file (FileExistsError):
+    written to a temporary file, then hard-linked into place (a link never replaces a file),
+    or, where the file system has no hard links, created with ``open(path, "xb")``."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        try:
+            os.link(tmp, p)
+        except FileExistsError:
+            raise
+        except OSError:  # no hard links here: exclusive create (not atomic, but never replaces)
+            with open(p, "xb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+    return p
+
+
+def new_run_dir(parent: str | Path, name: str, stamp: str) -> Path:
+    """A new, empty run folder ``parent/name-stamp`` (``-2``, ``-3``... if that exists): each run
+    writes into its own, so no run replaces another's backup."""
+    base = Path(parent)
+    base.mkdir(parents=True, exist_ok=True)
+    for n in range(1, 1000):
+        p = base / (f"{name}-{stamp}" if n == 1 else f"{name}-{stamp}-{n}")
+        try:
+            p.mkdir()
+        except FileExistsError:
+            continue
+        return p
+    raise FileExistsError(f"no free run folder name {name}-{stamp}-N in {base}")
+
+
 def write_trace(path: str | Path, trace: Trace) -> Path:
     """Write ``trace`` as CSV (``.csv``) or .npz, atomically. Returns the path."""
     p = Path(path)

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from . import interrupts
 from .drive import Drive, Recording, same_value
 from .errors import (
     CanfftuneError,
@@ -27,6 +28,8 @@ from .errors import (
     Interrupted,
     ProfileError,
     SafetyLimitError,
+    interrupt_text,
+    signum_of,
 )
 from .identify.fit import Identification
 from .identify.scurve import (
@@ -42,7 +45,7 @@ from .identify.scurve import (
 from .motion import MotionPath, Reporter, make_path
 from .profile import GAIN_NAMES, MoveSpec, Profile
 from .results import Outcome, fit_settings, identify_trace
-from .trace import atomic_write, write_trace
+from .trace import atomic_write, write_new, write_trace
 
 IDENT_CHANNELS = (
     "position_demand",
@@ -68,6 +71,8 @@ class TuneOptions:
     #: a run may take this much longer than its program before it counts as stuck
     timeout_factor: float = 3.0
     timeout_margin_s: float = 5.0
+    #: where the drive is (interface, channel, bitrate), kept in the backup as a hint
+    bus: Mapping[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -109,20 +114,52 @@ class TuneResult:
     backup: Mapping[str, float | int] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class Left:
+    """What the rollback left: the one-line text, the drive's state as read back after it
+    ("untouched" if nothing was written or moved, "unknown" if it could not be read), and
+    whether the backed-up gains are back in the drive (None: none were changed)."""
+
+    text: str
+    drive_state: str
+    gains_restored: bool | None
+
+
+UNTOUCHED = Left("untouched (nothing was written or moved)", "untouched", None)
+
+
 class TuneFailed(CanfftuneError):
     """A run that stopped part-way: says the step, and what the drive was left in."""
 
-    def __init__(self, step: str, cause: BaseException, left: str) -> None:
-        self.step, self.cause, self.left = step, cause, left
-        self.exit_code = (
-            getattr(cause, "exit_code", 1)
-            if isinstance(cause, CanfftuneError)
-            else 130
-            if isinstance(cause, KeyboardInterrupt)
-            else 1
-        )
-        what = "interrupted" if isinstance(cause, KeyboardInterrupt | Interrupted) else str(cause)
-        super().__init__(f"{step} failed: {what}; drive left {left}")
+    def __init__(self, step: str, cause: BaseException, left: Left | str) -> None:
+        if isinstance(left, str):
+            left = Left(left, left, None)
+        self.step, self.cause, self.left = step, cause, left.text
+        self.drive_state, self.gains_restored = left.drive_state, left.gains_restored
+        if isinstance(cause, CanfftuneError):
+            self.exit_code = cause.exit_code
+        elif isinstance(cause, KeyboardInterrupt):
+            self.exit_code = 128 + signum_of(cause)
+        else:
+            self.exit_code = 1
+        if isinstance(cause, KeyboardInterrupt):
+            what = interrupt_text(signum_of(cause))
+        elif isinstance(cause, Interrupted):
+            what = interrupt_text(cause.signum) if str(cause) == "interrupted" else str(cause)
+        else:
+            what = str(cause)
+        self.what = what
+        super().__init__(f"{step} failed: {what}; drive left {left.text}")
+
+    def as_json(self) -> dict[str, Any]:
+        """The ``error`` object of ``--json``: step, cause, drive state, gains restored."""
+        return {
+            "step": self.step,
+            "cause": self.what,
+            "drive_state": self.drive_state,
+            "gains_restored": self.gains_restored,
+            "exit_code": self.exit_code,
+        }
 
 
 def _segment(m: MoveSpec) -> Segment:
@@ -291,13 +328,22 @@ def write_json(path: Path, obj: Any) -> Path:
     return atomic_write(path, lambda f: f.write(text))
 
 
+BACKUP_VERSION = 2
+
+
 def backup_document(
-    profile: Profile, identity: tuple[int, int, int], values: Mapping[str, float | int]
+    profile: Profile,
+    identity: tuple[int, int, int],
+    values: Mapping[str, float | int],
+    bus: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    return {
-        "canfftune_backup": 1,
+    """A self-contained backup (format 2): node id, identity and each object's name, index,
+    subindex, type and value, so that ``canfftune restore`` needs no profile. The profile's
+    path (absolute) and ``bus`` (where the drive was) are kept as hints only."""
+    doc: dict[str, Any] = {
+        "canfftune_backup": BACKUP_VERSION,
         "created": datetime.now(UTC).isoformat(),
-        "profile": profile.path,
+        "profile": str(Path(profile.path).resolve()),
         "drive": profile.drive.name,
         "node_id": profile.drive.node_id,
         "identity": {
@@ -305,16 +351,20 @@ def backup_document(
             "product_code": identity[1],
             "revision": identity[2],
         },
-        "objects": {
-            n: {
+        "objects": [
+            {
+                "name": n,
                 "index": profile.objects[n].index,
                 "subindex": profile.objects[n].subindex,
                 "type": profile.objects[n].type,
                 "value": v,
             }
             for n, v in values.items()
-        },
+        ],
     }
+    if bus:
+        doc["bus"] = dict(bus)
+    return doc
 
 
 def tracking_of(rec: Recording) -> tuple[float, float]:
@@ -373,7 +423,8 @@ class Run:
         try:
             return self._execute()
         except BaseException as err:
-            left = self._make_safe()
+            with interrupts.deferred(then_raise=False):  # a second Ctrl-C must not cut it short
+                left = self._make_safe()
             cause: BaseException = err
             if (
                 self.d.boot_ups
@@ -411,11 +462,9 @@ class Run:
             raise Interrupted("not confirmed: nothing moved")
         self._step("backup", "backing up the gains")
         self.backup = d.read_gains()
-        self.files["backup"] = str(
-            write_json(
-                self.opts.out_dir / "backup.json", backup_document(prof, identity, self.backup)
-            )
-        )
+        doc = backup_document(prof, identity, self.backup, self.opts.bus)
+        text = json.dumps(doc, indent=2, sort_keys=True).encode()
+        self.files["backup"] = str(write_new(self.opts.out_dir / "backup.json", text))
         self.ui.step(f"backup written to {self.files['backup']}")
         if self.opts.dry_run:
             return TuneResult(
@@ -489,13 +538,29 @@ class Run:
             out, target, tracking, dict(self.files), stored, final, identity, dict(self.backup)
         )
 
-    def _make_safe(self) -> str:
-        """Stop, disable, restore the backed-up gains; returns the state the drive is left in.
-        Each action is tried even if an earlier one failed (or the user presses Ctrl-C again)."""
+    def _make_safe(self) -> Left:
+        """Stop, disable, restore the backed-up gains; says what the drive is left in. Each
+        action is tried even if an earlier one failed (or the user presses Ctrl-C again); after
+        :data:`~canfftune.interrupts.ABANDON_AFTER` presses it stops where it is and says so."""
         d = self.d
         d.accept_reset()  # a node that reset is made safe like any other
         if not self.touched:
-            return "untouched (nothing was written or moved)"
+            return UNTOUCHED
+        backup_file = self.files.get("backup", "BACKUP.json")
+        steps = ("stop", "disable", "restore the gains")
+
+        def abandoned(at: str) -> Left | None:
+            if not interrupts.abandoned():
+                return None
+            done = ", ".join(steps[: steps.index(at)]) or "nothing"
+            return Left(
+                f"in an unknown state (rollback stopped before '{at}' after "
+                f"{interrupts.presses()} Ctrl-C; done: {done}); check the drive and run "
+                f"canfftune restore {backup_file}",
+                "unknown",
+                False,
+            )
+
         try:
             st: str | None = d.state()
         except BaseException:  # noqa: BLE001 - keep going: the next action may still work
@@ -503,24 +568,39 @@ class Run:
         if st in (None, "OPERATION ENABLED"):
             _attempt(d.quick_stop)
         _attempt(d.stop_program)
-        try:
-            state = d.disable()
-        except BaseException as err:  # noqa: BLE001
-            try:
-                state = f"{d.state()} (could not disable: {_short(err)})"
-            except BaseException:  # noqa: BLE001
-                state = f"in an unknown state (could not disable: {_short(err)})"
+        stop = abandoned("disable")
+        if stop is not None:
+            return stop
+        state, known = self._disable()
         if state.startswith("FAULT"):
             try:
                 state = f"{state} ({d.fault_text()})"
             except BaseException:  # noqa: BLE001
                 pass
-        notes = [self._restore_gains()] if self.backup is not None else []
-        return ", ".join([state, *notes])
+        if self.backup is None:
+            return Left(state, known, None)
+        stop = abandoned("restore the gains")
+        if stop is not None:
+            return stop
+        note, restored = self._restore_gains()
+        return Left(f"{state}, {note}", known, restored)
 
-    def _restore_gains(self) -> str:
+    def _disable(self) -> tuple[str, str]:
+        """Disable for the rollback: (the text, the state name or "unknown")."""
+        d = self.d
+        try:
+            state = d.disable()
+            return state, state.split(" (")[0]
+        except BaseException as err:  # noqa: BLE001
+            try:
+                st = d.state()
+                return f"{st} (could not disable: {_short(err)})", st
+            except BaseException:  # noqa: BLE001
+                return f"in an unknown state (could not disable: {_short(err)})", "unknown"
+
+    def _restore_gains(self) -> tuple[str, bool]:
         """Write the backup back, each gain even if another fails, verify, one more round for
-        what does not read back; says what happened."""
+        what does not read back; says what happened, and whether they are back."""
         d, backup = self.d, self.backup or {}
         errors: dict[str, BaseException] = {}
         todo = dict(backup)
@@ -538,17 +618,17 @@ class Run:
                 return (
                     f"old gains NOT verified ({_short(err)}); run canfftune restore "
                     f"{self.files.get('backup', 'BACKUP.json')}"
-                )
+                ), False
             todo = {n: v for n, v in backup.items() if not same_value(back[n], v)}
             if not todo:
-                return "old gains restored"
+                return "old gains restored", True
         n = next(iter(todo))
         why = f": {_short(errors[n])}" if n in errors else ""
         return (
             f"old gains NOT restored ({n} reads {back[n]!r}, the backup holds "
             f"{backup[n]!r}{why}); run canfftune restore "
             f"{self.files.get('backup', 'BACKUP.json')}"
-        )
+        ), False
 
 
 def _short(err: BaseException) -> str:
@@ -565,55 +645,3 @@ def _attempt(action: Callable[[], Any]) -> None:
         action()
     except BaseException:  # noqa: BLE001 - the rollback goes on
         pass
-
-
-def backup_values(doc: Mapping[str, Any], profile: Profile) -> dict[str, float | int]:
-    """The values of a backup document, each checked against the profile's [objects]."""
-    objects = doc.get("objects")
-    if not isinstance(objects, Mapping) or not objects:
-        raise DriveError("the backup holds no objects")
-    values: dict[str, float | int] = {}
-    for name, o in objects.items():
-        ref = profile.objects.get(name)
-        if (
-            not isinstance(o, Mapping)
-            or ref is None
-            or name not in GAIN_NAMES + ("ff_lead",)
-            or (ref.index, ref.subindex, ref.type)
-            != (o.get("index"), o.get("subindex"), o.get("type"))
-        ):
-            raise DriveError(
-                f"backup object {name!r} ({o!r}) is not a gain the profile's "
-                "[objects] maps the same way; refusing"
-            )
-        v = o.get("value")
-        if (
-            isinstance(v, bool)
-            or not isinstance(v, int | float)
-            or (ref.type != "real32" and not isinstance(v, int))
-        ):
-            raise DriveError(f"backup object {name!r} holds {v!r}, not a {ref.type} value")
-        values[name] = v
-    return values
-
-
-def restore_backup(drive: Drive, doc: Mapping[str, Any]) -> dict[str, float | int]:
-    """Write a backup's values back after the same identity check; returns what was written."""
-    ident = doc.get("identity", {})
-    got = drive.identity()
-    want = (ident.get("vendor_id"), ident.get("product_code"), ident.get("revision"))
-    if tuple(got) != tuple(want):
-        raise DriveError(
-            f"node {drive.profile.drive.node_id} reports identity "
-            f"{tuple(hex(x) for x in got)}, the backup was taken from "
-            f"{tuple(hex(x) if isinstance(x, int) else x for x in want)}; refusing"
-        )
-    values = backup_values(doc, drive.profile)
-    drive.write_gains(values)
-    back = drive.verify_gains(values)
-    bad = [n for n, v in values.items() if not same_value(back[n], v)]
-    if bad:
-        raise DriveError(
-            f"{bad[0]} reads back {back[bad[0]]!r}, the backup holds {values[bad[0]]!r}"
-        )
-    return values

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -45,6 +46,13 @@ def smooth_velocity(fs_hz: float = FS, seed: int = 0):
         w_parts += [v0 + (v1 - v0) * s, np.full(n_hold, v1)]
         a_parts += [(v1 - v0) * ds, np.zeros(n_hold)]
     return np.concatenate(w_parts), np.concatenate(a_parts)
+
+
+def run_dir(parent) -> Path:
+    """The one run folder a command made in ``parent`` (each run makes its own)."""
+    runs = [p for p in Path(parent).iterdir() if p.is_dir()]
+    assert len(runs) == 1, runs
+    return runs[0]
 
 
 def sim_truth(profile_path) -> dict[str, float]:

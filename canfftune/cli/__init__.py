@@ -2,8 +2,8 @@
 
 Every error is one line on stderr starting with ``error:`` (no traceback, no log lines from
 python-can or canopen): a CanfftuneError exits 1 (Ctrl-C during a run: 130), a usage error
-(missing or contradictory options) 2, Ctrl-C elsewhere 130; ``canfftune --debug ...`` shows the
-traceback and the libraries' log instead.
+(missing or contradictory options) 2, Ctrl-C elsewhere 130 (SIGTERM 143, SIGHUP 129);
+``canfftune --debug ...`` shows the traceback and the libraries' log instead.
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ from typing import IO, Any
 
 import click
 
-from ..errors import CanfftuneError
+from .. import interrupts
+from ..errors import CanfftuneError, interrupt_text, signum_of
 from .console import err_console
 
 
@@ -56,7 +57,8 @@ class _Group(click.Group):
                 root.addHandler(logging.NullHandler())
         else:
             logging.basicConfig(level=logging.WARNING)
-        return super().main(argv, *a, **kw)
+        with interrupts.handling():  # Ctrl-C, SIGTERM, SIGHUP: one line, the rollback finishes
+            return super().main(argv, *a, **kw)
 
     def invoke(self, ctx: click.Context) -> Any:
         debug = bool(ctx.params.get("debug"))
@@ -71,11 +73,18 @@ class _Group(click.Group):
                 f"error: {err}", style="bold red", markup=False, highlight=False, soft_wrap=True
             )
             ctx.exit(err.exit_code)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as err:
             if debug:
                 raise
-            err_console.print("interrupted", style="bold red")
-            ctx.exit(130)
+            signum = signum_of(err)
+            err_console.print(
+                f"error: {interrupt_text(signum)}",
+                style="bold red",
+                markup=False,
+                highlight=False,
+                soft_wrap=True,
+            )
+            ctx.exit(128 + signum)
         except (click.exceptions.Exit, click.ClickException, click.Abort):
             raise
         except Exception as err:  # never a traceback for the user

@@ -20,6 +20,7 @@ import click
 from rich.markup import escape
 from rich.table import Table
 
+from .. import interrupts
 from ..bus import NOTIFIER_CYCLE_S, BusConfig, network
 from ..errors import CanfftuneError
 from ..machine import (
@@ -32,6 +33,7 @@ from ..machine import (
     run_machine,
 )
 from ..motion import Reporter
+from ..trace import new_run_dir
 from ..tune import TuneOptions, write_json
 from .console import console
 from .options import ask, check_run_options
@@ -180,7 +182,7 @@ def _failure(outcomes: tuple[AxisOutcome, ...]) -> MachineFailed | None:
     text = "; ".join(
         f"axis {o.axis.name} (node {o.axis.node_id}) failed: {o.error}" for o in failed
     )
-    code = 130 if any(o.exit_code == 130 for o in failed) else 1
+    code = max((o.exit_code for o in failed if o.exit_code > 128), default=1)
     return MachineFailed(text + (f"; {', '.join(others)}" if others else ""), code)
 
 
@@ -198,21 +200,25 @@ def tune_machine(
 ) -> dict[str, Any]:
     """Tune every axis of the machine file on one bus (``bus``, or with ``sim`` the simulated
     drives); print a summary (or with ``as_json`` one JSON object with an ``axes`` list), write
-    one ``report.json`` into ``out_dir`` (default ``canfftune-runs/MACHINE-TIME``), each axis'
-    trace and backup into ``out_dir/AXIS``. ``confirm`` asks before an axis moves (on a real bus
+    one ``report.json`` into RUN, each axis'
+    trace and backup into ``RUN/AXIS``, where RUN is a new run folder ``MACHINE-TIME`` inside
+    ``out_dir`` (default ``canfftune-runs``). ``confirm`` asks before an axis moves (on a real bus
     without ``yes``; default: click's prompt). Returns the document; raises MachineFailed (exit
     1, or 130 after Ctrl-C) after printing if an axis failed."""
     bus = bus or BusConfig()
     check_run_options(sim, bus, seed, dry_run, store)
     machine = load_machine(machine_path)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
-    out = out_dir or Path("canfftune-runs") / f"{machine.name.replace(' ', '-')}-{stamp}"
+    out = new_run_dir(out_dir or Path("canfftune-runs"), machine.name.replace(" ", "-"), stamp)
     opts = TuneOptions(out_dir=out, store=store, dry_run=dry_run)
     prompt = None if (sim or yes) else (confirm or ask)
     with contextlib.ExitStack() as stack:
         cfg = stack.enter_context(simulated_machine(machine, seed)) if sim else bus
         net = stack.enter_context(network(cfg))
-        outcomes = run_machine(machine, net, opts, _reporter, prompt)
+        try:
+            outcomes = run_machine(machine, net, opts, _reporter, prompt)
+        finally:
+            interrupts.settle()  # what is left is reporting: print it whole
     doc = machine_json(machine, outcomes)
     doc["files"]["report"] = str(out / "report.json")
     for entry in doc["axes"]:

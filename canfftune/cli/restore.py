@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import contextlib
-import json
 from pathlib import Path
 
 import click
 
+from .. import interrupts
+from ..backup import check_against, read_backup, restore_backup
 from ..bus import BusConfig, network
-from ..drive import Drive
-from ..errors import CanfftuneError
+from ..drive import DriveNode
+from ..errors import BackupError
 from ..profile import load_profile
-from ..tune import restore_backup
 from .console import console
 from .options import bus_options, simulated_drive
 
@@ -23,10 +23,16 @@ from .options import bus_options, simulated_drive
     "--profile",
     "profile_path",
     type=click.Path(dir_okay=False, path_type=Path),
-    help="Drive profile (default: the one named in the backup).",
+    help="Drive profile: the backup's objects are checked against it (a backup of format 2 "
+    "needs none; format 1 needs one, default the one it names).",
 )
 @bus_options
-@click.option("--sim", is_flag=True, help="Restore into a fresh simulated drive (a check).")
+@click.option(
+    "--sim",
+    is_flag=True,
+    help="Restore into a fresh simulated drive (a check; its [sim] table comes from --profile "
+    "or the profile the backup names).",
+)
 def restore(
     backup: Path,
     profile_path: Path | None,
@@ -40,35 +46,25 @@ def restore(
         raise click.UsageError(
             "--sim runs on its own in-process bus: leave out --interface/--channel/--bitrate"
         )
-    try:
-        doc = json.loads(backup.read_text(encoding="utf-8"))
-        if (
-            not isinstance(doc, dict)
-            or doc.get("canfftune_backup") != 1
-            or not isinstance(doc.get("objects"), dict)
-        ):
-            raise ValueError("not a canfftune backup file")
-    except (OSError, ValueError) as err:
-        why = err.strerror if isinstance(err, OSError) and err.strerror else err
-        raise CanfftuneError(f"{backup}: cannot use this backup ({why})") from err
-    named = doc.get("profile")
-    if profile_path is None and not isinstance(named, str):
-        raise CanfftuneError(f"{backup} names no profile; pass --profile")
-    path = profile_path or Path(str(named))
-    profile = load_profile(path)
-    if profile.drive.node_id != doc.get("node_id"):
-        raise CanfftuneError(
-            f"{backup} is from node {doc.get('node_id')}, the profile {path} "
-            f"addresses node {profile.drive.node_id}"
-        )
+    b = read_backup(backup)
+    if profile_path is None and b.version == 1:
+        if b.profile is None:
+            raise BackupError(f"{backup} names no profile; pass --profile")
+        profile_path = Path(b.profile)
+    if profile_path is not None:
+        check_against(b, load_profile(profile_path))
+    sim_profile = profile_path or (Path(b.profile) if b.profile else None)
+    if sim and sim_profile is None:
+        raise click.UsageError("--sim needs --profile (its [sim] table describes the drive)")
     with contextlib.ExitStack() as stack:
         cfg = (
-            stack.enter_context(simulated_drive(path, None))
-            if sim
+            stack.enter_context(simulated_drive(sim_profile, None))
+            if sim and sim_profile is not None
             else BusConfig(interface, channel, bitrate)
         )
         net = stack.enter_context(network(cfg))
-        values = restore_backup(Drive(net, profile), doc)
+        with interrupts.deferred():  # once started, all of it: never half a set of gains
+            values = restore_backup(DriveNode(net, b.node_id), b)
     console.print(
         "restored and read back: " + ", ".join(f"{k} = {v:.7g}" for k, v in values.items())
     )

@@ -93,6 +93,8 @@ def scan(
                 "revision": _hex(n.revision),
                 "serial": _hex(n.serial),
                 "device_name": n.device_name,
+                "answers": n.answers,
+                "warning": n.warning,
                 "profiles": [
                     {"name": p.drive.name, "path": p.path, "motion": p.drive.motion} for p in fits
                 ],
@@ -105,7 +107,9 @@ def scan(
         console.print("no node answered")
         return
     t = Table(title="Nodes on the bus", title_justify="left")
-    for col in ("node", "vendor", "product", "revision", "name", "fitting profiles"):
+    warned = any(n.warning for n in nodes)
+    cols = ("node", "vendor", "product", "revision", "name", "fitting profiles")
+    for col in (*cols, "warning") if warned else cols:
         t.add_column(col, justify="right" if col == "node" else "left")
     for n, r in zip(nodes, rows, strict=True):
         t.add_row(
@@ -116,5 +120,15 @@ def scan(
             ),
             n.device_name or "",
             ", ".join(p["name"] for p in r["profiles"]) or "none",
+            *((n.warning or "",) if warned else ()),
         )
     console.print(t)
+    for n in nodes:
+        if n.warning:
+            err_console.print(
+                f"warning: node {n.node_id}: {n.warning}",
+                style="yellow",
+                markup=False,
+                highlight=False,
+                soft_wrap=True,
+            )

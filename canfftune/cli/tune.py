@@ -5,17 +5,21 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 import click
 
+from .. import interrupts
 from ..bus import BusConfig, network
 from ..csp_drive import make_drive
+from ..errors import CanfftuneError, interrupt_text, signum_of
 from ..profile import load_profile
 from ..results import outcome_json
-from ..tune import Run, TuneOptions, TuneResult, write_json
+from ..trace import new_run_dir
+from ..tune import Run, TuneFailed, TuneOptions, TuneResult, write_json
 from .console import console, err_console
 from .machine import tune_machine
 from .options import ask, bus_options, check_run_options, simulated_drive
@@ -75,14 +79,14 @@ def result_json(res: TuneResult) -> dict[str, Any]:
     "--out",
     "out_dir",
     type=click.Path(file_okay=False, path_type=Path),
-    help="Folder for trace and backup (default canfftune-runs/NAME-TIME).",
+    help="Folder in which each run makes its own run folder NAME-TIME for trace, backup and "
+    "report (default canfftune-runs).",
 )
 @click.option(
     "--report",
     "report_dir",
     type=click.Path(file_okay=False, path_type=Path),
-    help="Write the JSON report, both validation traces and (with the plot extra) "
-    "PNGs into this folder.",
+    help="Like --out, and (with the plot extra) PNG figures and a summary in the run folder.",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
 def tune(
@@ -133,29 +137,88 @@ def tune(
             store=store,
         )
         return
-    assert profile_path is not None
+    if profile_path is None:  # checked above; says so to the type checker
+        raise click.UsageError("missing --profile")
+    try:
+        res, doc = _tune_one(
+            profile_path,
+            BusConfig(interface, channel, bitrate),
+            sim=sim,
+            seed=seed,
+            confirm=None if (sim or yes) else ask,
+            run=dict(dry_run=dry_run, store=store, repeat=repeat),
+            parent=report_dir or out_dir,
+            with_plots=report_dir is not None,
+        )
+    except (CanfftuneError, KeyboardInterrupt) as err:
+        if as_json:
+            click.echo(json.dumps({"error": error_json(err)}))
+        raise
+    _print_result(res, doc, as_json)
+
+
+def error_json(err: BaseException) -> dict[str, Any]:
+    """The ``error`` object of ``--json`` for a run that failed or never started."""
+    if isinstance(err, TuneFailed):
+        return err.as_json()
+    if isinstance(err, KeyboardInterrupt):
+        signum = signum_of(err)
+        return {
+            "step": None,
+            "cause": interrupt_text(signum),
+            "drive_state": "untouched",
+            "gains_restored": None,
+            "exit_code": 128 + signum,
+        }
+    code = err.exit_code if isinstance(err, CanfftuneError) else 1
+    return {
+        "step": None,
+        "cause": str(err),
+        "drive_state": "untouched",
+        "gains_restored": None,
+        "exit_code": code,
+    }
+
+
+def _tune_one(
+    profile_path: Path,
+    bus: BusConfig,
+    *,
+    sim: bool,
+    seed: int | None,
+    confirm: Callable[[str], bool] | None,
+    run: dict[str, Any],
+    parent: Path | None,
+    with_plots: bool,
+) -> tuple[TuneResult, dict[str, Any]]:
+    """One axis: the run in a new run folder inside ``parent``; its result and JSON document."""
     profile = load_profile(profile_path)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
-    out = report_dir or out_dir or Path("canfftune-runs") / f"{profile.drive.name}-{stamp}"
-    opts = TuneOptions(out_dir=out, store=store, dry_run=dry_run, repeat=repeat)
-    ui = RichReporter()
-    confirm = None if (sim or yes) else ask
-    with contextlib.ExitStack() as stack:
-        cfg = (
-            stack.enter_context(simulated_drive(profile_path, seed))
-            if sim
-            else BusConfig(interface, channel, bitrate)
-        )
-        net = stack.enter_context(network(cfg))
-        res = Run(make_drive(net, profile), opts, ui, confirm).execute()
+    out = new_run_dir(parent or Path("canfftune-runs"), profile.drive.name, stamp)
+    opts = TuneOptions(out_dir=out, bus=None if sim else bus.kwargs(), **run)
+    try:
+        with contextlib.ExitStack() as stack:
+            cfg = stack.enter_context(simulated_drive(profile_path, seed)) if sim else bus
+            net = stack.enter_context(network(cfg))
+            try:
+                res = Run(make_drive(net, profile), opts, RichReporter(), confirm).execute()
+            finally:
+                interrupts.settle()  # what is left is reporting: print it whole
+    finally:
+        with contextlib.suppress(OSError):
+            out.rmdir()  # only if the run wrote nothing (e.g. the bus did not open)
     doc = result_json(res)
     if res.outcome is not None:
         doc["files"]["report"] = str(write_json(out / "report.json", doc))
-        if report_dir is not None:
+        if with_plots:
             doc["files"]["plots"] = _plots(
-                report_dir, res, profile.scaling.position_counts_per_rev / (2 * math.pi)
+                out, res, profile.scaling.position_counts_per_rev / (2 * math.pi)
             )
             write_json(out / "report.json", doc)
+    return res, doc
+
+
+def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(doc))
         return

@@ -7,7 +7,7 @@ import pytest
 from click.testing import CliRunner
 
 from canfftune.cli import main
-from tests.helpers import sim_truth
+from tests.helpers import run_dir, sim_truth
 
 
 def tune(*args):
@@ -97,7 +97,8 @@ def test_json_shape_and_files(runs):
         with open(doc["files"][key]):
             pass
     backup = json.loads(open(doc["files"]["backup"]).read())
-    assert set(backup["objects"]) >= {"kaff", "kb", "kfff", "kc"}
+    assert backup["canfftune_backup"] == 2
+    assert {o["name"] for o in backup["objects"]} >= {"kaff", "kb", "kfff", "kc"}
 
 
 def test_trace_reidentifies_offline_to_the_same_numbers(runs):
@@ -129,7 +130,7 @@ def test_dry_run_moves_nothing(tmp_path):
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout)
     assert doc["tracking"] is None and doc["files"]["trace"] is None
-    assert (tmp_path / "backup.json").exists()
+    assert (run_dir(tmp_path) / "backup.json").exists()
 
 
 def test_limits_refused_before_motion(tmp_path):
@@ -141,7 +142,7 @@ def test_limits_refused_before_motion(tmp_path):
     r = tune("--profile", p, "--out", tmp_path / "o")
     assert r.exit_code == 1
     assert "exceeds the profile's limits" in error_line(r.stderr)
-    assert not (tmp_path / "o" / "trace.csv").exists()
+    assert not list((tmp_path / "o").glob("*/trace.csv"))
 
 
 def test_identity_mismatch_refused(tmp_path):
@@ -164,4 +165,5 @@ def test_gain_limit_refused_and_rolled_back(tmp_path):
     assert r.exit_code == 1
     line = error_line(r.stderr)
     assert "kc" in line and "old gains restored" in line
-    assert (tmp_path / "o" / "trace.csv").exists() and (tmp_path / "o" / "backup.json").exists()
+    run = run_dir(tmp_path / "o")
+    assert (run / "trace.csv").exists() and (run / "backup.json").exists()

@@ -29,12 +29,13 @@ import canopen
 import numpy as np
 from can.interfaces import virtual
 
+from canfftune.backup import check_against, read_backup, restore_backup
 from canfftune.bus import BusConfig, network
-from canfftune.drive import Drive
+from canfftune.drive import Drive, DriveNode
 from canfftune.motion import QuietReporter
 from canfftune.profile import Profile, profile_from_dict
 from canfftune.trace import read_trace
-from canfftune.tune import Run, TuneFailed, TuneOptions, TuneResult, restore_backup
+from canfftune.tune import Run, TuneFailed, TuneOptions, TuneResult
 from canfftune_sim.config import sim_config_from_dict
 from canfftune_sim.faults import FaultPlan
 from canfftune_sim.node import SimDrive
@@ -218,9 +219,10 @@ def _tool_network(
 
 
 def _restore(cfg: BusConfig, backup: Path, profile: Profile) -> None:
-    doc = json.loads(backup.read_text())
+    b = read_backup(backup)
+    check_against(b, profile)
     with network(cfg) as net:
-        restore_backup(Drive(net, profile, sdo_timeout_s=0.2), doc)
+        restore_backup(DriveNode(net, b.node_id, sdo_timeout_s=0.2), b)
 
 
 def check_guarantees(out: Outcome, row: str | None = None) -> None:
@@ -244,7 +246,8 @@ def check_guarantees(out: Outcome, row: str | None = None) -> None:
     backup = out.out_dir / "backup.json"
     if backup.exists():
         doc = json.loads(backup.read_text())
-        assert {n: o["value"] for n, o in doc["objects"].items()} == preset
+        assert doc["canfftune_backup"] == 2
+        assert {o["name"]: o["value"] for o in doc["objects"]} == preset
     elif out.error is not None:
         assert out.error.step in ("connect", "check", "backup"), out.line
     for csv in out.out_dir.glob("*.csv"):

@@ -14,6 +14,7 @@ from canfftune.cli import main
 from canfftune.drive import CW_QUICK_STOP, Drive
 from canfftune_sim.faults import Abort, FaultPlan
 from canfftune_sim.node import SimDrive
+from tests.helpers import run_dir
 
 from .harness import check_guarantees, run
 
@@ -134,7 +135,7 @@ def test_cli_one_line_exit_1_and_the_drive_left_safe(tmp_path, monkeypatch):
     assert (
         "recorder_data (0x2021:0); drive left SWITCH ON DISABLED, old gains restored" in errors[0]
     )
-    assert sim.state.name == "SWITCH_ON_DISABLED" and (tmp_path / "backup.json").exists()
+    assert sim.state.name == "SWITCH_ON_DISABLED" and (run_dir(tmp_path) / "backup.json").exists()
 
 
 def test_cli_ctrl_c_exits_130(tmp_path, monkeypatch):
@@ -155,3 +156,35 @@ def test_cli_ctrl_c_exits_130(tmp_path, monkeypatch):
         "error: excite failed: interrupted; drive left SWITCH ON DISABLED, old gains restored"
     ], r.stderr
     assert sim.state.name == "SWITCH_ON_DISABLED"
+
+
+def test_a_third_ctrl_c_stops_the_rollback_and_says_what_to_run(tmp_path, monkeypatch):
+    from canfftune import interrupts
+
+    monkeypatch.setattr(interrupts, "abandoned", lambda: True)
+    monkeypatch.setattr(interrupts, "presses", lambda: 3)
+    out = run(None, tmp_path, patch=lambda d, r: _interrupt_on_call(d, "program_status", 3))
+    assert out.exit_code == 130 and out.error is not None
+    assert out.error.drive_state == "unknown" and out.error.gains_restored is False
+    assert "rollback stopped before 'disable' after 3 Ctrl-C; done: stop" in out.line, out.line
+    assert "run canfftune restore" in out.line and "backup.json" in out.line
+    assert out.state != "OPERATION_ENABLED"  # the quick stop and the program stop went out
+
+
+def test_a_second_ctrl_c_while_making_safe_is_only_counted(tmp_path):
+    from canfftune import interrupts
+
+    def patch(d: Drive, r) -> None:  # noqa: ANN001
+        real = d.quick_stop
+
+        def quick_stop() -> None:  # the handler fires again: it must not raise now
+            interrupts._handler(2, None)
+            real()
+
+        _interrupt_on_call(d, "program_status", 3)
+        d.quick_stop = quick_stop  # type: ignore[method-assign]
+
+    with interrupts.handling():
+        out = run(None, tmp_path, patch=patch)
+    check_guarantees(out)
+    assert out.exit_code == 130 and out.line.endswith("old gains restored"), out.line

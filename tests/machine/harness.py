@@ -44,15 +44,20 @@ def axis(name: str, profile: str, node_id: int, extra: str = "") -> str:
 
 
 @contextlib.contextmanager
-def sims(machine: Machine) -> Iterator[tuple[dict[str, SimCspDrive], BusConfig]]:
-    """The machine's simulated drives on one virtual bus, by axis name."""
-    channel = f"machine-test-{uuid.uuid4().hex[:10]}"
+def sims(
+    machine: Machine, channel: str | None = None, only: tuple[str, ...] | None = None
+) -> Iterator[tuple[dict[str, SimCspDrive], BusConfig]]:
+    """The machine's simulated drives (or ``only`` those axes) on one virtual bus of their
+    own, by axis name; on ``channel`` (default a new one)."""
+    channel = channel or f"machine-test-{uuid.uuid4().hex[:10]}"
     net = canopen.Network(can.Bus(interface="virtual", channel=channel))
     net.NOTIFIER_CYCLE = 0.05
     net.connect()
     out: dict[str, SimCspDrive] = {}
     try:
         for a in machine.axes:
+            if only is not None and a.name not in only:
+                continue
             sim = SimCspDrive(
                 dataclasses.replace(load_sim_config(a.profile_path), node_id=a.node_id)
             )

@@ -12,7 +12,7 @@ from canfftune.bus import network
 from canfftune.machine import load_machine, run_machine
 from canfftune.motion import QuietReporter
 from canfftune.tune import TuneOptions
-from tests.helpers import sim_truth
+from tests.helpers import run_dir, sim_truth
 
 from .harness import axis, cli, sims
 
@@ -40,11 +40,13 @@ def _error_line(stderr):
 
 @pytest.fixture(scope="module")
 def machine_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("machine")
+    parent = tmp_path_factory.mktemp("machine")
     r = CliRunner().invoke(
-        cli, ["tune-machine", "--sim", "--machine", str(MACHINE), "--out", str(out), "--json"]
+        cli, ["tune-machine", "--sim", "--machine", str(MACHINE), "--out", str(parent), "--json"]
     )
     assert r.exit_code == 0, r.output + r.stderr
+    out = run_dir(parent)
+    assert out.name.startswith("sim-machine-")
     return json.loads(r.stdout), out, r.stderr
 
 
@@ -105,10 +107,11 @@ def test_a_failure_stops_the_machine_and_says_which(tmp_path):
     assert [a["status"] for a in doc["axes"]] == ["tuned", "failed", "untouched"]
     assert doc["ok"] is False and "identify failed" in doc["axes"][1]["error"]
     assert doc["axes"][2]["error"] == 'not run: axis z failed (on_failure = "stop")'
-    assert doc["axes"][1]["files"]["backup"] == str(tmp_path / "o" / "z" / "backup.json")
+    run = run_dir(tmp_path / "o")
+    assert doc["axes"][1]["files"]["backup"] == str(run / "z" / "backup.json")
     assert Path(doc["axes"][1]["files"]["trace"]).exists()  # kept for the post-mortem
     assert doc["axes"][2]["parameters"] is None and doc["axes"][2]["files"]["trace"] is None
-    assert not (tmp_path / "o" / "y").exists()
+    assert not (run / "y").exists()
 
 
 def test_continue_after_a_failure_leaves_the_failed_axis_safe(tmp_path):

@@ -97,3 +97,19 @@ def test_an_empty_bus_and_usage_errors():
         "error: --sim and --machine go together (the machine file says which drives to "
         "simulate) (see 'canfftune scan --help')"
     ]
+
+
+def test_two_devices_with_one_node_id_are_warned_about(tmp_path):
+    m = tmp_path / "m-machine.toml"
+    m.write_text(axis("a", "paper-axis.toml", 4) + axis("b", "vertical-axis.toml", 6))
+    machine = load_machine(m)
+    with sims(machine) as (_, bus), sims(machine, channel=bus.channel, only=("a",)):
+        args = ["scan", "--interface", "virtual", "--channel", bus.channel, "--wait-s", "0.3"]
+        r = CliRunner().invoke(cli, [*args, "--json"])
+        table = CliRunner().invoke(cli, args)
+    assert r.exit_code == 0, r.stderr
+    nodes = {n["node_id"]: n for n in json.loads(r.stdout)["nodes"]}
+    assert nodes[4]["answers"] == 2 and "two devices with node id 4" in nodes[4]["warning"]
+    assert nodes[6]["answers"] == 1 and nodes[6]["warning"] is None
+    assert table.exit_code == 0 and "warning" in table.stdout
+    assert "warning: node 4: 2 answers to one request" in table.stderr
