@@ -19,19 +19,21 @@ import math
 import sys
 import time
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
-from canfftune.drive import Drive, Recording
+from canfftune.config.profile import Profile, load_profile
+from canfftune.drive.recording import Recording
+from canfftune.drive.recording import to_trace as recording_to_trace
+from canfftune.drive.units import DriveUnits
 from canfftune.identify.current_loop import identify_current_loop
 from canfftune.identify.fit import FitSettings
-from canfftune.identify.gains import compute_gains
-from canfftune.identify.scurve import Trajectory, concatenate
-from canfftune.profile import Profile, load_profile
-from canfftune.results import fit_settings, identify_trace
-from canfftune.tune import plan_programs, tracking_of
+from canfftune.identify.gains import feedforward_gains
+from canfftune.planning.trajectory import Trajectory, concatenate
+from canfftune.workflow.analysis import fit_settings, identify_trace
+from canfftune.workflow.checks import plan_programs
+from canfftune.workflow.run import tracking_of
 from canfftune_sim.axis import SimAxis
 from canfftune_sim.config import SimConfig, load_sim_config
 
@@ -129,12 +131,8 @@ def play(
 
 
 def to_trace(profile: Profile, rec: Recording) -> Any:
-    """The tool's own scaling of a recording to an SI trace (Drive.to_trace, without a bus)."""
-    return Drive.to_trace(
-        SimpleNamespace(scaling=profile.scaling, profile=profile),  # type: ignore[arg-type]
-        rec,
-        {},
-    )
+    """The tool's own scaling of a recording to an SI trace (as the drive does, without a bus)."""
+    return recording_to_trace(rec, DriveUnits.from_profile(profile), {})
 
 
 PAPER_METHOD = FitSettings(
@@ -179,14 +177,16 @@ def one(
                 trace.columns["current_cmd_a"], trace.columns["current_a"], trace.fs_hz
             )
             lead = cl.lead_s
-        g = compute_gains(
+        units = DriveUnits.from_profile(profile)
+        si = feedforward_gains(
             vals["J_kgm2"],
             vals["B_nms_per_rad"],
             vals["Mf_nm"],
             vals["Ma_nm"],
-            profile.scaling,
+            units.kt_nm_per_a,
             lead_s=lead,
-        ).values()
+        )
+        g = units.drive_gains(si).values()
         before, _ = tracking_of(play(cfg, seed, val_prog, profile))
         after, _ = tracking_of(play(cfg, seed, val_prog, profile, g))
         res["ratio"] = before / after

@@ -12,7 +12,8 @@ import time
 import numpy as np
 
 from canfftune.identify.fit import FitSettings, fit_axis
-from canfftune.identify.scurve import MoveLimits, Segment, build_program
+from canfftune.planning.program import Segment, build_program
+from canfftune.planning.scurve import MoveLimits
 
 FS = 2500.0
 

@@ -16,12 +16,12 @@ from pathlib import Path
 
 import can
 
-from canfftune.bus import network
-from canfftune.cli.options import simulated_drive
-from canfftune.drive import Drive
-from canfftune.motion import QuietReporter
-from canfftune.profile import load_profile
-from canfftune.tune import Run, TuneOptions
+from canfftune.bus.network import network
+from canfftune.bus.simulated import simulated_bus
+from canfftune.config.profile import load_profile
+from canfftune.drive.drive import Drive
+from canfftune.motion.path import QuietReporter
+from canfftune.workflow.run import Run, TuneOptions
 
 
 def crc15(bits: list[int]) -> list[int]:
@@ -90,7 +90,7 @@ def main(profile: str = "profiles/paper-axis.toml") -> None:
     frames: list[can.Message] = []
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        with simulated_drive(Path(profile), None) as cfg:
+        with simulated_bus([(Path(profile), None)]) as cfg:
             spy = can.Bus(interface="virtual", channel=cfg.channel)
             notifier = can.Notifier(spy, [frames.append])
             with network(cfg) as net:

@@ -19,8 +19,8 @@ _SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 def _startup_signal(signum: int, frame: FrameType | None) -> None:
     if "--json" in sys.argv[1:]:  # scripts parse stdout: the same error object as a failed run
-        err = {"step": None, "cause": interrupt_text(signum), "drive_state": "untouched"}
-        err |= {"gains_restored": None, "exit_code": 128 + signum}
+        err: dict[str, object] = {"step": None, "cause": interrupt_text(signum)}
+        err |= {"drive_state": "untouched", "gains_restored": None, "exit_code": 128 + signum}
         os.write(1, (json.dumps({"error": err}) + "\n").encode())
     os.write(2, f"error: {interrupt_text(signum)}\n".encode())
     os._exit(128 + signum)

@@ -1,37 +1,48 @@
 """The one exception tree of canfftune.
 
-Every error the tool raises on purpose is a :class:`CanfftuneError`; the CLI prints it as one
-line and exits non-zero (``--debug`` shows the traceback)::
+Every error the tool raises on purpose is a :class:`CanfftuneError`; the command line prints it
+as one line and exits with its ``exit_code`` (``--debug`` shows the traceback)::
 
-    CanfftuneError
-     ├─ ProfileError(ValueError)       names the file, the key and the bad value
-     ├─ TraceError(ValueError)         a trace file that cannot be read as a trace
-     ├─ BusError                       wraps can.CanError / canopen errors
-     │   ├─ DriveTimeout(TimeoutError) no answer from the node
-     │   └─ SdoAbort                   .code and its CiA 301 text
-     ├─ DriveError                     identity mismatch, fault (0x603F), refused state change
-     ├─ IdentificationError            too little excitation, ill-conditioned, implausible
-     ├─ SafetyLimitError               a program or gain outside the profile's limits
-     ├─ BackupError(ValueError)        a backup file that cannot be used or does not match
-     └─ Interrupted                    Ctrl-C / SIGTERM / SIGHUP (exit 128 + the signal)
+    CanfftuneError                       exit 1 unless said
+     ├─ ProfileError(ValueError)         names the file, the key and the bad value
+     ├─ TraceError(ValueError)           a trace file that cannot be read as a trace
+     ├─ BackupError(ValueError)          a backup file that cannot be used or does not match
+     ├─ BusError                         wraps can.CanError / canopen errors
+     │   ├─ DriveTimeout(TimeoutError)   no answer from the node
+     │   └─ SdoAbort                     .code and its CiA 301 text (canopen's table)
+     ├─ DriveError                       identity mismatch, fault (0x603F), refused state
+     │                                   change, node reset, recorder or stream failure
+     ├─ IdentificationError              too little excitation, ill-conditioned, implausible
+     │   └─ ValidationError              the new gains did not reduce the tracking error
+     ├─ SafetyLimitError                 a program or gain outside the profile's limits
+     ├─ SimulationError                  the simulated drive cannot be set up or served
+     ├─ Interrupted                      Ctrl-C, SIGTERM, SIGHUP (exit 128 + the signal)
+     ├─ Declined                         the user said no to the motion: nothing moved
+     ├─ TuneFailed                       a run that stopped part-way: the step, the cause, the
+     │                                   drive's state and whether the old gains are back
+     └─ MachineFailed                    one or more axes of a machine failed
 
-    InterruptSignal(KeyboardInterrupt) what the signal handler raises (canfftune.interrupts)
+    KeyboardInterrupt
+     └─ InterruptSignal                  what the signal handler raises (workflow.interrupts):
+                                         not an Exception, so no library swallows it
 """
 
 from __future__ import annotations
 
 import signal
+from typing import Any
 
 
 class CanfftuneError(Exception):
     """Base of every error canfftune raises on purpose."""
 
-    #: process exit code the CLI uses (1 for every error; 130 for Ctrl-C)
+    #: process exit code the CLI uses (1 for every error; 128 + the signal for an interrupt)
     exit_code = 1
 
 
 class ProfileError(CanfftuneError, ValueError):
-    """A drive profile that cannot be used: bad TOML, missing/unknown key, bad value."""
+    """A profile or machine file that cannot be used: bad TOML, missing/unknown key, bad
+    value."""
 
     def __init__(self, path: str, key: str, message: str) -> None:
         self.path = path
@@ -43,6 +54,10 @@ class TraceError(CanfftuneError, ValueError):
     """A trace file that is missing, unreadable or not in the trace format."""
 
 
+class BackupError(CanfftuneError, ValueError):
+    """A backup file that cannot be read, is not a backup, or does not match the drive."""
+
+
 class BusError(CanfftuneError):
     """The CAN bus or the CANopen stack failed (wraps can.CanError and canopen errors)."""
 
@@ -51,40 +66,15 @@ class DriveTimeout(BusError, TimeoutError):
     """The node did not answer in time."""
 
 
-# CiA 301 table 22, the abort codes a drive may send.
-SDO_ABORT_TEXT: dict[int, str] = {
-    0x05030000: "toggle bit not alternated",
-    0x05040000: "SDO protocol timed out",
-    0x05040001: "client/server command specifier not valid or unknown",
-    0x05040002: "invalid block size",
-    0x05040003: "invalid sequence number",
-    0x05040004: "CRC error",
-    0x05040005: "out of memory",
-    0x06010000: "unsupported access to an object",
-    0x06010001: "attempt to read a write-only object",
-    0x06010002: "attempt to write a read-only object",
-    0x06020000: "object does not exist in the object dictionary",
-    0x06040041: "object cannot be mapped to the PDO",
-    0x06040042: "PDO length exceeded",
-    0x06040043: "general parameter incompatibility",
-    0x06040047: "general internal incompatibility in the device",
-    0x06060000: "access failed due to a hardware error",
-    0x06070010: "data type does not match, length of service parameter does not match",
-    0x06070012: "data type does not match, length of service parameter too high",
-    0x06070013: "data type does not match, length of service parameter too low",
-    0x06090011: "sub-index does not exist",
-    0x06090030: "invalid value for parameter",
-    0x06090031: "value of parameter written too high",
-    0x06090032: "value of parameter written too low",
-    0x06090036: "maximum value is less than minimum value",
-    0x060A0023: "resource not available",
-    0x08000000: "general error",
-    0x08000020: "data cannot be transferred or stored to the application",
-    0x08000021: "data cannot be transferred or stored because of local control",
-    0x08000022: "data cannot be transferred or stored because of the present device state",
-    0x08000023: "object dictionary not present or dynamic generation fails",
-    0x08000024: "no data available",
-}
+def abort_text(code: int) -> str:
+    """The CiA 301 text of an SDO abort code, from canopen's own table."""
+    from canopen.sdo.exceptions import SdoAbortedError  # canopen is loaded when a drive aborts
+
+    text = SdoAbortedError.CODES.get(code)
+    if not text:
+        return "unknown abort code"
+    # mid-sentence: "access failed ...", but "CRC error", "SDO toggle bit error" keep their case
+    return text[0].lower() + text[1:] if text[1:2].islower() else text
 
 
 class SdoAbort(BusError):
@@ -93,20 +83,27 @@ class SdoAbort(BusError):
     def __init__(self, code: int, what: str) -> None:
         self.code = code
         self.what = what
-        text = SDO_ABORT_TEXT.get(code, "unknown abort code")
-        super().__init__(f"SDO abort 0x{code:08X} ({text}) on {what}")
+        super().__init__(f"SDO abort 0x{code:08X} ({abort_text(code)}) on {what}")
 
 
 class DriveError(CanfftuneError):
-    """The drive is not the one expected, faulted, or refused a state change."""
+    """The drive is not the one expected, faulted, reset, or refused a state change."""
 
 
 class IdentificationError(CanfftuneError):
     """The data cannot identify the axis; the message says what to change."""
 
 
+class ValidationError(IdentificationError):
+    """The identified gains did not reduce the tracking error of the validation move."""
+
+
 class SafetyLimitError(CanfftuneError):
     """A motion or a gain outside the profile's limits; nothing was moved or written."""
+
+
+class SimulationError(CanfftuneError):
+    """The simulated drive is not installed, its ``[sim]`` table is bad, or it cannot serve."""
 
 
 def signal_name(signum: int) -> str:
@@ -124,7 +121,7 @@ def interrupt_text(signum: int) -> str:
 
 
 class InterruptSignal(KeyboardInterrupt):
-    """Ctrl-C, SIGTERM or SIGHUP arrived (raised by :mod:`canfftune.interrupts`); a
+    """Ctrl-C, SIGTERM or SIGHUP arrived (raised by :mod:`canfftune.workflow.interrupts`); a
     KeyboardInterrupt so that no library's ``except Exception`` swallows it."""
 
     def __init__(self, signum: int = signal.SIGINT) -> None:
@@ -134,11 +131,8 @@ class InterruptSignal(KeyboardInterrupt):
 
 def signum_of(err: BaseException) -> int:
     """The signal behind an interrupt (SIGINT for a plain KeyboardInterrupt)."""
-    return getattr(err, "signum", signal.SIGINT)
-
-
-class BackupError(CanfftuneError, ValueError):
-    """A backup file that cannot be read, is not a backup, or does not match the drive."""
+    signum: int = getattr(err, "signum", signal.SIGINT)
+    return signum
 
 
 class Interrupted(CanfftuneError):
@@ -148,3 +142,54 @@ class Interrupted(CanfftuneError):
         super().__init__(message)
         self.signum = signum
         self.exit_code = 128 + signum
+
+
+class Declined(CanfftuneError):
+    """The user declined the confirmation before the first motion; nothing moved."""
+
+
+class TuneFailed(CanfftuneError):
+    """A run that stopped part-way: ``step`` it stopped at, ``cause`` (the error, or the
+    interrupt), ``left`` (what the drive was left in, as the line says it), ``drive_state``
+    (the CiA 402 state read back, "untouched" or "unknown") and ``gains_restored`` (None: no
+    gain was changed). The exit code is the cause's (128 + the signal for an interrupt)."""
+
+    def __init__(
+        self,
+        step: str,
+        cause: BaseException,
+        left: str,
+        drive_state: str | None = None,
+        gains_restored: bool | None = None,
+    ) -> None:
+        self.step, self.cause, self.left = step, cause, left
+        self.drive_state = drive_state if drive_state is not None else left
+        self.gains_restored = gains_restored
+        if isinstance(cause, CanfftuneError):
+            self.exit_code = cause.exit_code
+        elif isinstance(cause, KeyboardInterrupt):
+            self.exit_code = 128 + signum_of(cause)
+        if isinstance(cause, KeyboardInterrupt):
+            self.what = interrupt_text(signum_of(cause))
+        else:
+            self.what = str(cause)
+        super().__init__(f"{step} failed: {self.what}; drive left {left}")
+
+    def as_json(self) -> dict[str, Any]:
+        """The ``error`` object of ``--json``: step, cause, drive state, gains restored."""
+        return {
+            "step": self.step,
+            "cause": self.what,
+            "drive_state": self.drive_state,
+            "gains_restored": self.gains_restored,
+            "exit_code": self.exit_code,
+        }
+
+
+class MachineFailed(CanfftuneError):
+    """One or more axes of a machine failed; the message says which, and what became of the
+    others. ``exit_code`` is 1, or 128 + the signal after an interrupt."""
+
+    def __init__(self, message: str, exit_code: int) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from canfftune.identify.scurve import MoveLimits, Segment, build_program
+from canfftune.planning.program import Segment, build_program
+from canfftune.planning.scurve import MoveLimits
 
 PAPER = {"j": 0.001, "b": 0.02, "mf": 0.5, "ma": 1.0, "kt": 0.5}
 FS = 2500.0

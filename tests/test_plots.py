@@ -3,21 +3,21 @@ from pathlib import Path
 
 import pytest
 
-from canfftune.bus import network
-from canfftune.cli.options import simulated_drive
-from canfftune.drive import Drive
-from canfftune.motion import QuietReporter
-from canfftune.profile import load_profile
-from canfftune.tune import Run, TuneOptions
+from canfftune.bus.network import network
+from canfftune.bus.simulated import simulated_bus
+from canfftune.config.profile import load_profile
+from canfftune.drive.drive import Drive
+from canfftune.motion.path import QuietReporter
+from canfftune.workflow.run import Run, TuneOptions
 
 pytest.importorskip("matplotlib")
 
 
 def test_report_pngs(tmp_path):
-    from canfftune.plots import write_plots
+    from canfftune.workflow.report import write_plots
 
     prof = load_profile("profiles/paper-axis.toml")
-    with simulated_drive(Path(prof.path), None) as cfg, network(cfg) as net:
+    with simulated_bus([(Path(prof.path), None)]) as cfg, network(cfg) as net:
         res = Run(Drive(net, prof), TuneOptions(out_dir=tmp_path), QuietReporter()).execute()
     paths = write_plots(tmp_path, res, 10000 / (2 * math.pi))
     assert {p.name for p in paths} == {"fit.png", "recording.png", "tracking.png", "summary.md"}

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
+from canfftune.config.profile import load_profile, profile_from_dict
 from canfftune.errors import ProfileError
-from canfftune.profile import load_profile, profile_from_dict
 
 PROFILES = sorted(p for p in Path("profiles").glob("*.toml") if "machine" not in p.name)
 BASE = tomllib.loads(Path("profiles/paper-axis.toml").read_text())

@@ -9,9 +9,9 @@ import copy
 import numpy as np
 import pytest
 
+from canfftune.config.profile import profile_from_dict
 from canfftune.errors import SafetyLimitError
-from canfftune.profile import profile_from_dict
-from canfftune.tune import check_current, peak_current_a, plan_programs
+from canfftune.workflow.checks import check_current, peak_current_a, plan_programs
 from tests.faults.harness import FAST, check_guarantees, run
 from tests.helpers import PAPER, model_current, paper_program
 

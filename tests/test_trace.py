@@ -3,7 +3,7 @@ import pytest
 from numpy.testing import assert_array_equal
 
 from canfftune.errors import TraceError
-from canfftune.trace import make_trace, read_trace, write_trace
+from canfftune.traces.trace import make_trace, read_trace, write_trace
 
 
 def _trace(n=100):

@@ -15,8 +15,8 @@ from typing import IO, Any
 
 import click
 
-from .. import interrupts
 from ..errors import CanfftuneError, interrupt_text, signum_of
+from ..workflow import interrupts
 from .console import err_console
 
 
@@ -24,6 +24,7 @@ class OneLineUsageError(click.UsageError):
     """A usage error shown as one line (click shows usage, hint and error on three)."""
 
     def show(self, file: IO[Any] | None = None) -> None:
+        """Print the one line (with the command's help hint) on stderr."""
         hint = f" (see '{self.ctx.command_path} --help')" if self.ctx is not None else ""
         err_console.print(
             f"error: {self.format_message()}{hint}",
@@ -35,12 +36,20 @@ class OneLineUsageError(click.UsageError):
 
 
 def _one_line(err: click.UsageError) -> OneLineUsageError:
+    """The usage error as one line."""
     if isinstance(err, OneLineUsageError):
         return err
     return OneLineUsageError(err.format_message(), err.ctx)
 
 
+def _say(text: str) -> None:
+    err_console.print(text, style="bold red", markup=False, highlight=False, soft_wrap=True)
+
+
 class _Group(click.Group):
+    """The command group: one-line errors, libraries' logs off unless --debug, the signal
+    handlers of :mod:`canfftune.workflow.interrupts` while a command runs."""
+
     def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
         try:
             return super().parse_args(ctx, args)
@@ -69,38 +78,26 @@ class _Group(click.Group):
         except CanfftuneError as err:
             if debug:
                 raise
-            err_console.print(
-                f"error: {err}", style="bold red", markup=False, highlight=False, soft_wrap=True
-            )
+            _say(f"error: {err}")
             ctx.exit(err.exit_code)
         except KeyboardInterrupt as err:
             if debug:
                 raise
             signum = signum_of(err)
-            err_console.print(
-                f"error: {interrupt_text(signum)}",
-                style="bold red",
-                markup=False,
-                highlight=False,
-                soft_wrap=True,
-            )
+            _say(f"error: {interrupt_text(signum)}")
             ctx.exit(128 + signum)
         except (click.exceptions.Exit, click.ClickException, click.Abort):
             raise
         except Exception as err:  # never a traceback for the user
             if debug:
                 raise
-            err_console.print(
-                f"internal error: {type(err).__name__}: {err} (rerun with --debug and report it)",
-                style="bold red",
-                markup=False,
-                highlight=False,
-                soft_wrap=True,
-            )
+            _say(f"internal error: {type(err).__name__}: {err} (rerun with --debug and report it)")
             ctx.exit(1)
 
 
-@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(
+    "canfftune", cls=_Group, context_settings={"help_option_names": ["-h", "--help"]}
+)
 @click.option("--debug", is_flag=True, help="Show tracebacks instead of one-line errors.")
 @click.version_option(package_name="canfftune")
 def main(debug: bool) -> None:

@@ -8,15 +8,19 @@ from pathlib import Path
 
 import click
 
+from ..config.profile import Profile, load_profile
+from ..drive.units import DriveUnits
 from ..errors import TraceError
-from ..profile import Profile, load_profile
-from ..results import fit_settings, identify_trace, outcome_json
-from ..trace import read_trace
+from ..identify.fit import CURRENT_CHOICES, CurrentChoice
+from ..traces.trace import read_trace
+from ..workflow.analysis import fit_settings, identify_trace
+from ..workflow.documents import outcome_json
 from .console import console
 from .render import fit_table, gains_table, parameter_table
 
 
 def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | None) -> float:
+    """Kt [N·m/A]: the flag, else the profile's, else the trace's metadata."""
     if flag is not None:
         return flag
     if profile is not None:
@@ -50,7 +54,7 @@ def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | 
 @click.option("--cutoff-hz", type=float, help="Filter cutoff [Hz] (overrides the profile).")
 @click.option(
     "--current",
-    type=click.Choice(["auto", "measured", "command"]),
+    type=click.Choice(CURRENT_CHOICES),
     help="Which current to fit (overrides the profile).",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
@@ -59,7 +63,7 @@ def identify(
     profile_path: Path | None,
     kt_nm_per_a: float | None,
     cutoff_hz: float | None,
-    current: str | None,
+    current: CurrentChoice | None,
     as_json: bool,
 ) -> None:
     """Identify J, B, Mf and Ma from TRACE (CSV or .npz) and compute the feedforward gains.
@@ -74,7 +78,7 @@ def identify(
         tr,
         kt,
         settings,
-        profile.scaling if profile else None,
+        DriveUnits.from_profile(profile) if profile else None,
         profile.limits if profile else None,
         with_lead=profile is not None and "ff_lead" in profile.objects,
     )

@@ -1,17 +1,14 @@
-"""Options shared by the commands that talk to a drive: python-can's bus flags and --sim."""
+"""Options shared by the commands that talk to a drive: python-can's bus flags, --sim's usage
+rules, and the confirmation prompt."""
 
 from __future__ import annotations
 
-import uuid
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
-from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import click
 
-from ..bus import BusConfig
-from ..errors import CanfftuneError
+from ..bus.network import BusConfig
 
 F = Callable[..., Any]
 
@@ -39,40 +36,19 @@ def bus_options(f: F) -> F:
     return f
 
 
-@contextmanager
-def simulated_drive(profile_path: Path, seed: int | None) -> Iterator[BusConfig]:
-    """The simulated drive of the profile's [sim] table, on a fresh in-process virtual bus."""
-    import can
-    import canopen
-
-    try:
-        from canfftune_sim.csp import SimCspDrive as SimDrive
-    except ImportError as err:  # pragma: no cover - installed with the distribution
-        raise CanfftuneError(f"the simulated drive is not installed ({err})") from err
-    channel = f"canfftune-sim-{uuid.uuid4().hex[:12]}"
-    try:
-        sim = SimDrive.from_profile(profile_path, seed=seed)
-    except (ValueError, OSError) as err:
-        raise CanfftuneError(f"{profile_path}: [sim]: {err}") from err
-    net = canopen.Network(sim.wrap_bus(can.Bus(interface="virtual", channel=channel)))
-    net.NOTIFIER_CYCLE = 0.1  # how long a shutdown waits for the receive thread [s]
-    net.connect()
-    try:
-        sim.attach(net)
-        yield BusConfig("virtual", channel, None)
-    finally:
-        sim.close()
-        net.disconnect()
+def check_sim(sim: bool, bus: BusConfig) -> None:
+    """``--sim`` brings its own bus: refuse bus flags with it."""
+    if sim and (bus.interface or bus.channel or bus.bitrate):
+        raise click.UsageError(
+            "--sim runs on its own in-process bus: leave out --interface/--channel/--bitrate"
+        )
 
 
 def check_run_options(
     sim: bool, bus: BusConfig, seed: int | None, dry_run: bool, store: bool
 ) -> None:
     """Usage errors shared by `tune --profile` and `tune --machine`."""
-    if sim and (bus.interface or bus.channel or bus.bitrate):
-        raise click.UsageError(
-            "--sim runs on its own in-process bus: leave out --interface/--channel/--bitrate"
-        )
+    check_sim(sim, bus)
     if seed is not None and not sim:
         raise click.UsageError("--seed sets the simulated drive's noise: it needs --sim")
     if dry_run and store:

@@ -4,14 +4,15 @@ from __future__ import annotations
 
 from rich.table import Table
 
+from ..drive.units import Gains
 from ..identify.fit import PARAMETER_UNITS, Identification
-from ..identify.gains import Gains
-from ..tune import Tracking
+from ..workflow.run import Tracking
 
 _LABELS = ("J  inertia", "B  viscous friction", "Mf Coulomb friction", "Ma constant torque")
 
 
 def parameter_table(ident: Identification) -> Table:
+    """The identified J, B, Mf, Ma with their 95 % interval and unit."""
     t = Table(title="Identified mechanics", title_justify="left")
     t.add_column("parameter")
     t.add_column("value", justify="right")
@@ -24,6 +25,7 @@ def parameter_table(ident: Identification) -> Table:
 
 
 def gains_table(gains: Gains) -> Table:
+    """The gains in the drive's units."""
     t = Table(title="Feedforward gains (drive units)", title_justify="left")
     t.add_column("gain")
     t.add_column("value", justify="right")
@@ -34,6 +36,7 @@ def gains_table(gains: Gains) -> Table:
 
 
 def fit_table(ident: Identification) -> Table:
+    """R², residual, condition, samples, current, filter."""
     t = Table(title="Fit", title_justify="left")
     t.add_column("diagnostic")
     t.add_column("value", justify="right")
@@ -47,6 +50,7 @@ def fit_table(ident: Identification) -> Table:
 
 
 def tracking_table(tr: Tracking) -> Table:
+    """Peak and RMS tracking error [counts] without and with feedforward."""
     t = Table(title="Validation move: tracking error", title_justify="left")
     t.add_column("")
     t.add_column("without FF", justify="right")

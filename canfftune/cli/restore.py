@@ -7,14 +7,14 @@ from pathlib import Path
 
 import click
 
-from .. import interrupts
-from ..backup import check_against, read_backup, restore_backup
-from ..bus import BusConfig, network
-from ..drive import DriveNode
+from ..bus.network import BusConfig, network
+from ..bus.simulated import simulated_bus
+from ..config.profile import load_profile
+from ..drive.node import DriveNode
 from ..errors import BackupError
-from ..profile import load_profile
+from ..workflow.backup import check_against, read_backup, restore_backup
 from .console import console
-from .options import bus_options, simulated_drive
+from .options import bus_options, check_sim
 
 
 @click.command()
@@ -42,10 +42,7 @@ def restore(
     sim: bool,
 ) -> None:
     """Write the gains saved in BACKUP back into the drive it was taken from."""
-    if sim and (interface or channel or bitrate):
-        raise click.UsageError(
-            "--sim runs on its own in-process bus: leave out --interface/--channel/--bitrate"
-        )
+    check_sim(sim, BusConfig(interface, channel, bitrate))
     b = read_backup(backup)
     if profile_path is None and b.version == 1:
         if b.profile is None:
@@ -58,13 +55,12 @@ def restore(
         raise click.UsageError("--sim needs --profile (its [sim] table describes the drive)")
     with contextlib.ExitStack() as stack:
         cfg = (
-            stack.enter_context(simulated_drive(sim_profile, None))
+            stack.enter_context(simulated_bus([(sim_profile, None)]))
             if sim and sim_profile is not None
             else BusConfig(interface, channel, bitrate)
         )
         net = stack.enter_context(network(cfg))
-        with interrupts.deferred():  # once started, all of it: never half a set of gains
-            values = restore_backup(DriveNode(net, b.node_id), b)
+        values = restore_backup(DriveNode(net, b.node_id), b)
     console.print(
         "restored and read back: " + ", ".join(f"{k} = {v:.7g}" for k, v in values.items())
     )

@@ -10,11 +10,13 @@ from typing import Any
 import click
 from rich.table import Table
 
-from ..bus import BusConfig, network
-from ..machine import fitting_profiles, load_machine, load_profiles, scan_bus
+from ..bus.network import BusConfig, network
+from ..bus.simulated import simulated_bus
+from ..config.machine import load_machine
+from ..config.profile import Profile
+from ..workflow.scan import NodeInfo, fitting_profiles, load_profiles, scan_bus
 from .console import console, err_console
-from .machine import simulated_machine
-from .options import bus_options
+from .options import bus_options, check_sim
 
 
 def _hex(v: int | None) -> str | None:
@@ -61,10 +63,7 @@ def scan(
     as_json: bool,
 ) -> None:
     """List the CANopen nodes on the bus with their identity and the profiles that fit."""
-    if sim and (interface or channel or bitrate):
-        raise click.UsageError(
-            "--sim runs on its own in-process bus: leave out --interface/--channel/--bitrate"
-        )
+    check_sim(sim, BusConfig(interface, channel, bitrate))
     if sim != (machine_path is not None):
         raise click.UsageError(
             "--sim and --machine go together (the machine file says which drives to simulate)"
@@ -74,38 +73,52 @@ def scan(
     for text in problems:
         err_console.print(f"skipped {text}", style="yellow", markup=False, highlight=False)
     with contextlib.ExitStack() as stack:
-        cfg = (
-            stack.enter_context(simulated_machine(load_machine(machine_path)))
-            if machine_path is not None
-            else BusConfig(interface, channel, bitrate)
-        )
+        if machine_path is not None:
+            drives = [(a.profile_path, a.node_id) for a in load_machine(machine_path).axes]
+            cfg = stack.enter_context(simulated_bus(drives))
+        else:
+            cfg = BusConfig(interface, channel, bitrate)
         net = stack.enter_context(network(cfg))
         nodes = scan_bus(net, wait_s)
-    rows: list[dict[str, Any]] = []
-    for n in nodes:
-        fits = fitting_profiles(n, profiles)
-        rows.append(
-            {
-                "node_id": n.node_id,
-                "device_type": _hex(n.device_type),
-                "vendor_id": _hex(n.vendor_id),
-                "product_code": _hex(n.product_code),
-                "revision": _hex(n.revision),
-                "serial": _hex(n.serial),
-                "device_name": n.device_name,
-                "answers": n.answers,
-                "warning": n.warning,
-                "profiles": [
-                    {"name": p.drive.name, "path": p.path, "motion": p.drive.motion} for p in fits
-                ],
-            }
-        )
+    rows = [_row(n, fitting_profiles(n, profiles)) for n in nodes]
     if as_json:
         click.echo(json.dumps({"nodes": rows}))
         return
     if not rows:
         console.print("no node answered")
         return
+    console.print(_table(nodes, rows))
+    for n in nodes:
+        if n.warning:
+            err_console.print(
+                f"warning: node {n.node_id}: {n.warning}",
+                style="yellow",
+                markup=False,
+                highlight=False,
+                soft_wrap=True,
+            )
+
+
+def _row(n: NodeInfo, fits: list[Profile]) -> dict[str, Any]:
+    """One node as JSON."""
+    return {
+        "node_id": n.node_id,
+        "device_type": _hex(n.device_type),
+        "vendor_id": _hex(n.vendor_id),
+        "product_code": _hex(n.product_code),
+        "revision": _hex(n.revision),
+        "serial": _hex(n.serial),
+        "device_name": n.device_name,
+        "answers": n.answers,
+        "warning": n.warning,
+        "profiles": [
+            {"name": p.drive.name, "path": p.path, "motion": p.drive.motion} for p in fits
+        ],
+    }
+
+
+def _table(nodes: list[NodeInfo], rows: list[dict[str, Any]]) -> Table:
+    """The nodes as a table (a warning column if any node has one)."""
     t = Table(title="Nodes on the bus", title_justify="left")
     warned = any(n.warning for n in nodes)
     cols = ("node", "vendor", "product", "revision", "name", "fitting profiles")
@@ -122,13 +135,4 @@ def scan(
             ", ".join(p["name"] for p in r["profiles"]) or "none",
             *((n.warning or "",) if warned else ()),
         )
-    console.print(t)
-    for n in nodes:
-        if n.warning:
-            err_console.print(
-                f"warning: node {n.node_id}: {n.warning}",
-                style="yellow",
-                markup=False,
-                highlight=False,
-                soft_wrap=True,
-            )
+    return t

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from ..errors import CanfftuneError
+from ..errors import BusError, SimulationError
 from .console import err_console
 from .options import bus_options
 
@@ -39,19 +39,18 @@ def sim(
             cfg = can.util.load_config(config={"interface": interface, "channel": channel})
         except can.CanInterfaceNotImplementedError as err:
             if interface is not None:
-                raise CanfftuneError(
+                raise BusError(
                     f"CAN interface {interface!r} is not available ({err}); "
                     "install its driver/python package or choose another "
                     "--interface"
                 ) from err
-            raise CanfftuneError(
-                f"no usable CAN interface configured ({err}); pass --interface"
-            ) from err
+            raise BusError(f"no usable CAN interface configured ({err}); pass --interface") from err
         interface, channel = cfg.get("interface"), cfg.get("channel")
     if interface is None:
         raise click.UsageError("no CAN interface: pass --interface (e.g. remote)")
 
     def ready(description: str) -> None:
+        """The sim says it is up."""
         err_console.print(f"{description} (from {profile_path}); Ctrl-C stops it", highlight=False)
 
     try:
@@ -66,7 +65,7 @@ def sim(
     except KeyboardInterrupt:
         err_console.print("stopped")
     except (OSError, ValueError, ImportError, can.CanError) as err:
-        raise CanfftuneError(
+        raise SimulationError(
             f"cannot serve the simulated drive on {interface}:{channel} "
             f"({type(err).__name__}: {err})"
         ) from err

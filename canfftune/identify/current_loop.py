@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from scipy import optimize, signal
@@ -40,10 +41,11 @@ class CurrentLoop:
     dead_cycles: int
     rms_a: float
     fs_hz: float
-    source: str
+    source: Literal["identified", "profile"]
 
     @property
     def tau_ci95_s(self) -> tuple[float, float]:
+        """95 % interval of tau [s]."""
         return (self.tau_s - Z95 * self.tau_stderr_s, self.tau_s + Z95 * self.tau_stderr_s)
 
     @property
@@ -88,13 +90,30 @@ def identify_current_loop(
     hi = max_tau_s if max_tau_s is not None else 50.0 * dt
     lo = 0.02 * dt
     i0 = float(y[0])
+    log_tau, dead = _best_fit(u, y, dt, lo, hi, i0)
+    tau = math.exp(log_tau)
+    if tau >= 0.99 * hi or tau <= 1.01 * lo:
+        raise IdentificationError(
+            f"current-loop time constant at the search bound ({tau:.3g} s):"
+            " check that the recorded command and current belong together"
+        )
+    resid, se = _tau_stderr(u, y, tau, dead, i0, fs_hz)
+    return CurrentLoop(
+        tau, se, dead, math.sqrt(float(resid @ resid) / y.size), float(fs_hz), "identified"
+    )
+
+
+def _best_fit(
+    u: FloatArray, y: FloatArray, dt: float, lo: float, hi: float, i0: float
+) -> tuple[float, int]:
+    """log(tau [s]) and the dead time [cycles] with the least squared output error."""
 
     def rss(log_tau: float, dead: int) -> float:
         a = math.exp(-dt / math.exp(log_tau))
         r = y - _response(u, a, dead, i0)
         return float(r @ r)
 
-    best: tuple[float, float, int] | None = None
+    best = (math.inf, math.log(lo), 0)
     for dead in range(MAX_DEAD_CYCLES + 1):
         res = optimize.minimize_scalar(
             rss,
@@ -103,17 +122,17 @@ def identify_current_loop(
             method="bounded",
             options={"xatol": 1e-8},
         )
-        if best is None or res.fun < best[0]:
+        if dead == 0 or res.fun < best[0]:
             best = (float(res.fun), float(res.x), dead)
-    assert best is not None
-    _, log_tau, dead = best
-    tau = math.exp(log_tau)
-    if tau >= 0.99 * hi or tau <= 1.01 * lo:
-        raise IdentificationError(
-            f"current-loop time constant at the search bound ({tau:.3g} s):"
-            " check that the recorded command and current belong together"
-        )
-    # standard error: Gauss-Newton on tau with batch-means residual variance
+    return best[1], best[2]
+
+
+def _tau_stderr(
+    u: FloatArray, y: FloatArray, tau: float, dead: int, i0: float, fs_hz: float
+) -> tuple[FloatArray, float]:
+    """Residual [A] and standard error of tau [s]: Gauss-Newton on tau with the residual
+    variance from batch means (the residual of a regulating loop is not white)."""
+    dt = 1.0 / fs_hz
     a = math.exp(-dt / tau)
     resid = y - _response(u, a, dead, i0)
     h = tau * 1e-4
@@ -130,7 +149,4 @@ def identify_current_loop(
     else:
         omega = float(g @ g)
     jtj = float(sens @ sens)
-    se = math.sqrt(omega) / jtj if jtj > 0 else math.inf
-    return CurrentLoop(
-        tau, se, dead, math.sqrt(float(resid @ resid) / y.size), float(fs_hz), "identified"
-    )
+    return resid, math.sqrt(omega) / jtj if jtj > 0 else math.inf

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,6 +21,12 @@ from scipy import linalg
 
 from ..errors import IdentificationError
 from .signals import FloatArray, current_loop_model, derivative, keep_mask, lowpass_zero_phase
+
+#: which current to fit: measured if the trace has it ("auto"), only measured, or the command
+CurrentChoice = Literal["auto", "measured", "command"]
+CURRENT_CHOICES: tuple[CurrentChoice, ...] = ("auto", "measured", "command")
+#: the current that was fitted: measured, or the command through the current-loop model
+FittedCurrent = Literal["measured", "command-model"]
 
 PARAMETER_NAMES = ("J_kgm2", "B_nms_per_rad", "Mf_nm", "Ma_nm")
 PARAMETER_UNITS = ("kg·m²", "N·m·s/rad", "N·m", "N·m")
@@ -44,7 +51,7 @@ class FitSettings:
     filter_order: int = 2
     min_speed_rad_s: float = 3.0
     guard_s: float = 0.01
-    current: str = "auto"
+    current: CurrentChoice = "auto"
     current_loop_tau_s: float = 0.0
     filter_sign: bool = True
 
@@ -58,6 +65,7 @@ class Estimate:
 
     @property
     def ci95(self) -> tuple[float, float]:
+        """95 % interval (large-sample), SI units."""
         return (self.value - Z95 * self.stderr, self.value + Z95 * self.stderr)
 
 
@@ -78,18 +86,21 @@ class Identification:
     cond: float
     samples_used: int
     samples_excluded: int
-    current: str
+    current: FittedCurrent
     cutoff_hz: float
     fs_hz: float
 
     @property
     def estimates(self) -> tuple[Estimate, Estimate, Estimate, Estimate]:
+        """J, B, Mf, Ma in that order."""
         return (self.j_kgm2, self.b_nms_per_rad, self.mf_nm, self.ma_nm)
 
     def values(self) -> dict[str, float]:
+        """The values by JSON name (``J_kgm2``, ...), SI units."""
         return {k: e.value for k, e in zip(PARAMETER_NAMES, self.estimates, strict=True)}
 
     def stderrs(self) -> dict[str, float]:
+        """The standard errors by JSON name, SI units."""
         return {k: e.stderr for k, e in zip(PARAMETER_NAMES, self.estimates, strict=True)}
 
 
@@ -115,7 +126,7 @@ def _require_finite(name: str, x: FloatArray) -> None:
 
 def choose_current(
     current_a: FloatArray | None, command_a: FloatArray | None, fs_hz: float, settings: FitSettings
-) -> tuple[FloatArray, str]:
+) -> tuple[FloatArray, FittedCurrent]:
     """The current to fit [A] and its name ("measured" or "command-model")."""
     want = settings.current
     if want in ("auto", "measured") and current_a is not None:
@@ -170,21 +181,26 @@ def _check_plausible(a_mat: FloatArray, torque_nm: FloatArray, x: FloatArray, r2
             )
 
 
-def fit_axis(
-    fs_hz: float,
-    velocity_rad_s: FloatArray,
-    kt_nm_per_a: float,
-    current_a: FloatArray | None = None,
-    current_cmd_a: FloatArray | None = None,
-    settings: FitSettings | None = None,
-) -> tuple[Identification, FitData]:
-    """Identify J [kg·m²], B [N·m·s/rad], Mf [N·m], Ma [N·m] from uniformly sampled velocity
-    [rad/s] and current [A] (measured, or the command, see :func:`choose_current`).
+@dataclass(frozen=True)
+class _Conditioned:
+    """The filtered signals of a trace and the samples kept for the fit."""
 
-    Raises IdentificationError, with what to change, when the data cannot identify the axis.
-    """
-    s = settings or FitSettings()
-    w = np.asarray(velocity_rad_s, dtype=np.float64)
+    torque_nm: FloatArray
+    velocity_rad_s: FloatArray
+    sign: FloatArray
+    acceleration_rad_s2: FloatArray
+    keep: NDArray[np.bool_]
+    current: FittedCurrent
+
+
+def _check_inputs(
+    fs_hz: float,
+    w: FloatArray,
+    kt_nm_per_a: float,
+    currents: tuple[FloatArray | None, FloatArray | None],
+    s: FitSettings,
+) -> None:
+    """Refuse data the fit cannot use (too short, non-finite, mismatched, bad cutoff)."""
     if w.ndim != 1 or w.size < MIN_SAMPLES:
         raise IdentificationError(
             f"the trace has {w.size} samples; at least {MIN_SAMPLES} are "
@@ -199,25 +215,40 @@ def fit_axis(
             f"cutoff {s.cutoff_hz} Hz must lie between 0 and Fs/2 = {0.5 * fs_hz} Hz"
         )
     _require_finite("velocity_rad_s", w)
-    for name, x in (("current_a", current_a), ("current_cmd_a", current_cmd_a)):
+    for name, x in zip(("current_a", "current_cmd_a"), currents, strict=True):
         if x is not None:
             if np.shape(x) != w.shape:
                 raise IdentificationError(f"{name} has {np.size(x)} samples, velocity {w.size}")
             _require_finite(name, np.asarray(x, dtype=np.float64))
-    i, which = choose_current(current_a, current_cmd_a, fs_hz, s)
 
+
+def _condition(
+    fs_hz: float,
+    w: FloatArray,
+    kt_nm_per_a: float,
+    i: FloatArray,
+    which: FittedCurrent,
+    s: FitSettings,
+) -> _Conditioned:
+    """Filter torque, velocity and the sign column alike, differentiate, and keep the samples
+    away from standstill and from the filter's start-up at both ends."""
     dt = 1.0 / fs_hz
     filt = lowpass_zero_phase(np.vstack([kt_nm_per_a * i, w]), fs_hz, s.cutoff_hz, s.filter_order)
     torque, wf = filt[0], filt[1]
     sign = np.sign(wf)
     sf = lowpass_zero_phase(sign, fs_hz, s.cutoff_hz, s.filter_order) if s.filter_sign else sign
     acc = derivative(wf, dt)
-
     guard = int(math.ceil(s.guard_s * fs_hz))
     keep = keep_mask(wf, s.min_speed_rad_s, guard)
     edge = int(math.ceil(fs_hz / s.cutoff_hz))  # filter start-up transients at both ends
     keep[:edge] = False
     keep[-edge:] = False
+    return _Conditioned(torque, wf, sf, acc, keep, which)
+
+
+def _check_excitation(c: _Conditioned, s: FitSettings) -> None:
+    """Enough fast samples, motion both ways, and a constant-velocity phase."""
+    keep, wf = c.keep, c.velocity_rad_s
     n_keep = int(keep.sum())
     if n_keep < MIN_SAMPLES:
         raise IdentificationError(
@@ -231,7 +262,7 @@ def fit_axis(
             f"no reversal: {n_pos} samples move forward, {n_keep - n_pos} backward; Coulomb "
             "friction and constant torque need motion in both directions (out-and-back moves)"
         )
-    a_k = acc[keep]
+    a_k = c.acceleration_rad_s2[keep]
     steady = np.abs(a_k) < 0.05 * float(np.max(np.abs(a_k)))
     if int(np.count_nonzero(steady)) < max(MIN_PER_DIRECTION, 0.05 * n_keep):
         raise IdentificationError(
@@ -239,8 +270,21 @@ def fit_axis(
             "speed; use segments long enough to reach their velocity"
         )
 
-    a_mat = np.column_stack([a_k, wf[keep], sf[keep], np.ones(n_keep)])
-    b_vec = torque[keep]
+
+@dataclass(frozen=True)
+class _Solution:
+    """The least-squares solution: parameters, standard errors [SI], R², RSS, condition."""
+
+    x: FloatArray
+    se: FloatArray
+    r2: float
+    rss: float
+    cond: float
+
+
+def _solve(a_mat: FloatArray, b_vec: FloatArray, block: int) -> _Solution:
+    """QR least squares on column-scaled regressors (never the normal equations), with the
+    batch-means covariance over blocks of ``block`` rows."""
     scale = np.sqrt(np.mean(a_mat**2, axis=0))
     if np.any(scale == 0):
         raise IdentificationError(
@@ -259,45 +303,81 @@ def fit_axis(
         )
     x_s = linalg.solve_triangular(r, q.T @ b_vec, check_finite=False)
     x = x_s / scale
-    model_k = a_mat @ x
-    resid = b_vec - model_k
+    resid = b_vec - a_mat @ x
     r_inv = linalg.solve_triangular(r, np.eye(4), check_finite=False)
-    block = max(1, int(math.ceil(4.0 * fs_hz / s.cutoff_hz)))
     cov_s = _batch_cov(a_s, resid, r_inv, block)
     se = np.sqrt(np.maximum(np.diag(cov_s), 0.0)) / scale
-
     ss_tot = float(np.sum((b_vec - b_vec.mean()) ** 2))
     rss = float(resid @ resid)
     r2 = 1.0 - rss / ss_tot if ss_tot > 0 else 0.0
-    j, b = float(x[0]), float(x[1])
+    return _Solution(x, se, r2, rss, cond)
+
+
+def _check_signs(sol: _Solution) -> None:
+    """An inertia must be positive, a viscous friction not clearly negative."""
+    j, b = float(sol.x[0]), float(sol.x[1])
     if j <= 0:
         raise IdentificationError(
             f"implausible inertia J = {j:.4g} kg·m² (must be > 0): check the sign and unit of "
             "Kt, current and velocity (rad/s, A)"
         )
-    if b < 0 and -b > 3.0 * float(se[1]):
+    if b < 0 and -b > 3.0 * float(sol.se[1]):
         raise IdentificationError(
             f"implausible viscous friction B = {b:.4g} N·m·s/rad (negative): check velocity units "
             "(rad/s) and that current and velocity are time-aligned"
         )
-    _check_plausible(a_mat, b_vec, x, r2)
-    est = [Estimate(float(v), float(e)) for v, e in zip(x, se, strict=True)]
+
+
+def fit_axis(
+    fs_hz: float,
+    velocity_rad_s: FloatArray,
+    kt_nm_per_a: float,
+    current_a: FloatArray | None = None,
+    current_cmd_a: FloatArray | None = None,
+    settings: FitSettings | None = None,
+) -> tuple[Identification, FitData]:
+    """Identify J [kg·m²], B [N·m·s/rad], Mf [N·m], Ma [N·m] from uniformly sampled velocity
+    [rad/s] at ``fs_hz`` [Hz] and current [A] (measured, or the command, see
+    :func:`choose_current`) with the torque constant ``kt_nm_per_a`` [N·m/A].
+
+    Raises IdentificationError, with what to change, when the data cannot identify the axis.
+    """
+    s = settings or FitSettings()
+    w = np.asarray(velocity_rad_s, dtype=np.float64)
+    _check_inputs(fs_hz, w, kt_nm_per_a, (current_a, current_cmd_a), s)
+    i, which = choose_current(current_a, current_cmd_a, fs_hz, s)
+    c = _condition(fs_hz, w, kt_nm_per_a, i, which, s)
+    _check_excitation(c, s)
+    keep = c.keep
+    n_keep = int(keep.sum())
+    a_mat = np.column_stack(
+        [c.acceleration_rad_s2[keep], c.velocity_rad_s[keep], c.sign[keep], np.ones(n_keep)]
+    )
+    b_vec = c.torque_nm[keep]
+    sol = _solve(a_mat, b_vec, max(1, int(math.ceil(4.0 * fs_hz / s.cutoff_hz))))
+    _check_signs(sol)
+    _check_plausible(a_mat, b_vec, sol.x, sol.r2)
+    est = [Estimate(float(v), float(e)) for v, e in zip(sol.x, sol.se, strict=True)]
     ident = Identification(
         j_kgm2=est[0],
         b_nms_per_rad=est[1],
         mf_nm=est[2],
         ma_nm=est[3],
-        r2=r2,
-        rms_nm=math.sqrt(rss / n_keep),
-        cond=cond,
+        r2=sol.r2,
+        rms_nm=math.sqrt(sol.rss / n_keep),
+        cond=sol.cond,
         samples_used=n_keep,
         samples_excluded=int(w.size - n_keep),
-        current=which,
+        current=c.current,
         cutoff_hz=s.cutoff_hz,
         fs_hz=fs_hz,
     )
-    model = acc * x[0] + wf * x[1] + sf * x[2] + x[3]
+    x = sol.x
+    model = c.acceleration_rad_s2 * x[0] + c.velocity_rad_s * x[1] + c.sign * x[2] + x[3]
     data = FitData(
-        t_s=np.arange(w.size, dtype=np.float64) * dt, torque_nm=torque, model_nm=model, keep=keep
+        t_s=np.arange(w.size, dtype=np.float64) * (1.0 / fs_hz),
+        torque_nm=c.torque_nm,
+        model_nm=model,
+        keep=keep,
     )
     return ident, data

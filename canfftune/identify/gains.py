@@ -1,110 +1,55 @@
-"""Feedforward gains from identified mechanics, unit-correct (METHOD.md), in the drive's units.
+"""Feedforward gains from identified mechanics, in SI (docs/method.md, "Gains").
 
-The drive adds ``Kaff*DesAcc + KB*DesVel + Kfff*sign(DesVel) + Kc`` to its current command.
-Each gain is the torque the term must supply, divided by Kt and expressed in the drive's output
-unit, per unit of the drive's input for that term:
+A drive adds ``Kaff*DesAcc + KB*DesVel + Kfff*sign(DesVel) + Kc`` to its current command. In SI
+each gain is the current its term must supply per unit of the desired motion, the torque of the
+model term divided by the torque constant Kt [N·m/A]::
 
-    Kaff = J  * c_acc * out / Kt      c_acc: [rad/s²] per unit of DesAcc the drive uses
-    KB   = B  * c_vel * out / Kt      c_vel: [rad/s] per unit of DesVel the drive uses
-    Kfff = Mf * out / Kt              out: current counts per A (Kdt), or 1 for amperes
-    Kc   = Ma * out / Kt
+    Kaff = J  / Kt     [A per rad/s²]    (J  [kg·m²])
+    KB   = B  / Kt     [A per rad/s]     (B  [N·m·s/rad])
+    Kfff = Mf / Kt     [A]               (Mf [N·m], Coulomb friction)
+    Kc   = Ma / Kt     [A]               (Ma [N·m], constant torque, e.g. gravity)
 
-e.g. DesAcc in counts/sample²: c_acc = 2π·Fs²/Kdp, so Kaff = 2π·J·Kdt·Fs²/(Kt·Kdp).
+and the feedforward lead [s] (how far ahead DesVel/DesAcc are evaluated) cancels the current
+loop's lag. Pure arithmetic on plain floats; expressing the gains in a drive's own units
+(counts per sample, current counts, ...) is :class:`canfftune.drive.units.DriveUnits`' job.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from ..profile import Scaling
-
-TWO_PI = 2.0 * math.pi
-
 
 @dataclass(frozen=True)
-class Gain:
-    name: str
-    value: float
-    unit: str
+class FeedforwardGains:
+    """The feedforward of an axis in SI: current [A] per unit of desired acceleration
+    [rad/s²] and velocity [rad/s], the Coulomb and constant currents [A], and the lead [s]
+    (None: the drive has no lead parameter)."""
+
+    kaff_a_per_rad_s2: float
+    kb_a_per_rad_s: float
+    kfff_a: float
+    kc_a: float
+    lead_s: float | None = None
 
 
-@dataclass(frozen=True)
-class Gains:
-    """The four feedforward gains in the drive's units."""
-
-    kaff: Gain
-    kb: Gain
-    kfff: Gain
-    kc: Gain
-    #: how far ahead the drive evaluates DesVel/DesAcc (cancels the current loop's lag), if
-    #: the drive has such a parameter
-    ff_lead: Gain | None = None
-
-    def _all(self) -> tuple[Gain, ...]:
-        g = (self.kaff, self.kb, self.kfff, self.kc)
-        return g if self.ff_lead is None else (*g, self.ff_lead)
-
-    def as_dict(self) -> dict[str, Gain]:
-        return {g.name: g for g in self._all()}
-
-    def values(self) -> dict[str, float]:
-        return {g.name: g.value for g in self._all()}
-
-
-def acceleration_unit_rad_s2(unit: str, scaling: Scaling) -> float:
-    """[rad/s²] per one unit of DesAcc as the drive expresses it."""
-    counts_to_rad = TWO_PI / scaling.position_counts_per_rev
-    return {
-        "counts/sample^2": counts_to_rad * scaling.fs_hz**2,
-        "counts/s^2": counts_to_rad,
-        "rad/s^2": 1.0,
-        "rev/s^2": TWO_PI,
-    }[unit]
-
-
-def velocity_unit_rad_s(unit: str, scaling: Scaling) -> float:
-    """[rad/s] per one unit of DesVel as the drive expresses it."""
-    counts_to_rad = TWO_PI / scaling.position_counts_per_rev
-    return {
-        "counts/sample": counts_to_rad * scaling.fs_hz,
-        "counts/s": counts_to_rad,
-        "rad/s": 1.0,
-        "rev/s": TWO_PI,
-    }[unit]
-
-
-def output_per_amp(scaling: Scaling) -> float:
-    """Drive output units per ampere of current command."""
-    return scaling.current_counts_per_a if scaling.gain_output == "current_counts" else 1.0
-
-
-def compute_gains(
+def feedforward_gains(
     j_kgm2: float,
     b_nms_per_rad: float,
     mf_nm: float,
     ma_nm: float,
-    scaling: Scaling,
+    kt_nm_per_a: float,
     lead_s: float | None = None,
-) -> Gains:
-    """Unit-correct feedforward gains for the drive described by ``scaling``; with ``lead_s``
-    [s] also the feedforward lead in the drive's ``ff_lead_unit`` (cycles or s)."""
-    out_unit = "current counts" if scaling.gain_output == "current_counts" else "A"
-    per_nm = output_per_amp(scaling) / scaling.kt_nm_per_a
-    c_acc = acceleration_unit_rad_s2(scaling.kaff_input, scaling)
-    c_vel = velocity_unit_rad_s(scaling.kb_input, scaling)
-    return Gains(
-        kaff=Gain("kaff", j_kgm2 * c_acc * per_nm, f"{out_unit} per {scaling.kaff_input}"),
-        kb=Gain("kb", b_nms_per_rad * c_vel * per_nm, f"{out_unit} per {scaling.kb_input}"),
-        kfff=Gain("kfff", mf_nm * per_nm, out_unit),
-        kc=Gain("kc", ma_nm * per_nm, out_unit),
-        ff_lead=None
-        if lead_s is None
-        else Gain(
-            "ff_lead",
-            lead_s * scaling.fs_hz if scaling.ff_lead_unit == "cycles" else lead_s,
-            scaling.ff_lead_unit,
-        ),
+) -> FeedforwardGains:
+    """The SI gains of an axis with inertia ``j_kgm2`` [kg·m²], viscous friction
+    ``b_nms_per_rad`` [N·m·s/rad], Coulomb friction ``mf_nm`` and constant torque ``ma_nm``
+    [N·m] driven through the torque constant ``kt_nm_per_a`` [N·m/A]; ``lead_s`` [s] passes
+    through (see the module docstring)."""
+    return FeedforwardGains(
+        kaff_a_per_rad_s2=j_kgm2 / kt_nm_per_a,
+        kb_a_per_rad_s=b_nms_per_rad / kt_nm_per_a,
+        kfff_a=mf_nm / kt_nm_per_a,
+        kc_a=ma_nm / kt_nm_per_a,
+        lead_s=lead_s,
     )
 
 
@@ -119,7 +64,9 @@ def paper_gains(
     fs_hz: float,
 ) -> dict[str, float]:
     """The paper's eq. 7, for comparison with its table 3 only: it measures Kaff's angle in
-    revolutions and KB's velocity in rad/s, so these are not gains for a drive."""
+    revolutions and KB's velocity in rad/s, so these are not gains for a drive. Inputs in SI
+    (see :func:`feedforward_gains`), the drive's current [counts/A] and position
+    [counts/rev] resolution and its loop rate [Hz]."""
     k = current_counts_per_a / kt_nm_per_a
     return {
         "kaff": j_kgm2 * k * fs_hz**2 / position_counts_per_rev,

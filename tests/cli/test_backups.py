@@ -16,7 +16,7 @@ from click.testing import CliRunner
 
 from canfftune.cli import main
 from canfftune.errors import BackupError
-from canfftune.trace import write_new
+from canfftune.traces.files import write_new
 from canfftune_sim.csp import SimCspDrive
 
 PROFILE = Path("profiles/paper-axis.toml").resolve()
@@ -119,7 +119,7 @@ def test_a_version_1_backup_still_restores_with_its_profile(tmp_path):
 
 
 def test_a_broken_backup_is_one_clean_error(tmp_path):
-    from canfftune.backup import backup_from_dict
+    from canfftune.workflow.backup import backup_from_dict
 
     with pytest.raises(BackupError, match="not a canfftune backup"):
         backup_from_dict({"canfftune_backup": 3}, "x.json")

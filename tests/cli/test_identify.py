@@ -7,7 +7,7 @@ import pytest
 from click.testing import CliRunner
 
 from canfftune.cli import main
-from canfftune.trace import make_trace, write_trace
+from canfftune.traces.trace import make_trace, write_trace
 from tests.helpers import FS, PAPER, model_current, paper_program
 
 PROFILE = "profiles/paper-axis.toml"

@@ -22,6 +22,8 @@ import pytest
 
 PROFILE = "profiles/paper-axis.toml"
 DISABLED = ("READY TO SWITCH ON", "SWITCH ON DISABLED")
+#: the steps in the order a run goes through them (the signal may land a step later)
+ORDER = ("connect", "check", "backup", "excite", "capture", "identify", "validate", "write")
 #: (moment, the stderr line that marks it, the step the run stops at; None: before any step)
 MOMENTS = [
     ("importing numpy", r"\|\s+numpy$", None),
@@ -95,10 +97,12 @@ def _check(code: int, doc: dict, lines: list[str], step: str | None, signum: int
     if step is None:  # stopped before the run began: nothing was opened on the drive
         assert err["step"] is None and err["drive_state"] == "untouched", err
         return
-    assert err["step"] == step and last.startswith(f"error: {step} failed: interrupted"), last
+    got = err["step"]
+    assert got in ORDER and ORDER.index(got) >= ORDER.index(step), (got, step)
+    assert last.startswith(f"error: {got} failed: interrupted"), last
     if err["drive_state"] == "untouched":
         # stopped before the first write (excite: before the gains were zeroed)
-        assert step in ("connect", "check", "backup", "excite") and "untouched" in last, last
+        assert got in ("connect", "check", "backup", "excite") and "untouched" in last, last
         assert err["gains_restored"] is None
         return
     assert err["drive_state"] in DISABLED, err

@@ -13,9 +13,8 @@ from typing import Any
 import can
 import canopen
 
-from canfftune.csp import make_drive
-from canfftune.drive import Drive
-from canfftune.profile import Profile, profile_from_dict
+from canfftune.config.profile import Profile, profile_from_dict
+from canfftune.drive.drive import Drive
 from canfftune_sim.config import sim_config_from_dict
 from canfftune_sim.csp import SimCspDrive
 
@@ -66,7 +65,7 @@ class Bench:
 def bench(
     prof: Profile | None = None, doc: dict[str, Any] | None = None, **sim_kw: Any
 ) -> Iterator[Bench]:
-    """The sim of the profile's [sim] table and a tool-side drive (make_drive) on one bus."""
+    """The sim of the profile's [sim] table and a tool-side drive on one bus."""
     prof = prof or profile()
     doc = doc or tomllib.loads(Path(prof.path).read_text())
     channel = f"csp-test-{uuid.uuid4().hex[:10]}"
@@ -80,7 +79,7 @@ def bench(
         net.NOTIFIER_CYCLE = 0.05
         net.connect()
         try:
-            yield Bench(sim, net, make_drive(net, prof, sdo_timeout_s=0.3), prof)
+            yield Bench(sim, net, Drive(net, prof, sdo_timeout_s=0.3), prof)
         finally:
             net.disconnect()
     finally:

@@ -16,8 +16,8 @@ import time
 import tomllib
 from pathlib import Path
 
-from canfftune.profile import profile_from_dict
-from canfftune.tune import Run, TuneOptions
+from canfftune.config.profile import profile_from_dict
+from canfftune.workflow.run import Run, TuneOptions
 from canfftune_sim.config import sim_config_from_dict
 
 from .harness import CSP_PROFILE, OFFSETS_PROFILE, Quiet, bench

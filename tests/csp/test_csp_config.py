@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from canfftune.csp_config import PdoSpec, csp_config
+from canfftune.config.csp import PdoSpec, csp_config
+from canfftune.config.profile import load_profile, profile_from_dict
 from canfftune.errors import ProfileError
-from canfftune.profile import load_profile, profile_from_dict
 
 from .harness import CSP_PROFILE, OFFSETS_PROFILE, document
 
@@ -78,7 +78,7 @@ U16 = {"index": 0x2030, "subindex": 0, "type": "uint16"}
             "csp.cycle_hz",
             "0x1006 takes whole microseconds",
         ),
-        ({"cycle_hz": "fast"}, None, "csp.cycle_hz", "= 'fast': expected a finite number"),
+        ({"cycle_hz": "fast"}, None, "csp.cycle_hz", "= 'fast': expected a number"),
         ({"pacing": "asap"}, None, "csp.pacing", "'asap': expected one of wall_clock, lockstep"),
         ({"gap": "skip"}, None, "csp.gap", "'skip': expected one of refuse, interpolate"),
         ({"max_gap_cycles": 0}, None, "csp.max_gap_cycles", "= 0: expected an integer 1..1000"),

@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from canfftune.csp import CspDrive, CspPath, make_drive
-from canfftune.drive import Drive, Recording
-from canfftune.errors import DriveError, ProfileError
-from canfftune.identify.scurve import MoveLimits, Segment, build_program
-from canfftune.motion import make_path
+from canfftune.drive.recording import Recording
+from canfftune.errors import DriveError
+from canfftune.motion.csp.path import CspPath
+from canfftune.motion.select import make_path
+from canfftune.planning.program import Segment, build_program
+from canfftune.planning.scurve import MoveLimits
 
 from .harness import OFFSETS_PROFILE, Quiet, bench, profile
 
@@ -49,8 +50,7 @@ def test_records_at_the_capture_rate_what_it_sent():
     prof = profile(cycle_hz=500.0)
     with bench(prof) as b:
         path, rec = _play(b)
-        st = path.stats[-1]
-        assert isinstance(b.drive, CspDrive)
+        st = path.runs[-1]
         assert b.sim.cycles_per_sync == pytest.approx(5.0)
         assert b.sim.pdos.rpdo[0].can_id == 0x201 and b.sim.pdos.tpdo[1].can_id == 0x281
     assert rec.fs_hz == 500.0
@@ -105,7 +105,7 @@ def test_missing_tpdos_refused():
     text = str(err.value)
     assert "the move: TPDO2 missing in 2 of" in text and "longest gap 2 cycles" in text
     assert "first at cycle 300" in text and "csp.gap = 'refuse'" in text
-    assert path.stats[-1].missed == 2
+    assert path.runs[-1].missed == 2
 
 
 def test_missing_tpdos_interpolated():
@@ -116,7 +116,7 @@ def test_missing_tpdos_interpolated():
         profile(tpdo_timeout_s=0.02, gap="interpolate"), tpdo_fault=_fault_at({300, 301}, 1, "drop")
     ) as b:
         path, rec = _play(b)
-    st = path.stats[-1]
+    st = path.runs[-1]
     assert (st.missed, st.interpolated, st.longest_gap) == (2, 2, 2)
     for name in ("position_actual", "current_actual"):  # both in TPDO1
         v, v0 = rec.channels[name], clean.channels[name]
@@ -137,7 +137,7 @@ def test_late_tpdos_are_counted_and_placed_by_the_sync_counter():
         clean = _play(b)[1]
     with bench(profile(tpdo_timeout_s=0.02), tpdo_fault=_fault_at({100, 400}, 1, "delay")) as b:
         path, rec = _play(b)
-    st = path.stats[-1]
+    st = path.runs[-1]
     assert st.late >= 2 and st.missed == 0
     for name in clean.channels:  # the echo put each late frame where it belongs
         np.testing.assert_array_equal(rec.channels[name], clean.channels[name])
@@ -153,7 +153,7 @@ def test_without_an_echo_a_late_frame_is_a_missed_cycle():
     )
     with bench(prof, tpdo_fault=_fault_at({150}, 2, "delay")) as b:
         path, _ = _play(b)
-    st = path.stats[-1]
+    st = path.runs[-1]
     assert st.missed == 1 and st.late == 1 and st.interpolated == 1
 
 
@@ -170,39 +170,32 @@ def test_a_fault_during_the_stream_stops_it():
 
 def test_torque_offsets_are_streamed_from_the_upstream_gains():
     with bench(profile(OFFSETS_PROFILE)) as b:
-        d = b.drive
-        assert isinstance(d, CspDrive) and d.upstream_names == ("kaff", "kb", "kfff", "kc")
-        assert d.read_gains() == {}  # the drive has none, the upstream controller none yet
-        path, _ = _play(b)
+        path = make_path(b.drive)
+        assert isinstance(path, CspPath) and path.upstream is not None
+        assert path.upstream.names == ("kaff", "kb", "kfff", "kc")
+        gains = path.gains
+        assert gains.read() == {}  # the drive has none, the upstream controller none yet
+        path.play(MOVE, CHANNELS, "move", Quiet())
         assert b.sim.torque_offset == 0  # no gains: no offsets
-        d.write_gains({"kaff": 0.002, "kb": 0.04, "kfff": 1.0, "kc": 2.0})
-        assert d.verify_gains({"kc": 2.0}) == {"kc": 2.0}
+        gains.write({"kaff": 0.002, "kb": 0.04, "kfff": 1.0, "kc": 2.0})
+        assert gains.verify({"kc": 2.0}) == {"kc": 2.0}
         path.play(MOVE, CHANNELS, "move", Quiet())
         # at rest at the end: Kc = 2 A -> 1 N·m = 200 per mille of the 5 N·m rated torque
         assert b.sim.torque_offset == 200
         assert path.rated_torque_nm == pytest.approx(5.0)
 
 
-def test_plain_drive_times_at_the_capture_rate_but_cannot_keep_upstream_gains():
+def test_traces_are_timed_at_the_capture_rate():
     with bench(profile(cycle_hz=500.0)) as b:
-        tr = Drive(b.net, b.profile).to_trace(
-            Recording(500.0, {"position_actual": np.arange(10.0)}), {}
-        )
+        tr = b.drive.to_trace(Recording(500.0, {"position_actual": np.arange(10.0)}), {})
         assert tr.fs_hz == pytest.approx(500.0) and tr.metadata["fs_hz"] == "500.0"
-    with bench(profile(OFFSETS_PROFILE)) as b:
-        with pytest.raises(ProfileError, match=r"csp.feedforward: = 'torque_offset'"):
-            CspPath(Drive(b.net, b.profile))
-        assert isinstance(make_drive(b.net, b.profile), CspDrive)
-
-
-def test_cspdrive_times_traces_at_the_recording_rate():
     with bench(profile(cycle_hz=1000.0)) as b:
         rec = Recording(
             1000.0, {"position_actual": np.arange(50.0), "velocity_actual": np.full(50, 1000.0)}
         )
         tr = b.drive.to_trace(rec, {})
         assert tr.fs_hz == pytest.approx(1000.0) and tr.metadata["fs_hz"] == "1000.0"
-        assert b.drive.scaling.fs_hz == 2500.0  # restored
+        assert b.drive.units.fs_hz == 2500.0  # the drive's own rate is untouched
 
 
 def test_a_drive_without_csp_is_refused_before_any_mapping(monkeypatch):
@@ -231,4 +224,4 @@ def test_sync_cob_id_and_cycle_period_object_are_written():
         assert (b.sim.sync_cob_id, b.sim.cycle_period_us, b.sim.sync_overflow) == (0x90, 2000, 240)
         assert b.sim.pdos.rpdo[1].can_id == 0x333 and not b.sim.pdos.rpdo[0].valid
         assert b.sim.syncs == rec.channels["position_demand"].size
-    assert path.stats[-1].missed == 0
+    assert path.runs[-1].missed == 0

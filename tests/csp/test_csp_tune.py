@@ -9,7 +9,7 @@ from click.testing import CliRunner
 
 import canfftune_sim.node
 from canfftune.cli import main
-from canfftune.tune import Run, TuneOptions
+from canfftune.workflow.run import Run, TuneOptions
 from canfftune_sim.csp import SimCspDrive
 from tests.helpers import sim_truth
 

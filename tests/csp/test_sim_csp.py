@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from canopen.sdo import SdoAbortedError
 
-from canfftune.motion import TablePath
-from canfftune.profile import load_profile
+from canfftune.config.profile import load_profile
+from canfftune.motion.table import TablePath
 from canfftune_sim.config import load_sim_config
 from canfftune_sim.csp import SimCspDrive
 from canfftune_sim.node import SimDrive
@@ -217,19 +217,22 @@ def test_streams_are_deterministic_and_follow_the_setpoints():
 
 def test_the_table_drive_is_unchanged():
     """Everything of SimDrive works the same on SimCspDrive: the same recording, byte-exact."""
-    from canfftune.drive import Drive
-    from canfftune.identify.scurve import MoveLimits, Segment, build_program
+    from canfftune.drive.drive import Drive
+    from canfftune.drive.gains import DriveGains
+    from canfftune.planning.program import Segment, build_program
+    from canfftune.planning.scurve import MoveLimits
 
     traj = build_program([Segment(20.0, MoveLimits(100.0, 2000.0, 1e5))], 2500.0, 0.02, 0.02)
     out = []
     for cls in (SimDrive, SimCspDrive):
         with client(cls, remote=False) as (sim, net, _):
             drive = Drive(net, load_profile("profiles/paper-axis.toml"), sdo_timeout_s=0.5)
-            drive.write_gains({"kaff": 7854.0, "kc": 2000.0})
+            gains = DriveGains(drive)
+            gains.write({"kaff": 7854.0, "kc": 2000.0})
             rec = TablePath(drive, poll_s=0.001).play(
                 traj, ("position_demand", "position_actual", "current_actual"), "move", Quiet()
             )
-            assert drive.read_gains()["kaff"] == 7854.0
+            assert gains.read()["kaff"] == 7854.0
             out.append(rec)
     for name in out[0].channels:
         np.testing.assert_array_equal(out[0].channels[name], out[1].channels[name])

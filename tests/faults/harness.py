@@ -2,8 +2,8 @@
 
 :func:`run` builds a fast axis (the paper axis at 1 kHz with a quarter of the travel: a whole run
 takes well under a second), presets "earlier" gains in the drive (stored, so a reset brings them
-back), injects a :class:`~canfftune_sim.faults.FaultPlan`, runs :class:`canfftune.tune.Run` with
-small timeouts and returns what happened, read from the tool *and* from the simulated drive's
+back), injects a :class:`~canfftune_sim.faults.FaultPlan`, runs
+:class:`canfftune.workflow.run.Run` with small timeouts and returns what happened, read from the tool *and* from the simulated drive's
 inside (its state and the gains in force, not what the bus says). :func:`check_guarantees`
 asserts the guarantees of README "Faults and guarantees"; every fault test calls it, and
 :data:`SUMMARY` collects the outcomes for the table printed at the end of the session.
@@ -29,13 +29,15 @@ import canopen
 import numpy as np
 from can.interfaces import virtual
 
-from canfftune.backup import check_against, read_backup, restore_backup
-from canfftune.bus import BusConfig, network
-from canfftune.drive import Drive, DriveNode
-from canfftune.motion import QuietReporter
-from canfftune.profile import Profile, profile_from_dict
-from canfftune.trace import read_trace
-from canfftune.tune import Run, TuneFailed, TuneOptions, TuneResult
+from canfftune.bus.network import BusConfig, network
+from canfftune.config.profile import Profile, profile_from_dict
+from canfftune.drive.drive import Drive
+from canfftune.drive.node import DriveNode
+from canfftune.errors import TuneFailed
+from canfftune.motion.path import QuietReporter
+from canfftune.traces.trace import read_trace
+from canfftune.workflow.backup import check_against, read_backup, restore_backup
+from canfftune.workflow.run import Run, TuneOptions, TuneResult
 from canfftune_sim.config import sim_config_from_dict
 from canfftune_sim.faults import FaultPlan
 from canfftune_sim.node import SimDrive

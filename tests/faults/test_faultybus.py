@@ -12,9 +12,10 @@ import canopen
 import pytest
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
-from canfftune.drive import Drive
+from canfftune.drive.drive import Drive
+from canfftune.drive.table import ProgramTable
 from canfftune.errors import CanfftuneError, DriveTimeout
-from canfftune.identify.scurve import hold
+from canfftune.planning.trajectory import hold
 from canfftune_sim.faults import FaultPlan, FaultState, FaultyBus
 
 from .harness import FAST_PROFILE, PRESET, sim_on_bus
@@ -144,9 +145,10 @@ def test_start_is_not_sent_twice_after_a_lost_answer(bench):
     # the drive starts the program but its answer is lost: the tool asks the recorder
     # (armed -> recording) instead of sending the start again
     sim, drive = _drive(bench)
+    table = ProgramTable(drive)
     traj = hold(1000.0, 0.5)
-    drive.load_program(traj)
-    drive.arm_recorder(["position_actual"], len(traj))
+    table.load_program(traj)
+    table.arm_recorder(["position_actual"], len(traj))
     drive.enable()
     sdo = drive.node.sdo
     real_send = sdo.send_request
@@ -159,7 +161,7 @@ def test_start_is_not_sent_twice_after_a_lost_answer(bench):
             sdo.responses.get(timeout=1.0)  # the drive answered: lose that answer
 
     sdo.send_request = send
-    drive.start_program()
+    table.start_program()
     starts = [r for r in sim.requests if r == ("value", 0x2011, 1, 1)]
     assert dropped and len(starts) == 1
     drive.disable()
@@ -167,11 +169,12 @@ def test_start_is_not_sent_twice_after_a_lost_answer(bench):
 
 def test_check_ready_refuses_a_program_someone_else_runs(bench):
     sim, drive = _drive(bench)
+    table = ProgramTable(drive)
     traj = hold(1000.0, 30.0)  # long enough to still run when the check reads it
-    drive.load_program(traj)
+    table.load_program(traj)
     drive.enable()
     sim.realtime = True  # paced: it keeps running while the check reads the status
-    drive.start_program()
+    table.start_program()
     with pytest.raises(CanfftuneError, match="playing a program"):
         drive.check_ready()
     drive.disable()

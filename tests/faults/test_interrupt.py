@@ -4,14 +4,14 @@ again during the rollback; the CLI says so in one line and exits 130."""
 
 from __future__ import annotations
 
-import threading
-import time
-
 import pytest
 from click.testing import CliRunner
 
+from canfftune.bus.clock import MonotonicClock
 from canfftune.cli import main
-from canfftune.drive import CW_QUICK_STOP, Drive
+from canfftune.drive.cia402 import Controlword
+from canfftune.drive.drive import Drive
+from canfftune.drive.table import ProgramTable
 from canfftune_sim.faults import Abort, FaultPlan
 from canfftune_sim.node import SimDrive
 from tests.helpers import run_dir
@@ -41,36 +41,43 @@ def _after_last(requests, op, index, sub):
 
 
 def test_ctrl_c_in_a_status_poll_quick_stops_before_the_next_poll(tmp_path):
-    out = run(None, tmp_path, patch=lambda d, r: _interrupt_on_call(d, "program_status", 3))
+    out = run(
+        None, tmp_path, patch=lambda d, r: _interrupt_on_call(r.path.table, "program_status", 2)
+    )
     check_guarantees(out, "Ctrl-C during the motion (in a poll, between polls, twice)")
     assert out.exit_code == 130 and "excite failed: interrupted" in out.line, out.line
     after = _after_last(out.sim.requests, "read", 0x2011, 2)  # the last poll that got through
     values = [r for r in after if r[0] == "value"]
-    assert values[0][1:] == (0x6040, 0, CW_QUICK_STOP), after  # the first command: quick stop
+    assert values[0][1:] == (0x6040, 0, Controlword.QUICK_STOP), (
+        after
+    )  # the first command: quick stop
     assert ("read", 0x2011, 2, None) not in after  # no poll in between
 
 
-def test_ctrl_c_between_polls(tmp_path, monkeypatch):
-    real_sleep = time.sleep
-    main_thread = threading.main_thread()
-    state = {"n": 0}
+class _InterruptingClock(MonotonicClock):
+    """The real clock, but the second wait between polls is a Ctrl-C."""
 
-    def sleep(seconds: float) -> None:
-        if threading.current_thread() is main_thread and seconds == 0.02:
-            state["n"] += 1
-            if state["n"] == 2:
-                raise KeyboardInterrupt
-        real_sleep(seconds)
+    def __init__(self) -> None:
+        self.waits = 0
 
-    monkeypatch.setattr(time, "sleep", sleep)
-    out = run(None, tmp_path)
+    def sleep_until(self, t: float) -> None:
+        self.waits += 1
+        if self.waits == 2:
+            raise KeyboardInterrupt
+        super().sleep_until(t)
+
+
+def test_ctrl_c_between_polls(tmp_path):
+    clock = _InterruptingClock()
+    out = run(None, tmp_path, opts={"clock": clock})
     check_guarantees(out, "Ctrl-C during the motion (in a poll, between polls, twice)")
-    assert state["n"] >= 2 and out.exit_code == 130, out.line
+    assert clock.waits == 2 and out.exit_code == 130, out.line
+    assert "failed: interrupted" in out.line, out.line
 
 
 def test_ctrl_c_again_during_the_rollback(tmp_path):
     def patch(d: Drive, r) -> None:  # noqa: ANN001
-        _interrupt_on_call(d, "program_status", 3)
+        _interrupt_on_call(r.path.table, "program_status", 2)
         _interrupt_on_call(d, "quick_stop", 1)  # the second Ctrl-C hits the quick stop
 
     out = run(None, tmp_path, patch=patch)
@@ -139,7 +146,7 @@ def test_cli_one_line_exit_1_and_the_drive_left_safe(tmp_path, monkeypatch):
 
 
 def test_cli_ctrl_c_exits_130(tmp_path, monkeypatch):
-    real = Drive.program_status
+    real = ProgramTable.program_status
     calls = [0]
 
     def poll(self):  # noqa: ANN001
@@ -148,7 +155,7 @@ def test_cli_ctrl_c_exits_130(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(self)
 
-    monkeypatch.setattr(Drive, "program_status", poll)
+    monkeypatch.setattr(ProgramTable, "program_status", poll)
     r, sim = _cli_with(monkeypatch, FaultPlan(), "--out", str(tmp_path))
     assert r.exit_code == 130, r.stderr
     errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
@@ -159,11 +166,13 @@ def test_cli_ctrl_c_exits_130(tmp_path, monkeypatch):
 
 
 def test_a_third_ctrl_c_stops_the_rollback_and_says_what_to_run(tmp_path, monkeypatch):
-    from canfftune import interrupts
+    from canfftune.workflow import interrupts
 
     monkeypatch.setattr(interrupts, "abandoned", lambda: True)
     monkeypatch.setattr(interrupts, "presses", lambda: 3)
-    out = run(None, tmp_path, patch=lambda d, r: _interrupt_on_call(d, "program_status", 3))
+    out = run(
+        None, tmp_path, patch=lambda d, r: _interrupt_on_call(r.path.table, "program_status", 2)
+    )
     assert out.exit_code == 130 and out.error is not None
     assert out.error.drive_state == "unknown" and out.error.gains_restored is False
     assert "rollback stopped before 'disable' after 3 Ctrl-C; done: stop" in out.line, out.line
@@ -172,7 +181,7 @@ def test_a_third_ctrl_c_stops_the_rollback_and_says_what_to_run(tmp_path, monkey
 
 
 def test_a_second_ctrl_c_while_making_safe_is_only_counted(tmp_path):
-    from canfftune import interrupts
+    from canfftune.workflow import interrupts
 
     def patch(d: Drive, r) -> None:  # noqa: ANN001
         real = d.quick_stop
@@ -181,7 +190,7 @@ def test_a_second_ctrl_c_while_making_safe_is_only_counted(tmp_path):
             interrupts._handler(2, None)
             real()
 
-        _interrupt_on_call(d, "program_status", 3)
+        _interrupt_on_call(r.path.table, "program_status", 2)
         d.quick_stop = quick_stop  # type: ignore[method-assign]
 
     with interrupts.handling():

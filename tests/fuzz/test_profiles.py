@@ -16,9 +16,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from canfftune.config.profile import load_profile, profile_from_dict
 from canfftune.errors import CanfftuneError, ProfileError
-from canfftune.profile import load_profile, profile_from_dict
-from canfftune.tune import plan_programs
+from canfftune.workflow.checks import plan_programs
 
 from .summary import record
 

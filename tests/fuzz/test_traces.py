@@ -15,16 +15,18 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from canfftune.config.profile import load_profile
+from canfftune.drive.units import DriveUnits
 from canfftune.errors import CanfftuneError, IdentificationError, TraceError
 from canfftune.identify.fit import MIN_R2, FitSettings
-from canfftune.profile import load_profile
-from canfftune.results import fit_settings, identify_trace
-from canfftune.trace import COLUMNS, MAX_ROWS, make_trace, read_trace, write_trace
+from canfftune.traces.trace import COLUMNS, MAX_ROWS, make_trace, read_trace, write_trace
+from canfftune.workflow.analysis import fit_settings, identify_trace
 from tests.helpers import FS, PAPER, model_current, paper_program
 
 from .summary import record
 
 PROFILE = load_profile("profiles/paper-axis.toml")
+UNITS = DriveUnits.from_profile(PROFILE)
 TRAJ = paper_program()
 CLEAN = {
     "t_s": TRAJ.t_s,
@@ -37,7 +39,7 @@ COUNTS_PER_RAD = 10000 / (2 * math.pi)
 def _identify(tr, with_profile: bool = True):
     if with_profile:
         return identify_trace(
-            tr, PROFILE.scaling.kt_nm_per_a, fit_settings(PROFILE), PROFILE.scaling, PROFILE.limits
+            tr, PROFILE.scaling.kt_nm_per_a, fit_settings(PROFILE), UNITS, PROFILE.limits
         )
     return identify_trace(tr, 0.5, FitSettings())
 

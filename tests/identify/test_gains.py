@@ -5,11 +5,25 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from canfftune.identify.gains import compute_gains, paper_gains
-from canfftune.profile import load_profile
+from canfftune.config.profile import load_profile
+from canfftune.drive.units import DriveUnits, Gains
+from canfftune.identify.gains import feedforward_gains, paper_gains
 from tests.helpers import paper_program
 
-SCALING = load_profile("profiles/paper-axis.toml").scaling
+UNITS = DriveUnits.from_profile(load_profile("profiles/paper-axis.toml"))
+
+
+def compute_gains(j: float, b: float, mf: float, ma: float, units: DriveUnits) -> Gains:
+    """The drive-unit gains of an axis: SI gains, then the drive's units."""
+    return units.drive_gains(feedforward_gains(j, b, mf, ma, units.kt_nm_per_a))
+
+
+def test_si_gains_are_the_model_terms_per_ampere():
+    g = feedforward_gains(0.001, 0.02, 0.5, 1.0, 0.5, lead_s=0.001)
+    assert (g.kaff_a_per_rad_s2, g.kb_a_per_rad_s, g.kfff_a, g.kc_a) == (0.002, 0.04, 1.0, 2.0)
+    assert g.lead_s == 0.001
+    lead = UNITS.drive_gains(g).ff_lead
+    assert lead is not None and lead.value == pytest.approx(2.5) and lead.unit == "cycles"
 
 
 def test_paper_variant_reproduces_table_3():
@@ -29,7 +43,7 @@ def test_paper_variant_reproduces_table_3():
 
 
 def test_unit_correct_paper_axis_values():
-    g = compute_gains(0.001, 0.02, 0.5, 1.0, SCALING)
+    g = compute_gains(0.001, 0.02, 0.5, 1.0, UNITS)
     assert g.kaff.value == pytest.approx(2 * math.pi * 0.001 * 1000 * 2500**2 / (0.5 * 10000))
     assert g.kb.value == pytest.approx(2 * math.pi * 0.02 * 1000 * 2500 / (0.5 * 10000))
     assert g.kfff.value == pytest.approx(1000.0)
@@ -41,7 +55,7 @@ def test_unit_correct_paper_axis_values():
 @pytest.mark.parametrize("vel_unit", ["counts/sample", "counts/s", "rad/s", "rev/s"])
 @pytest.mark.parametrize("out", ["current_counts", "A"])
 def test_gains_times_drive_trajectory_reproduce_torque(acc_unit, vel_unit, out):
-    sc = dataclasses.replace(SCALING, kaff_input=acc_unit, kb_input=vel_unit, gain_output=out)
+    sc = dataclasses.replace(UNITS, kaff_input=acc_unit, kb_input=vel_unit, gain_output=out)
     j, b, mf, ma = 0.0013, 0.017, 0.45, -0.8
     g = compute_gains(j, b, mf, ma, sc)
     traj = paper_program()

@@ -4,8 +4,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from canfftune.identify.program_design import design_program
-from canfftune.identify.scurve import MoveLimits, Segment, build_program, check_within
+from canfftune.planning.design import design_program
+from canfftune.planning.program import Segment, build_program, check_within
+from canfftune.planning.scurve import MoveLimits
 
 
 @given(
@@ -65,7 +66,7 @@ def test_profile_without_program_is_designed():
     import tomllib
     from pathlib import Path
 
-    from canfftune.profile import profile_from_dict
+    from canfftune.config.profile import profile_from_dict
 
     d = tomllib.loads(Path("profiles/paper-axis.toml").read_text())
     del d["program"]

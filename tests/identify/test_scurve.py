@@ -1,4 +1,4 @@
-"""Tests of canfftune.identify.scurve: S-curve moves and the identification program."""
+"""Tests of canfftune.planning: S-curve moves, trajectories and the identification program."""
 
 from __future__ import annotations
 
@@ -10,19 +10,9 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
-from canfftune.identify.scurve import (
-    MoveLimits,
-    SCurvePlan,
-    Segment,
-    Trajectory,
-    build_program,
-    check_within,
-    concatenate,
-    hold,
-    peak_excursion_rad,
-    plan_move,
-    sample_move,
-)
+from canfftune.planning.program import Segment, build_program, check_within, peak_excursion_rad
+from canfftune.planning.scurve import MoveLimits, SCurvePlan, plan_move
+from canfftune.planning.trajectory import Trajectory, concatenate, hold, sample_move
 
 TWO_PI = 2.0 * math.pi
 FS_HZ = 2500.0

@@ -1,5 +1,4 @@
-"""A click group with the machine commands (until the tune command takes --machine), and
-simulated machines whose drives the tests can inspect."""
+"""Machine files for the tests, and simulated machines whose drives the tests can inspect."""
 
 from __future__ import annotations
 
@@ -11,29 +10,18 @@ from pathlib import Path
 
 import can
 import canopen
-import click
 
-from canfftune.bus import BusConfig
+from canfftune.bus.network import BusConfig
 from canfftune.cli import main
-from canfftune.cli.machine import tune_machine
-from canfftune.cli.scan import scan
-from canfftune.machine import Machine
+from canfftune.config.machine import Machine
 from canfftune_sim.config import load_sim_config
 from canfftune_sim.csp import SimCspDrive
 
 PROFILES = Path("profiles").resolve()
 
 
-@click.command("tune-machine")
-@click.option("--machine", "machine_path", required=True, type=click.Path(path_type=Path))
-@click.option("--sim", is_flag=True)
-@click.option("--out", "out_dir", type=click.Path(path_type=Path))
-@click.option("--json", "as_json", is_flag=True)
-def _tune_machine(machine_path: Path, sim: bool, out_dir: Path | None, as_json: bool) -> None:
-    tune_machine(machine_path, BusConfig(), sim=sim, as_json=as_json, out_dir=out_dir)
-
-
-cli = type(main)(name="canfftune", commands={"tune-machine": _tune_machine, "scan": scan})
+#: the real command line (``tune --machine``, ``scan``)
+cli = main
 
 
 def axis(name: str, profile: str, node_id: int, extra: str = "") -> str:

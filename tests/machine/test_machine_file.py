@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from canfftune.config.machine import load_machine
 from canfftune.errors import ProfileError
-from canfftune.machine import load_machine
 
 MACHINE = Path("profiles/sim-machine.toml")
 PROFILES = Path("profiles").resolve()

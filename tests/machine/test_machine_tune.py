@@ -8,10 +8,11 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from canfftune.bus import network
-from canfftune.machine import load_machine, run_machine
-from canfftune.motion import QuietReporter
-from canfftune.tune import TuneOptions
+from canfftune.bus.network import network
+from canfftune.config.machine import load_machine
+from canfftune.motion.path import QuietReporter
+from canfftune.workflow.machine import run_machine
+from canfftune.workflow.run import TuneOptions
 from tests.helpers import run_dir, sim_truth
 
 from .harness import axis, cli, sims
@@ -42,7 +43,7 @@ def _error_line(stderr):
 def machine_run(tmp_path_factory):
     parent = tmp_path_factory.mktemp("machine")
     r = CliRunner().invoke(
-        cli, ["tune-machine", "--sim", "--machine", str(MACHINE), "--out", str(parent), "--json"]
+        cli, ["tune", "--sim", "--machine", str(MACHINE), "--out", str(parent), "--json"]
     )
     assert r.exit_code == 0, r.output + r.stderr
     out = run_dir(parent)
@@ -97,7 +98,7 @@ def test_a_failure_stops_the_machine_and_says_which(tmp_path):
         + axis("y", "vertical-axis.toml", 3)
     )
     r = CliRunner().invoke(
-        cli, ["tune-machine", "--sim", "--machine", str(m), "--out", str(tmp_path / "o"), "--json"]
+        cli, ["tune", "--sim", "--machine", str(m), "--out", str(tmp_path / "o"), "--json"]
     )
     assert r.exit_code == 1
     line = _error_line(r.stderr)
@@ -134,7 +135,7 @@ def test_continue_after_a_failure_leaves_the_failed_axis_safe(tmp_path):
         assert drives["y"].torque_offset != 0  # the offsets went out in y's validation
     assert [o.status for o in outcomes] == ["failed", "tuned"]
     assert outcomes[0].exit_code == 1 and "old gains restored" in (outcomes[0].error or "")
-    assert outcomes[1].csp and all(s.missed == 0 for s in outcomes[1].csp)
+    assert outcomes[1].stream_stats and all(s["missed"] == 0 for s in outcomes[1].stream_stats)
 
 
 def test_independent_axes_move_together_with_the_same_results(machine_run, tmp_path):
@@ -164,7 +165,7 @@ def test_independent_axes_move_together_with_the_same_results(machine_run, tmp_p
 def test_a_bad_machine_file_is_one_error_line(tmp_path):
     m = tmp_path / "m-machine.toml"
     m.write_text(axis("x", "paper-axis.toml", 1) + axis("z", "vertical-axis.toml", 1))
-    r = CliRunner().invoke(cli, ["tune-machine", "--sim", "--machine", str(m), "--json"])
+    r = CliRunner().invoke(cli, ["tune", "--sim", "--machine", str(m), "--json"])
     assert r.exit_code == 1 and r.stdout == ""
     assert _error_line(r.stderr) == (
         f"error: {m}: axis[1].node_id: = 1: axis 'x' is on the same node; one bus, one node per id"

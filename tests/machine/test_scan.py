@@ -7,7 +7,7 @@ from pathlib import Path
 
 from click.testing import CliRunner
 
-from canfftune.machine import load_machine
+from canfftune.config.machine import load_machine
 
 from .harness import axis, cli, sims
 

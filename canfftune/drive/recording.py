@@ -1,0 +1,57 @@
+"""A recording in drive units, and the SI trace made from it (:mod:`canfftune.traces.trace`)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import DriveError
+from ..traces.trace import Trace, make_trace
+from .units import DriveUnits, FloatArray
+
+#: recorded channel -> trace column, for the currents and positions
+_CURRENTS = (("current_actual", "current_a"), ("current_command", "current_cmd_a"))
+_POSITIONS = (("position_actual", "position_rad"), ("position_demand", "position_demand_rad"))
+
+
+@dataclass(frozen=True)
+class Recording:
+    """What a motion path recorded, in drive units: one column per recorded channel name
+    (positions in counts, velocity in the recorder's unit, currents in current counts),
+    sampled at ``fs_hz`` [Hz]."""
+
+    fs_hz: float
+    channels: Mapping[str, FloatArray]
+
+
+def to_trace(rec: Recording, units: DriveUnits, metadata: Mapping[str, str]) -> Trace:
+    """The SI trace of a recording: positions [rad], velocity [rad/s] re-timed by the drive's
+    ``velocity_delay_s`` so that every column describes the same instant, currents [A]. Timed
+    at the recording's own rate ``rec.fs_hz`` (a cyclic capture may run below the drive's loop
+    rate)."""
+    fs = rec.fs_hz
+    n = next(iter(rec.channels.values())).size
+    t = np.arange(n, dtype=np.float64) / fs
+    cols: dict[str, FloatArray] = {"t_s": t}
+    ch = rec.channels
+    if "velocity_actual" in ch:
+        v = units.recorded_velocity_rad_s(ch["velocity_actual"], fs)
+        if units.velocity_delay_s > 0 and n > 1:
+            v = np.interp(t + units.velocity_delay_s, t, v)
+        cols["velocity_rad_s"] = v
+    for src, dst in _CURRENTS:
+        if src in ch:
+            cols[dst] = units.current_a(ch[src])
+    for src, dst in _POSITIONS:
+        if src in ch:
+            cols[dst] = units.position_rad(ch[src])
+    if "velocity_rad_s" not in cols:
+        if "position_rad" not in cols:
+            raise DriveError("the recording has neither velocity nor position actual")
+        cols["velocity_rad_s"] = np.gradient(cols["position_rad"], 1.0 / fs)
+    if not any(k in cols for k in ("current_a", "current_cmd_a")):
+        cols["current_cmd_a"] = np.zeros(n)  # a trace needs a current column
+    meta = {"kt_nm_per_a": repr(units.kt_nm_per_a), "fs_hz": repr(fs), **metadata}
+    return make_trace(cols, meta, "recording")

@@ -1,0 +1,1 @@
+"""Cyclic synchronous position over PDOs: set-up, stream, frames, upstream gains, the path."""

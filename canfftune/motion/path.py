@@ -1,0 +1,82 @@
+"""The one interface of every way to move the axis and capture what the drive did.
+
+The workflow calls only :class:`MotionPath`: run this trajectory and return the recording in
+drive units, keep the feedforward gains where this path's drive uses them, stop. One module per
+path: :mod:`canfftune.motion.table` (the drive's program table and recorder) and
+:mod:`canfftune.motion.csp` (CiA 402 cyclic synchronous position over PDOs);
+:func:`canfftune.motion.select.make_path` picks the one the profile asks for.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, Protocol
+
+from ..config.objects import RecorderChannel
+from ..drive.gains import GainStore
+from ..drive.recording import Recording
+from ..planning.trajectory import Trajectory
+
+
+class Reporter(Protocol):
+    """How the workflow tells the user what it is doing."""
+
+    def step(self, text: str) -> None:
+        """One line: what happens now."""
+        ...
+
+    def progress(self, label: str, total: float, unit: str) -> Callable[[float, float], None]:
+        """Start a progress bar (``unit`` "B" for bytes, else a count); the returned callback
+        takes (done, total)."""
+        ...
+
+    def end_progress(self) -> None:
+        """End the progress bar, if one is shown."""
+        ...
+
+
+class QuietReporter:
+    """A Reporter that says nothing (benches, tests, scripted runs)."""
+
+    def step(self, text: str) -> None:
+        """Say nothing."""
+
+    def progress(self, label: str, total: float, unit: str) -> Callable[[float, float], None]:
+        """A callback that does nothing."""
+        return lambda done, total: None
+
+    def end_progress(self) -> None:
+        """Nothing to end."""
+
+
+class MotionPath(Protocol):
+    """Moves the axis along a trajectory and records the named channels."""
+
+    @property
+    def gains(self) -> GainStore:
+        """Where this path's feedforward gains live (read for the backup, written, verified)."""
+        ...
+
+    def play(
+        self,
+        traj: Trajectory,
+        channels: Sequence[RecorderChannel],
+        label: str,
+        ui: Reporter,
+        fresh: bool = False,
+    ) -> Recording:
+        """Run ``traj`` (relative to where the axis stands) and return the recording.
+
+        ``fresh``: disable and re-enable first, so the run starts from a just-enabled position
+        loop (no integrator state or stick-slip left over from the previous run).
+        """
+        ...
+
+    def stop(self) -> None:
+        """Stop what the path set in motion (the rollback calls it first; it must work from
+        any state and may raise, the rollback goes on)."""
+        ...
+
+    def stats(self) -> Sequence[Mapping[str, Any]]:
+        """What the path saw on the bus in each run so far (for reports; may be empty)."""
+        ...

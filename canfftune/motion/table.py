@@ -1,0 +1,127 @@
+"""The program-table path: the drive plays the setpoints itself, one per cycle, and records.
+
+Download the program table, arm the recorder, enable, start, poll until the program is done (a
+fault, a state change or a timeout stops it), upload the recording. The poll loop waits with an
+injectable :class:`~canfftune.bus.clock.Clock`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from ..bus.clock import MONOTONIC, Clock
+from ..config.objects import RecorderChannel
+from ..drive.cia402 import Cia402State
+from ..drive.drive import Drive
+from ..drive.gains import DriveGains, GainStore
+from ..drive.recording import Recording
+from ..drive.table import ProgramStatus, ProgramTable
+from ..errors import DriveError
+from ..planning.trajectory import Trajectory
+from .path import Reporter
+
+
+class TablePath:
+    """Program table + recorder (module docstring). ``poll_s`` [s] is the poll period; a run
+    may take ``timeout_factor`` times its program plus ``timeout_margin_s`` [s]."""
+
+    def __init__(
+        self,
+        drive: Drive,
+        poll_s: float = 0.02,
+        timeout_factor: float = 3.0,
+        timeout_margin_s: float = 5.0,
+        clock: Clock = MONOTONIC,
+    ) -> None:
+        self.d = drive
+        self.table = ProgramTable(drive)
+        self.poll_s = poll_s
+        self.timeout_factor = timeout_factor
+        self.timeout_margin_s = timeout_margin_s
+        self.clock = clock
+        self._gains = DriveGains(drive)
+
+    @property
+    def gains(self) -> GainStore:
+        """The drive's own gain objects."""
+        return self._gains
+
+    def stats(self) -> Sequence[Mapping[str, Any]]:
+        """Nothing to report: the drive records by itself."""
+        return ()
+
+    def stop(self) -> None:
+        """Stop the program table."""
+        self.table.stop_program()
+
+    def play(
+        self,
+        traj: Trajectory,
+        channels: Sequence[RecorderChannel],
+        label: str,
+        ui: Reporter,
+        fresh: bool = False,
+    ) -> Recording:
+        """Download, arm, enable, start, wait, upload (module docstring)."""
+        d, table = self.d, self.table
+        n = traj.position_rad.size
+        ui.step(f"{label}: downloading {n} setpoints")
+        cb = ui.progress(f"download {label}", n * 4, "B")
+        try:
+            table.load_program(traj, cb)
+        finally:
+            ui.end_progress()
+        table.arm_recorder(channels, n)
+        table.set_table_mode()
+        if fresh:
+            d.disable()
+        d.enable()
+        table.start_program()
+        self._wait(traj, label, ui)
+        cb = ui.progress(f"upload {label}", n * 4 * len(channels), "B")
+        try:
+            return table.read_recording(channels, cb)
+        finally:
+            ui.end_progress()
+
+    def _wait(self, traj: Trajectory, label: str, ui: Reporter) -> None:
+        """Poll until the program is done; a fault, a state change or a timeout stops it."""
+        clock, n = self.clock, traj.position_rad.size
+        limit_s = traj.duration_s * self.timeout_factor + self.timeout_margin_s
+        deadline = clock.now() + limit_s
+        cb = ui.progress(f"run {label}", n, "cycles")
+        try:
+            while not self._poll(label, cb, n):
+                if clock.now() > deadline:
+                    raise DriveError(
+                        f"the {label} did not finish within {limit_s:.1f} s "
+                        f"(program {traj.duration_s:.2f} s)"
+                    )
+                clock.sleep_until(clock.now() + self.poll_s)
+            cb(n, n)
+        finally:
+            ui.end_progress()
+
+    def _poll(self, label: str, cb: Any, n: int) -> bool:
+        """One poll: True once the program is done; DriveError if it cannot finish."""
+        d = self.d
+        status = self.table.program_status()
+        st = d.state()
+        if status == ProgramStatus.DONE:
+            return True
+        if status == ProgramStatus.ABORTED or st.faulted:
+            raise DriveError(
+                f"drive faulted during the {label} (state {st.value}, error code "
+                f"0x{d.error_code():04X}); check the following-error window "
+                "and the program"
+            )
+        if status != ProgramStatus.RUNNING:
+            raise DriveError(
+                f"program status {status} during the {label}: the drive did not start it"
+            )
+        if st is not Cia402State.OPERATION_ENABLED:
+            raise DriveError(f"drive left Operation Enabled ({st.value}) during the {label}")
+        if d.has("program_position"):
+            cb(float(d.read("program_position")), n)
+        return False

@@ -1,0 +1,279 @@
+"""Trace files: what a drive recorded, in SI units, as CSV (with ``#`` metadata lines) or .npz.
+
+Columns (every column describes the instant ``t_s``, uniformly sampled):
+
+=====================  ======  =========================================================
+column                 unit    meaning
+=====================  ======  =========================================================
+t_s                    s       sample time (uniform, 1/Fs apart)
+velocity_rad_s         rad/s   actual velocity (required)
+current_a              A       measured current (torque-producing, Iq)
+current_cmd_a          A       current command (at least one of the two currents)
+position_rad           rad     actual position (optional)
+position_demand_rad    rad     position demand (optional)
+=====================  ======  =========================================================
+
+A CSV starts with optional ``# key: value`` metadata lines (``kt_nm_per_a``, ``fs_hz``, ``drive``,
+``profile``...), then one header row, then one row per sample. Writes are atomic (temporary file
+and rename), so a crash never leaves half a trace.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import warnings
+import zipfile
+from collections.abc import Collection, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import TraceError
+from .files import atomic_write
+
+FloatArray = NDArray[np.float64]
+
+REQUIRED = ("t_s", "velocity_rad_s")
+CURRENTS = ("current_a", "current_cmd_a")
+OPTIONAL = ("current_a", "current_cmd_a", "position_rad", "position_demand_rad")
+COLUMNS = REQUIRED + OPTIONAL
+#: largest trace accepted (rows): ten times what the drive's recorder holds, two minutes at
+#: 16 kHz; identification needs a few hundred bytes per row, so this bounds memory to ~1 GB
+MAX_ROWS = 2_000_000
+#: largest trace file accepted [bytes] (2 million rows of six full-precision columns are ~300 MB)
+MAX_BYTES = 512 * 1024 * 1024
+
+
+@dataclass(frozen=True)
+class Trace:
+    """A recording in SI units; ``columns`` maps column name -> 1-D float array."""
+
+    columns: Mapping[str, FloatArray]
+    metadata: Mapping[str, str] = field(default_factory=dict)
+
+    @property
+    def t_s(self) -> FloatArray:
+        """Sample times [s]."""
+        return self.columns["t_s"]
+
+    @property
+    def velocity_rad_s(self) -> FloatArray:
+        """Actual velocity [rad/s]."""
+        return self.columns["velocity_rad_s"]
+
+    def get(self, name: str) -> FloatArray | None:
+        """A column by name (SI units), None if the trace has none."""
+        return self.columns.get(name)
+
+    def __len__(self) -> int:
+        return int(self.t_s.size)
+
+    @property
+    def fs_hz(self) -> float:
+        """Sampling rate from the time column; raises TraceError if it is not uniform."""
+        t = self.t_s
+        if t.size < 2:
+            raise TraceError(f"the trace has {t.size} rows; a trace needs many samples")
+        bad = ~np.isfinite(t)
+        if bad.any():
+            raise TraceError(
+                f"t_s has {int(bad.sum())} NaN/inf values (first at row "
+                f"{int(np.argmax(bad)) + 1}); repair or re-record the trace"
+            )
+        dt = np.diff(t)
+        step = (t[-1] - t[0]) / (t.size - 1)
+        if not (math.isfinite(step) and step > 0):
+            raise TraceError(f"t_s does not increase (step {step!r} s); check the time column")
+        if np.max(np.abs(dt - step)) > 1e-3 * step:
+            k = int(np.argmax(np.abs(dt - step)))
+            raise TraceError(
+                f"t_s is not uniformly sampled (step {dt[k]:.6g} s at row {k + 1}, "
+                f"mean {step:.6g} s); resample or re-record"
+            )
+        return 1.0 / step
+
+
+def _check_columns(columns: Collection[str], source: str) -> None:
+    unknown = sorted(set(columns) - set(COLUMNS))
+    if unknown:
+        raise TraceError(
+            f"{source}: unknown column {unknown[0]!r}; expected columns {', '.join(COLUMNS)}"
+        )
+    missing = [c for c in REQUIRED if c not in columns]
+    if missing:
+        raise TraceError(
+            f"{source}: missing column {missing[0]!r} (have "
+            f"{', '.join(columns) or 'none'}); a trace needs {', '.join(REQUIRED)} "
+            "and current_a or current_cmd_a"
+        )
+    if not any(c in columns for c in CURRENTS):
+        raise TraceError(
+            f"{source}: no current column; a trace needs current_a (measured) or current_cmd_a"
+        )
+
+
+def make_trace(
+    columns: Mapping[str, FloatArray],
+    metadata: Mapping[str, str] | None = None,
+    source: str = "trace",
+) -> Trace:
+    """Check names and lengths and build a Trace."""
+    _check_columns(columns, source)
+    try:
+        cols = {k: np.asarray(v, dtype=np.float64).reshape(-1) for k, v in columns.items()}
+    except (ValueError, TypeError) as err:
+        raise TraceError(f"{source}: a column is not numbers ({err})") from err
+    n = cols["t_s"].size
+    for k, v in cols.items():
+        if v.size != n:
+            raise TraceError(f"{source}: column {k!r} has {v.size} rows, t_s has {n}")
+    if n == 0:
+        raise TraceError(f"{source}: the trace has no rows")
+    return Trace(cols, dict(metadata or {}))
+
+
+def _parse_csv(f: IO[str], source: str) -> Trace:
+    meta: dict[str, str] = {}
+    header: list[str] | None = None
+    for line in f:
+        s = line.strip()
+        if not s:
+            continue
+        if s.startswith("#"):
+            key, sep, value = s[1:].partition(":")
+            if sep:
+                meta[key.strip()] = value.strip()
+            continue
+        header = [h.strip() for h in s.split(",")]
+        break
+    if header is None:
+        raise TraceError(
+            f"{source}: no header row; the first non-comment line must name the "
+            f"columns ({', '.join(COLUMNS)})"
+        )
+    if len(set(header)) != len(header):
+        raise TraceError(f"{source}: a column name appears twice in the header {header}")
+    _check_columns(header, source)  # before any row is parsed
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
+            data = np.loadtxt(f, delimiter=",", dtype=np.float64, ndmin=2, max_rows=MAX_ROWS + 1)
+    except ValueError as err:
+        raise TraceError(
+            f"{source}: a row is not {len(header)} comma-separated numbers ({err})"
+        ) from err
+    if data.shape[0] > MAX_ROWS:
+        raise TraceError(
+            f"{source}: more than {MAX_ROWS} rows; split the recording or record at a lower rate"
+        )
+    if data.size and data.shape[1] != len(header):
+        raise TraceError(
+            f"{source}: rows have {data.shape[1]} values, the header names {len(header)} columns"
+        )
+    if data.size == 0:
+        data = np.zeros((0, len(header)))
+    return make_trace({h: data[:, i] for i, h in enumerate(header)}, meta, source)
+
+
+def _too_big(source: str, what: str) -> TraceError:
+    return TraceError(
+        f"{source}: {what}; a trace may have at most {MAX_ROWS} rows "
+        f"({MAX_BYTES // 2**20} MB): split the recording or record at a lower rate"
+    )
+
+
+def _check_size(p: Path, source: str) -> None:
+    """Refuse a file too big to identify before reading it: by its size, then (CSV) by
+    counting lines in 1 MB chunks, stopping as soon as the count is over the limit."""
+    size = p.stat().st_size
+    if size > MAX_BYTES:
+        raise _too_big(source, f"the file has {size / 2**20:.0f} MB")
+    if p.suffix == ".npz":
+        return
+    lines = 0
+    with p.open("rb") as f:
+        while chunk := f.read(1 << 20):
+            lines += chunk.count(b"\n")
+            if lines > MAX_ROWS + 1000:  # slack for the header and comment lines
+                raise _too_big(source, f"the file has more than {lines} lines")
+
+
+def _check_npz(z: zipfile.ZipFile, source: str) -> None:
+    """Refuse an .npz whose arrays are too big, from their headers (nothing is loaded)."""
+    for info in z.infolist():
+        if info.file_size > MAX_BYTES:
+            raise _too_big(source, f"{info.filename} unpacks to {info.file_size / 2**20:.0f} MB")
+        if not info.filename.endswith(".npy"):
+            continue
+        with z.open(info) as f:
+            version = np.lib.format.read_magic(f)
+            if version == (1, 0):
+                shape, _, _ = np.lib.format.read_array_header_1_0(f)
+            else:
+                shape, _, _ = np.lib.format.read_array_header_2_0(f)
+        if int(np.prod(shape)) > MAX_ROWS:
+            raise _too_big(source, f"column {info.filename[:-4]!r} has shape {shape}")
+
+
+def read_trace(path: str | Path) -> Trace:
+    """Read a CSV or .npz trace; raises TraceError naming the file and what is wrong. Files
+    over :data:`MAX_ROWS` rows or :data:`MAX_BYTES` are refused before they are parsed."""
+    p = Path(path)
+    src = str(p)
+    try:
+        _check_size(p, src)
+        if p.suffix == ".npz":
+            with zipfile.ZipFile(p) as zf:
+                _check_npz(zf, src)
+            with np.load(p, allow_pickle=False) as z:
+                cols = {k: z[k] for k in z.files if k != "metadata"}
+                meta = json.loads(str(z["metadata"])) if "metadata" in z.files else {}
+            if not isinstance(meta, dict):
+                raise TraceError(f"{src}: the metadata is not a JSON object")
+            return make_trace(cols, {str(k): str(v) for k, v in meta.items()}, src)
+        with p.open("r", encoding="utf-8") as f:
+            return _parse_csv(f, src)
+    except OSError as err:
+        raise TraceError(f"{src}: cannot read the trace ({err.strerror or err})") from err
+    except (
+        ValueError,
+        UnicodeDecodeError,
+        zipfile.BadZipFile,
+        EOFError,
+        KeyError,
+        TypeError,
+    ) as err:
+        if isinstance(err, TraceError):
+            raise
+        raise TraceError(f"{src}: not a trace file ({type(err).__name__}: {err})") from err
+
+
+def write_trace(path: str | Path, trace: Trace) -> Path:
+    """Write ``trace`` as CSV (``.csv``) or .npz, atomically. Returns the path."""
+    p = Path(path)
+    names = [c for c in COLUMNS if c in trace.columns]
+    if p.suffix == ".npz":
+
+        def write_npz(f: IO[bytes]) -> None:
+            arrays: dict[str, Any] = {k: trace.columns[k] for k in names}
+            arrays["metadata"] = np.array(json.dumps(dict(trace.metadata)))
+            np.savez_compressed(f, **arrays)
+
+        return atomic_write(p, write_npz)
+
+    def write_csv(f: IO[bytes]) -> None:
+        text = io.StringIO()
+        for k, v in trace.metadata.items():
+            text.write(f"# {k}: {v}\n")
+        text.write(",".join(names) + "\n")
+        f.write(text.getvalue().encode())
+        np.savetxt(
+            f, np.column_stack([trace.columns[k] for k in names]), delimiter=",", fmt="%.17g"
+        )
+
+    return atomic_write(p, write_csv)

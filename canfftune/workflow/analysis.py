@@ -1,0 +1,155 @@
+"""From a trace to identified parameters and gains: the identification settings a profile (and
+the command line) gives, the plausibility checks of a trace, the current loop, and the gains in
+the drive's units (through :class:`~canfftune.drive.units.DriveUnits`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..config.profile import Limits, Profile
+from ..drive.units import DriveUnits, Gains
+from ..errors import IdentificationError
+from ..identify.current_loop import CurrentLoop, from_profile, identify_current_loop
+from ..identify.fit import CurrentChoice, FitData, FitSettings, Identification, fit_axis
+from ..identify.gains import feedforward_gains
+from ..traces.trace import Trace
+
+#: without a profile: no feed axis turns faster [rad/s] (about 190 000 rpm) ...
+MAX_PLAUSIBLE_SPEED_RAD_S = 2.0e4
+#: ... or draws more current [A]
+MAX_PLAUSIBLE_CURRENT_A = 1.0e4
+#: with a profile: how far above its velocity and current limits a trace may go
+PLAUSIBLE_OVER_LIMIT = 5.0
+#: sampling rates [Hz] a drive's recorder can have
+PLAUSIBLE_FS_HZ = (10.0, 1.0e6)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """Identification of one trace, with gains when the drive's scaling is known."""
+
+    ident: Identification
+    fit: FitData
+    gains: Gains | None
+    #: the current loop (identified from command and measurement, else the profile's)
+    current_loop: CurrentLoop | None = None
+    #: whether the gains include the feedforward lead (the drive has such a parameter)
+    lead_applied: bool = False
+
+
+def fit_settings(
+    profile: Profile | None, cutoff_hz: float | None = None, current: CurrentChoice | None = None
+) -> FitSettings:
+    """Identification settings from a profile (defaults without one), flags overriding."""
+    base = FitSettings()
+    if profile is not None:
+        ids = profile.identify
+        base = FitSettings(
+            cutoff_hz=ids.cutoff_hz,
+            filter_order=ids.filter_order,
+            min_speed_rad_s=ids.min_speed_rad_s,
+            guard_s=ids.guard_s,
+            current=ids.current,
+            current_loop_tau_s=profile.scaling.current_loop_tau_s,
+        )
+    return dataclasses.replace(
+        base,
+        cutoff_hz=base.cutoff_hz if cutoff_hz is None else cutoff_hz,
+        current=base.current if current is None else current,
+    )
+
+
+def _peak(x: Any) -> float:
+    a = np.asarray(x, dtype=np.float64)
+    return float(np.max(np.abs(a))) if a.size else 0.0
+
+
+def check_plausible(trace: Trace, limits: Limits | None = None) -> None:
+    """Refuse a trace whose velocity [rad/s] or current [A] no axis can have (another unit,
+    e.g. counts/s or current counts, in an SI column); with ``limits`` the bounds are
+    :data:`PLAUSIBLE_OVER_LIMIT` times the profile's velocity and current limits."""
+    v_top = (
+        MAX_PLAUSIBLE_SPEED_RAD_S
+        if limits is None
+        else PLAUSIBLE_OVER_LIMIT * limits.velocity_rad_s
+    )
+    i_top = MAX_PLAUSIBLE_CURRENT_A if limits is None else PLAUSIBLE_OVER_LIMIT * limits.current_a
+    basis = "no feed axis" if limits is None else "the profile's limits"
+    v = _peak(trace.velocity_rad_s)
+    if math.isfinite(v) and v > v_top:
+        raise IdentificationError(
+            f"implausible velocity: velocity_rad_s reaches {v:.4g} rad/s ({v * 30 / math.pi:.3g} "
+            f"rpm), above {v_top:.4g} rad/s ({basis}); is the column in counts/s or rpm instead "
+            "of rad/s?"
+        )
+    for name in ("current_a", "current_cmd_a"):
+        col = trace.get(name)
+        i = _peak(col) if col is not None else 0.0
+        if math.isfinite(i) and i > i_top:
+            raise IdentificationError(
+                f"implausible current: {name} reaches {i:.4g} A, above {i_top:.4g} A ({basis}); "
+                "is the column in current counts or mA instead of A?"
+            )
+
+
+def current_loop_of(trace: Trace, fs_hz: float, tau_fallback_s: float) -> CurrentLoop:
+    """The current loop identified from the trace's command and measured current, or the
+    profile's time constant when the trace lacks one of them (or they do not identify it)."""
+    cmd, meas = trace.get("current_cmd_a"), trace.get("current_a")
+    if cmd is not None and meas is not None:
+        try:
+            return identify_current_loop(cmd, meas, fs_hz)
+        except IdentificationError:
+            pass
+    return from_profile(tau_fallback_s, fs_hz)
+
+
+def identify_trace(
+    trace: Trace,
+    kt_nm_per_a: float,
+    settings: FitSettings,
+    units: DriveUnits | None = None,
+    limits: Limits | None = None,
+    with_lead: bool = False,
+) -> Outcome:
+    """Fit the trace (``kt_nm_per_a`` [N·m/A]); gains in the drive's units only if ``units``
+    is given (through the drive's own Kt), with the
+    feedforward lead that cancels the current loop's lag if ``with_lead`` (the drive has a lead
+    parameter). A trace outside the plausible range (see :func:`check_plausible`) is refused
+    before the fit."""
+    if len(trace) < 2:
+        raise IdentificationError(f"the trace has {len(trace)} rows; record the whole test program")
+    check_plausible(trace, limits)
+    fs_hz = trace.fs_hz
+    if not PLAUSIBLE_FS_HZ[0] <= fs_hz <= PLAUSIBLE_FS_HZ[1]:
+        raise IdentificationError(
+            f"the trace is sampled at {fs_hz:.4g} Hz (from t_s), outside "
+            f"{PLAUSIBLE_FS_HZ[0]:g}..{PLAUSIBLE_FS_HZ[1]:g} Hz; is t_s in "
+            "seconds?"
+        )
+    ident, data = fit_axis(
+        fs_hz,
+        trace.velocity_rad_s,
+        kt_nm_per_a,
+        current_a=trace.get("current_a"),
+        current_cmd_a=trace.get("current_cmd_a"),
+        settings=settings,
+    )
+    loop = current_loop_of(trace, fs_hz, settings.current_loop_tau_s)
+    gains = None
+    if units is not None:
+        si = feedforward_gains(
+            ident.j_kgm2.value,
+            ident.b_nms_per_rad.value,
+            ident.mf_nm.value,
+            ident.ma_nm.value,
+            units.kt_nm_per_a,
+            lead_s=loop.lead_s if with_lead else None,
+        )
+        gains = units.drive_gains(si)
+    return Outcome(ident, data, gains, loop, with_lead and units is not None)

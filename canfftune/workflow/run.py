@@ -1,0 +1,363 @@
+"""The commissioning workflow of one axis, step by step (:class:`Step`)::
+
+    connect -> check -> backup -> excite -> capture -> identify -> validate (no FF) -> write
+    + verify -> validate (with FF) -> store, or roll back
+
+:class:`Run` talks to the drive through :class:`~canfftune.drive.drive.Drive`, moves it
+through a :class:`~canfftune.motion.path.MotionPath` (which also says where the gains live)
+and tells the user through a :class:`~canfftune.motion.path.Reporter`, so the command line
+decides how it looks. Whatever goes wrong (an error or Ctrl-C), the drive is stopped and
+disabled, the backed-up gains are written back (:mod:`.rollback`), and the trace and backup stay
+on disk.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..bus.clock import MONOTONIC, Clock
+from ..config.objects import RecorderChannel
+from ..drive.cia402 import disabled_text
+from ..drive.drive import Drive
+from ..drive.objects import same_value
+from ..drive.recording import Recording
+from ..errors import (
+    BackupError,
+    CanfftuneError,
+    Declined,
+    DriveError,
+    TuneFailed,
+    ValidationError,
+)
+from ..motion.path import MotionPath, Reporter
+from ..motion.select import make_path
+from ..planning.trajectory import Trajectory
+from ..traces.files import write_new_json
+from ..traces.trace import write_trace
+from . import interrupts
+from .analysis import Outcome, fit_settings, identify_trace
+from .backup import backup_document
+from .checks import check_gains, check_validation_current, describe_program, plan_programs
+from .rollback import UNTOUCHED, Left, Rollback
+
+IDENT_CHANNELS: tuple[RecorderChannel, ...] = (
+    "position_demand",
+    "position_actual",
+    "velocity_actual",
+    "current_command",
+    "current_actual",
+)
+VALIDATION_CHANNELS: tuple[RecorderChannel, ...] = ("position_demand", "position_actual")
+
+
+class Step(enum.StrEnum):
+    """The steps of a run, as the one error line names them."""
+
+    CONNECT = "connect"
+    CHECK = "check"
+    BACKUP = "backup"
+    EXCITE = "excite"
+    CAPTURE = "capture"
+    IDENTIFY = "identify"
+    VALIDATE = "validate"
+    WRITE = "write"
+    STORE = "store"
+
+
+@dataclass(frozen=True)
+class TuneOptions:
+    """How to run: the run folder, store after a good validation, stop before the first motion,
+    the table path's poll period [s], the settling standstill before each validation move [s]
+    (the position loop settles with the gains in force; not counted in the tracking error), the
+    test program's repeats in one recording, how much longer than its program a run may take,
+    the bus (kept in the backup as a hint), and the clock every wait uses."""
+
+    out_dir: Path
+    store: bool = False
+    dry_run: bool = False
+    poll_s: float = 0.02
+    settle_s: float = 0.5
+    repeat: int = 1
+    timeout_factor: float = 3.0
+    timeout_margin_s: float = 5.0
+    bus: Mapping[str, Any] | None = None
+    clock: Clock = MONOTONIC
+
+
+@dataclass(frozen=True)
+class Tracking:
+    """Tracking error of the validation move, position counts."""
+
+    peak_before_counts: float
+    peak_after_counts: float
+    rms_before_counts: float
+    rms_after_counts: float
+
+    @property
+    def ratio(self) -> float:
+        """Peak without / with feedforward (inf for a zero error with it)."""
+        return (
+            self.peak_before_counts / self.peak_after_counts
+            if self.peak_after_counts > 0
+            else math.inf
+        )
+
+    def as_dict(self) -> dict[str, float]:
+        """The fields and the ratio, for JSON."""
+        return {
+            "peak_before_counts": self.peak_before_counts,
+            "peak_after_counts": self.peak_after_counts,
+            "ratio": self.ratio,
+            "rms_before_counts": self.rms_before_counts,
+            "rms_after_counts": self.rms_after_counts,
+        }
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    """A finished run: the identification (None after a dry run), the gains written (drive
+    units), the tracking, the files, whether stored, the final state, identity and backup."""
+
+    outcome: Outcome | None
+    written: Mapping[str, float | int]
+    tracking: Tracking | None
+    files: Mapping[str, str]
+    stored: bool
+    final_state: str
+    identity: tuple[int, int, int]
+    backup: Mapping[str, float | int] = field(default_factory=dict)
+
+
+def tracking_of(rec: Recording) -> tuple[float, float]:
+    """Peak and RMS of |position demand - position actual| [counts], from the first moving
+    sample of the demand to the end (the settling standstill before it is not counted)."""
+    demand = rec.channels["position_demand"]
+    moving = np.flatnonzero(demand != demand[0])
+    start = max(int(moving[0]) - 1, 0) if moving.size else 0
+    e = demand[start:] - rec.channels["position_actual"][start:]
+    return float(np.max(np.abs(e))), float(np.sqrt(np.mean(e**2)))
+
+
+class Run:
+    """One tune run on one drive; :meth:`execute` does the whole job. ``confirm`` asks before
+    the first motion (None: do not ask); ``path`` defaults to the profile's."""
+
+    def __init__(
+        self,
+        drive: Drive,
+        opts: TuneOptions,
+        ui: Reporter,
+        confirm: Callable[[str], bool] | None = None,
+        path: MotionPath | None = None,
+    ) -> None:
+        self.d, self.opts, self.ui, self.confirm = drive, opts, ui, confirm
+        self.path = path or make_path(
+            drive,
+            poll_s=opts.poll_s,
+            timeout_factor=opts.timeout_factor,
+            timeout_margin_s=opts.timeout_margin_s,
+            clock=opts.clock,
+        )
+        self.profile = drive.profile
+        self.files: dict[str, str] = {}
+        self.backup: dict[str, float | int] | None = None
+        self.touched = False
+        self.step_name = Step.CONNECT
+
+    def _step(self, step: Step, text: str) -> None:
+        self.step_name = step
+        self.ui.step(text)
+
+    def execute(self) -> TuneResult:
+        """The whole run; TuneFailed (after the rollback) if it stopped part-way."""
+        try:
+            return self._execute()
+        except BaseException as err:
+            with interrupts.deferred(then_raise=False):  # a second Ctrl-C must not cut it short
+                left = self._rollback()
+            cause: BaseException = err
+            if (
+                self.d.boot_ups
+                and isinstance(err, CanfftuneError)
+                and "boot-up message" not in str(err)
+            ):
+                # the node reset: that explains what the tool saw first (an aborted program...)
+                cause = DriveError(
+                    f"node {self.profile.drive.node_id} reset itself (boot-up "
+                    f"message) during the run ({err})"
+                )
+            raise TuneFailed(
+                self.step_name, cause, left.text, left.drive_state, left.gains_restored
+            ) from err
+
+    def _rollback(self) -> Left:
+        self.d.accept_reset()
+        if not self.touched:
+            return UNTOUCHED
+        backup_file = self.files.get("backup", "BACKUP.json")
+        return Rollback(self.d, self.path.stop, self.path.gains, self.backup, backup_file).run()
+
+    def _execute(self) -> TuneResult:
+        identity = self._connect()
+        ident_prog, val_prog = self._check()
+        backup = self._backup(identity)
+        if self.opts.dry_run:
+            return TuneResult(
+                None, {}, None, dict(self.files), False, self.d.state().value, identity, backup
+            )
+        rec = self._excite(ident_prog)
+        self._capture(rec)
+        out, target = self._identify(rec, val_prog)
+        before = self._validate(val_prog, with_ff=False)
+        self._write(target)
+        after = self._validate(val_prog, with_ff=True)
+        self.ui.step("disabling the drive")
+        final = disabled_text(self.d.disable())
+        self._save_trace("validation_after", after, "validation with feedforward")
+        tracking = self._compare(before, after)
+        stored = self._store()
+        return TuneResult(out, target, tracking, dict(self.files), stored, final, identity, backup)
+
+    # --- the steps ----------------------------------------------------------------------------
+    def _connect(self) -> tuple[int, int, int]:
+        prof = self.profile
+        self._step(Step.CONNECT, f"connecting to node {prof.drive.node_id} ({prof.drive.name})")
+        return self.d.check_identity()
+
+    def _check(self) -> tuple[Trajectory, Trajectory]:
+        self._step(
+            Step.CHECK,
+            "checking the test program and the validation move against the "
+            "limits, and that the axis stands still without a fault",
+        )
+        ident, val = plan_programs(self.profile, self.opts.settle_s, self.opts.repeat)
+        for line in describe_program(self.profile, self.opts.repeat, ident.duration_s):
+            self.ui.step(line)
+        self.d.check_ready()
+        travel = max(
+            float(np.max(np.abs(ident.position_rad))), float(np.max(np.abs(val.position_rad)))
+        )
+        if self.confirm is not None and not self.confirm(
+            f"The axis will move up to {travel:.1f} rad ({travel / (2 * math.pi):.1f} rev) "
+            f"from where it stands, both ways. Continue?"
+        ):
+            raise Declined("declined: nothing moved")
+        return ident, val
+
+    def _backup(self, identity: tuple[int, int, int]) -> dict[str, float | int]:
+        self._step(Step.BACKUP, "backing up the gains")
+        self.backup = self.path.gains.read()
+        doc = backup_document(self.profile, identity, self.backup, self.opts.bus)
+        path = self.opts.out_dir / "backup.json"
+        try:
+            self.files["backup"] = str(write_new_json(path, doc))
+        except FileExistsError as err:
+            raise BackupError(
+                f"{path} exists: a run never replaces a backup; give another --out"
+            ) from err
+        except OSError as err:
+            raise BackupError(f"cannot write the backup {path} ({err})") from err
+        self.ui.step(f"backup written to {self.files['backup']}")
+        return dict(self.backup)
+
+    def _excite(self, program: Trajectory) -> Recording:
+        self._step(Step.EXCITE, "zeroing the feedforward gains")
+        self.touched = True
+        self.path.gains.write({n: 0.0 for n in self.backup or {}})
+        rec = self.path.play(program, IDENT_CHANNELS, "test program", self.ui)
+        self.d.disable()  # no torque while the tool computes
+        return rec
+
+    def _capture(self, rec: Recording) -> None:
+        self._step(Step.CAPTURE, "saving the trace")
+        self._save_trace("trace", rec, "identification")
+
+    def _identify(
+        self, rec: Recording, val_prog: Trajectory
+    ) -> tuple[Outcome, dict[str, float | int]]:
+        self._step(Step.IDENTIFY, "identifying the axis")
+        prof, d = self.profile, self.d
+        lead = d.has("ff_lead")
+        out = identify_trace(
+            d.to_trace(rec, {}),
+            prof.scaling.kt_nm_per_a,
+            fit_settings(prof),
+            d.units,
+            prof.limits,
+            with_lead=lead,
+        )
+        if out.current_loop is not None:
+            cl = out.current_loop
+            self.ui.step(
+                f"current loop ({cl.source}): tau {cl.tau_s * 1e3:.3f} ms, dead time "
+                f"{cl.dead_cycles} cycles; feedforward lead {cl.lead_s * 1e3:.3f} ms"
+                + ("" if lead else " (the drive has no lead parameter)")
+            )
+        if out.gains is None:  # identify_trace computes them whenever it has the units
+            raise DriveError("no gains were computed")
+        values = {n: float(v) for n, v in out.gains.values().items()}
+        check_gains(values, prof)
+        check_validation_current(val_prog, out.ident, prof)
+        return out, {n: self.path.gains.stored_value(n, v) for n, v in values.items()}
+
+    def _validate(self, val_prog: Trajectory, with_ff: bool) -> Recording:
+        self._step(
+            Step.VALIDATE,
+            "validation move with the new feedforward"
+            if with_ff
+            else "validation move without feedforward",
+        )
+        label = "validation move (with FF)" if with_ff else "validation move (no FF)"
+        rec = self.path.play(val_prog, VALIDATION_CHANNELS, label, self.ui, fresh=True)
+        if not with_ff:
+            self.d.disable()  # the gains are written without torque
+            self._save_trace("validation_before", rec, "validation without feedforward")
+        return rec
+
+    def _write(self, target: Mapping[str, float | int]) -> None:
+        self._step(Step.WRITE, "writing the gains and reading them back")
+        self.path.gains.write(target)
+        back = self.path.gains.verify(target)
+        for n, v in target.items():
+            if not same_value(back[n], v):
+                raise DriveError(
+                    f"{n} reads back {back[n]!r} after writing {v!r}; the drive "
+                    "did not take the gain"
+                )
+
+    def _compare(self, before: Recording, after: Recording) -> Tracking:
+        pb, rb = tracking_of(before)
+        pa, ra = tracking_of(after)
+        if not pa < pb:
+            raise ValidationError(
+                f"the new gains did not reduce the tracking error (peak {pb:.1f} -> "
+                f"{pa:.1f} counts); the old gains were restored"
+            )
+        return Tracking(pb, pa, rb, ra)
+
+    def _store(self) -> bool:
+        if not (self.opts.store and self.d.has("store_parameters")):
+            return False
+        self._step(Step.STORE, "storing the parameters in non-volatile memory")
+        self.d.store()
+        return True
+
+    def _save_trace(self, key: str, rec: Recording, note: str) -> None:
+        tr = self.d.to_trace(
+            rec,
+            {
+                "drive": self.profile.drive.name,
+                "profile": self.profile.path,
+                "run": note,
+                "created": datetime.now(UTC).isoformat(),
+            },
+        )
+        self.files[key] = str(write_trace(self.opts.out_dir / f"{key}.csv", tr))
