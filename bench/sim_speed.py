@@ -1,6 +1,6 @@
 """Speed of the simulated drive (SimAxis) on the paper's identification program.
 
-The program (METHOD.md): 3 segments, each out and back, 20 ms jerk phases, 50 ms dwell after
+The program (docs/method.md): 3 segments, each out and back, 20 ms jerk phases, 50 ms dwell after
 each move, 0.1 s rest at the ends: 5 rev at 50 rad/s and 1000 rad/s²; 15 rev at 120 rad/s and
 2000 rad/s²; 30 rev at 200 rad/s and 1000 rad/s² (about 6 s, 15 000 cycles at 2500 Hz). Built
 here with ruckig (the test extra), never with canfftune's code.
@@ -65,7 +65,7 @@ def run(profile: str, table: np.ndarray, chunk: int | None) -> float:
         cfg.position_counts_per_rev,
         cfg.fs_hz,
     )
-    axis.kaff = 2 * math.pi * cfg.j_kgm2 * kdt * fs**2 / (kt * kdp)  # METHOD.md, counts/sample²
+    axis.kaff = 2 * math.pi * cfg.j_kgm2 * kdt * fs**2 / (kt * kdp)  # docs/method.md
     axis.kb = 2 * math.pi * cfg.b_nms_per_rad * kdt * fs / (kt * kdp)
     axis.kfff, axis.kc = cfg.mf_nm * kdt / kt, cfg.ma_nm * kdt / kt
     t0 = time.perf_counter()

@@ -15,7 +15,7 @@ FS = 2500.0
 
 
 def paper_program(fs_hz: float = FS):
-    """METHOD.md's identification program (3 out-and-back segments)."""
+    """docs/method.md's identification program (3 out-and-back segments)."""
     segs = [
         Segment(5 * 2 * math.pi, MoveLimits(50.0, 1000.0, 50000.0)),
         Segment(15 * 2 * math.pi, MoveLimits(120.0, 2000.0, 100000.0)),

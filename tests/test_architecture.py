@@ -119,38 +119,26 @@ EDGES = _edges()
 
 
 def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
-    """Every strongly connected component with more than one node (Tarjan)."""
-    index: dict[str, int] = {}
-    low: dict[str, int] = {}
-    stack: list[str] = []
-    on: set[str] = set()
-    out: list[list[str]] = []
+    """Every set of nodes that reach each other (a circle), found by depth-first search."""
+    reach: dict[str, set[str]] = {}
 
-    def visit(v: str) -> None:
-        index[v] = low[v] = len(index)
-        stack.append(v)
-        on.add(v)
-        for w in sorted(graph.get(v, ())):
-            if w not in index:
-                visit(w)
-                low[v] = min(low[v], low[w])
-            elif w in on:
-                low[v] = min(low[v], index[w])
-        if low[v] == index[v]:
-            comp = []
-            while True:
-                w = stack.pop()
-                on.discard(w)
-                comp.append(w)
-                if w == v:
-                    break
-            if len(comp) > 1:
-                out.append(sorted(comp))
+    def reachable(v: str) -> set[str]:
+        if v not in reach:
+            seen: set[str] = set()
+            todo = list(graph.get(v, ()))
+            while todo:
+                w = todo.pop()
+                if w not in seen:
+                    seen.add(w)
+                    todo.extend(graph.get(w, ()))
+            reach[v] = seen
+        return reach[v]
 
-    for v in sorted(graph):
-        if v not in index:
-            visit(v)
-    return out
+    nodes = sorted(set(graph) | {w for ws in graph.values() for w in ws})
+    circles = {
+        frozenset(w for w in nodes if v in reachable(w) and w in reachable(v)) for v in nodes
+    }
+    return sorted(sorted(c) for c in circles if len(c) > 1)
 
 
 def test_the_graph_sees_lazy_imports():

@@ -129,22 +129,27 @@ class SdoClient:
                     continue
                 raise self._abort(err, what, attempts if idempotent else 1) from err
             except SdoCommunicationError as err:
-                verdict = None if last else True if idempotent else self._ask(took_effect)
-                if verdict is None:
+                again = None if last else True if idempotent else self._ask(took_effect)
+                if again is None:
                     raise self._timeout(err, what, attempt + 1) from err
-                if verdict is False:  # a lost answer to what did happen: done
+                if not again:  # a lost answer to what did happen: done
                     return cast(T, None)
                 continue
             except can.CanError as err:  # the adapter did not send (or the bus is gone)
-                if not last:
-                    time.sleep(RESEND_PAUSE_S)
-                    continue
-                tries = f" ({attempts} attempts)" if attempts > 1 else ""
-                raise BusError(f"CAN error on {what}{tries}: {err}") from err
+                self._resend_or_raise(err, what, attempts, last)
+                continue
             if self.guard is not None:
                 self.guard()
             return out
         raise BusError(f"{what}: no attempt was made")  # attempts >= 1: never reached
+
+    @staticmethod
+    def _resend_or_raise(err: can.CanError, what: str, attempts: int, last: bool) -> None:
+        """After a frame the adapter could not send: pause before the next try, or give up."""
+        if last:
+            tries = f" ({attempts} attempts)" if attempts > 1 else ""
+            raise BusError(f"CAN error on {what}{tries}: {err}") from err
+        time.sleep(RESEND_PAUSE_S)
 
     @staticmethod
     def _ask(took_effect: Callable[[], bool | None] | None) -> bool | None:

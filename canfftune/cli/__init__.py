@@ -95,9 +95,7 @@ class _Group(click.Group):
             ctx.exit(1)
 
 
-@click.group(
-    "canfftune", cls=_Group, context_settings={"help_option_names": ["-h", "--help"]}
-)
+@click.group("canfftune", cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--debug", is_flag=True, help="Show tracebacks instead of one-line errors.")
 @click.version_option(package_name="canfftune")
 def main(debug: bool) -> None:

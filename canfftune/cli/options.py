@@ -4,6 +4,7 @@ rules, and the confirmation prompt."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import click
@@ -36,6 +37,20 @@ def bus_options(f: F) -> F:
     return f
 
 
+@dataclass(frozen=True)
+class RunFlags:
+    """The run flags of ``tune`` (one axis or a machine): simulate (with a noise seed), do not
+    ask, stop before the first motion, store, repeat the test program, print JSON."""
+
+    sim: bool = False
+    seed: int | None = None
+    yes: bool = False
+    dry_run: bool = False
+    store: bool = False
+    repeat: int = 1
+    as_json: bool = False
+
+
 def check_sim(sim: bool, bus: BusConfig) -> None:
     """``--sim`` brings its own bus: refuse bus flags with it."""
     if sim and (bus.interface or bus.channel or bus.bitrate):
@@ -44,14 +59,12 @@ def check_sim(sim: bool, bus: BusConfig) -> None:
         )
 
 
-def check_run_options(
-    sim: bool, bus: BusConfig, seed: int | None, dry_run: bool, store: bool
-) -> None:
+def check_run_options(bus: BusConfig, flags: RunFlags) -> None:
     """Usage errors shared by `tune --profile` and `tune --machine`."""
-    check_sim(sim, bus)
-    if seed is not None and not sim:
+    check_sim(flags.sim, bus)
+    if flags.seed is not None and not flags.sim:
         raise click.UsageError("--seed sets the simulated drive's noise: it needs --sim")
-    if dry_run and store:
+    if flags.dry_run and flags.store:
         raise click.UsageError("--dry-run moves and writes nothing, so there is nothing to --store")
 
 

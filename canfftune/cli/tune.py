@@ -23,7 +23,7 @@ from ..workflow import interrupts
 from ..workflow.documents import error_json, result_json
 from ..workflow.run import Run, TuneOptions, TuneResult
 from .console import console, err_console
-from .options import ask, bus_options, check_run_options
+from .options import RunFlags, ask, bus_options, check_run_options
 from .progress import RichReporter
 from .render import fit_table, gains_table, parameter_table, tracking_table
 from .tune_machine import tune_machine
@@ -106,8 +106,9 @@ def tune(
     trace and backup stay on disk.
     """
     bus = BusConfig(interface, channel, bitrate)
-    check_run_options(run["sim"], bus, run["seed"], run["dry_run"], run["store"])
     out_dir, report_dir = run.pop("out_dir"), run.pop("report_dir")
+    flags = RunFlags(**run)
+    check_run_options(bus, flags)
     if out_dir is not None and report_dir is not None and out_dir != report_dir:
         raise click.UsageError(
             "--report writes the trace and backup into its folder too: give "
@@ -121,46 +122,43 @@ def tune(
         )
     parent = report_dir or out_dir
     if machine_path is not None:
-        if run.pop("repeat") != 1:
+        if flags.repeat != 1:
             raise click.UsageError("--repeat applies to one axis (--profile)")
-        tune_machine(machine_path, bus, out_dir=parent, **run)
+        tune_machine(machine_path, bus, flags, out_dir=parent)
         return
     if profile_path is None:  # checked above; says so to the type checker
         raise click.UsageError("missing --profile")
-    as_json = run.pop("as_json")
     try:
-        res, doc = _tune_one(profile_path, bus, parent, report_dir is not None, **run)
+        res, doc = _tune_one(profile_path, bus, flags, parent, report_dir is not None)
     except (CanfftuneError, KeyboardInterrupt) as err:
-        if as_json:
+        if flags.as_json:
             click.echo(json.dumps({"error": error_json(err)}))
         raise
-    _print_result(res, doc, as_json)
+    _print_result(res, doc, flags.as_json)
 
 
 def _tune_one(
-    profile_path: Path,
-    bus: BusConfig,
-    parent: Path | None,
-    with_plots: bool,
-    *,
-    sim: bool,
-    seed: int | None,
-    yes: bool,
-    dry_run: bool,
-    store: bool,
-    repeat: int,
+    profile_path: Path, bus: BusConfig, flags: RunFlags, parent: Path | None, with_plots: bool
 ) -> tuple[TuneResult, dict[str, Any]]:
     """One axis: the run in a new run folder inside ``parent``; its result and JSON document."""
     profile = load_profile(profile_path)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     out = new_run_dir(parent or Path("canfftune-runs"), profile.drive.name, stamp)
     opts = TuneOptions(
-        out_dir=out, store=store, dry_run=dry_run, repeat=repeat, bus=None if sim else bus.kwargs()
+        out_dir=out,
+        store=flags.store,
+        dry_run=flags.dry_run,
+        repeat=flags.repeat,
+        bus=None if flags.sim else bus.kwargs(),
     )
-    confirm = None if (sim or yes) else ask
+    confirm = None if (flags.sim or flags.yes) else ask
     try:
         with contextlib.ExitStack() as stack:
-            cfg = stack.enter_context(simulated_bus([(profile_path, None)], seed)) if sim else bus
+            cfg = (
+                stack.enter_context(simulated_bus([(profile_path, None)], flags.seed))
+                if flags.sim
+                else bus
+            )
             net = stack.enter_context(network(cfg))
             try:
                 res = Run(Drive(net, profile), opts, RichReporter(), confirm).execute()

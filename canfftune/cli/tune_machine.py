@@ -25,7 +25,7 @@ from ..workflow.documents import machine_json
 from ..workflow.machine import AxisStatus, MachineResult, run_machine
 from ..workflow.run import TuneOptions
 from .console import console
-from .options import ask, check_run_options
+from .options import RunFlags, ask, check_run_options
 from .progress import RichReporter
 
 
@@ -82,33 +82,28 @@ def _summary(doc: dict[str, Any]) -> Table:
 def tune_machine(
     machine_path: Path,
     bus: BusConfig | None = None,
-    *,
-    sim: bool = False,
-    seed: int | None = None,
-    as_json: bool = False,
+    flags: RunFlags | None = None,
     out_dir: Path | None = None,
-    yes: bool = False,
-    dry_run: bool = False,
-    store: bool = False,
     confirm: Callable[[str], bool] | None = None,
 ) -> dict[str, Any]:
-    """Tune every axis of the machine file on one bus (``bus``, or with ``sim`` the simulated
-    drives); print a summary (or with ``as_json`` one JSON object with an ``axes`` list), write
+    """Tune every axis of the machine file on one bus (``bus``, or with ``flags.sim`` the
+    simulated drives); print a summary (or with ``as_json`` one JSON object with an ``axes``
+    list), write
     one ``report.json`` into RUN, each axis' trace and backup into ``RUN/AXIS``, where RUN is a
     new run folder ``MACHINE-TIME`` inside ``out_dir`` (default ``canfftune-runs``).
     ``confirm`` asks before an axis moves (on a real bus without ``yes``; default: click's
     prompt). Returns the document; raises MachineFailed (exit 1, or 128 + the signal after an
     interrupt) after printing if an axis failed."""
-    bus = bus or BusConfig()
-    check_run_options(sim, bus, seed, dry_run, store)
+    bus, flags = bus or BusConfig(), flags or RunFlags()
+    check_run_options(bus, flags)
     machine = load_machine(machine_path)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     out = new_run_dir(out_dir or Path("canfftune-runs"), machine.name.replace(" ", "-"), stamp)
-    opts = TuneOptions(out_dir=out, store=store, dry_run=dry_run)
-    prompt = None if (sim or yes) else (confirm or ask)
+    opts = TuneOptions(out_dir=out, store=flags.store, dry_run=flags.dry_run)
+    prompt = None if (flags.sim or flags.yes) else (confirm or ask)
     drives = [(a.profile_path, a.node_id) for a in machine.axes]
     with contextlib.ExitStack() as stack:
-        cfg = stack.enter_context(simulated_bus(drives, seed)) if sim else bus
+        cfg = stack.enter_context(simulated_bus(drives, flags.seed)) if flags.sim else bus
         net = stack.enter_context(network(cfg))
         try:
             outcomes = run_machine(machine, net, opts, _AxisReporter, prompt)
@@ -121,7 +116,7 @@ def tune_machine(
         if entry["status"] != AxisStatus.UNTOUCHED:
             entry["files"]["report"] = doc["files"]["report"]
     write_json(out / "report.json", doc)
-    if as_json:
+    if flags.as_json:
         click.echo(json.dumps(doc))
     else:
         console.print(_summary(doc))

@@ -21,6 +21,7 @@ from typing import Any, Literal, get_args
 from ..errors import ProfileError
 from ..identify.fit import CURRENT_CHOICES, CurrentChoice
 from ..planning.design import MoveSpec, design_program
+from ..planning.scurve import MoveLimits
 from .objects import (
     GAIN_NAMES,
     MOTION_KINDS,
@@ -257,9 +258,7 @@ def _designed(path: str, lim: Limits, scaling: Scaling) -> Program:
     try:
         d = design_program(
             lim.travel_rad,
-            lim.velocity_rad_s,
-            lim.acceleration_rad_s2,
-            lim.jerk_rad_s3,
+            MoveLimits(lim.velocity_rad_s, lim.acceleration_rad_s2, lim.jerk_rad_s3),
             lim.current_a,
             scaling.kt_nm_per_a,
             lim.rough_inertia_kgm2,

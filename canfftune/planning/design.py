@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .scurve import MoveLimits
+
 #: constant-velocity time wanted in each move [s] (B); shortened when the travel is short
 CRUISE_S = 0.5
 #: shortest acceptable cruise [s]; below it the speed is lowered instead
@@ -32,11 +34,13 @@ class MoveSpec:
 
 @dataclass(frozen=True)
 class Design:
+    """A designed program: its segments, validation move, dwell and rest [s], and what limited
+    it (for the printout)."""
+
     segments: tuple[MoveSpec, ...]
     validation: MoveSpec
     dwell_s: float
     rest_s: float
-    #: what limited the acceleration, for the printout
     notes: tuple[str, ...]
 
 
@@ -57,21 +61,26 @@ def _move(v: float, a: float, j: float, travel: float, cruise_s: float) -> MoveS
 
 def design_program(
     travel_rad: float,
-    velocity_rad_s: float,
-    acceleration_rad_s2: float,
-    jerk_rad_s3: float,
+    limits: MoveLimits,
     current_a: float,
     kt_nm_per_a: float,
     rough_inertia_kgm2: float | None = None,
     rough_torque_nm: float = 0.0,
     margin: float = 0.2,
 ) -> Design:
-    """Design the 3-segment test program and the validation move inside every limit, each
+    """Design the 3-segment test program and the validation move inside every limit (travel
+    [rad], speed, acceleration and jerk ``limits``, the current [A] through Kt [N·m/A]), each
     reduced by ``margin`` (0.2 = 20 %). With a rough inertia [kg·m²] (and a rough friction +
     gravity torque [N·m]) the acceleration is also kept within the current limit."""
     keep = 1.0 - margin
     travel, v_max, a_max, j_max = (
-        keep * x for x in (travel_rad, velocity_rad_s, acceleration_rad_s2, jerk_rad_s3)
+        keep * x
+        for x in (
+            travel_rad,
+            limits.velocity_rad_s,
+            limits.acceleration_rad_s2,
+            limits.jerk_rad_s3,
+        )
     )
     notes = []
     if rough_inertia_kgm2 is not None and rough_inertia_kgm2 > 0:

@@ -137,9 +137,9 @@ def make_trace(
     return Trace(cols, dict(metadata or {}))
 
 
-def _parse_csv(f: IO[str], source: str) -> Trace:
+def _header(f: IO[str], source: str) -> tuple[dict[str, str], list[str]]:
+    """The ``# key: value`` metadata lines and the header row, checked."""
     meta: dict[str, str] = {}
-    header: list[str] | None = None
     for line in f:
         s = line.strip()
         if not s:
@@ -150,15 +150,18 @@ def _parse_csv(f: IO[str], source: str) -> Trace:
                 meta[key.strip()] = value.strip()
             continue
         header = [h.strip() for h in s.split(",")]
-        break
-    if header is None:
-        raise TraceError(
-            f"{source}: no header row; the first non-comment line must name the "
-            f"columns ({', '.join(COLUMNS)})"
-        )
-    if len(set(header)) != len(header):
-        raise TraceError(f"{source}: a column name appears twice in the header {header}")
-    _check_columns(header, source)  # before any row is parsed
+        if len(set(header)) != len(header):
+            raise TraceError(f"{source}: a column name appears twice in the header {header}")
+        _check_columns(header, source)  # before any row is parsed
+        return meta, header
+    raise TraceError(
+        f"{source}: no header row; the first non-comment line must name the "
+        f"columns ({', '.join(COLUMNS)})"
+    )
+
+
+def _parse_csv(f: IO[str], source: str) -> Trace:
+    meta, header = _header(f, source)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data"

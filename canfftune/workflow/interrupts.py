@@ -29,10 +29,11 @@ ABANDON_AFTER = 3
 
 
 class _State:
-    """What the handler has seen (one per process)."""
+    """What the handler has seen (one per process). The lock is reentrant: the handler runs in
+    the main thread between any two bytecodes, also while that thread holds the lock."""
 
     def __init__(self) -> None:
-        self.lock = threading.Lock()
+        self.lock = threading.RLock()
         self.received: list[int] = []
         self.raised = False
         self.deferred = 0

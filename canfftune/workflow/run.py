@@ -181,8 +181,7 @@ class Run:
         try:
             return self._execute()
         except BaseException as err:
-            with interrupts.deferred(then_raise=False):  # a second Ctrl-C must not cut it short
-                left = self._rollback()
+            left = self._make_safe()
             cause: BaseException = err
             if (
                 self.d.boot_ups
@@ -197,6 +196,19 @@ class Run:
             raise TuneFailed(
                 self.step_name, cause, left.text, left.drive_state, left.gains_restored
             ) from err
+
+    def _make_safe(self) -> Left:
+        """The rollback with every signal deferred (a second Ctrl-C must not cut it short); a
+        first press that lands before the deferral took hold starts it again (it is safe twice,
+        and later presses never raise)."""
+        for _ in range(3):
+            try:
+                with interrupts.deferred(then_raise=False):
+                    return self._rollback()
+            except KeyboardInterrupt:
+                continue
+        with interrupts.deferred(then_raise=False):
+            return self._rollback()
 
     def _rollback(self) -> Left:
         self.d.accept_reset()

@@ -3,8 +3,9 @@
 :func:`run` builds a fast axis (the paper axis at 1 kHz with a quarter of the travel: a whole run
 takes well under a second), presets "earlier" gains in the drive (stored, so a reset brings them
 back), injects a :class:`~canfftune_sim.faults.FaultPlan`, runs
-:class:`canfftune.workflow.run.Run` with small timeouts and returns what happened, read from the tool *and* from the simulated drive's
-inside (its state and the gains in force, not what the bus says). :func:`check_guarantees`
+:class:`canfftune.workflow.run.Run` with small timeouts and returns what happened, read from the
+tool *and* from the simulated drive's inside (its state and the gains in force, not what the bus
+says). :func:`check_guarantees`
 asserts the guarantees of README "Faults and guarantees"; every fault test calls it, and
 :data:`SUMMARY` collects the outcomes for the table printed at the end of the session.
 """
@@ -142,20 +143,28 @@ def sim_on_bus(
         net.disconnect()
 
 
-def run(
-    plan: FaultPlan | None,
-    tmp_path: Path,
-    *,
-    sdo_timeout_s: float = 0.15,
-    state_timeout_s: float = 0.3,
-    watchdog_s: float | None = 0.5,
-    opts: dict[str, Any] | None = None,
-    preset: dict[str, float] | None = None,
-    patch: Callable[[Drive, Run], None] | None = None,
-    tool_bus: Callable[[can.BusABC], can.BusABC] | None = None,
-    profile: Profile = FAST_PROFILE,
-) -> Outcome:
-    """One tune run with ``plan`` injected; see the module docstring."""
+@dataclass(frozen=True)
+class Settings:
+    """How :func:`run` sets up one run: the tool's timeouts [s], the drive's watchdog [s],
+    TuneOptions overrides, the gains preset in the drive, a patch of the drive and run before
+    it starts, a wrapper of the tool's bus, the profile."""
+
+    sdo_timeout_s: float = 0.15
+    state_timeout_s: float = 0.3
+    watchdog_s: float | None = 0.5
+    opts: dict[str, Any] | None = None
+    preset: dict[str, float] | None = None
+    patch: Callable[[Drive, Run], None] | None = None
+    tool_bus: Callable[[can.BusABC], can.BusABC] | None = None
+    profile: Profile = FAST_PROFILE
+
+
+def run(plan: FaultPlan | None, tmp_path: Path, **settings: Any) -> Outcome:
+    """One tune run with ``plan`` injected (``settings``: the fields of :class:`Settings`);
+    see the module docstring."""
+    st = Settings(**settings)
+    sdo_timeout_s, state_timeout_s, watchdog_s = st.sdo_timeout_s, st.state_timeout_s, st.watchdog_s
+    opts, preset, patch, tool_bus, profile = st.opts, st.preset, st.patch, st.tool_bus, st.profile
     channel = f"faults-{uuid.uuid4().hex[:12]}"
     out_dir = tmp_path / "run"
     with sim_on_bus(plan, watchdog_s, channel, preset) as sim:

@@ -117,7 +117,7 @@ def test_ctrl_c_in_a_block_transfer(tmp_path, label):
 def _cli_with(monkeypatch, plan: FaultPlan, *args: str):
     """`canfftune tune --sim` on the paper axis with ``plan`` injected into its drive."""
     made: list[SimDrive] = []
-    real = SimDrive.from_profile.__func__  # type: ignore[attr-defined]
+    real = SimDrive.from_profile.__func__
 
     def from_profile(cls, path, seed=None, realtime=False):  # noqa: ANN001
         sim = real(cls, path, seed=seed, realtime=realtime)

@@ -88,6 +88,46 @@ def _parent(doc: Any, path: tuple[Any, ...]) -> Any:
     return doc
 
 
+def _mutate_object(draw: st.DrawFn, doc: dict[str, Any], path: tuple[Any, ...], kind: str) -> bool:
+    """Overlap an object with another, or give it an absurd index."""
+    objs = doc["objects"]
+    if not isinstance(objs, dict) or not isinstance(objs.get(path[1]), dict):
+        return False
+    if kind == "overlap":
+        other = draw(st.sampled_from(sorted(objs)))
+        if isinstance(objs[other], dict):
+            objs[path[1]] = dict(objs[other])
+    else:
+        objs[path[1]]["index"] = draw(
+            st.sampled_from([0, -1, 0x0FFF, 0x10000, 2**40, 0x1018, 0x6041])
+        )
+    return True
+
+
+def _mutate(draw: st.DrawFn, doc: dict[str, Any], path: tuple[Any, ...], kind: str) -> bool:
+    """Apply one mutation at ``path``; False if it does not apply there."""
+    parent, key = _parent(doc, path), path[-1]
+    if kind == "delete":
+        del parent[key]
+    elif kind == "unknown" and isinstance(parent, dict):
+        parent[f"{key}_typo"] = parent[key]
+    elif kind == "value":
+        parent[key] = draw(
+            st.sampled_from(BAD_VALUES) | st.floats() | st.integers() | st.text(max_size=5)
+        )
+    elif (
+        kind == "scale"
+        and isinstance(parent[key], int | float)
+        and not isinstance(parent[key], bool)
+    ):
+        parent[key] = parent[key] * draw(st.sampled_from([1e3, 1e-6, -1.0, 0.0, 1e300]))
+    elif kind in ("overlap", "index") and path[0] == "objects" and len(path) >= 2:
+        return _mutate_object(draw, doc, path, kind)
+    else:
+        return False
+    return True
+
+
 @st.composite
 def mutation(draw: st.DrawFn) -> tuple[str, dict[str, Any], list[str]]:
     """A shipped profile with 1-3 mutations, and what was done (for the failure message)."""
@@ -97,41 +137,12 @@ def mutation(draw: st.DrawFn) -> tuple[str, dict[str, Any], list[str]]:
     for _ in range(draw(st.integers(1, 3))):
         path = draw(st.sampled_from(PATHS[name]))
         try:
-            parent = _parent(doc, path)
-            key = path[-1]
-            parent[key]  # noqa: B018 - still there after an earlier mutation?
+            _parent(doc, path)[path[-1]]  # still there after an earlier mutation?
         except (KeyError, IndexError, TypeError):
             continue
         kind = draw(st.sampled_from(["delete", "unknown", "value", "scale", "overlap", "index"]))
-        if kind == "delete":
-            del parent[key]
-        elif kind == "unknown" and isinstance(parent, dict):
-            parent[f"{key}_typo"] = parent[key]
-        elif kind == "value":
-            parent[key] = draw(
-                st.sampled_from(BAD_VALUES) | st.floats() | st.integers() | st.text(max_size=5)
-            )
-        elif (
-            kind == "scale"
-            and isinstance(parent[key], int | float)
-            and not isinstance(parent[key], bool)
-        ):
-            parent[key] = parent[key] * draw(st.sampled_from([1e3, 1e-6, -1.0, 0.0, 1e300]))
-        elif kind in ("overlap", "index") and path[0] == "objects" and len(path) >= 2:
-            objs = doc["objects"]
-            if not isinstance(objs, dict) or not isinstance(objs.get(path[1]), dict):
-                continue
-            if kind == "overlap":
-                other = draw(st.sampled_from(sorted(objs)))
-                if isinstance(objs[other], dict):
-                    objs[path[1]] = dict(objs[other])
-            else:
-                objs[path[1]]["index"] = draw(
-                    st.sampled_from([0, -1, 0x0FFF, 0x10000, 2**40, 0x1018, 0x6041])
-                )
-        else:
-            continue
-        done.append(f"{kind} {'.'.join(map(str, path))}")
+        if _mutate(draw, doc, path, kind):
+            done.append(f"{kind} {'.'.join(map(str, path))}")
     return name, doc, done
 
 

@@ -19,9 +19,7 @@ from canfftune.planning.scurve import MoveLimits
 def test_designed_program_stays_inside_every_limit(travel, v, a, j, j_rough):
     d = design_program(
         travel,
-        v,
-        a,
-        j,
+        MoveLimits(v, a, j),
         current_a=30.0,
         kt_nm_per_a=0.5,
         rough_inertia_kgm2=j_rough,
@@ -44,7 +42,7 @@ def test_designed_program_stays_inside_every_limit(travel, v, a, j, j_rough):
 
 
 def test_paper_limits_give_cruise_and_acceleration_phases():
-    d = design_program(400.0, 250.0, 3000.0, 2e5, 25.0, 0.5, 0.0011, 1.6)
+    d = design_program(400.0, MoveLimits(250.0, 3000.0, 2e5), 25.0, 0.5, 0.0011, 1.6)
     for m in d.segments:
         cruise = (
             m.distance_rad / m.velocity_rad_s
@@ -57,9 +55,9 @@ def test_paper_limits_give_cruise_and_acceleration_phases():
 
 def test_too_short_travel_refused():
     with pytest.raises(ValueError, match="too short"):
-        design_program(1e-6, 250.0, 3000.0, 2e5, 25.0, 0.5)
+        design_program(1e-6, MoveLimits(250.0, 3000.0, 2e5), 25.0, 0.5)
     with pytest.raises(ValueError, match="cannot even hold"):
-        design_program(400.0, 250.0, 3000.0, 2e5, 1.0, 0.5, 0.001, 5.0)
+        design_program(400.0, MoveLimits(250.0, 3000.0, 2e5), 1.0, 0.5, 0.001, 5.0)
 
 
 def test_profile_without_program_is_designed():

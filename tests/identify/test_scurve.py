@@ -294,7 +294,7 @@ def test_paper_program_duration_and_limits() -> None:
         2 * math.ceil(plan_move(s.distance_rad, s.limits).duration_s * FS_HZ) for s in segments
     )
     assert len(prog) == 1 + 2 * 250 + 6 * 125 + moves
-    assert len(prog) == 14885  # METHOD.md: "about 6 s, 14 900 samples"
+    assert len(prog) == 14885  # the paper axis program: about 6 s
     assert_allclose(prog.duration_s, 5.9536, rtol=0, atol=1e-12)
     assert_allclose(prog.t_s[-1], prog.duration_s)
     assert prog.position_rad[0] == 0.0 and prog.position_rad[-1] == 0.0

@@ -34,7 +34,7 @@ def test_shipped_machine():
     assert m.axes[0].profile_path == Path("profiles/paper-axis.toml")
     assert [tuple(a.name for a in b) for b in m.batches()] == [("x",), ("z",), ("y",)]
     with pytest.raises(dataclasses.FrozenInstanceError):
-        m.axes[0].node_id = 5  # type: ignore[misc]
+        m.axes[0].node_id = 5
 
 
 def test_groups_run_together_where_their_first_axis_stands(tmp_path):
