@@ -16,6 +16,7 @@ from ..traces.trace import read_trace
 from ..workflow.analysis import fit_settings, identify_trace
 from ..workflow.documents import outcome_json
 from .console import console
+from .options import FILE, file_option
 from .render import fit_table, gains_table, parameter_table
 
 
@@ -43,12 +44,9 @@ def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | 
 
 
 @click.command()
-@click.argument("trace", type=click.Path(dir_okay=False, path_type=Path))
-@click.option(
-    "--profile",
-    "profile_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Drive profile (TOML): Kt, identification settings, gain units.",
+@click.argument("trace", type=FILE)
+@file_option(
+    "--profile", "profile_path", "Drive profile (TOML): Kt, identification settings, gain units."
 )
 @click.option("--kt-nm-per-a", type=float, help="Torque constant [N·m/A] (overrides the profile).")
 @click.option("--cutoff-hz", type=float, help="Filter cutoff [Hz] (overrides the profile).")

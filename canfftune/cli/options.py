@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import click
@@ -12,6 +13,15 @@ import click
 from ..bus.network import BusConfig
 
 F = Callable[..., Any]
+
+
+#: a file given on the command line (a directory is a usage error)
+FILE = click.Path(dir_okay=False, path_type=Path)
+
+
+def file_option(flag: str, dest: str, help: str, required: bool = False) -> Callable[[F], F]:
+    """An option naming a file (``--profile``, ``--machine``), into ``dest``."""
+    return click.option(flag, dest, type=FILE, required=required, help=help)
 
 
 def bus_options(f: F) -> F:

@@ -14,16 +14,15 @@ from ..drive.node import DriveNode
 from ..errors import BackupError
 from ..workflow.backup import check_against, read_backup, restore_backup
 from .console import console
-from .options import bus_options, check_sim
+from .options import FILE, bus_options, check_sim, file_option
 
 
 @click.command()
-@click.argument("backup", type=click.Path(dir_okay=False, path_type=Path))
-@click.option(
+@click.argument("backup", type=FILE)
+@file_option(
     "--profile",
     "profile_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Drive profile: the backup's objects are checked against it (a backup of format 2 "
+    "Drive profile: the backup's objects are checked against it (a backup of format 2 "
     "needs none; format 1 needs one, default the one it names).",
 )
 @bus_options

@@ -16,7 +16,7 @@ from ..config.machine import load_machine
 from ..config.profile import Profile
 from ..workflow.scan import NodeInfo, fitting_profiles, load_profiles, scan_bus
 from .console import console, err_console
-from .options import bus_options, check_sim
+from .options import bus_options, check_sim, file_option
 
 
 def _hex(v: int | None) -> str | None:
@@ -38,12 +38,7 @@ def _hex(v: int | None) -> str | None:
     is_flag=True,
     help="Scan the simulated drives of --machine on an in-process virtual bus.",
 )
-@click.option(
-    "--machine",
-    "machine_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="With --sim: the machine file whose axes are simulated.",
-)
+@file_option("--machine", "machine_path", "With --sim: the machine file whose axes are simulated.")
 @click.option(
     "--wait-s",
     type=click.FloatRange(0.01, 10.0),

@@ -8,16 +8,15 @@ import click
 
 from ..errors import BusError, SimulationError
 from .console import err_console
-from .options import bus_options
+from .options import bus_options, file_option
 
 
 @click.command()
-@click.option(
+@file_option(
     "--profile",
     "profile_path",
+    "Profile whose [sim] table describes the simulated axis.",
     required=True,
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Profile whose [sim] table describes the simulated axis.",
 )
 @bus_options
 @click.option("--realtime", is_flag=True, help="Pace programs like the real drive.")

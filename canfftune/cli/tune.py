@@ -23,10 +23,15 @@ from ..workflow import interrupts
 from ..workflow.documents import error_json, result_json
 from ..workflow.run import Run, TuneOptions, TuneResult
 from .console import console, err_console
-from .options import RunFlags, ask, bus_options, check_run_options
+from .options import RunFlags, ask, bus_options, check_run_options, file_option
 from .progress import RichReporter
 from .render import fit_table, gains_table, parameter_table, tracking_table
 from .tune_machine import tune_machine
+
+
+def _folder(flag: str, dest: str, help: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """An option naming a folder (a file is a usage error)."""
+    return click.option(flag, dest, type=click.Path(file_okay=False, path_type=Path), help=help)
 
 
 def _run_options(f: Callable[..., Any]) -> Callable[..., Any]:
@@ -56,19 +61,17 @@ def _run_options(f: Callable[..., Any]) -> Callable[..., Any]:
                 is_flag=True,
                 help="Save to non-volatile memory (0x1010) after a successful validation.",
             ),
-            click.option(
+            _folder(
                 "--out",
                 "out_dir",
-                type=click.Path(file_okay=False, path_type=Path),
-                help="Folder in which each run makes its own run folder NAME-TIME for trace, "
-                "backup and report (default canfftune-runs).",
+                "Folder in which each run makes its own run folder NAME-TIME for trace, backup "
+                "and report (default canfftune-runs).",
             ),
-            click.option(
+            _folder(
                 "--report",
                 "report_dir",
-                type=click.Path(file_okay=False, path_type=Path),
-                help="Like --out, and (with the plot extra) PNG figures and a summary in the "
-                "run folder.",
+                "Like --out, and (with the plot extra) PNG figures and a summary in the run "
+                "folder.",
             ),
             click.option("--json", "as_json", is_flag=True, help="Print one JSON object."),
         ]
@@ -78,17 +81,9 @@ def _run_options(f: Callable[..., Any]) -> Callable[..., Any]:
 
 
 @click.command()
-@click.option(
-    "--profile",
-    "profile_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Drive profile (TOML) of the axis to tune.",
-)
-@click.option(
-    "--machine",
-    "machine_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Machine file (TOML): tune every axis it lists, one after another.",
+@file_option("--profile", "profile_path", "Drive profile (TOML) of the axis to tune.")
+@file_option(
+    "--machine", "machine_path", "Machine file (TOML): tune every axis it lists, one after another."
 )
 @bus_options
 @_run_options

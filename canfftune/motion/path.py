@@ -10,6 +10,7 @@ path: :mod:`canfftune.motion.table` (the drive's program table and recorder) and
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 from ..config.objects import RecorderChannel
@@ -49,6 +50,19 @@ class QuietReporter:
         """Nothing to end."""
 
 
+@dataclass(frozen=True)
+class Move:
+    """One run of a motion path, built without I/O: the trajectory (relative to where the axis
+    stands), the channels to record, the label messages name it by, and whether to start from a
+    just-enabled position loop (``fresh``: no integrator state or stick-slip left over from the
+    previous run)."""
+
+    traj: Trajectory
+    channels: tuple[RecorderChannel, ...]
+    label: str
+    fresh: bool = False
+
+
 class MotionPath(Protocol):
     """Moves the axis along a trajectory and records the named channels."""
 
@@ -57,19 +71,8 @@ class MotionPath(Protocol):
         """Where this path's feedforward gains live (read for the backup, written, verified)."""
         ...
 
-    def play(
-        self,
-        traj: Trajectory,
-        channels: Sequence[RecorderChannel],
-        label: str,
-        ui: Reporter,
-        fresh: bool = False,
-    ) -> Recording:
-        """Run ``traj`` (relative to where the axis stands) and return the recording.
-
-        ``fresh``: disable and re-enable first, so the run starts from a just-enabled position
-        loop (no integrator state or stick-slip left over from the previous run).
-        """
+    def play(self, move: Move, ui: Reporter) -> Recording:
+        """Run ``move`` and return the recording (drive units)."""
         ...
 
     def stop(self) -> None:

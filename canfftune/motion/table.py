@@ -7,11 +7,11 @@ injectable :class:`~canfftune.bus.clock.Clock`.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from ..bus.clock import MONOTONIC, Clock
-from ..config.objects import RecorderChannel
 from ..drive.cia402 import Cia402State
 from ..drive.drive import Drive
 from ..drive.gains import DriveGains, GainStore
@@ -19,26 +19,30 @@ from ..drive.recording import Recording
 from ..drive.table import ProgramStatus, ProgramTable
 from ..errors import DriveError
 from ..planning.trajectory import Trajectory
-from .path import Reporter
+from .path import Move, Reporter
+
+
+@dataclass(frozen=True)
+class Polling:
+    """How the table path waits for its program: a poll every ``poll_s`` [s]; a run may take
+    ``timeout_factor`` times its program plus ``timeout_margin_s`` [s] before it counts as
+    stuck."""
+
+    poll_s: float = 0.02
+    timeout_factor: float = 3.0
+    timeout_margin_s: float = 5.0
 
 
 class TablePath:
-    """Program table + recorder (module docstring). ``poll_s`` [s] is the poll period; a run
-    may take ``timeout_factor`` times its program plus ``timeout_margin_s`` [s]."""
+    """Program table + recorder (module docstring), polling as ``polling`` says, waiting with
+    ``clock``."""
 
     def __init__(
-        self,
-        drive: Drive,
-        poll_s: float = 0.02,
-        timeout_factor: float = 3.0,
-        timeout_margin_s: float = 5.0,
-        clock: Clock = MONOTONIC,
+        self, drive: Drive, polling: Polling | None = None, clock: Clock = MONOTONIC
     ) -> None:
         self.d = drive
         self.table = ProgramTable(drive)
-        self.poll_s = poll_s
-        self.timeout_factor = timeout_factor
-        self.timeout_margin_s = timeout_margin_s
+        self.polling = polling or Polling()
         self.clock = clock
         self._gains = DriveGains(drive)
 
@@ -55,16 +59,10 @@ class TablePath:
         """Stop the program table."""
         self.table.stop_program()
 
-    def play(
-        self,
-        traj: Trajectory,
-        channels: Sequence[RecorderChannel],
-        label: str,
-        ui: Reporter,
-        fresh: bool = False,
-    ) -> Recording:
+    def play(self, move: Move, ui: Reporter) -> Recording:
         """Download, arm, enable, start, wait, upload (module docstring)."""
         d, table = self.d, self.table
+        traj, channels, label = move.traj, move.channels, move.label
         n = traj.position_rad.size
         ui.step(f"{label}: downloading {n} setpoints")
         cb = ui.progress(f"download {label}", n * 4, "B")
@@ -74,7 +72,7 @@ class TablePath:
             ui.end_progress()
         table.arm_recorder(channels, n)
         table.set_table_mode()
-        if fresh:
+        if move.fresh:
             d.disable()
         d.enable()
         table.start_program()
@@ -88,7 +86,8 @@ class TablePath:
     def _wait(self, traj: Trajectory, label: str, ui: Reporter) -> None:
         """Poll until the program is done; a fault, a state change or a timeout stops it."""
         clock, n = self.clock, traj.position_rad.size
-        limit_s = traj.duration_s * self.timeout_factor + self.timeout_margin_s
+        p = self.polling
+        limit_s = traj.duration_s * p.timeout_factor + p.timeout_margin_s
         deadline = clock.now() + limit_s
         cb = ui.progress(f"run {label}", n, "cycles")
         try:
@@ -98,12 +97,12 @@ class TablePath:
                         f"the {label} did not finish within {limit_s:.1f} s "
                         f"(program {traj.duration_s:.2f} s)"
                     )
-                clock.sleep_until(clock.now() + self.poll_s)
+                clock.sleep_until(clock.now() + p.poll_s)
             cb(n, n)
         finally:
             ui.end_progress()
 
-    def _poll(self, label: str, cb: Any, n: int) -> bool:
+    def _poll(self, label: str, cb: Callable[[float, float], None], n: int) -> bool:
         """One poll: True once the program is done; DriveError if it cannot finish."""
         d = self.d
         status = self.table.program_status()

@@ -124,13 +124,7 @@ def _run_axis(
     run: Run | None = None
     try:
         drive = Drive(net, axis.profile, clock=opts.clock)
-        path = make_path(
-            drive,
-            poll_s=opts.poll_s,
-            timeout_factor=opts.timeout_factor,
-            timeout_margin_s=opts.timeout_margin_s,
-            clock=opts.clock,
-        )
+        path = make_path(drive, opts.polling, opts.clock)
         ask = None if confirm is None else (lambda text: confirm(f"[{axis.name}] {text}"))
         run = Run(drive, axis_opts, ui, ask, path=path)
         res = run.execute()

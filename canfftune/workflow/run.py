@@ -37,8 +37,9 @@ from ..errors import (
     TuneFailed,
     ValidationError,
 )
-from ..motion.path import MotionPath, Reporter
+from ..motion.path import MotionPath, Move, Reporter
 from ..motion.select import make_path
+from ..motion.table import Polling
 from ..planning.trajectory import Trajectory
 from ..traces.files import write_new_json
 from ..traces.trace import write_trace
@@ -75,19 +76,17 @@ class Step(enum.StrEnum):
 @dataclass(frozen=True)
 class TuneOptions:
     """How to run: the run folder, store after a good validation, stop before the first motion,
-    the table path's poll period [s], the settling standstill before each validation move [s]
-    (the position loop settles with the gains in force; not counted in the tracking error), the
-    test program's repeats in one recording, how much longer than its program a run may take,
-    the bus (kept in the backup as a hint), and the clock every wait uses."""
+    how the table path polls its program, the settling standstill before each validation move
+    [s] (the position loop settles with the gains in force; not counted in the tracking error),
+    the test program's repeats in one recording, the bus (kept in the backup as a hint), and the
+    clock every wait uses."""
 
     out_dir: Path
     store: bool = False
     dry_run: bool = False
-    poll_s: float = 0.02
+    polling: Polling = field(default_factory=Polling)
     settle_s: float = 0.5
     repeat: int = 1
-    timeout_factor: float = 3.0
-    timeout_margin_s: float = 5.0
     bus: Mapping[str, Any] | None = None
     clock: Clock = MONOTONIC
 
@@ -159,13 +158,7 @@ class Run:
         path: MotionPath | None = None,
     ) -> None:
         self.d, self.opts, self.ui, self.confirm = drive, opts, ui, confirm
-        self.path = path or make_path(
-            drive,
-            poll_s=opts.poll_s,
-            timeout_factor=opts.timeout_factor,
-            timeout_margin_s=opts.timeout_margin_s,
-            clock=opts.clock,
-        )
+        self.path = path or make_path(drive, opts.polling, opts.clock)
         self.profile = drive.profile
         self.files: dict[str, str] = {}
         self.backup: dict[str, float | int] | None = None
@@ -284,7 +277,7 @@ class Run:
         self._step(Step.EXCITE, "zeroing the feedforward gains")
         self.touched = True
         self.path.gains.write({n: 0.0 for n in self.backup or {}})
-        rec = self.path.play(program, IDENT_CHANNELS, "test program", self.ui)
+        rec = self.path.play(Move(program, IDENT_CHANNELS, "test program"), self.ui)
         self.d.disable()  # no torque while the tool computes
         return rec
 
@@ -328,7 +321,7 @@ class Run:
             else "validation move without feedforward",
         )
         label = "validation move (with FF)" if with_ff else "validation move (no FF)"
-        rec = self.path.play(val_prog, VALIDATION_CHANNELS, label, self.ui, fresh=True)
+        rec = self.path.play(Move(val_prog, VALIDATION_CHANNELS, label, fresh=True), self.ui)
         if not with_ff:
             self.d.disable()  # the gains are written without torque
             self._save_trace("validation_before", rec, "validation without feedforward")

@@ -10,6 +10,7 @@ import pytest
 from canfftune.drive.recording import Recording
 from canfftune.errors import DriveError
 from canfftune.motion.csp.path import CspPath
+from canfftune.motion.path import Move
 from canfftune.motion.select import make_path
 from canfftune.planning.program import Segment, build_program
 from canfftune.planning.scurve import MoveLimits
@@ -30,7 +31,7 @@ MOVE = build_program([Segment(2 * math.pi, MoveLimits(60.0, 2000.0, 1e5))], 2500
 def _play(b, traj=MOVE, label="move"):
     path = make_path(b.drive)
     assert isinstance(path, CspPath)
-    rec = path.play(traj, CHANNELS, label, Quiet())
+    rec = path.play(Move(traj, CHANNELS, label), Quiet())
     return path, rec
 
 
@@ -101,7 +102,7 @@ def test_missing_tpdos_refused():
     with bench(prof, tpdo_fault=_fault_at({300, 301}, 2, "drop")) as b:
         path = make_path(b.drive)
         with pytest.raises(DriveError) as err:
-            path.play(MOVE, CHANNELS, "move", Quiet())
+            path.play(Move(MOVE, CHANNELS, "move"), Quiet())
     text = str(err.value)
     assert "the move: TPDO2 missing in 2 of" in text and "longest gap 2 cycles" in text
     assert "first at cycle 300" in text and "csp.gap = 'refuse'" in text
@@ -175,11 +176,11 @@ def test_torque_offsets_are_streamed_from_the_upstream_gains():
         assert path.upstream.names == ("kaff", "kb", "kfff", "kc")
         gains = path.gains
         assert gains.read() == {}  # the drive has none, the upstream controller none yet
-        path.play(MOVE, CHANNELS, "move", Quiet())
+        path.play(Move(MOVE, CHANNELS, "move"), Quiet())
         assert b.sim.torque_offset == 0  # no gains: no offsets
         gains.write({"kaff": 0.002, "kb": 0.04, "kfff": 1.0, "kc": 2.0})
         assert gains.verify({"kc": 2.0}) == {"kc": 2.0}
-        path.play(MOVE, CHANNELS, "move", Quiet())
+        path.play(Move(MOVE, CHANNELS, "move"), Quiet())
         # at rest at the end: Kc = 2 A -> 1 N·m = 200 per mille of the 5 N·m rated torque
         assert b.sim.torque_offset == 200
         assert path.rated_torque_nm == pytest.approx(5.0)

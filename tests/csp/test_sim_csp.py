@@ -14,7 +14,8 @@ import pytest
 from canopen.sdo import SdoAbortedError
 
 from canfftune.config.profile import load_profile
-from canfftune.motion.table import TablePath
+from canfftune.motion.path import Move
+from canfftune.motion.table import Polling, TablePath
 from canfftune_sim.config import load_sim_config
 from canfftune_sim.csp import SimCspDrive
 from canfftune_sim.node import SimDrive
@@ -229,8 +230,9 @@ def test_the_table_drive_is_unchanged():
             drive = Drive(net, load_profile("profiles/paper-axis.toml"), sdo_timeout_s=0.5)
             gains = DriveGains(drive)
             gains.write({"kaff": 7854.0, "kc": 2000.0})
-            rec = TablePath(drive, poll_s=0.001).play(
-                traj, ("position_demand", "position_actual", "current_actual"), "move", Quiet()
+            channels = ("position_demand", "position_actual", "current_actual")
+            rec = TablePath(drive, Polling(poll_s=0.001)).play(
+                Move(traj, channels, "move"), Quiet()
             )
             assert gains.read()["kaff"] == 7854.0
             out.append(rec)

@@ -33,7 +33,6 @@ from scipy.interpolate import CubicHermiteSpline
 
 from ...bus.clock import MONOTONIC, Clock
 from ...config.csp import CspConfig, csp_config
-from ...config.objects import RecorderChannel
 from ...drive.cia402 import describe
 from ...drive.drive import Drive
 from ...drive.gains import DriveGains, GainStore
@@ -41,7 +40,7 @@ from ...drive.recording import Recording
 from ...drive.units import FloatArray
 from ...errors import DriveError
 from ...planning.trajectory import Trajectory
-from ..path import Reporter
+from ..path import Move, Reporter
 from .frames import NUMPY_TYPES, Assembler, StreamStats, offset_of
 from .setup import MODE_CSP, CspSetup, Mapped
 from .stream import Capture, Payload, Watch, stream
@@ -135,17 +134,11 @@ class CspPath:
             out.append(Payload(m, arr.tobytes(), arr.dtype.itemsize))
         return out
 
-    def play(
-        self,
-        traj: Trajectory,
-        channels: Sequence[RecorderChannel],
-        label: str,
-        ui: Reporter,
-        fresh: bool = False,
-    ) -> Recording:
-        """Set up (once), stream ``traj`` from where the axis stands, record (module
-        docstring)."""
+    def play(self, move: Move, ui: Reporter) -> Recording:
+        """Set up (once), stream the move from where the axis stands, record (module docstring;
+        every run starts from a just-enabled loop, ``fresh`` or not)."""
         d, cfg = self.d, self.cfg
+        traj, channels, label = move.traj, move.channels, move.label
         mapped = self._setup(ui)
         pos = self._sample(traj)
         n = pos.size
