@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+import uuid
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -67,3 +71,26 @@ def sim_truth(profile_path) -> dict[str, float]:
         "Mf_nm": c.mf_nm,
         "Ma_nm": c.ma_nm,
     }
+
+
+@contextlib.contextmanager
+def drive_on_bus(profile: Path, gains: dict[str, float]) -> Iterator[tuple[Any, str]]:
+    """The profile's simulated drive with ``gains`` stored (the sim's names), on a new virtual
+    channel of its own: (the drive, the channel) for the command line's ``--channel``."""
+    import can
+    import canopen
+
+    from canfftune_sim.csp import SimCspDrive
+
+    channel = f"cli-test-{uuid.uuid4().hex[:10]}"
+    sim = SimCspDrive.from_profile(profile)
+    sim.preset_gains(gains)
+    net = canopen.Network(can.Bus(interface="virtual", channel=channel))
+    net.NOTIFIER_CYCLE = 0.05
+    net.connect()
+    try:
+        sim.attach(net)
+        yield sim, channel
+    finally:
+        sim.close()
+        net.disconnect()

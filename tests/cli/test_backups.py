@@ -3,21 +3,16 @@ exclusively, and a backup restores from any folder without a profile (format 2).
 
 from __future__ import annotations
 
-import contextlib
 import json
-import uuid
-from collections.abc import Iterator
 from pathlib import Path
 
-import can
-import canopen
 import pytest
 from click.testing import CliRunner
 
 from canfftune.cli import main
 from canfftune.errors import BackupError
 from canfftune.traces.files import write_new
-from canfftune_sim.csp import SimCspDrive
+from tests.helpers import drive_on_bus
 
 PROFILE = Path("profiles/paper-axis.toml").resolve()
 EARLIER = {"kaff": 40.0, "kb": 2.0, "kfff": 100.0, "kc": 500.0, "ff_lead_cycles": 1.0}
@@ -49,25 +44,8 @@ def test_a_backup_file_is_never_replaced(tmp_path):
     assert p.read_bytes() == b"first" and [f.name for f in tmp_path.iterdir()] == ["backup.json"]
 
 
-@contextlib.contextmanager
-def _drive_on_bus() -> Iterator[tuple[SimCspDrive, str]]:
-    """The paper axis' simulated drive with earlier gains stored, on a virtual channel."""
-    channel = f"restore-{uuid.uuid4().hex[:10]}"
-    sim = SimCspDrive.from_profile(PROFILE)
-    sim.preset_gains(EARLIER)
-    net = canopen.Network(can.Bus(interface="virtual", channel=channel))
-    net.NOTIFIER_CYCLE = 0.05
-    net.connect()
-    try:
-        sim.attach(net)
-        yield sim, channel
-    finally:
-        sim.close()
-        net.disconnect()
-
-
 def test_restore_from_another_folder_without_a_profile(tmp_path, monkeypatch):
-    with _drive_on_bus() as (sim, channel):
+    with drive_on_bus(PROFILE, EARLIER) as (sim, channel):
         bus = ("--interface", "virtual", "--channel", channel)
         code, out, err = _invoke(
             "tune", "--profile", PROFILE, *bus, "--yes", "--dry-run", "--json", "--out", tmp_path
@@ -103,7 +81,7 @@ def test_restore_checks_the_objects_against_a_given_profile(tmp_path):
 
 
 def test_a_version_1_backup_still_restores_with_its_profile(tmp_path):
-    with _drive_on_bus() as (sim, channel):
+    with drive_on_bus(PROFILE, EARLIER) as (sim, channel):
         doc = {
             "canfftune_backup": 1,
             "node_id": 1,

@@ -1,13 +1,14 @@
 """The whole commissioning run through the real CLI against the simulated drive."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
 
 from canfftune.cli import main
-from tests.helpers import run_dir, sim_truth
+from tests.helpers import drive_on_bus, run_dir, sim_truth
 
 
 def tune(*args):
@@ -167,3 +168,17 @@ def test_gain_limit_refused_and_rolled_back(tmp_path):
     assert "kc" in line and "old gains restored" in line
     run = run_dir(tmp_path / "o")
     assert (run / "trace.csv").exists() and (run / "backup.json").exists()
+
+
+def test_declining_the_confirmation_moves_nothing(tmp_path):
+    earlier = {"kaff": 40.0, "kb": 2.0, "kfff": 100.0, "kc": 500.0}
+    with drive_on_bus(Path("profiles/paper-axis.toml"), earlier) as (sim, channel):
+        args = ["tune", "--profile", "profiles/paper-axis.toml", "--interface", "virtual"]
+        args += ["--channel", channel, "--out", str(tmp_path)]
+        r = CliRunner().invoke(main, args, input="n\n")
+        assert r.exit_code == 1, r.stderr
+        assert error_line(r.stderr) == (
+            "error: check failed: declined: nothing moved; drive left untouched (nothing was "
+            "written or moved)"
+        )
+        assert sim.state.name == "SWITCH_ON_DISABLED" and not list(tmp_path.iterdir())

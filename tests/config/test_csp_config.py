@@ -7,8 +7,7 @@ import pytest
 from canfftune.config.csp import PdoSpec, csp_config
 from canfftune.config.profile import load_profile, profile_from_dict
 from canfftune.errors import ProfileError
-
-from .harness import CSP_PROFILE, OFFSETS_PROFILE, document
+from tests.csp.harness import CSP_PROFILE, OFFSETS_PROFILE, document
 
 
 def _config(path=CSP_PROFILE, objects=None, **csp):
