@@ -69,19 +69,21 @@ def bench(
     prof = prof or profile()
     doc = doc or tomllib.loads(Path(prof.path).read_text())
     channel = f"csp-test-{uuid.uuid4().hex[:10]}"
-    sim = SimCspDrive(sim_config_from_dict(doc, prof.path), **sim_kw)
-    snet = canopen.Network(can.Bus(interface="virtual", channel=channel))
-    snet.NOTIFIER_CYCLE = 0.05
-    snet.connect()
-    try:
+    with contextlib.ExitStack() as stack:  # closed in reverse, also when a step fails
+        sim = SimCspDrive(sim_config_from_dict(doc, prof.path), **sim_kw)
+        snet = _network(stack, channel)
+        stack.callback(sim.close)
         sim.attach(snet)  # its boot-up is sent before the tool's bus exists, as with --sim
-        net = canopen.Network(can.Bus(interface="virtual", channel=channel))
-        net.NOTIFIER_CYCLE = 0.05
-        net.connect()
-        try:
-            yield Bench(sim, net, Drive(net, prof, sdo_timeout_s=0.3), prof)
-        finally:
-            net.disconnect()
-    finally:
-        sim.close()
-        snet.disconnect()
+        net = _network(stack, channel)
+        yield Bench(sim, net, Drive(net, prof, sdo_timeout_s=0.3), prof)
+
+
+def _network(stack: contextlib.ExitStack, channel: str) -> canopen.Network:
+    """A connected network on ``channel``, disconnected when ``stack`` closes."""
+    bus = can.Bus(interface="virtual", channel=channel)
+    net = canopen.Network(bus)
+    net.NOTIFIER_CYCLE = 0.05
+    stack.callback(bus.shutdown)  # if connect() fails, the bus still closes
+    net.connect()
+    stack.callback(net.disconnect)
+    return net

@@ -28,24 +28,28 @@ def client(sim_cls=SimCspDrive, profile="profiles/paper-axis.toml", remote=True,
     """The sim and (``remote``) a canopen RemoteNode describing it with the sim's own
     dictionary."""
     channel = f"simcsp-{uuid.uuid4().hex[:10]}"
-    sim = sim_cls(load_sim_config(profile), **kw)
-    snet = canopen.Network(can.Bus(interface="virtual", channel=channel))
-    snet.NOTIFIER_CYCLE = 0.05
-    snet.connect()
-    sim.attach(snet)  # its boot-up is sent before the tool's bus exists, as with --sim
-    net = canopen.Network(can.Bus(interface="virtual", channel=channel))
-    net.NOTIFIER_CYCLE = 0.05
-    net.connect()
-    node = canopen.RemoteNode(1, sim.node.object_dictionary)
-    node.sdo.RESPONSE_TIMEOUT = 0.5
-    if remote:
-        net.add_node(node)
-    try:
+    with contextlib.ExitStack() as stack:  # closed in reverse, also when a step fails
+        sim = sim_cls(load_sim_config(profile), **kw)
+        snet = _network(stack, channel)
+        stack.callback(sim.close)
+        sim.attach(snet)  # its boot-up is sent before the tool's bus exists, as with --sim
+        net = _network(stack, channel)
+        node = canopen.RemoteNode(1, sim.node.object_dictionary)
+        node.sdo.RESPONSE_TIMEOUT = 0.5
+        if remote:
+            net.add_node(node)
         yield sim, net, node
-    finally:
-        net.disconnect()
-        sim.close()
-        snet.disconnect()
+
+
+def _network(stack: contextlib.ExitStack, channel: str) -> canopen.Network:
+    """A connected network on ``channel``, disconnected when ``stack`` closes."""
+    bus = can.Bus(interface="virtual", channel=channel)
+    net = canopen.Network(bus)
+    net.NOTIFIER_CYCLE = 0.05
+    stack.callback(bus.shutdown)  # if connect() fails, the bus still closes
+    net.connect()
+    stack.callback(net.disconnect)
+    return net
 
 
 def _map(node, kind, number, cob, *objects):
