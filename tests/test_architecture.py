@@ -254,3 +254,10 @@ def test_public_functions_are_documented(module):
 def _overrides(f: ast.FunctionDef | ast.AsyncFunctionDef) -> bool:
     """Dunder methods (``__init__`` is documented by its class)."""
     return f.name.startswith("__") and f.name.endswith("__")
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_no_assert_in_production_code(module):
+    tree = ast.parse(MODULES[module].read_text(encoding="utf-8"))
+    lines = [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Assert)]
+    assert not lines, f"{module}: assert at lines {lines} (raise the error that names the cause)"
