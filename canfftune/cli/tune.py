@@ -28,54 +28,54 @@ from .progress import RichReporter
 from .render import fit_table, gains_table, parameter_table, tracking_table
 from .tune_machine import tune_machine
 
+Decorator = Callable[[Callable[..., Any]], Callable[..., Any]]
 
-def _folder(flag: str, dest: str, help: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+
+def _folder(flag: str, dest: str, help: str) -> Decorator:
     """An option naming a folder (a file is a usage error)."""
     return click.option(flag, dest, type=click.Path(file_okay=False, path_type=Path), help=help)
 
 
 def _run_options(f: Callable[..., Any]) -> Callable[..., Any]:
     """--repeat, --sim, --seed, --yes, --dry-run, --store, --out, --report, --json."""
-    for opt in reversed(
-        [
-            click.option(
-                "--repeat",
-                type=click.IntRange(1, 16),
-                default=1,
-                show_default=True,
-                help="Run the test program this many times in one recording (averages noise).",
-            ),
-            click.option(
-                "--sim",
-                is_flag=True,
-                help="Tune the simulated drive of the profile's [sim] table on an in-process "
-                "virtual bus.",
-            ),
-            click.option("--seed", type=int, default=None, help="With --sim: noise seed."),
-            click.option("--yes", is_flag=True, help="Do not ask before moving the axis."),
-            click.option(
-                "--dry-run", is_flag=True, help="Everything before the first motion, then stop."
-            ),
-            click.option(
-                "--store",
-                is_flag=True,
-                help="Save to non-volatile memory (0x1010) after a successful validation.",
-            ),
-            _folder(
-                "--out",
-                "out_dir",
-                "Folder in which each run makes its own run folder NAME-TIME for trace, backup "
-                "and report (default canfftune-runs).",
-            ),
-            _folder(
-                "--report",
-                "report_dir",
-                "Like --out, and (with the plot extra) PNG figures and a summary in the run "
-                "folder.",
-            ),
-            click.option("--json", "as_json", is_flag=True, help="Print one JSON object."),
-        ]
-    ):
+    options: list[Decorator] = [
+        click.option(
+            "--repeat",
+            type=click.IntRange(1, 16),
+            default=1,
+            show_default=True,
+            help="Run the test program this many times in one recording (averages noise).",
+        ),
+        click.option(
+            "--sim",
+            is_flag=True,
+            help="Tune the simulated drive of the profile's [sim] table on an in-process "
+            "virtual bus.",
+        ),
+        click.option("--seed", type=int, default=None, help="With --sim: noise seed."),
+        click.option("--yes", is_flag=True, help="Do not ask before moving the axis."),
+        click.option(
+            "--dry-run", is_flag=True, help="Everything before the first motion, then stop."
+        ),
+        click.option(
+            "--store",
+            is_flag=True,
+            help="Save to non-volatile memory (0x1010) after a successful validation.",
+        ),
+        _folder(
+            "--out",
+            "out_dir",
+            "Folder in which each run makes its own run folder NAME-TIME for trace, backup "
+            "and report (default canfftune-runs).",
+        ),
+        _folder(
+            "--report",
+            "report_dir",
+            "Like --out, and (with the plot extra) PNG figures and a summary in the run folder.",
+        ),
+        click.option("--json", "as_json", is_flag=True, help="Print one JSON object."),
+    ]
+    for opt in reversed(options):
         f = opt(f)
     return f
 
