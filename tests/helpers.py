@@ -2,18 +2,24 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from canfftune.identify.scurve import MoveLimits, Segment, build_program
+from canfftune.planning.program import Segment, build_program
+from canfftune.planning.scurve import MoveLimits
 
 PAPER = {"j": 0.001, "b": 0.02, "mf": 0.5, "ma": 1.0, "kt": 0.5}
 FS = 2500.0
 
 
 def paper_program(fs_hz: float = FS):
-    """METHOD.md's identification program (3 out-and-back segments)."""
+    """docs/method.md's identification program (3 out-and-back segments)."""
     segs = [
         Segment(5 * 2 * math.pi, MoveLimits(50.0, 1000.0, 50000.0)),
         Segment(15 * 2 * math.pi, MoveLimits(120.0, 2000.0, 100000.0)),
@@ -47,6 +53,13 @@ def smooth_velocity(fs_hz: float = FS, seed: int = 0):
     return np.concatenate(w_parts), np.concatenate(a_parts)
 
 
+def run_dir(parent) -> Path:
+    """The one run folder a command made in ``parent`` (each run makes its own)."""
+    runs = [p for p in Path(parent).iterdir() if p.is_dir()]
+    assert len(runs) == 1, runs
+    return runs[0]
+
+
 def sim_truth(profile_path) -> dict[str, float]:
     """The simulated axis' true J, B, Mf, Ma (the profile's [sim] table), JSON key names."""
     from canfftune_sim.config import load_sim_config
@@ -58,3 +71,26 @@ def sim_truth(profile_path) -> dict[str, float]:
         "Mf_nm": c.mf_nm,
         "Ma_nm": c.ma_nm,
     }
+
+
+@contextlib.contextmanager
+def drive_on_bus(profile: Path, gains: dict[str, float]) -> Iterator[tuple[Any, str]]:
+    """The profile's simulated drive with ``gains`` stored (the sim's names), on a new virtual
+    channel of its own: (the drive, the channel) for the command line's ``--channel``."""
+    import can
+    import canopen
+
+    from canfftune_sim.csp import SimCspDrive
+
+    channel = f"cli-test-{uuid.uuid4().hex[:10]}"
+    sim = SimCspDrive.from_profile(profile)
+    sim.preset_gains(gains)
+    net = canopen.Network(can.Bus(interface="virtual", channel=channel))
+    net.NOTIFIER_CYCLE = 0.05
+    net.connect()
+    try:
+        sim.attach(net)
+        yield sim, channel
+    finally:
+        sim.close()
+        net.disconnect()

@@ -2,8 +2,8 @@
 
 Every error is one line on stderr starting with ``error:`` (no traceback, no log lines from
 python-can or canopen): a CanfftuneError exits 1 (Ctrl-C during a run: 130), a usage error
-(missing or contradictory options) 2, Ctrl-C elsewhere 130; ``canfftune --debug ...`` shows the
-traceback and the libraries' log instead.
+(missing or contradictory options) 2, Ctrl-C elsewhere 130 (SIGTERM 143, SIGHUP 129);
+``canfftune --debug ...`` shows the traceback and the libraries' log instead.
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ from typing import IO, Any
 
 import click
 
-from ..errors import CanfftuneError
+from ..errors import CanfftuneError, interrupt_text, signum_of
+from ..workflow import interrupts
 from .console import err_console
 
 
@@ -23,6 +24,7 @@ class OneLineUsageError(click.UsageError):
     """A usage error shown as one line (click shows usage, hint and error on three)."""
 
     def show(self, file: IO[Any] | None = None) -> None:
+        """Print the one line (with the command's help hint) on stderr."""
         hint = f" (see '{self.ctx.command_path} --help')" if self.ctx is not None else ""
         err_console.print(
             f"error: {self.format_message()}{hint}",
@@ -34,12 +36,20 @@ class OneLineUsageError(click.UsageError):
 
 
 def _one_line(err: click.UsageError) -> OneLineUsageError:
+    """The usage error as one line."""
     if isinstance(err, OneLineUsageError):
         return err
     return OneLineUsageError(err.format_message(), err.ctx)
 
 
+def _say(text: str) -> None:
+    err_console.print(text, style="bold red", markup=False, highlight=False, soft_wrap=True)
+
+
 class _Group(click.Group):
+    """The command group: one-line errors, libraries' logs off unless --debug, the signal
+    handlers of :mod:`canfftune.workflow.interrupts` while a command runs."""
+
     def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
         try:
             return super().parse_args(ctx, args)
@@ -56,7 +66,8 @@ class _Group(click.Group):
                 root.addHandler(logging.NullHandler())
         else:
             logging.basicConfig(level=logging.WARNING)
-        return super().main(argv, *a, **kw)
+        with interrupts.handling():  # Ctrl-C, SIGTERM, SIGHUP: one line, the rollback finishes
+            return super().main(argv, *a, **kw)
 
     def invoke(self, ctx: click.Context) -> Any:
         debug = bool(ctx.params.get("debug"))
@@ -67,31 +78,24 @@ class _Group(click.Group):
         except CanfftuneError as err:
             if debug:
                 raise
-            err_console.print(
-                f"error: {err}", style="bold red", markup=False, highlight=False, soft_wrap=True
-            )
+            _say(f"error: {err}")
             ctx.exit(err.exit_code)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as err:
             if debug:
                 raise
-            err_console.print("interrupted", style="bold red")
-            ctx.exit(130)
+            signum = signum_of(err)
+            _say(f"error: {interrupt_text(signum)}")
+            ctx.exit(128 + signum)
         except (click.exceptions.Exit, click.ClickException, click.Abort):
             raise
         except Exception as err:  # never a traceback for the user
             if debug:
                 raise
-            err_console.print(
-                f"internal error: {type(err).__name__}: {err} (rerun with --debug and report it)",
-                style="bold red",
-                markup=False,
-                highlight=False,
-                soft_wrap=True,
-            )
+            _say(f"internal error: {type(err).__name__}: {err} (rerun with --debug and report it)")
             ctx.exit(1)
 
 
-@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.group("canfftune", cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--debug", is_flag=True, help="Show tracebacks instead of one-line errors.")
 @click.version_option(package_name="canfftune")
 def main(debug: bool) -> None:

@@ -1,19 +1,27 @@
-"""Options shared by the commands that talk to a drive: python-can's bus flags and --sim."""
+"""Options shared by the commands that talk to a drive: python-can's bus flags, --sim's usage
+rules, and the confirmation prompt."""
 
 from __future__ import annotations
 
-import uuid
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import click
 
-from ..bus import BusConfig
-from ..errors import CanfftuneError
+from ..bus.network import BusConfig
 
 F = Callable[..., Any]
+
+
+#: a file given on the command line (a directory is a usage error)
+FILE = click.Path(dir_okay=False, path_type=Path)
+
+
+def file_option(flag: str, dest: str, help: str, required: bool = False) -> Callable[[F], F]:
+    """An option naming a file (``--profile``, ``--machine``), into ``dest``."""
+    return click.option(flag, dest, type=FILE, required=required, help=help)
 
 
 def bus_options(f: F) -> F:
@@ -39,43 +47,34 @@ def bus_options(f: F) -> F:
     return f
 
 
-@contextmanager
-def simulated_drive(profile_path: Path, seed: int | None) -> Iterator[BusConfig]:
-    """The simulated drive of the profile's [sim] table, on a fresh in-process virtual bus."""
-    import can
-    import canopen
+@dataclass(frozen=True)
+class RunFlags:
+    """The run flags of ``tune`` (one axis or a machine): simulate (with a noise seed), do not
+    ask, stop before the first motion, store, repeat the test program, print JSON."""
 
-    try:
-        from canfftune_sim.csp import SimCspDrive as SimDrive
-    except ImportError as err:  # pragma: no cover - installed with the distribution
-        raise CanfftuneError(f"the simulated drive is not installed ({err})") from err
-    channel = f"canfftune-sim-{uuid.uuid4().hex[:12]}"
-    try:
-        sim = SimDrive.from_profile(profile_path, seed=seed)
-    except (ValueError, OSError) as err:
-        raise CanfftuneError(f"{profile_path}: [sim]: {err}") from err
-    net = canopen.Network(sim.wrap_bus(can.Bus(interface="virtual", channel=channel)))
-    net.NOTIFIER_CYCLE = 0.1  # how long a shutdown waits for the receive thread [s]
-    net.connect()
-    try:
-        sim.attach(net)
-        yield BusConfig("virtual", channel, None)
-    finally:
-        sim.close()
-        net.disconnect()
+    sim: bool = False
+    seed: int | None = None
+    yes: bool = False
+    dry_run: bool = False
+    store: bool = False
+    repeat: int = 1
+    as_json: bool = False
 
 
-def check_run_options(
-    sim: bool, bus: BusConfig, seed: int | None, dry_run: bool, store: bool
-) -> None:
-    """Usage errors shared by `tune --profile` and `tune --machine`."""
+def check_sim(sim: bool, bus: BusConfig) -> None:
+    """``--sim`` brings its own bus: refuse bus flags with it."""
     if sim and (bus.interface or bus.channel or bus.bitrate):
         raise click.UsageError(
             "--sim runs on its own in-process bus: leave out --interface/--channel/--bitrate"
         )
-    if seed is not None and not sim:
+
+
+def check_run_options(bus: BusConfig, flags: RunFlags) -> None:
+    """Usage errors shared by `tune --profile` and `tune --machine`."""
+    check_sim(flags.sim, bus)
+    if flags.seed is not None and not flags.sim:
         raise click.UsageError("--seed sets the simulated drive's noise: it needs --sim")
-    if dry_run and store:
+    if flags.dry_run and flags.store:
         raise click.UsageError("--dry-run moves and writes nothing, so there is nothing to --store")
 
 

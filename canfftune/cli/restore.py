@@ -3,30 +3,35 @@
 from __future__ import annotations
 
 import contextlib
-import json
 from pathlib import Path
 
 import click
 
-from ..bus import BusConfig, network
-from ..drive import Drive
-from ..errors import CanfftuneError
-from ..profile import load_profile
-from ..tune import restore_backup
+from ..bus.network import BusConfig, network
+from ..bus.simulated import simulated_bus
+from ..config.profile import load_profile
+from ..drive.node import DriveNode
+from ..errors import BackupError
+from ..workflow.backup import check_against, read_backup, restore_backup
 from .console import console
-from .options import bus_options, simulated_drive
+from .options import FILE, bus_options, check_sim, file_option
 
 
 @click.command()
-@click.argument("backup", type=click.Path(dir_okay=False, path_type=Path))
-@click.option(
+@click.argument("backup", type=FILE)
+@file_option(
     "--profile",
     "profile_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Drive profile (default: the one named in the backup).",
+    "Drive profile: the backup's objects are checked against it (a backup of format 2 "
+    "needs none; format 1 needs one, default the one it names).",
 )
 @bus_options
-@click.option("--sim", is_flag=True, help="Restore into a fresh simulated drive (a check).")
+@click.option(
+    "--sim",
+    is_flag=True,
+    help="Restore into a fresh simulated drive (a check; its [sim] table comes from --profile "
+    "or the profile the backup names).",
+)
 def restore(
     backup: Path,
     profile_path: Path | None,
@@ -36,39 +41,25 @@ def restore(
     sim: bool,
 ) -> None:
     """Write the gains saved in BACKUP back into the drive it was taken from."""
-    if sim and (interface or channel or bitrate):
-        raise click.UsageError(
-            "--sim runs on its own in-process bus: leave out --interface/--channel/--bitrate"
-        )
-    try:
-        doc = json.loads(backup.read_text(encoding="utf-8"))
-        if (
-            not isinstance(doc, dict)
-            or doc.get("canfftune_backup") != 1
-            or not isinstance(doc.get("objects"), dict)
-        ):
-            raise ValueError("not a canfftune backup file")
-    except (OSError, ValueError) as err:
-        why = err.strerror if isinstance(err, OSError) and err.strerror else err
-        raise CanfftuneError(f"{backup}: cannot use this backup ({why})") from err
-    named = doc.get("profile")
-    if profile_path is None and not isinstance(named, str):
-        raise CanfftuneError(f"{backup} names no profile; pass --profile")
-    path = profile_path or Path(str(named))
-    profile = load_profile(path)
-    if profile.drive.node_id != doc.get("node_id"):
-        raise CanfftuneError(
-            f"{backup} is from node {doc.get('node_id')}, the profile {path} "
-            f"addresses node {profile.drive.node_id}"
-        )
+    check_sim(sim, BusConfig(interface, channel, bitrate))
+    b = read_backup(backup)
+    if profile_path is None and b.version == 1:
+        if b.profile is None:
+            raise BackupError(f"{backup} names no profile; pass --profile")
+        profile_path = Path(b.profile)
+    if profile_path is not None:
+        check_against(b, load_profile(profile_path))
+    sim_profile = profile_path or (Path(b.profile) if b.profile else None)
+    if sim and sim_profile is None:
+        raise click.UsageError("--sim needs --profile (its [sim] table describes the drive)")
     with contextlib.ExitStack() as stack:
         cfg = (
-            stack.enter_context(simulated_drive(path, None))
-            if sim
+            stack.enter_context(simulated_bus([(sim_profile, None)]))
+            if sim and sim_profile is not None
             else BusConfig(interface, channel, bitrate)
         )
         net = stack.enter_context(network(cfg))
-        values = restore_backup(Drive(net, profile), doc)
+        values = restore_backup(DriveNode(net, b.node_id), b)
     console.print(
         "restored and read back: " + ", ".join(f"{k} = {v:.7g}" for k, v in values.items())
     )

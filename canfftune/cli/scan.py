@@ -10,11 +10,13 @@ from typing import Any
 import click
 from rich.table import Table
 
-from ..bus import BusConfig, network
-from ..machine import fitting_profiles, load_machine, load_profiles, scan_bus
+from ..bus.network import BusConfig, network
+from ..bus.simulated import simulated_bus
+from ..config.machine import load_machine
+from ..config.profile import Profile
+from ..workflow.scan import NodeInfo, fitting_profiles, load_profiles, scan_bus
 from .console import console, err_console
-from .machine import simulated_machine
-from .options import bus_options
+from .options import bus_options, check_sim, file_option
 
 
 def _hex(v: int | None) -> str | None:
@@ -36,12 +38,7 @@ def _hex(v: int | None) -> str | None:
     is_flag=True,
     help="Scan the simulated drives of --machine on an in-process virtual bus.",
 )
-@click.option(
-    "--machine",
-    "machine_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="With --sim: the machine file whose axes are simulated.",
-)
+@file_option("--machine", "machine_path", "With --sim: the machine file whose axes are simulated.")
 @click.option(
     "--wait-s",
     type=click.FloatRange(0.01, 10.0),
@@ -61,10 +58,7 @@ def scan(
     as_json: bool,
 ) -> None:
     """List the CANopen nodes on the bus with their identity and the profiles that fit."""
-    if sim and (interface or channel or bitrate):
-        raise click.UsageError(
-            "--sim runs on its own in-process bus: leave out --interface/--channel/--bitrate"
-        )
+    check_sim(sim, BusConfig(interface, channel, bitrate))
     if sim != (machine_path is not None):
         raise click.UsageError(
             "--sim and --machine go together (the machine file says which drives to simulate)"
@@ -74,38 +68,56 @@ def scan(
     for text in problems:
         err_console.print(f"skipped {text}", style="yellow", markup=False, highlight=False)
     with contextlib.ExitStack() as stack:
-        cfg = (
-            stack.enter_context(simulated_machine(load_machine(machine_path)))
-            if machine_path is not None
-            else BusConfig(interface, channel, bitrate)
-        )
+        if machine_path is not None:
+            drives = [(a.profile_path, a.node_id) for a in load_machine(machine_path).axes]
+            cfg = stack.enter_context(simulated_bus(drives))
+        else:
+            cfg = BusConfig(interface, channel, bitrate)
         net = stack.enter_context(network(cfg))
         nodes = scan_bus(net, wait_s)
-    rows: list[dict[str, Any]] = []
-    for n in nodes:
-        fits = fitting_profiles(n, profiles)
-        rows.append(
-            {
-                "node_id": n.node_id,
-                "device_type": _hex(n.device_type),
-                "vendor_id": _hex(n.vendor_id),
-                "product_code": _hex(n.product_code),
-                "revision": _hex(n.revision),
-                "serial": _hex(n.serial),
-                "device_name": n.device_name,
-                "profiles": [
-                    {"name": p.drive.name, "path": p.path, "motion": p.drive.motion} for p in fits
-                ],
-            }
-        )
+    rows = [_row(n, fitting_profiles(n, profiles)) for n in nodes]
     if as_json:
         click.echo(json.dumps({"nodes": rows}))
         return
     if not rows:
         console.print("no node answered")
         return
+    console.print(_table(nodes, rows))
+    for n in nodes:
+        if n.warning:
+            err_console.print(
+                f"warning: node {n.node_id}: {n.warning}",
+                style="yellow",
+                markup=False,
+                highlight=False,
+                soft_wrap=True,
+            )
+
+
+def _row(n: NodeInfo, fits: list[Profile]) -> dict[str, Any]:
+    """One node as JSON."""
+    return {
+        "node_id": n.node_id,
+        "device_type": _hex(n.device_type),
+        "vendor_id": _hex(n.vendor_id),
+        "product_code": _hex(n.product_code),
+        "revision": _hex(n.revision),
+        "serial": _hex(n.serial),
+        "device_name": n.device_name,
+        "answers": n.answers,
+        "warning": n.warning,
+        "profiles": [
+            {"name": p.drive.name, "path": p.path, "motion": p.drive.motion} for p in fits
+        ],
+    }
+
+
+def _table(nodes: list[NodeInfo], rows: list[dict[str, Any]]) -> Table:
+    """The nodes as a table (a warning column if any node has one)."""
     t = Table(title="Nodes on the bus", title_justify="left")
-    for col in ("node", "vendor", "product", "revision", "name", "fitting profiles"):
+    warned = any(n.warning for n in nodes)
+    cols = ("node", "vendor", "product", "revision", "name", "fitting profiles")
+    for col in (*cols, "warning") if warned else cols:
         t.add_column(col, justify="right" if col == "node" else "left")
     for n, r in zip(nodes, rows, strict=True):
         t.add_row(
@@ -116,5 +128,6 @@ def scan(
             ),
             n.device_name or "",
             ", ".join(p["name"] for p in r["profiles"]) or "none",
+            *((n.warning or "",) if warned else ()),
         )
-    console.print(t)
+    return t

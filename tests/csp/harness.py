@@ -13,9 +13,8 @@ from typing import Any
 import can
 import canopen
 
-from canfftune.csp import make_drive
-from canfftune.drive import Drive
-from canfftune.profile import Profile, profile_from_dict
+from canfftune.config.profile import Profile, profile_from_dict
+from canfftune.drive.drive import Drive
 from canfftune_sim.config import sim_config_from_dict
 from canfftune_sim.csp import SimCspDrive
 
@@ -66,23 +65,25 @@ class Bench:
 def bench(
     prof: Profile | None = None, doc: dict[str, Any] | None = None, **sim_kw: Any
 ) -> Iterator[Bench]:
-    """The sim of the profile's [sim] table and a tool-side drive (make_drive) on one bus."""
+    """The sim of the profile's [sim] table and a tool-side drive on one bus."""
     prof = prof or profile()
     doc = doc or tomllib.loads(Path(prof.path).read_text())
     channel = f"csp-test-{uuid.uuid4().hex[:10]}"
-    sim = SimCspDrive(sim_config_from_dict(doc, prof.path), **sim_kw)
-    snet = canopen.Network(can.Bus(interface="virtual", channel=channel))
-    snet.NOTIFIER_CYCLE = 0.05
-    snet.connect()
-    try:
+    with contextlib.ExitStack() as stack:  # closed in reverse, also when a step fails
+        sim = SimCspDrive(sim_config_from_dict(doc, prof.path), **sim_kw)
+        snet = _network(stack, channel)
+        stack.callback(sim.close)
         sim.attach(snet)  # its boot-up is sent before the tool's bus exists, as with --sim
-        net = canopen.Network(can.Bus(interface="virtual", channel=channel))
-        net.NOTIFIER_CYCLE = 0.05
-        net.connect()
-        try:
-            yield Bench(sim, net, make_drive(net, prof, sdo_timeout_s=0.3), prof)
-        finally:
-            net.disconnect()
-    finally:
-        sim.close()
-        snet.disconnect()
+        net = _network(stack, channel)
+        yield Bench(sim, net, Drive(net, prof, sdo_timeout_s=0.3), prof)
+
+
+def _network(stack: contextlib.ExitStack, channel: str) -> canopen.Network:
+    """A connected network on ``channel``, disconnected when ``stack`` closes."""
+    bus = can.Bus(interface="virtual", channel=channel)
+    net = canopen.Network(bus)
+    net.NOTIFIER_CYCLE = 0.05
+    stack.callback(bus.shutdown)  # if connect() fails, the bus still closes
+    net.connect()
+    stack.callback(net.disconnect)
+    return net

@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 from canopen.sdo import SdoAbortedError
 
-from canfftune.motion import TablePath
-from canfftune.profile import load_profile
+from canfftune.config.profile import load_profile
+from canfftune.motion.path import Move
+from canfftune.motion.table import Polling, TablePath
 from canfftune_sim.config import load_sim_config
 from canfftune_sim.csp import SimCspDrive
 from canfftune_sim.node import SimDrive
@@ -27,24 +28,28 @@ def client(sim_cls=SimCspDrive, profile="profiles/paper-axis.toml", remote=True,
     """The sim and (``remote``) a canopen RemoteNode describing it with the sim's own
     dictionary."""
     channel = f"simcsp-{uuid.uuid4().hex[:10]}"
-    sim = sim_cls(load_sim_config(profile), **kw)
-    snet = canopen.Network(can.Bus(interface="virtual", channel=channel))
-    snet.NOTIFIER_CYCLE = 0.05
-    snet.connect()
-    sim.attach(snet)  # its boot-up is sent before the tool's bus exists, as with --sim
-    net = canopen.Network(can.Bus(interface="virtual", channel=channel))
-    net.NOTIFIER_CYCLE = 0.05
-    net.connect()
-    node = canopen.RemoteNode(1, sim.node.object_dictionary)
-    node.sdo.RESPONSE_TIMEOUT = 0.5
-    if remote:
-        net.add_node(node)
-    try:
+    with contextlib.ExitStack() as stack:  # closed in reverse, also when a step fails
+        sim = sim_cls(load_sim_config(profile), **kw)
+        snet = _network(stack, channel)
+        stack.callback(sim.close)
+        sim.attach(snet)  # its boot-up is sent before the tool's bus exists, as with --sim
+        net = _network(stack, channel)
+        node = canopen.RemoteNode(1, sim.node.object_dictionary)
+        node.sdo.RESPONSE_TIMEOUT = 0.5
+        if remote:
+            net.add_node(node)
         yield sim, net, node
-    finally:
-        net.disconnect()
-        sim.close()
-        snet.disconnect()
+
+
+def _network(stack: contextlib.ExitStack, channel: str) -> canopen.Network:
+    """A connected network on ``channel``, disconnected when ``stack`` closes."""
+    bus = can.Bus(interface="virtual", channel=channel)
+    net = canopen.Network(bus)
+    net.NOTIFIER_CYCLE = 0.05
+    stack.callback(bus.shutdown)  # if connect() fails, the bus still closes
+    net.connect()
+    stack.callback(net.disconnect)
+    return net
 
 
 def _map(node, kind, number, cob, *objects):
@@ -217,19 +222,23 @@ def test_streams_are_deterministic_and_follow_the_setpoints():
 
 def test_the_table_drive_is_unchanged():
     """Everything of SimDrive works the same on SimCspDrive: the same recording, byte-exact."""
-    from canfftune.drive import Drive
-    from canfftune.identify.scurve import MoveLimits, Segment, build_program
+    from canfftune.drive.drive import Drive
+    from canfftune.drive.gains import DriveGains
+    from canfftune.planning.program import Segment, build_program
+    from canfftune.planning.scurve import MoveLimits
 
     traj = build_program([Segment(20.0, MoveLimits(100.0, 2000.0, 1e5))], 2500.0, 0.02, 0.02)
     out = []
     for cls in (SimDrive, SimCspDrive):
         with client(cls, remote=False) as (sim, net, _):
             drive = Drive(net, load_profile("profiles/paper-axis.toml"), sdo_timeout_s=0.5)
-            drive.write_gains({"kaff": 7854.0, "kc": 2000.0})
-            rec = TablePath(drive, poll_s=0.001).play(
-                traj, ("position_demand", "position_actual", "current_actual"), "move", Quiet()
+            gains = DriveGains(drive)
+            gains.write({"kaff": 7854.0, "kc": 2000.0})
+            channels = ("position_demand", "position_actual", "current_actual")
+            rec = TablePath(drive, Polling(poll_s=0.001)).play(
+                Move(traj, channels, "move"), Quiet()
             )
-            assert drive.read_gains()["kaff"] == 7854.0
+            assert gains.read()["kaff"] == 7854.0
             out.append(rec)
     for name in out[0].channels:
         np.testing.assert_array_equal(out[0].channels[name], out[1].channels[name])

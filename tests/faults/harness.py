@@ -2,9 +2,10 @@
 
 :func:`run` builds a fast axis (the paper axis at 1 kHz with a quarter of the travel: a whole run
 takes well under a second), presets "earlier" gains in the drive (stored, so a reset brings them
-back), injects a :class:`~canfftune_sim.faults.FaultPlan`, runs :class:`canfftune.tune.Run` with
-small timeouts and returns what happened, read from the tool *and* from the simulated drive's
-inside (its state and the gains in force, not what the bus says). :func:`check_guarantees`
+back), injects a :class:`~canfftune_sim.faults.FaultPlan`, runs
+:class:`canfftune.workflow.run.Run` with small timeouts and returns what happened, read from the
+tool *and* from the simulated drive's inside (its state and the gains in force, not what the bus
+says). :func:`check_guarantees`
 asserts the guarantees of README "Faults and guarantees"; every fault test calls it, and
 :data:`SUMMARY` collects the outcomes for the table printed at the end of the session.
 """
@@ -29,12 +30,15 @@ import canopen
 import numpy as np
 from can.interfaces import virtual
 
-from canfftune.bus import BusConfig, network
-from canfftune.drive import Drive
-from canfftune.motion import QuietReporter
-from canfftune.profile import Profile, profile_from_dict
-from canfftune.trace import read_trace
-from canfftune.tune import Run, TuneFailed, TuneOptions, TuneResult, restore_backup
+from canfftune.bus.network import BusConfig, network
+from canfftune.config.profile import Profile, profile_from_dict
+from canfftune.drive.drive import Drive
+from canfftune.drive.node import DriveNode
+from canfftune.errors import TuneFailed
+from canfftune.motion.path import QuietReporter
+from canfftune.traces.trace import read_trace
+from canfftune.workflow.backup import check_against, read_backup, restore_backup
+from canfftune.workflow.run import Run, TuneOptions, TuneResult
 from canfftune_sim.config import sim_config_from_dict
 from canfftune_sim.faults import FaultPlan
 from canfftune_sim.node import SimDrive
@@ -139,20 +143,28 @@ def sim_on_bus(
         net.disconnect()
 
 
-def run(
-    plan: FaultPlan | None,
-    tmp_path: Path,
-    *,
-    sdo_timeout_s: float = 0.15,
-    state_timeout_s: float = 0.3,
-    watchdog_s: float | None = 0.5,
-    opts: dict[str, Any] | None = None,
-    preset: dict[str, float] | None = None,
-    patch: Callable[[Drive, Run], None] | None = None,
-    tool_bus: Callable[[can.BusABC], can.BusABC] | None = None,
-    profile: Profile = FAST_PROFILE,
-) -> Outcome:
-    """One tune run with ``plan`` injected; see the module docstring."""
+@dataclass(frozen=True)
+class Settings:
+    """How :func:`run` sets up one run: the tool's timeouts [s], the drive's watchdog [s],
+    TuneOptions overrides, the gains preset in the drive, a patch of the drive and run before
+    it starts, a wrapper of the tool's bus, the profile."""
+
+    sdo_timeout_s: float = 0.15
+    state_timeout_s: float = 0.3
+    watchdog_s: float | None = 0.5
+    opts: dict[str, Any] | None = None
+    preset: dict[str, float] | None = None
+    patch: Callable[[Drive, Run], None] | None = None
+    tool_bus: Callable[[can.BusABC], can.BusABC] | None = None
+    profile: Profile = FAST_PROFILE
+
+
+def run(plan: FaultPlan | None, tmp_path: Path, **settings: Any) -> Outcome:
+    """One tune run with ``plan`` injected (``settings``: the fields of :class:`Settings`);
+    see the module docstring."""
+    st = Settings(**settings)
+    sdo_timeout_s, state_timeout_s, watchdog_s = st.sdo_timeout_s, st.state_timeout_s, st.watchdog_s
+    opts, preset, patch, tool_bus, profile = st.opts, st.preset, st.patch, st.tool_bus, st.profile
     channel = f"faults-{uuid.uuid4().hex[:12]}"
     out_dir = tmp_path / "run"
     with sim_on_bus(plan, watchdog_s, channel, preset) as sim:
@@ -218,9 +230,10 @@ def _tool_network(
 
 
 def _restore(cfg: BusConfig, backup: Path, profile: Profile) -> None:
-    doc = json.loads(backup.read_text())
+    b = read_backup(backup)
+    check_against(b, profile)
     with network(cfg) as net:
-        restore_backup(Drive(net, profile, sdo_timeout_s=0.2), doc)
+        restore_backup(DriveNode(net, b.node_id, sdo_timeout_s=0.2), b)
 
 
 def check_guarantees(out: Outcome, row: str | None = None) -> None:
@@ -244,7 +257,8 @@ def check_guarantees(out: Outcome, row: str | None = None) -> None:
     backup = out.out_dir / "backup.json"
     if backup.exists():
         doc = json.loads(backup.read_text())
-        assert {n: o["value"] for n, o in doc["objects"].items()} == preset
+        assert doc["canfftune_backup"] == 2
+        assert {o["name"]: o["value"] for o in doc["objects"]} == preset
     elif out.error is not None:
         assert out.error.step in ("connect", "check", "backup"), out.line
     for csv in out.out_dir.glob("*.csv"):

@@ -1,5 +1,4 @@
-"""A click group with the machine commands (until the tune command takes --machine), and
-simulated machines whose drives the tests can inspect."""
+"""Machine files for the tests, and simulated machines whose drives the tests can inspect."""
 
 from __future__ import annotations
 
@@ -11,29 +10,18 @@ from pathlib import Path
 
 import can
 import canopen
-import click
 
-from canfftune.bus import BusConfig
+from canfftune.bus.network import BusConfig
 from canfftune.cli import main
-from canfftune.cli.machine import tune_machine
-from canfftune.cli.scan import scan
-from canfftune.machine import Machine
+from canfftune.config.machine import Machine
 from canfftune_sim.config import load_sim_config
 from canfftune_sim.csp import SimCspDrive
 
 PROFILES = Path("profiles").resolve()
 
 
-@click.command("tune-machine")
-@click.option("--machine", "machine_path", required=True, type=click.Path(path_type=Path))
-@click.option("--sim", is_flag=True)
-@click.option("--out", "out_dir", type=click.Path(path_type=Path))
-@click.option("--json", "as_json", is_flag=True)
-def _tune_machine(machine_path: Path, sim: bool, out_dir: Path | None, as_json: bool) -> None:
-    tune_machine(machine_path, BusConfig(), sim=sim, as_json=as_json, out_dir=out_dir)
-
-
-cli = type(main)(name="canfftune", commands={"tune-machine": _tune_machine, "scan": scan})
+#: the real command line (``tune --machine``, ``scan``)
+cli = main
 
 
 def axis(name: str, profile: str, node_id: int, extra: str = "") -> str:
@@ -44,15 +32,20 @@ def axis(name: str, profile: str, node_id: int, extra: str = "") -> str:
 
 
 @contextlib.contextmanager
-def sims(machine: Machine) -> Iterator[tuple[dict[str, SimCspDrive], BusConfig]]:
-    """The machine's simulated drives on one virtual bus, by axis name."""
-    channel = f"machine-test-{uuid.uuid4().hex[:10]}"
+def sims(
+    machine: Machine, channel: str | None = None, only: tuple[str, ...] | None = None
+) -> Iterator[tuple[dict[str, SimCspDrive], BusConfig]]:
+    """The machine's simulated drives (or ``only`` those axes) on one virtual bus of their
+    own, by axis name; on ``channel`` (default a new one)."""
+    channel = channel or f"machine-test-{uuid.uuid4().hex[:10]}"
     net = canopen.Network(can.Bus(interface="virtual", channel=channel))
     net.NOTIFIER_CYCLE = 0.05
     net.connect()
     out: dict[str, SimCspDrive] = {}
     try:
         for a in machine.axes:
+            if only is not None and a.name not in only:
+                continue
             sim = SimCspDrive(
                 dataclasses.replace(load_sim_config(a.profile_path), node_id=a.node_id)
             )

@@ -8,11 +8,12 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from canfftune.bus import network
-from canfftune.machine import load_machine, run_machine
-from canfftune.motion import QuietReporter
-from canfftune.tune import TuneOptions
-from tests.helpers import sim_truth
+from canfftune.bus.network import network
+from canfftune.config.machine import load_machine
+from canfftune.motion.path import QuietReporter
+from canfftune.workflow.machine import run_machine
+from canfftune.workflow.run import TuneOptions
+from tests.helpers import run_dir, sim_truth
 
 from .harness import axis, cli, sims
 
@@ -40,11 +41,13 @@ def _error_line(stderr):
 
 @pytest.fixture(scope="module")
 def machine_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("machine")
+    parent = tmp_path_factory.mktemp("machine")
     r = CliRunner().invoke(
-        cli, ["tune-machine", "--sim", "--machine", str(MACHINE), "--out", str(out), "--json"]
+        cli, ["tune", "--sim", "--machine", str(MACHINE), "--out", str(parent), "--json"]
     )
     assert r.exit_code == 0, r.output + r.stderr
+    out = run_dir(parent)
+    assert out.name.startswith("sim-machine-")
     return json.loads(r.stdout), out, r.stderr
 
 
@@ -95,7 +98,7 @@ def test_a_failure_stops_the_machine_and_says_which(tmp_path):
         + axis("y", "vertical-axis.toml", 3)
     )
     r = CliRunner().invoke(
-        cli, ["tune-machine", "--sim", "--machine", str(m), "--out", str(tmp_path / "o"), "--json"]
+        cli, ["tune", "--sim", "--machine", str(m), "--out", str(tmp_path / "o"), "--json"]
     )
     assert r.exit_code == 1
     line = _error_line(r.stderr)
@@ -105,10 +108,11 @@ def test_a_failure_stops_the_machine_and_says_which(tmp_path):
     assert [a["status"] for a in doc["axes"]] == ["tuned", "failed", "untouched"]
     assert doc["ok"] is False and "identify failed" in doc["axes"][1]["error"]
     assert doc["axes"][2]["error"] == 'not run: axis z failed (on_failure = "stop")'
-    assert doc["axes"][1]["files"]["backup"] == str(tmp_path / "o" / "z" / "backup.json")
+    run = run_dir(tmp_path / "o")
+    assert doc["axes"][1]["files"]["backup"] == str(run / "z" / "backup.json")
     assert Path(doc["axes"][1]["files"]["trace"]).exists()  # kept for the post-mortem
     assert doc["axes"][2]["parameters"] is None and doc["axes"][2]["files"]["trace"] is None
-    assert not (tmp_path / "o" / "y").exists()
+    assert not (run / "y").exists()
 
 
 def test_continue_after_a_failure_leaves_the_failed_axis_safe(tmp_path):
@@ -131,7 +135,7 @@ def test_continue_after_a_failure_leaves_the_failed_axis_safe(tmp_path):
         assert drives["y"].torque_offset != 0  # the offsets went out in y's validation
     assert [o.status for o in outcomes] == ["failed", "tuned"]
     assert outcomes[0].exit_code == 1 and "old gains restored" in (outcomes[0].error or "")
-    assert outcomes[1].csp and all(s.missed == 0 for s in outcomes[1].csp)
+    assert outcomes[1].stream_stats and all(s["missed"] == 0 for s in outcomes[1].stream_stats)
 
 
 def test_independent_axes_move_together_with_the_same_results(machine_run, tmp_path):
@@ -161,7 +165,7 @@ def test_independent_axes_move_together_with_the_same_results(machine_run, tmp_p
 def test_a_bad_machine_file_is_one_error_line(tmp_path):
     m = tmp_path / "m-machine.toml"
     m.write_text(axis("x", "paper-axis.toml", 1) + axis("z", "vertical-axis.toml", 1))
-    r = CliRunner().invoke(cli, ["tune-machine", "--sim", "--machine", str(m), "--json"])
+    r = CliRunner().invoke(cli, ["tune", "--sim", "--machine", str(m), "--json"])
     assert r.exit_code == 1 and r.stdout == ""
     assert _error_line(r.stderr) == (
         f"error: {m}: axis[1].node_id: = 1: axis 'x' is on the same node; one bus, one node per id"
