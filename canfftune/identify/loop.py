@@ -139,11 +139,11 @@ def fit_loop_response(
         cand = LoopResponse(cand.b, cand.a, d, float(fs_hz), r2, float(np.sqrt(np.mean(resid**2))))
         if best is None or cand.sim_r2 > best.sim_r2:
             best = cand
-    assert best is not None
-    if best.sim_r2 < MIN_SIM_R2:
+    if best is None or best.sim_r2 < MIN_SIM_R2:
         raise IdentificationError(
             f"the tracking error of the run without feedforward is not explained by the torque "
-            f"the identified model needs (R² {best.sim_r2:.3f}, need {MIN_SIM_R2}): the "
+            f"the identified model needs (R² {best.sim_r2 if best else 0.0:.3f}, need "
+            f"{MIN_SIM_R2}): the "
             "identification or the recording is wrong"
         )
     return best

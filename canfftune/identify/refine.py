@@ -48,6 +48,7 @@ class Correction:
     rms_left_rad: float
 
     def as_dict(self) -> dict[str, dict[str, float | bool]]:
+        """Per parameter: the correction, its standard error (SI) and whether it was fitted."""
         return {
             n: {"delta": d, "stderr": s, "fitted": f}
             for n, d, s, f in zip(NAMES, self.delta, self.stderr, self.fitted, strict=True)

@@ -11,7 +11,9 @@ from scipy import signal
 from canfftune.errors import IdentificationError
 from canfftune.identify.loop import LoopResponse, fit_loop_response
 from canfftune.identify.refine import basis_signals, correction
-from canfftune.identify.scurve import MoveLimits, Segment, build_program, concatenate, hold
+from canfftune.planning.program import Segment, build_program
+from canfftune.planning.scurve import MoveLimits
+from canfftune.planning.trajectory import concatenate, hold
 from canfftune_sim.axis import SimAxis
 from canfftune_sim.config import sim_config_from_dict
 
