@@ -15,11 +15,13 @@ API (drive units: counts, current counts, counts/s)::
     axis.ff_lead_cycles                         # feedforward lead, cycles (>= 0)
     axis.current_limit_counts                   # command saturation, current counts
     axis.following_error_counts                 # following-error window, counts
+    axis.following_error_timeout_cycles         # int, cycles beyond the window before 0x8611
     axis.enabled                                # bool, see below
 
     axis.start_program(table_lsb, channels, record_samples) -> None
     axis.advance(n_cycles) -> bool              # True while the program is still running
     axis.hold(n_cycles) -> None                 # advance with no program (holds the demand)
+    axis.follow(demand, ff) -> None             # one cycle, external demand + feedforward (CSP)
     axis.stop_program() -> None                 # status 3, the demand stays where it was
     axis.clear_fault() -> None                  # fault reset
     axis.recording() -> np.ndarray              # float32, shape (count, n_channels)
@@ -71,7 +73,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .config import SimConfig
-from .controller import Controller
+from .controller import Controller, ControllerGain
 from .plant import Plant
 
 FAULT_FOLLOWING_ERROR = 0x8611
@@ -84,37 +86,19 @@ PROGRAM_ABORTED = 3
 N_CHANNELS = 5
 
 
-class _Gain:
-    """A mutable float attribute kept on the controller (one source of truth)."""
-
-    def __set_name__(self, owner: type, name: str) -> None:
-        self.name = name
-
-    def __get__(self, obj: SimAxis | None, owner: type) -> float:
-        if obj is None:
-            raise AttributeError(self.name)
-        return float(getattr(obj._ctrl, self.name))
-
-    def __set__(self, obj: SimAxis, value: float) -> None:
-        value = float(value)
-        if not math.isfinite(value):
-            raise ValueError(f"{self.name} (={value!r}) must be finite")
-        setattr(obj._ctrl, self.name, value)
-
-
 class SimAxis:
     """The simulated drive: controller + axis, advanced in virtual time (module docstring)."""
 
-    kp = _Gain()
-    ki = _Gain()
-    kd = _Gain()
-    kaff = _Gain()
-    kb = _Gain()
-    kfff = _Gain()
-    kc = _Gain()
-    ff_lead_cycles = _Gain()
-    current_limit_counts = _Gain()
-    following_error_counts = _Gain()
+    kp = ControllerGain()
+    ki = ControllerGain()
+    kd = ControllerGain()
+    kaff = ControllerGain()
+    kb = ControllerGain()
+    kfff = ControllerGain()
+    kc = ControllerGain()
+    ff_lead_cycles = ControllerGain()
+    current_limit_counts = ControllerGain()
+    following_error_counts = ControllerGain()
 
     def __init__(self, config: SimConfig, seed: int | None = None) -> None:
         self.config = config
@@ -128,6 +112,10 @@ class SimAxis:
         self._p_prev = self._plant.encoder_counts
         self._u = 0.0
         self._hold = self._p_prev
+        #: following-error timeout (0x6066) in cycles: the fault trips when |e| has exceeded
+        #: the window for more than this many consecutive cycles (0: at the first)
+        self.following_error_timeout_cycles = 0
+        self._fe_over = 0
         # program
         self._status = PROGRAM_IDLE
         self._demand: list[float] = []
@@ -163,6 +151,7 @@ class SimAxis:
             return
         self._hold = self._plant.encoder_counts
         self._ctrl.reset(0.0)
+        self._fe_over = 0
         self._plant.brake = False
 
     def _power_off(self) -> None:
@@ -349,6 +338,8 @@ class SimAxis:
         quantise = self.config.quantise_encoder
         inv_kdt = 1.0 / self._kdt
         fe = ctrl.following_error_counts
+        fe_cycles = self.following_error_timeout_cycles
+        over = self._fe_over
         pd = self._hold
         ff = ctrl.kc
         u = self._u
@@ -359,12 +350,17 @@ class SimAxis:
             self._p_prev = p
             e = pd - p
             if e > fe or e < -fe:
-                step(0.0)
-                self._cycle += j + 1
-                self._trip()
-                return j + 1
+                over += 1
+                if over > fe_cycles:
+                    step(0.0)
+                    self._cycle += j + 1
+                    self._trip()
+                    return j + 1
+            else:
+                over = 0
             u = command(e, ff)
             step(u * inv_kdt)
+        self._fe_over = over
         self._u = u
         self._cycle += n
         return n
@@ -381,6 +377,8 @@ class SimAxis:
         kdt = self._kdt
         inv_kdt = 1.0 / kdt
         fe = ctrl.following_error_counts
+        fe_cycles = self.following_error_timeout_cycles
+        over = self._fe_over
         demand = self._demand
         ffl = self._feedforward()
         k0 = self._pos
@@ -397,7 +395,7 @@ class SimAxis:
                 p = float(math.floor(p))
             pd = demand[k]
             e = pd - p
-            if e > fe or e < -fe:
+            if (e > fe or e < -fe) and over >= fe_cycles:
                 u = 0.0
                 if j < n_rec:
                     im = (plant.i_a + plant.noise_a) * kdt
@@ -412,12 +410,14 @@ class SimAxis:
                 self._cycle += done
                 self._trip()
                 return done
+            over = over + 1 if e > fe or e < -fe else 0
             u = command(e, ffl[k])
             if j < n_rec:
                 im = (plant.i_a + plant.noise_a) * kdt
                 rec.extend((pd, p, (p - p_prev) * fs, u, im))
             p_prev = p
             step(u * inv_kdt)
+        self._fe_over = over
         self._rec_count += n_rec
         self._pos = k0 + n
         self._p_prev = p_prev
@@ -426,6 +426,42 @@ class SimAxis:
         if self._pos >= len(demand):
             self._end_program(PROGRAM_DONE)
         return done
+
+    def follow(self, demand_counts: float, ff_counts: float) -> None:
+        """One cycle with an external demand (CSP): ``demand_counts`` [counts, encoder frame]
+        and feedforward ``ff_counts`` [current counts] given by the caller instead of a table.
+
+        No program may run (:class:`RuntimeError`). Disabled or in fault: a power-off cycle.
+        The demand becomes the one the axis holds afterwards; the following-error check is
+        the one of a program cycle (window, timeout, fault 0x8611).
+        """
+        if self._status == PROGRAM_RUNNING:
+            raise RuntimeError("follow() while a table program runs")
+        if not self._enabled or self._fault:
+            self._run_off(1)
+            return
+        plant = self._plant
+        p = plant.theta_rad * self.config.counts_per_rad
+        if self.config.quantise_encoder:
+            p = float(math.floor(p))
+        self._p_prev = p
+        self._hold = demand_counts
+        e = demand_counts - p
+        ctrl = self._ctrl
+        fe = ctrl.following_error_counts
+        if e > fe or e < -fe:
+            self._fe_over += 1
+            if self._fe_over > self.following_error_timeout_cycles:
+                plant.step(0.0)
+                self._cycle += 1
+                self._trip()
+                return
+        else:
+            self._fe_over = 0
+        u = ctrl.command(e, ff_counts)
+        plant.step(u / self._kdt)
+        self._u = u
+        self._cycle += 1
 
     def _trip(self) -> None:
         """Following error: fault 0x8611, program aborted, axis stopped (brake)."""

@@ -19,6 +19,9 @@ SW_SWITCH_ON_DISABLED = 1 << 6
 SW_WARNING = 1 << 7
 SW_REMOTE = 1 << 9
 SW_TARGET_REACHED = 1 << 10
+SW_INTERNAL_LIMIT = 1 << 11
+#: CSP: the drive follows the target position (bit 12 of the mode-specific bits)
+SW_FOLLOWS_TARGET = 1 << 12
 SW_FOLLOWING_ERROR = 1 << 13
 
 

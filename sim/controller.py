@@ -28,6 +28,7 @@ The command ``u = pid + ff`` is saturated at +-``current_limit_counts``.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -151,3 +152,22 @@ class Controller:
         """Feedforward per table entry [current counts] with the present gains and lead."""
         a, v, s = feedforward_inputs(p_counts, self.config, self.ff_lead_cycles)
         return self.kaff * a + self.kb * v + self.kfff * s + self.kc
+
+
+class ControllerGain:
+    """A mutable float attribute of an owner's ``_ctrl`` (:class:`Controller`): one source of
+    truth for a gain the owner exposes; non-finite values raise :class:`ValueError`."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj: Any, owner: type) -> float:
+        if obj is None:
+            raise AttributeError(self.name)
+        return float(getattr(obj._ctrl, self.name))
+
+    def __set__(self, obj: Any, value: float) -> None:
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"{self.name} (={value!r}) must be finite")
+        setattr(obj._ctrl, self.name, value)

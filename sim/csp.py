@@ -1,318 +1,366 @@
-"""The simulated drive with CiA 402 cyclic synchronous position (CSP) over PDOs, advanced per SYNC.
+"""The simulated drive with CiA 402 cyclic synchronous position (CSP) over PDOs: a free-running
+drive as real ones are (``sim/README.md`` has every behaviour and its option).
 
-:class:`SimCspDrive` is a :class:`~canfftune_sim.node.SimDrive` (the program table, recorder,
-gains and store all work as before) plus what a standard CSP drive has (docs/csp.md has the
-object list):
+:class:`SimCspDrive` is a :class:`~canfftune_sim.node.SimDrive` (program table, recorder, gains,
+store as before) plus mode 8 (0x6060, listed in 0x6502), 4 RPDOs / 4 TPDOs (``sim/csp_pdo.py``),
+SYNC consumption (0x1005, period 0x1006 in us or 0x60C2, window 0x1007, counter 0x1019),
+0x607A target position and 0x60B2 torque offset.
 
-- modes of operation 0x6060 = 8 (CSP) besides -1 (program table); 0x6502 says which;
-- 4 RPDOs / 4 TPDOs configured over SDO (``sim/csp_pdo.py``); SYNC (0x1005, default 0x80) with
-  an optional counter byte, echoed in 0x2030 (mappable); NMT Operational needed for PDOs;
-- 0x607A target position [counts, absolute], 0x60B2 torque offset [per mille of 0x6076],
-  0x6076 motor rated torque [mN·m], 0x6077 torque actual [per mille of 0x6076];
-- the SYNC period from 0x60C2 (interpolation time period) or 0x1006 (communication cycle
-  period, µs, if not 0): ``r = Fs * period`` drive cycles per SYNC (>= 1, need not be whole).
+Timing (defaults of :class:`~canfftune_sim.options.DriveOptions`):
 
-Timing (one SYNC k at time ``t_k = k * period``): the RPDOs received before SYNC k give the
-target ``p_k``. The drive then computes the cycles ``j`` with ``k*r <= j < (k+1)*r`` (counted from
-enabling), the demand moving from ``p_{k-1}`` (reached at ``t_k``) to ``p_k`` (reached at
-``t_{k+1}``) on the parabola through ``p_{k-2}, p_{k-1}, p_k``: one SYNC period of setpoint latency,
-as a drive that interpolates between setpoints has. DesVel/DesAcc of its feedforward are that
-parabola's derivatives (``ff_lead_cycles`` ahead), so with ``r = 1`` they are the central
-differences of the program-table mode, one cycle later. The torque offset received with ``p_k``
-is interpolated the same way (linearly from the previous one) and added to the current command,
-so it acts when the demand is at ``p_k``. After the cycles, every valid TPDO of
-type 1..240 is sent with what the next cycle samples (like the recorder: position actual,
-velocity actual = backward difference [counts/s], current actual [current counts]). So TPDO k
-describes the instant at which the demand is ``p_k``.
+- the loop ticks at its own Fs; a PLL (``sim/drive_clock.py``) locks it to the average SYNC
+  arrival, ``sync_phase_cycles`` after a tick. ``r = period * Fs`` must be whole (a mode-8
+  enable with another period is refused with 0x08000022);
+- SYNC ``k`` latches the synchronous RPDO data received before it (``rpdo_delay_syncs`` more
+  SYNCs later as an option); the interpolator (``sim/interp.py``) takes the latched target at
+  the next segment boundary and reaches it ``r`` ticks later, so a TPDO shows a setpoint one
+  SYNC period after it was sent; a late SYNC means hold (or extrapolate);
+- synchronous TPDOs (type n = every n-th SYNC) carry what the last tick at or before the SYNC
+  sampled (``tpdo_age_cycles`` older as an option) and leave ``tpdo_delay_s`` after it; a TPDO
+  that would leave after the SYNC window 0x1007 is not sent; ``tpdo_loss`` drops some;
+- no SYNC for ``sync_timeout_periods`` periods while following: fault 0x8700 + EMCY.
 
-Virtual time passes only on SYNC (while Operation Enabled in CSP mode), so a run depends on the
-frames received only, never on thread timing. :attr:`SimCspDrive.tpdo_fault` can drop or delay a
-TPDO (tests of the master's gap handling).
+``DriveOptions.lockstep_preset()`` gives the old SYNC-stepped drive instead (``sim/lockstep.py``).
 """
 
 from __future__ import annotations
 
-import math
-import time
+import collections
+import logging
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
-import canopen
-import numpy as np
+from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 
-from .cia402 import State
+from .cia402 import SW_FOLLOWS_TARGET, State, next_state
 from .config import SimConfig
 from .controller import unit_factors
-from .csp_pdo import PdoTable, add_csp_objects
-from .node import EDS_PATH, SimDrive
+from .csp_pdo import LOCKSTEP_OBJECT, Pdo, PdoTable, add_csp_objects
+from .csp_tpdo import TpdoSender
+from .drive_clock import SyncPll
+from .drive_objects import Reader, Writer, clip_int
+from .interp import Interpolator, Latch
+from .lockstep import Lockstep
+from .node import TABLE_MODE_BIT, SimDrive
+from .program import PROGRAM_MODE
+
+logger = logging.getLogger(__name__)
 
 CSP_MODE = 8
-PROGRAM_MODE = -1
-#: 0x6502: bit 7 cyclic synchronous position, bit 16 (manufacturer) the program table
-SUPPORTED_MODES = (1 << 7) | (1 << 16)
-_FF_ATTRS = {1: "kaff", 2: "kb", 3: "kfff", 4: "kc", 5: "ff_lead_cycles"}
+#: 0x6502: bit 7 cyclic synchronous position (and bit 16, the program table)
+SUPPORTED_MODES = (1 << 7) | TABLE_MODE_BIT
+#: 0x603F / EMCY code of a SYNC loss (CiA 402 "sync controller")
+SYNC_LOSS_CODE = 0x8700
+#: EMCY code of an RPDO shorter than its mapping (CiA 301 "PDO not processed due to length")
+PDO_LENGTH_CODE = 0x8210
 _ABORT_DEVICE_STATE = 0x08000022
 _ABORT_INVALID_VALUE = 0x06090030
 _ABORT_TOO_LOW = 0x06090032
 
-#: ``(cycle since enabling, TPDO number) -> None | "drop" | "delay"`` (delay: sent at the next SYNC)
+#: ``(SYNCs since enabling, TPDO number) -> None | "drop" | "delay"`` (delay: sent with the
+#: next SYNC's TPDOs)
 TpdoFault = Callable[[int, int], "str | None"]
 
 
 class SimCspDrive(SimDrive):
     """The simulated drive with CSP (module docstring).
 
-    :param rated_torque_nm: 0x6076; default ``Kt * current_limit_a / 3`` (rounded to mN·m).
-    :param tpdo_fault: see :data:`TpdoFault`.
-    Other parameters (and ``faults``, ``watchdog_s``) as :class:`~canfftune_sim.node.SimDrive`;
-    SYNC and RPDO frames count as communication for the watchdog.
+    :param tpdo_fault: see :data:`TpdoFault` (tests of the master's gap handling).
+    Other parameters as :class:`~canfftune_sim.node.SimDrive`; SYNC and RPDO frames count as
+    communication for the watchdog.
     """
 
     def __init__(
         self,
         config: SimConfig,
         seed: int | None = None,
-        realtime: bool = False,
         *,
-        chunk_cycles: int = 100,
-        eds_path: str | Path = EDS_PATH,
-        rated_torque_nm: float | None = None,
         tpdo_fault: TpdoFault | None = None,
         **kwargs: Any,
     ) -> None:
-        rated = (
-            config.kt_nm_per_a * config.current_limit_a / 3.0
-            if rated_torque_nm is None
-            else rated_torque_nm
-        )
-        self.rated_torque_mnm = int(round(rated * 1000.0))
-        if not 1 <= self.rated_torque_mnm < 2**32:
-            raise ValueError(f"rated_torque_nm (={rated_torque_nm!r}) must be 0.001..4e6 N·m")
         self.tpdo_fault = tpdo_fault
+        self._csp_ready = False
         self._subscribed: dict[int, Callable[..., None]] = {}
-        super().__init__(
-            config, seed, realtime, chunk_cycles=chunk_cycles, eds_path=eds_path, **kwargs
+        super().__init__(config, seed, **kwargs)
+        opts = self.options
+        add_csp_objects(
+            self.node.object_dictionary,
+            config.node_id,
+            echo=opts.sync_echo,
+            lockstep=opts.lockstep,
         )
-        add_csp_objects(self.node.object_dictionary, config.node_id)
-        self._fa, self._fv = unit_factors(config)
-        self._one = np.zeros(1, dtype=np.int32)
-        with self._lock:
-            self._reset_csp()
+        self.unit_factors = unit_factors(config)
+        self.tpdos = TpdoSender(self, [config.seed if seed is None else seed, 0x5D0])
+        self.lockstep = Lockstep(self)
+        self._csp_ready = True
+        self._readers, self._writers = self.object_handlers()
+        with self.lock:
+            self.reset_communication()
 
     # ---------------------------------------------------------------- life cycle
-    def _reset(self) -> None:
-        super()._reset()
-        if hasattr(self, "_fa"):
-            self._reset_csp()
-
-    def _reset_csp(self) -> None:
-        self.pdos = PdoTable(self.node.object_dictionary, self.config.node_id)
+    def reset_communication(self) -> None:
+        if not self._csp_ready:
+            return
+        opts = self.options
+        self.pdos = PdoTable(
+            self.node.object_dictionary,
+            self.config.node_id,
+            strict=opts.strict,
+            echo=opts.sync_echo,
+        )
         self.sync_cob_id = 0x80
         self.cycle_period_us = 0
-        self.ipol = (1, -3)  # 0x60C2: 1 ms
+        self.ipol = (2, -3)  # 0x60C2: 2 ms
+        self.sync_window_us = 0
         self.sync_overflow = 0
-        self.sync_echo = 0
+        self.sync_counter = 0
         #: SYNCs received in NMT Operational since power-on
         self.syncs = 0
-        self._delayed: list[tuple[int, bytes]] = []
-        self._csp_reset_motion()
-        self._resubscribe()
+        self.pll = SyncPll(self.clock, opts.sync_phase_cycles, opts.pll_bandwidth_hz)
+        self.tpdos.reset()
+        self.reset_motion()
+        self.subscribe()
 
-    def _csp_reset_motion(self) -> None:
-        """Setpoint history on enabling: hold where the demand is."""
+    def reset_motion(self) -> None:
+        """On enabling and on a mode change: hold where the demand is, forget old setpoints."""
         hold = float(self.axis.demand_counts)
         self.target = hold
-        self.torque_offset = self._offset_prev = 0
-        self._hist = (hold, hold)
+        self.torque_offset = 0
+        r = self.whole_cycles_per_sync() or 1
+        self.interp = Interpolator(self.options.interpolation, self.options.late_sync, hold, r)
+        self._latch_fifo: collections.deque[Latch] = collections.deque()
+        self._latched: Latch | None = None
+        self._restart = False
         self._k = 0  # SYNCs since enabling (in CSP)
+        self.lockstep.reset(hold)
+        self.pdos.reset_counts()
+        self.timers.cancel("sync loss")
 
-    def attach(self, network: canopen.Network) -> None:
-        super().attach(network)
-        self._resubscribe()
+    def _reset(self) -> None:
+        super()._reset()
+        if self._csp_ready:
+            self.pll = SyncPll(
+                self.clock, self.options.sync_phase_cycles, self.options.pll_bandwidth_hz
+            )
 
-    def detach(self) -> None:
-        if self.node.has_network():
-            net = self.node.network
-            for cob, cb in self._subscribed.items():
-                net.unsubscribe(cob, cb)
-            self._subscribed = {}
-        super().detach()
-
-    def _resubscribe(self) -> None:
-        """Listen to the SYNC COB-ID and the valid RPDOs (and nothing else)."""
-        if not self.node.has_network():
+    def subscribe(self) -> None:
+        """Listen to the SYNC COB-ID and the valid RPDOs (and the heartbeat consumer's node)."""
+        super().subscribe()
+        if self.network is None or not self._csp_ready:
             return
         want: dict[int, Callable[..., None]] = {self.sync_cob_id: self._on_sync}
         for pdo in self.pdos.rpdo:
             if pdo.valid:
                 want.setdefault(pdo.can_id, self._on_rpdo)
-        net = self.node.network
         for cob, cb in list(self._subscribed.items()):
             if want.get(cob) is not cb:
-                net.unsubscribe(cob, cb)
+                self.network.unsubscribe(cob, cb)
                 del self._subscribed[cob]
         for cob, cb in want.items():
             if cob not in self._subscribed:
-                net.subscribe(cob, cb)
+                self.network.subscribe(cob, cb)
                 self._subscribed[cob] = cb
 
+    def detach(self) -> None:
+        self._subscribed = {}
+        super().detach()
+
+    # ---------------------------------------------------------------- periods and modes
     @property
     def cycles_per_sync(self) -> float:
         """Drive cycles per SYNC period, ``Fs * period``."""
-        period_s = (
-            self.cycle_period_us * 1e-6
-            if self.cycle_period_us
-            else self.ipol[0] * 10.0 ** self.ipol[1]
-        )
-        return period_s * self.config.fs_hz
+        return self.period_s * self.config.fs_hz
 
-    def _following(self) -> bool:
+    @property
+    def period_s(self) -> float:
+        """The SYNC period: 0x1006 if not 0, else 0x60C2 [s]."""
+        if self.cycle_period_us:
+            return self.cycle_period_us * 1e-6
+        return self.ipol[0] * 10.0 ** self.ipol[1]
+
+    def whole_cycles_per_sync(self) -> int | None:
+        """``r`` if the period is a whole number (>= 1) of loop cycles, else None."""
+        r = self.cycles_per_sync
+        n = round(r)
+        return n if n >= 1 and abs(r - n) < 1e-6 * max(r, 1.0) else None
+
+    def following(self) -> bool:
         return (
             self.mode == CSP_MODE
             and self.state is State.OPERATION_ENABLED
             and not self.axis.fault_code
         )
 
-    # ---------------------------------------------------------------- state changes
-    def _set_state(self, state: State) -> None:
-        before = self.state
-        super()._set_state(state)
-        if state is State.OPERATION_ENABLED and before is not state:
-            self.pdos.reset_counts()
-            self._csp_reset_motion()
+    def supported_modes(self) -> int:
+        return SUPPORTED_MODES if self.options.supports_csp else TABLE_MODE_BIT
 
-    def _start_program(self) -> None:
-        if self.mode == CSP_MODE:
-            raise SdoAbortedError(_ABORT_DEVICE_STATE)
-        super()._start_program()
+    def accepts_mode(self, mode: int) -> bool:
+        return mode == PROGRAM_MODE or (mode == CSP_MODE and self.options.supports_csp)
+
+    def _refuse_csp_period(self) -> bool:
+        """A free-running drive cannot follow SYNC at a period that is not whole loop cycles."""
+        return not self.options.lockstep and self.whole_cycles_per_sync() is None
+
+    def mode_changed(self) -> None:
+        self.reset_motion()
+
+    def set_state(self, state: State) -> None:
+        before = self.state
+        super().set_state(state)
+        if state is State.OPERATION_ENABLED and before is not state:
+            self.reset_motion()
+        elif state is not State.OPERATION_ENABLED:
+            self.timers.cancel("sync loss")
+
+    def status_bits(self) -> int:
+        word = super().status_bits()
+        return word | (SW_FOLLOWS_TARGET if self.following() else 0)
+
+    # ---------------------------------------------------------------- the control loop
+    def tick(self) -> None:
+        sampling = self.tpdos.sampling()
+        if sampling:
+            axis = self.axis
+            p, v, i = axis.position_counts, axis.velocity_counts_s, axis.current_counts
+        super().tick()
+        if sampling:
+            self.tpdos.sample(p, v, i, self._last_demand)
+
+    def cycle(self) -> float:
+        if not self.following():
+            return super().cycle()
+        axis = self.axis
+        if self.options.lockstep:
+            return float(axis.demand_counts)  # the axis moves on SYNC only
+        interp = self.interp
+        if self.options.pll:
+            if self.pll.is_boundary(self.clock.index):
+                interp.start(self._take_latch())
+        elif self._restart:
+            self._restart = False
+            interp.start(self._take_latch())
+        demand = interp.next_demand(axis.ff_lead_cycles)
+        vel = interp.vel
+        fa, fv = self.unit_factors
+        ff = (
+            axis.kc
+            + axis.kaff * interp.acc * fa
+            + axis.kb * vel * fv
+            + axis.kfff * ((vel > 0.0) - (vel < 0.0))
+            + self.std.offset_counts(interp.offset)
+        )
+        axis.follow(demand, ff)
+        return demand
+
+    def _take_latch(self) -> Latch | None:
+        latch, self._latched = self._latched, None
+        return latch
 
     # ---------------------------------------------------------------- bus callbacks
-    def _on_rpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        with self._lock:
-            if self.node.nmt.state != "OPERATIONAL":
-                return
-            self._last_request = time.monotonic()  # communication, for the watchdog
-            for pdo in self.pdos.rpdo:
-                if pdo.valid and pdo.can_id == can_id:
-                    pdo.data = bytes(data)
-                    if pdo.trans_type >= 254:
-                        self._apply_rpdo(pdo.data, pdo.mapped())
+    def _operational(self) -> bool:
+        return self.node.nmt.state == "OPERATIONAL"
 
-    def _apply_rpdo(self, data: bytes, mapped: list[tuple[int, int, int]]) -> None:
-        pos = 0
-        for index, _sub, bits in mapped:
+    def _on_rpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if not self._operational():
+            return
+        self.communication()
+        for pdo in self.pdos.rpdo:
+            if pdo.valid and pdo.can_id == can_id:
+                if not self._rpdo_fits(pdo, data):
+                    continue
+                pdo.data = bytes(data)
+                if not pdo.synchronous:
+                    self._apply_rpdo(pdo)
+
+    def _rpdo_fits(self, pdo: Pdo, data: bytearray) -> bool:
+        if len(data) * 8 >= sum(bits for _, _, bits in pdo.mapped()):
+            return True
+        self.emcy(PDO_LENGTH_CODE, 0x11)  # too short: not processed (CiA 301)
+        return False
+
+    def _apply_rpdo(self, pdo: Pdo) -> None:
+        pos, data = 0, pdo.data or b""
+        for index, _sub, bits in pdo.mapped():
             raw = data[pos : pos + bits // 8]
             pos += bits // 8
-            if len(raw) < bits // 8:
-                return  # short frame: ignored, as a drive would
-            obj = self.node.object_dictionary[index]
-            value = obj.decode_raw(raw)
+            var = self.node.object_dictionary[index]
+            assert isinstance(var, ODVariable)
+            value = var.decode_raw(raw)
             if index == 0x607A:
                 self.target = float(value)
             elif index == 0x60B2:
                 self.torque_offset = int(value)
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        with self._lock:
-            if self.node.nmt.state != "OPERATIONAL":
-                return
-            self._last_request = time.monotonic()
-            self.syncs += 1
-            self.sync_echo = data[0] if data else 0
-            for pdo in self.pdos.rpdo:
-                if pdo.valid and pdo.trans_type <= 240 and pdo.data is not None:
-                    self._apply_rpdo(pdo.data, pdo.mapped())
-            k = self._k
-            if self._following():
-                self._advance()
-            self._send_tpdos(k)
-
-    def _advance(self) -> None:
-        """Compute the drive cycles of one SYNC period (lock held).
-
-        Each cycle is a one-entry program on the axis with the feedforward of the cycle passed
-        as its ``kc`` (the gains themselves are set back afterwards, before the lock is
-        released, so SDO never sees the difference)."""
-        axis = self.axis
-        g = {attr: getattr(axis, attr) for attr in _FF_ATTRS.values()}
-        try:
-            for attr in _FF_ATTRS.values():
-                setattr(axis, attr, 0.0)
-            self._advance_cycles(g)
-        finally:
-            for attr, value in g.items():
-                setattr(axis, attr, value)
-
-    def _advance_cycles(self, g: dict[str, float]) -> None:
-        axis, r = self.axis, self.cycles_per_sync
-        p2, p1 = self._hist
-        p0 = self.target
-        c1, c2 = 0.5 * (p0 - p2), 0.5 * (p0 - 2.0 * p1 + p2)
-        lead = g["ff_lead_cycles"] / r
-        kdt, kt = self.config.current_counts_per_a, self.config.kt_nm_per_a
-        per_mille = self.rated_torque_mnm * 1e-6 / kt * kdt  # current counts per mille
-        o1, o0 = self._offset_prev * per_mille, self.torque_offset * per_mille
-        acc = 2.0 * c2 / (r * r) * self._fa * g["kaff"]
-        lsb = self.config.program_lsb_per_count
-        s0 = self._k * r
-        for j in range(math.ceil(s0), math.ceil(s0 + r)):
-            f = (j - s0) / r
-            vel = (c1 + 2.0 * c2 * (f + lead)) / r
-            axis.kc = (
-                g["kc"]
-                + o1
-                + f * (o0 - o1)
-                + acc
-                + g["kb"] * vel * self._fv
-                + g["kfff"] * float(np.sign(vel))
-            )
-            demand = p1 + f * (c1 + f * c2)
-            self._one[0] = round((demand - axis.demand_counts) * lsb)
-            axis.start_program(self._one)
-            axis.advance(1)
-            if axis.fault_code:
-                self._fault(int(axis.fault_code))
-                break
-        self._hist = (p1, p0)
-        self._offset_prev = self.torque_offset
+        nmt = self.node.nmt.state
+        if nmt not in ("OPERATIONAL", "PRE-OPERATIONAL"):
+            return
+        self.communication()
+        self.sync_counter = data[0] if data else 0
+        if self.options.lockstep:
+            if nmt == "OPERATIONAL":
+                self._lockstep_sync()
+            return
+        r = self.whole_cycles_per_sync()
+        if r is not None and self.options.pll:
+            self.pll.on_sync(timestamp, r)
+        if nmt != "OPERATIONAL":
+            return
+        self.syncs += 1
+        for pdo in self.pdos.rpdo:
+            if pdo.valid and pdo.synchronous and pdo.data is not None:
+                self._apply_rpdo(pdo)
+        self._latch_fifo.append(Latch(self.target, self.torque_offset))
+        if len(self._latch_fifo) > self.options.rpdo_delay_syncs:
+            self._latched = self._latch_fifo.popleft()
+            self._restart = True
+        if self.following() and self.options.sync_timeout_periods > 0:
+            timeout = self.options.sync_timeout_periods * self.period_s
+            self.timers.set("sync loss", timestamp + timeout, self._sync_lost)
+        self.tpdos.on_sync(timestamp, self._k)
         self._k += 1
 
-    def _send_tpdos(self, k: int) -> None:
-        net = self.node.network
-        for cob, payload in self._delayed:
-            net.send_message(cob, payload)
-        self._delayed = []
-        for pdo in self.pdos.tpdo:
-            if not (pdo.valid and 1 <= pdo.trans_type <= 240) or self.syncs % pdo.trans_type:
-                continue
-            payload = b"".join(self._pdo_bytes(i, s) for i, s, _ in pdo.mapped())
-            fault = self.tpdo_fault(k, pdo.number) if self.tpdo_fault else None
-            if fault == "drop":
-                continue
-            if fault == "delay":
-                self._delayed.append((pdo.can_id, payload))
-                continue
-            net.send_message(pdo.can_id, payload)
+    def _lockstep_sync(self) -> None:
+        self.syncs += 1
+        for pdo in self.pdos.rpdo:
+            if pdo.valid and pdo.synchronous and pdo.data is not None:
+                self._apply_rpdo(pdo)
+        k = self._k
+        if self.following():
+            self.lockstep.advance(k)
+            self._k += 1
+        self.tpdos.send_now(k)
 
-    def _pdo_bytes(self, index: int, sub: int) -> bytes:
-        """What the TPDO carries for an object (the SDO readers, not counted as SDO requests)."""
-        obj = self.node.object_dictionary[index]
-        var = obj if sub == 0 and not hasattr(obj, "subindices") else obj[sub]
-        reader = self._readers.get(index)
-        value = reader(self, sub) if reader is not None else None
-        return bytes(var.encode_raw(var.default if value is None else value))
+    def _sync_lost(self) -> None:
+        if self.following():
+            logger.info("SYNC lost: none for %g periods", self.options.sync_timeout_periods)
+            self.fault(SYNC_LOSS_CODE)
 
-    # ---------------------------------------------------------------- SDO: readers / writers
-    def _torque_actual(self) -> int:
-        torque_mnm = (
-            self.axis.current_counts
-            / self.config.current_counts_per_a
-            * self.config.kt_nm_per_a
-            * 1000.0
-        )
-        return int(min(max(round(torque_mnm * 1000.0 / self.rated_torque_mnm), -32768), 32767))
+    # ---------------------------------------------------------------- SDO
+    def object_handlers(self) -> tuple[dict[int, Reader], dict[int, Writer]]:
+        readers, writers = super().object_handlers()
+        if not self._csp_ready:
+            return readers, writers
+        for index in self._csp_indices():
+            readers[index] = self._csp_reader(index)
+            if index not in (0x2030, LOCKSTEP_OBJECT):
+                writers[index] = self._csp_writer(index)
+        writers[0x6040] = self._write_controlword_csp
+        writers[0x6060] = self._write_mode_csp
+        return readers, writers
+
+    def _csp_reader(self, index: int) -> Reader:
+        return lambda sub: self._read_csp(index, sub)
+
+    def _csp_writer(self, index: int) -> Writer:
+        return lambda sub, value: self._write_csp(index, sub, value)
+
+    def _csp_indices(self) -> tuple[int, ...]:
+        extra: tuple[int, ...] = (0x2030,) if self.options.sync_echo else ()
+        extra += (LOCKSTEP_OBJECT,) if self.options.lockstep else ()
+        pdo = tuple(b + n for b in (0x1400, 0x1600, 0x1800, 0x1A00) for n in range(4))
+        return (0x1005, 0x1006, 0x1007, 0x1019, 0x607A, 0x60B2, 0x60C2, *extra, *pdo)
 
     def _read_csp(self, index: int, sub: int) -> Any:
         if PdoTable.handles(index):
@@ -322,32 +370,25 @@ class SimCspDrive(SimDrive):
         return {
             0x1005: lambda: self.sync_cob_id,
             0x1006: lambda: self.cycle_period_us,
+            0x1007: lambda: self.sync_window_us,
             0x1019: lambda: self.sync_overflow,
-            0x2030: lambda: self.sync_echo,
-            0x6076: lambda: self.rated_torque_mnm,
-            0x6077: self._torque_actual,
-            0x607A: lambda: int(round(self.target)),
+            0x2030: lambda: self.sync_counter,
+            LOCKSTEP_OBJECT: lambda: 1,
+            0x607A: lambda: clip_int(self.target, 32),
             0x60B2: lambda: self.torque_offset,
-            0x6502: lambda: SUPPORTED_MODES,
         }[index]()
 
     def _write_csp(self, index: int, sub: int, value: Any) -> None:
-        moving = self._following()
+        moving = self.following()
         if PdoTable.handles(index):
             self.pdos.write(index, sub, int(value))
-            self._resubscribe()
+            self.subscribe()
         elif index in (0x1006, 0x60C2):
             if moving:
                 raise SdoAbortedError(_ABORT_DEVICE_STATE)
-            us, ipol = self.cycle_period_us, self.ipol
-            if index == 0x1006:
-                us = int(value)
-            else:
-                ipol = (int(value), ipol[1]) if sub == 1 else (ipol[0], int(value))
-            period_s = us * 1e-6 if us else ipol[0] * 10.0 ** ipol[1]
-            if (us or index == 0x60C2) and period_s * self.config.fs_hz < 1.0 - 1e-9:
-                raise SdoAbortedError(_ABORT_TOO_LOW)  # faster than the drive's loop
-            self.cycle_period_us, self.ipol = us, ipol
+            self._write_period(index, sub, int(value))
+        elif index == 0x1007:
+            self.sync_window_us = int(value)
         elif index == 0x1019:
             if self.cycle_period_us or moving:
                 raise SdoAbortedError(_ABORT_DEVICE_STATE)  # CiA 301: only while 0x1006 = 0
@@ -358,44 +399,35 @@ class SimCspDrive(SimDrive):
             if value & (1 << 30) or value & (1 << 29):
                 raise SdoAbortedError(_ABORT_INVALID_VALUE)  # we consume, never produce, SYNC
             self.sync_cob_id = int(value) & 0x7FF
-            self._resubscribe()
+            self.subscribe()
         elif index == 0x607A:
             self.target = float(value)
         elif index == 0x60B2:
             self.torque_offset = int(value)
 
-    def _write_mode_csp(self, sub: int, value: int) -> None:
-        if value not in (PROGRAM_MODE, CSP_MODE):
-            raise SdoAbortedError(_ABORT_INVALID_VALUE)
-        if value == CSP_MODE and self.program_status == 1:
-            raise SdoAbortedError(_ABORT_DEVICE_STATE)  # a table program is running
-        if value != self.mode:
-            self._csp_reset_motion()
-        self.mode = value
+    def _write_period(self, index: int, sub: int, value: int) -> None:
+        us, ipol = self.cycle_period_us, self.ipol
+        if index == 0x1006:
+            us = value
+        else:
+            ipol = (value, ipol[1]) if sub == 1 else (ipol[0], value)
+        period_s = us * 1e-6 if us else ipol[0] * 10.0 ** ipol[1]
+        if (us or index == 0x60C2) and period_s * self.config.fs_hz < 1.0 - 1e-9:
+            raise SdoAbortedError(_ABORT_TOO_LOW)  # faster than the drive's loop
+        self.cycle_period_us, self.ipol = us, ipol
 
-    _CSP_INDICES = (
-        0x1005,
-        0x1006,
-        0x1019,
-        0x2030,
-        0x6076,
-        0x6077,
-        0x607A,
-        0x60B2,
-        0x60C2,
-        0x6502,
-        *(b + n for b in (0x1400, 0x1600, 0x1800, 0x1A00) for n in range(4)),
-    )
-    _readers = {
-        **SimDrive._readers,
-        **{i: (lambda s, sub, i=i: s._read_csp(i, sub)) for i in _CSP_INDICES},
-    }
-    _writers = {
-        **SimDrive._writers,
-        **{
-            i: (lambda s, sub, v, i=i: s._write_csp(i, sub, v))
-            for i in _CSP_INDICES
-            if i not in (0x2030, 0x6076, 0x6077, 0x6502)
-        },
-        0x6060: _write_mode_csp,
-    }
+    def _write_mode_csp(self, sub: int, value: int) -> None:
+        if value == CSP_MODE and self.program.running:
+            raise SdoAbortedError(_ABORT_DEVICE_STATE)  # a table program is running
+        if value == CSP_MODE and self.power_on() and self._refuse_csp_period():
+            raise SdoAbortedError(_ABORT_DEVICE_STATE)
+        self.objects.write_mode(sub, value)
+
+    def _write_controlword_csp(self, sub: int, value: int) -> None:
+        enabling = next_state(self.state, value, self.controlword) is State.OPERATION_ENABLED
+        csp = CSP_MODE in (self.mode, self.mode_requested)
+        if enabling and self.state is not State.OPERATION_ENABLED and csp:
+            if self._refuse_csp_period():
+                logger.info("Enable refused: %g loop cycles per SYNC", self.cycles_per_sync)
+                raise SdoAbortedError(_ABORT_DEVICE_STATE)
+        self.objects.write_controlword(sub, value)

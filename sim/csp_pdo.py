@@ -4,7 +4,9 @@ The CiA 301 PDO objects are served with the rules a real slave applies (CiA 301 
 
 - 0x1400..0x1403 / 0x1800..0x1803 communication parameters: sub 1 COB-ID (bit 31 set = PDO not
   valid; the COB-ID of a valid PDO cannot be changed: abort 0x06090030; bit 29, 29-bit frames,
-  is refused), sub 2 transmission type (0..240 synchronous, 254/255 event; TPDO also 252/253).
+  is refused; bit 30 of an RPDO, reserved in CiA 301, is refused with 0x06090030 by a strict
+  drive and ignored otherwise; bit 30 of a TPDO, "no RTR", is kept), sub 2 transmission type
+  (0..240 synchronous, 254/255 event; TPDO also 252/253).
   TPDOs of type 1..240 are sent on every n-th SYNC; RPDOs of type 0..240 take effect at the next
   SYNC, of type 254/255 at once.
 - 0x1600..0x1603 / 0x1A00..0x1A03 mapping: sub 0 = number of entries (0..8), writable only while
@@ -33,12 +35,15 @@ _ABORT_DEVICE_STATE = 0x08000022
 _ABORT_CANNOT_MAP = 0x06040041
 _ABORT_PDO_LENGTH = 0x06040042
 
+_RESERVED_BIT30 = 1 << 30
+
 #: objects a master may write through an RPDO
 RPDO_MAPPABLE = frozenset({(0x607A, 0), (0x60B2, 0)})
-#: objects the drive may send in a TPDO
+#: objects the drive may send in a TPDO (0x2030, the SYNC counter echo, only where it exists)
 TPDO_MAPPABLE = frozenset(
     {
         (0x6041, 0),
+        (0x6062, 0),
         (0x6064, 0),
         (0x606C, 0),
         (0x6077, 0),
@@ -46,9 +51,12 @@ TPDO_MAPPABLE = frozenset(
         (0x603F, 0),
         (0x6061, 0),
         (0x607A, 0),
-        (0x2030, 0),
+        (0x60F4, 0),
     }
 )
+ECHO = (0x2030, 0)
+#: 0x2FF0:0 = 1: "this is a lockstep simulator" (only our simulated drive, only in lockstep)
+LOCKSTEP_OBJECT = 0x2FF0
 
 
 def _var(
@@ -76,25 +84,25 @@ def _record(name: str, index: int, members: list[od.ODVariable]) -> od.ODRecord:
     return rec
 
 
-def add_csp_objects(dictionary: od.ObjectDictionary, node_id: int) -> None:
-    """Add the CSP objects (SYNC, PDOs, 0x607A, 0x6076/0x6077, 0x60B2, 0x60C2, 0x2030)."""
+def add_csp_objects(
+    dictionary: od.ObjectDictionary, node_id: int, *, echo: bool = False, lockstep: bool = False
+) -> None:
+    """Add the CSP objects (SYNC, SYNC window, PDOs, 0x607A, 0x60B2, 0x60C2; the SYNC counter
+    echo 0x2030 if ``echo``, the lockstep declaration 0x2FF0 if ``lockstep``)."""
     u8, u16, u32 = od.UNSIGNED8, od.UNSIGNED16, od.UNSIGNED32
     objs: list[od.ODVariable | od.ODRecord] = [
         _var("COB-ID SYNC message", 0x1005, 0, u32, default=0x80),
         _var("Communication cycle period", 0x1006, 0, u32, default=0),
+        _var("Synchronous window length", 0x1007, 0, u32, default=0),
         _var("Synchronous counter overflow value", 0x1019, 0, u8, default=0),
-        _var("SYNC counter echo", 0x2030, 0, u8, "ro", default=0),
-        _var("Motor rated torque", 0x6076, 0, u32, "ro"),
-        _var("Torque actual value", 0x6077, 0, od.INTEGER16, "ro", default=0),
         _var("Target position", 0x607A, 0, od.INTEGER32, default=0),
         _var("Torque offset", 0x60B2, 0, od.INTEGER16, default=0),
-        _var("Supported drive modes", 0x6502, 0, u32, "ro"),
         _record(
             "Interpolation time period",
             0x60C2,
             [
                 _var("Highest sub-index supported", 0x60C2, 0, u8, "ro", default=2),
-                _var("Interpolation time period value", 0x60C2, 1, u8, default=1),
+                _var("Interpolation time period value", 0x60C2, 1, u8, default=2),
                 _var("Interpolation time index", 0x60C2, 2, od.INTEGER8, default=-3, lo=-6, hi=0),
             ],
         ),
@@ -131,9 +139,13 @@ def add_csp_objects(dictionary: od.ObjectDictionary, node_id: int) -> None:
                     ],
                 )
             )
+    if echo:
+        objs.append(_var("SYNC counter echo", 0x2030, 0, u8, "ro", default=0))
+    if lockstep:
+        objs.append(_var("Lockstep simulator", LOCKSTEP_OBJECT, 0, u8, "ro", default=1))
     for obj in objs:
         dictionary.add_object(obj)
-    for index, sub in RPDO_MAPPABLE | TPDO_MAPPABLE:
+    for index, sub in RPDO_MAPPABLE | TPDO_MAPPABLE | ({ECHO} if echo else set()):
         var = dictionary[index]
         (var if isinstance(var, od.ODVariable) else var[sub]).pdo_mappable = True
 
@@ -161,16 +173,34 @@ class Pdo:
     def can_id(self) -> int:
         return self.cob_id & _COB_MASK
 
+    @property
+    def synchronous(self) -> bool:
+        """A TPDO sent on every n-th SYNC (1..240), or an RPDO acting at the next SYNC."""
+        return 1 <= self.trans_type <= 240 if self.transmit else self.trans_type <= 240
+
     def mapped(self) -> list[tuple[int, int, int]]:
         """``(index, subindex, bits)`` of each mapped entry."""
         return [(e >> 16, (e >> 8) & 0xFF, e & 0xFF) for e in self.entries[: self.count]]
 
 
 class PdoTable:
-    """The drive's 4 RPDOs and 4 TPDOs, read and written through the SDO callbacks."""
+    """The drive's 4 RPDOs and 4 TPDOs, read and written through the SDO callbacks.
 
-    def __init__(self, dictionary: od.ObjectDictionary, node_id: int) -> None:
+    :param strict: Refuse an RPDO COB-ID with the reserved bit 30 (abort 0x06090030).
+    :param echo: 0x2030 (the SYNC counter echo) may be mapped.
+    """
+
+    def __init__(
+        self,
+        dictionary: od.ObjectDictionary,
+        node_id: int,
+        *,
+        strict: bool = False,
+        echo: bool = False,
+    ) -> None:
         self.od = dictionary
+        self.strict = strict
+        self.tpdo_mappable = TPDO_MAPPABLE | ({ECHO} if echo else set())
         self.rpdo = [
             Pdo(n + 1, False, PDO_NOT_VALID | (0x200 + 0x100 * n + node_id))
             for n in range(PDO_COUNT)
@@ -225,11 +255,13 @@ class PdoTable:
                 pdo.entries[sub - 1] = value
             return
         if sub == 1:
-            if value & _FRAME_29BIT:
+            if value & _FRAME_29BIT or (
+                self.strict and not pdo.transmit and value & _RESERVED_BIT30
+            ):
                 raise SdoAbortedError(_ABORT_INVALID_VALUE)
             if pdo.valid and not value & PDO_NOT_VALID and (value & _COB_MASK) != pdo.can_id:
                 raise SdoAbortedError(_ABORT_INVALID_VALUE)
-            pdo.cob_id = value & ~(1 << 30)
+            pdo.cob_id = value if pdo.transmit else value & ~_RESERVED_BIT30
         elif sub == 2:
             allowed = (*range(241), 252, 253, 254, 255) if pdo.transmit else (*range(241), 254, 255)
             if value not in allowed:
@@ -244,7 +276,7 @@ class PdoTable:
 
     def _check_entry(self, pdo: Pdo, entry: int) -> None:
         index, sub, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
-        allowed = TPDO_MAPPABLE if pdo.transmit else RPDO_MAPPABLE
+        allowed = self.tpdo_mappable if pdo.transmit else RPDO_MAPPABLE
         if (index, sub) not in allowed:
             raise SdoAbortedError(_ABORT_CANNOT_MAP)
         obj = self.od[index]

@@ -4,10 +4,11 @@ switchable and seeded, so the tests can show that canfftune ends every run in a 
 One :class:`FaultPlan` (frozen: what to inject) and one :class:`FaultState` (mutable: counters,
 whether the node has gone silent) are shared by two layers:
 
-- :class:`FaultyBus` wraps the python-can bus the simulated drive serves on. It loses, delays or
-  duplicates frames in both directions, corrupts the CRC of chosen SDO block transfers (the
-  upload's end frame from the drive, the download's end frame from the tool), and drops every
-  frame once the node is silent;
+- :class:`FaultyLink` sits between the simulated drive and its World port (the drive puts it
+  there when the plan has frame faults). It loses, delays (in world time) or duplicates frames
+  in both directions, corrupts the CRC of chosen SDO block transfers (the upload's end frame
+  from the drive, the download's end frame from the tool), and drops every frame once the node
+  is silent;
 - :class:`~canfftune_sim.node.SimDrive` (``SimDrive(config, faults=plan)``) does what a drive
   does wrong: an SDO abort on a chosen object (read or write, from the n-th access, once or for
   good), a reset (boot-up message) or a fault (following error 0x8611 + EMCY) at a chosen moment,
@@ -16,18 +17,20 @@ whether the node has gone silent) are shared by two layers:
 
 Whether a frame is lost (duplicated, delayed) is a hash of the plan's seed, the frame's bytes and
 how often that same frame was seen before, not a draw from a shared random stream: a block
-transfer loses the same frames whatever the thread timing of the polls between transfers.
+transfer loses the same frames whatever the polls between transfers.
 """
 
 from __future__ import annotations
 
 import hashlib
 import threading
-import time
 from collections import Counter, deque
 from dataclasses import dataclass
+from typing import Any
 
 import can
+
+from .timers import EPS_S
 
 READ, WRITE, ANY = "read", "write", "any"
 
@@ -43,8 +46,7 @@ class At:
 
     ``index`` given: the ``nth`` (1-based) access to object ``index:subindex`` with ``op``
     ("read", "write" or "any"), counted by the drive at the request. ``program_cycle`` given: a
-    program reaching that many cycles (checked between the drive's chunks of cycles). Neither:
-    right away.
+    program reaching that many cycles (checked after every loop cycle). Neither: right away.
     """
 
     index: int | None = None
@@ -88,7 +90,8 @@ class FaultPlan:
     drop: float = 0.0
     #: probability that a frame arrives twice
     duplicate: float = 0.0
-    #: probability that a frame is held back ``delay_s`` [s] (and everything behind it)
+    #: probability that a frame is held back ``delay_s`` [s, world time] (and everything behind
+    #: it in the same direction)
     delay: float = 0.0
     delay_s: float = 0.0
     #: ordinals (1-based) of the SDO block transfers whose CRC is corrupted
@@ -114,15 +117,21 @@ class FaultPlan:
 
     @property
     def on_frames(self) -> bool:
-        """True if the plan needs :class:`FaultyBus` between the drive and its bus."""
+        """True if the plan needs a :class:`FaultyLink` between the drive and its port."""
         return bool(
             self.drop or self.duplicate or self.delay or self.corrupt_crc or self.silent is not None
         )
 
+    @property
+    def program_moments(self) -> bool:
+        """True if a moment is a program cycle (the drive then checks after every cycle)."""
+        moments = (self.silent, self.reset, self.fault)
+        return any(at is not None and at.program_cycle is not None for at in moments)
+
 
 class FaultState:
     """The running side of a plan: what fired how often, whether the node is silent, the SDO
-    block-transfer tracker. Shared (thread-safe) by :class:`FaultyBus` and the SimDrive."""
+    block-transfer tracker. Shared by :class:`FaultyLink` and the SimDrive."""
 
     def __init__(self, plan: FaultPlan, node_id: int) -> None:
         self.plan = plan
@@ -330,42 +339,84 @@ class _BlockTracker:
         self.last_seq = None
 
 
-class FaultyBus(can.BusABC):
-    """A python-can bus in front of another one that passes frames as ``state`` decides
-    (:meth:`FaultState.frames`). Shutting it down shuts the wrapped bus down."""
+class FaultyLink:
+    """Frame faults between a node and its World port (:meth:`FaultState.frames` decides).
 
-    def __init__(self, bus: can.BusABC, state: FaultState) -> None:
-        self._bus = bus
-        self._state = state
-        self._pending: deque[can.Message] = deque()
-        super().__init__(channel=getattr(bus, "channel", None))
-        self.channel_info = f"faults on {bus.channel_info}"
+    The World sees this object as the node (``world.attach(link)``); frames delivered to it go
+    to ``inner.on_frame`` as the plan decides, and the node sends through :meth:`port`, a bus
+    whose ``send`` applies the plan to the drive's frames. A frame held back ``delay_s`` holds
+    back every frame behind it in the same direction (FIFO), released by a world-time
+    wake-up: nothing sleeps.
+    """
+
+    def __init__(self, inner: Any, state: FaultState) -> None:
+        self.inner = inner
+        self.state = state
+        self._port: can.BusABC | None = None
+        #: held-back frames per direction: (release time [s], frame)
+        self._held: dict[str, deque[tuple[float, can.Message]]] = {"rx": deque(), "tx": deque()}
+
+    def port(self, port: can.BusABC) -> can.BusABC:
+        """The bus the node sends through: ``port`` behind the plan's transmit faults."""
+        self._port = port
+        return _LinkPort(self)
+
+    def _now(self) -> float:
+        return float(self.inner.now())
+
+    # ---------------------------------------------------------------- the World's node API
+    def next_wakeup(self) -> float:
+        held = [q[0][0] for q in self._held.values() if q]
+        return min([self.inner.next_wakeup(), *held])
+
+    def wake(self) -> None:
+        now = self._now()
+        self._release(now)
+        if self.inner.next_wakeup() <= now + EPS_S:
+            self.inner.wake()
+
+    def on_frame(self, msg: can.Message) -> None:
+        self._pass("rx", msg)
+
+    # ---------------------------------------------------------------- frames
+    def send(self, msg: can.Message) -> None:
+        self._pass("tx", msg)
+
+    def _pass(self, direction: str, msg: can.Message) -> None:
+        frames, delay = self.state.frames(msg, direction)
+        queue = self._held[direction]
+        now = self._now()
+        if not delay and not queue:
+            for m in frames:
+                self._deliver(direction, m)
+            return
+        release = max(now + delay, queue[-1][0] if queue else now)
+        queue.extend((release, m) for m in frames)
+
+    def _release(self, now: float) -> None:
+        for direction, queue in self._held.items():
+            while queue and queue[0][0] <= now + EPS_S:
+                self._deliver(direction, queue.popleft()[1])
+
+    def _deliver(self, direction: str, msg: can.Message) -> None:
+        if direction == "tx":
+            assert self._port is not None
+            self._port.send(msg)
+        else:
+            msg.timestamp = self._now()
+            self.inner.on_frame(msg)
+
+
+class _LinkPort(can.BusABC):
+    """The node's side of a :class:`FaultyLink`: sends through the plan."""
+
+    def __init__(self, link: FaultyLink) -> None:
+        self._link = link
+        super().__init__(channel="faulty-link")
+        self.channel_info = "faults between the node and its World port"
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        frames, delay = self._state.frames(msg, "tx")
-        if delay:
-            time.sleep(delay)
-        for m in frames:
-            self._bus.send(m, timeout)
+        self._link.send(msg)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if self._pending:
-            return self._pending.popleft(), False
-        end = None if timeout is None else time.monotonic() + timeout
-        while True:
-            left = None if end is None else max(0.0, end - time.monotonic())
-            msg = self._bus.recv(left)
-            if msg is None:
-                return None, False
-            frames, delay = self._state.frames(msg, "rx")
-            if delay:
-                time.sleep(delay)
-            if frames:
-                self._pending.extend(frames[1:])
-                return frames[0], False
-            if end is not None and time.monotonic() >= end:
-                return None, False
-
-    def shutdown(self) -> None:
-        super().shutdown()
-        self._bus.shutdown()
+        return None, False

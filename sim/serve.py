@@ -1,5 +1,12 @@
 """Serve a simulated drive on a CAN bus until interrupted (what ``canfftune sim`` runs).
 
+The drive runs on a realtime :class:`~canfftune_sim.world.World` (its own bit-timed wire, its
+loop at Fs on the wall clock) bridged to the external python-can bus by
+:meth:`~canfftune_sim.world.World.gateway`. Before it joins a bus that is already served (a
+python-can-remote hub that answers, a SocketCAN or virtual channel) it asks node ``node_id`` for
+0x1000 and refuses (:class:`NodeIdInUse`) if anyone answers: two drives with one node id on one
+bus would answer every request twice.
+
 - ``interface="virtual"``: python-can's in-process virtual bus (tests, one process);
 - ``interface="socketcan", channel="vcan0"``: a Linux virtual (or real) CAN interface, reachable
   from any process on the host;
@@ -15,6 +22,7 @@ from __future__ import annotations
 import logging
 import socket
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,9 +30,11 @@ from typing import Any
 from urllib.parse import urlsplit
 
 import can
-import canopen
 
-from .csp import SimCspDrive as SimDrive
+from .config import load_sim_config
+from .csp import SimCspDrive
+from .options import DriveOptions
+from .world import World
 
 logger = logging.getLogger(__name__)
 
@@ -136,14 +146,40 @@ def open_bus(
     return bus, hub
 
 
+class NodeIdInUse(OSError):
+    """A node with the simulated drive's id already answers on the bus."""
+
+
+def probe_node(bus: can.BusABC, node_id: int, timeout_s: float = 0.3, tries: int = 2) -> bool:
+    """True if a node answers an SDO read of 0x1000 at ``node_id`` on ``bus`` (real time)."""
+    request = bytes([0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0])
+    for _ in range(tries):
+        bus.send(can.Message(arbitration_id=0x600 + node_id, data=request, is_extended_id=False))
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            msg = bus.recv(left)
+            if msg is not None and msg.arbitration_id == 0x580 + node_id:
+                return True
+    return False
+
+
+def _refuse_duplicate(bus: can.BusABC, node_id: int, where: str) -> None:
+    if probe_node(bus, node_id):
+        raise NodeIdInUse(
+            f"{where} already has a node {node_id} that answers (another `canfftune sim` or a "
+            "drive): stop it, or serve on another channel/port"
+        )
+
+
 def serve(
     profile_path: str | Path,
     interface: str,
     channel: str | None,
     bitrate: int | None = None,
-    realtime: bool = False,
+    realtime: bool = True,
     *,
     seed: int | None = None,
+    options: DriveOptions | None = None,
     stop: threading.Event | None = None,
     on_ready: Callable[[str], None] | None = None,
 ) -> None:
@@ -152,21 +188,29 @@ def serve(
     :param profile_path: Profile TOML with a ``[sim]`` table.
     :param interface: python-can interface: ``"virtual"``, ``"socketcan"``, ``"remote"``, ...
     :param channel: Its channel (``"vcan0"``, ``"127.0.0.1:54701"``, a virtual channel name).
-    :param bitrate: Bit rate [bit/s] for interfaces that need one.
-    :param realtime: Pace programs to the wall clock.
+    :param bitrate: Bit rate [bit/s] of the simulated wire (default 1 Mbit/s), also passed to
+        interfaces that need one.
+    :param realtime: Kept for callers: a served drive always runs on the wall clock.
     :param seed: Seed of the simulated noise (``None``: the profile's ``[sim] seed``).
+    :param options: The drive's behaviours (default: the realistic free-running drive).
     :param stop: Set it to stop serving (from another thread).
     :param on_ready: Called once, with a one-line description, when the drive is on the bus.
+
+    Raises :class:`NodeIdInUse` if the bus already has a node with the drive's id.
     """
-    drive = SimDrive.from_profile(profile_path, seed=seed, realtime=realtime)
+    config = load_sim_config(profile_path)
     stop = stop or threading.Event()
     bus, hub = open_bus(interface, channel, bitrate)
-    network = canopen.Network(bus)
-    network.NOTIFIER_CYCLE = 0.1  # how long a shutdown may wait for the receive thread [s]
+    world: World | None = None
+    drive: SimCspDrive | None = None
     try:
-        network.connect()
-        drive.attach(network)
         where = hub.address.channel if hub is not None else f"{interface} {channel}"
+        if hub is None:
+            _refuse_duplicate(bus, config.node_id, where)
+        world = World("realtime", bitrate_bit_s=bitrate or 1_000_000)
+        drive = SimCspDrive(config, seed=seed, options=options)
+        world.gateway(bus)
+        drive.attach(world)
         description = f"simulated drive node {drive.node.id} on {where}"
         logger.info("Serving %s", description)
         if on_ready is not None:
@@ -176,7 +220,10 @@ def serve(
     except KeyboardInterrupt:
         logger.info("Interrupted")
     finally:
-        drive.close()
-        network.disconnect()
+        if drive is not None:
+            drive.close()
+        if world is not None:
+            world.close()
+        bus.shutdown()
         if hub is not None:
             hub.close()

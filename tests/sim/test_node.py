@@ -1,16 +1,14 @@
-"""SimDrive over CANopen: canopen's RemoteNode / BaseNode402 against the sim on a virtual bus.
+"""SimDrive over CANopen: canopen's RemoteNode / BaseNode402 against the sim on the World.
 
 Identity, gains, CiA 402 state machine (fault, fault reset, quick stop), program + recorder end to
-end, store + power cycle. No sleeps: waits poll the drive with a deadline (a timeout, not a timing
-assertion).
+end, store + power cycle. Virtual time: waits poll the drive in world time (the host clock), so
+nothing depends on the machine's speed; the one realtime test checks pacing to the wall clock.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import logging
-import random
 import struct
 import time
 from collections.abc import Callable, Iterator
@@ -27,51 +25,73 @@ from numpy.testing import assert_allclose
 from canfftune_sim.cia402 import State, next_state
 from canfftune_sim.config import load_sim_config
 from canfftune_sim.node import EDS_PATH, SAVE_SIGNATURE, SimDrive
+from canfftune_sim.world import World
 
 PROFILE = Path(__file__).resolve().parents[2] / "profiles" / "paper-axis.toml"
 CONFIG = load_sim_config(PROFILE)
 NODE_ID = CONFIG.node_id
 LSB = CONFIG.program_lsb_per_count
-_channels = itertools.count()
+
+
+class Listener:
+    """A passive node on the World that keeps every frame it sees."""
+
+    def __init__(self, world: World) -> None:
+        self.got: list[can.Message] = []
+        world.attach(self, "listener")
+
+    def next_wakeup(self) -> float:
+        return float("inf")
+
+    def wake(self) -> None:
+        pass
+
+    def on_frame(self, msg: can.Message) -> None:
+        self.got.append(msg)
+
+    def take(self) -> list[can.Message]:
+        out, self.got = self.got, []
+        return out
 
 
 @dataclasses.dataclass
 class Bench:
+    world: World
     drive: SimDrive
     net: canopen.Network
     node: canopen.BaseNode402
-    monitor: can.BusABC
+    monitor: Listener
 
     def frames(self) -> list[can.Message]:
-        out = []
-        while (msg := self.monitor.recv(0)) is not None:
-            out.append(msg)
-        return out
+        return self.monitor.take()
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float = 5.0) -> None:
+        """Poll ``predicate`` every ms of world time until it holds (TimeoutError after
+        ``timeout_s`` of world time)."""
+        wait_for(self.world, predicate, timeout_s)
 
 
 @contextmanager
-def bench(**kwargs: object) -> Iterator[Bench]:
-    """A SimDrive and a BaseNode402 client on a fresh virtual channel; all closed on exit."""
+def bench(mode: str = "virtual", **kwargs: object) -> Iterator[Bench]:
+    """A SimDrive and a BaseNode402 client on a fresh World; all closed on exit."""
     config = kwargs.pop("config", CONFIG)
-    channel = f"test-node-{next(_channels)}-{random.getrandbits(32):08x}"
-    server_net = canopen.Network()
-    client_net = canopen.Network()
-    server_net.NOTIFIER_CYCLE = client_net.NOTIFIER_CYCLE = 0.02
-    monitor = can.Bus(interface="virtual", channel=channel)
+    world = World(mode)  # type: ignore[arg-type]
     drive = SimDrive(config, **kwargs)  # type: ignore[arg-type]
+    net = canopen.Network(world.host_bus())
+    net.NOTIFIER_CYCLE = 0.02
     try:
-        server_net.connect(interface="virtual", channel=channel)
-        client_net.connect(interface="virtual", channel=channel)
+        monitor = Listener(world)
+        drive.attach(world)
+        world.settle()  # the boot-up is on the wire
+        net.connect()
         node = canopen.BaseNode402(NODE_ID, str(EDS_PATH))
-        client_net.add_node(node)
+        net.add_node(node)
         node.sdo.RESPONSE_TIMEOUT = 0.5
-        drive.attach(server_net)
-        yield Bench(drive, client_net, node, monitor)
+        yield Bench(world, drive, net, node, monitor)
     finally:
         drive.close()
-        client_net.disconnect()
-        server_net.disconnect()
-        monitor.shutdown()
+        net.disconnect()
+        world.close()
 
 
 @pytest.fixture(autouse=True)
@@ -90,11 +110,12 @@ def b() -> Iterator[Bench]:
         yield b
 
 
-def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout_s
+def wait_for(world: World, predicate: Callable[[], bool], timeout_s: float = 5.0) -> None:
+    deadline = world.clock.now() + timeout_s
     while not predicate():
-        if time.monotonic() > deadline:
+        if world.clock.now() > deadline:
             raise TimeoutError("condition not reached")
+        world.clock.sleep(0.001)
 
 
 def sdo_raw(node: canopen.RemoteNode, index: int, sub: int = 0) -> object:
@@ -149,7 +170,7 @@ def run_program(
     assert sdo_raw(node, 0x2020, 5) == 1  # armed
     enable(node)
     set_raw(node, 0x2011, 1, 1)
-    wait_for(lambda: sdo_raw(node, 0x2011, 2) != 1)
+    b.wait_for(lambda: sdo_raw(node, 0x2011, 2) != 1)
     assert sdo_raw(node, 0x2011, 2) == 2  # done
     assert sdo_raw(node, 0x2020, 5) == 3
     count = sdo_raw(node, 0x2020, 6)
@@ -308,7 +329,7 @@ def test_quick_stop(b: Bench) -> None:
 
 
 def test_quick_stop_aborts_a_running_program() -> None:
-    with bench(realtime=True) as b:
+    with bench() as b:
         node = b.node
         download_table(node, smooth_move(1000, 2500))
         enable(node)
@@ -327,8 +348,8 @@ def test_following_error_fault_emcy_and_fault_reset(b: Bench) -> None:
     set_raw(node, 0x6040, 0, 0x8F)  # fault reset bit outside Fault: ignored, still enabled
     assert node.state == "OPERATION ENABLED"
     set_raw(node, 0x2011, 1, 1)
-    wait_for(lambda: sdo_raw(node, 0x2011, 2) == 3)
-    wait_for(lambda: len(node.emcy.log) > 0)
+    b.wait_for(lambda: sdo_raw(node, 0x2011, 2) == 3)
+    b.wait_for(lambda: len(node.emcy.log) > 0)
     assert [(e.code, e.register) for e in node.emcy.log] == [(0x8611, 0x01)]
     assert node.state == "FAULT"
     assert node.statusword & 0x2008 == 0x2008  # fault, following error
@@ -346,7 +367,7 @@ def test_following_error_fault_emcy_and_fault_reset(b: Bench) -> None:
     assert node.state == "SWITCH ON DISABLED"
     assert sdo_raw(node, 0x603F) == 0
     assert b.drive.axis.fault_code == 0
-    wait_for(lambda: len(node.emcy.log) == 2)
+    b.wait_for(lambda: len(node.emcy.log) == 2)
     assert node.emcy.log[-1].code == 0x0000  # EMCY "error reset"
     assert node.emcy.active == []
     set_raw(node, 0x6065, 0, 100_000)
@@ -424,29 +445,52 @@ def test_recording_subset_of_channels_and_shorter_length(b: Bench) -> None:
     assert sdo_raw(b.node, 0x2011, 4) == len(table)  # the program ran to its end
 
 
-def test_recording_does_not_depend_on_thread_timing() -> None:
+def test_recording_does_not_depend_on_how_the_host_polls() -> None:
+    """The host's requests come at other times (every ms or every 40 ms of world time): the
+    loop computes the same ticks, so the recording is the same to the byte."""
     table = smooth_move(3000.0, 1500)
     recordings = []
-    for chunk in (100, 7):
-        with bench(chunk_cycles=chunk) as b:
-            recordings.append(run_program(b, table).tobytes())
+    for poll_s in (0.001, 0.04):
+
+        def poll(
+            world: World, predicate: Callable[[], bool], timeout_s: float, dt_s: float = poll_s
+        ) -> None:
+            deadline = world.clock.now() + timeout_s
+            while not predicate() and world.clock.now() < deadline:
+                world.clock.sleep(dt_s)
+
+        recordings.append(_play_with(table, poll))
     assert recordings[0] == recordings[1]
 
 
-def test_program_runs_at_least_50x_faster_than_real_time(b: Bench) -> None:
-    table = smooth_move(20_000.0, 12_300)  # 5 s of virtual time
+def _play_with(table: np.ndarray, poll: Callable[..., None]) -> bytes:
+    with bench() as b:
+        node = b.node
+        download_table(node, table)
+        for sub, value in ((1, 0x1F), (2, len(table)), (3, 1), (4, 1)):
+            set_raw(node, 0x2020, sub, value)
+        enable(node)
+        set_raw(node, 0x2011, 1, 1)
+        poll(b.world, lambda: sdo_raw(node, 0x2011, 2) != 1, 10.0)
+        assert sdo_raw(node, 0x2011, 2) == 2
+        with node.sdo.open(0x2021, 0, "rb", block_transfer=True) as f:
+            return f.read()
+
+
+def test_program_runs_at_least_25x_faster_than_real_time(b: Bench) -> None:
+    table = smooth_move(20_000.0, 12_300)  # 5 s of world time
     download_table(b.node, table)
     enable(b.node)
     t0 = time.perf_counter()
     set_raw(b.node, 0x2011, 1, 1)
-    assert b.drive.wait_idle(timeout=5.0)
+    b.world.clock.sleep(len(table) / CONFIG.fs_hz + 0.001)
     elapsed = time.perf_counter() - t0
     assert sdo_raw(b.node, 0x2011, 2) == 2
-    assert elapsed < len(table) / CONFIG.fs_hz / 50
+    assert elapsed < len(table) / CONFIG.fs_hz / 25  # ~60x on an idle 2-core machine
 
 
-def test_realtime_run_reports_running_then_done_and_stop() -> None:
-    with bench(realtime=True) as b:
+def test_realtime_world_runs_programs_at_the_wall_clock() -> None:
+    with bench("realtime") as b:
         node = b.node
         table = smooth_move(100.0, 300)  # 0.2 s
         download_table(node, table)
@@ -456,8 +500,8 @@ def test_realtime_run_reports_running_then_done_and_stop() -> None:
         assert sdo_raw(node, 0x2011, 2) == 1
         assert sdo_raw(node, 0x2011, 1) == 1
         assert not node.statusword & 0x0400  # moving: target not reached
-        wait_for(lambda: sdo_raw(node, 0x2011, 2) == 2)
-        assert time.perf_counter() - t0 >= 0.9 * len(table) / CONFIG.fs_hz
+        b.wait_for(lambda: sdo_raw(node, 0x2011, 2) == 2)
+        assert time.perf_counter() - t0 >= 0.95 * len(table) / CONFIG.fs_hz
         # stop: status 3
         set_raw(node, 0x2011, 1, 1)
         set_raw(node, 0x2011, 1, 0)
@@ -504,20 +548,26 @@ def test_nmt_reset_node_is_a_power_cycle(b: Bench) -> None:
     node = b.node
     set_raw(node, 0x2001, 4, 55.0)  # not stored
     node.nmt.state = "OPERATIONAL"
+    b.frames()
     node.nmt.send_command(0x81)
-    node.nmt.wait_for_bootup(timeout=2.0)
-    wait_for(lambda: sdo_raw(node, 0x2001, 4) == 0.0)
+    assert [bytes(m.data) for m in b.frames() if m.arbitration_id == 0x701] == [b"\x00"]
+    assert sdo_raw(node, 0x2001, 4) == 0.0
 
 
-def test_close_stops_a_running_program() -> None:
-    with bench(realtime=True) as b:
+def test_close_takes_the_drive_off_the_world() -> None:
+    with bench() as b:
         download_table(b.node, smooth_move(100.0, 5_000))
         enable(b.node)
         set_raw(b.node, 0x2011, 1, 1)
         drive = b.drive
         drive.close()
-        assert drive.wait_idle(timeout=0)
-        assert not b.drive.node.has_network()
+        assert drive.world is None and not drive.node.has_network()
+        cycles = drive.axis.cycle
+        b.world.clock.sleep(0.1)  # the world goes on without it
+        assert drive.axis.cycle == cycles
+        with pytest.raises(canopen.SdoCommunicationError):
+            b.node.sdo.RESPONSE_TIMEOUT = 0.05
+            sdo_raw(b.node, 0x2011, 2)
 
 
 def test_context_manager_and_from_profile() -> None:

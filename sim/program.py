@@ -1,0 +1,218 @@
+"""The manufacturer program table (0x2010, 0x2011) and recorder (0x2020, 0x2021) of the
+simulated drive: the vendor path, ``docs/drive-interface.md``.
+
+:class:`ProgramTable` keeps the table, the program and recorder states and serves their
+objects; the drive's loop calls :meth:`ProgramTable.after_cycle` after every cycle of a running
+program (``sim/node.py``). The axis (``SimAxis``) plays the table and records.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from canopen.sdo import SdoAbortedError
+
+from .cia402 import State
+
+if TYPE_CHECKING:
+    from .node import SimDrive
+
+#: The manufacturer "program table" mode of operation (0x6060)
+PROGRAM_MODE = -1
+
+_ABORT_DEVICE_STATE = 0x08000022
+_ABORT_OUT_OF_MEMORY = 0x05040005
+_ABORT_LENGTH = 0x06070010
+
+
+class ProgramStatus(enum.IntEnum):
+    """0x2011:2."""
+
+    IDLE = 0
+    RUNNING = 1
+    DONE = 2
+    ABORTED = 3
+
+
+class RecorderStatus(enum.IntEnum):
+    """0x2020:5."""
+
+    IDLE = 0
+    ARMED = 1
+    RECORDING = 2
+    DONE = 3
+
+
+class ProgramTable:
+    """Program table + recorder of one drive (module docstring)."""
+
+    def __init__(self, drive: SimDrive) -> None:
+        self.drive = drive
+        self.reset()
+
+    def reset(self) -> None:
+        """Power-on state."""
+        self.table = np.zeros(0, dtype="<i4")
+        self.status = ProgramStatus.IDLE
+        self.recorder_channels = 0x1F
+        self.recorder_length = self.drive.config.recorder_max_samples
+        self.recorder_trigger = 1
+        self.recorder_status = RecorderStatus.IDLE
+        self._recording: np.ndarray | None = None  # the last finished recording
+        self._moments = False
+
+    @property
+    def running(self) -> bool:
+        return self.status is ProgramStatus.RUNNING
+
+    # ---------------------------------------------------------------- program
+    def start(self) -> None:
+        """0x2011:1 = 1 (the world's lock held): plays from the next loop tick."""
+        drive = self.drive
+        if (
+            drive.state is not State.OPERATION_ENABLED
+            or drive.mode != PROGRAM_MODE
+            or len(self.table) == 0
+            or self.running
+        ):
+            raise SdoAbortedError(_ABORT_DEVICE_STATE)
+        record = self.recorder_status is RecorderStatus.ARMED and self.recorder_trigger == 1
+        channels = self.recorder_channels if record else 0
+        samples = self.recorder_length if record else 0
+        drive.axis.start_program(self.table, channels, samples)
+        self.status = ProgramStatus.RUNNING
+        if record:
+            self.recorder_status = RecorderStatus.RECORDING
+            self._recording = None
+        self._moments = drive.faults.plan.program_moments
+
+    def abort(self) -> None:
+        """Stop a running program: status 3, the recorder keeps what it has."""
+        if self.running:
+            self.status = ProgramStatus.ABORTED
+            self.drive.axis.stop_program()
+            self.finish_recording()
+
+    def after_cycle(self) -> None:
+        """After each cycle of a running program: recorder full, program end, injected
+        moments; a fault of the axis is the drive's to handle."""
+        drive, axis = self.drive, self.drive.axis
+        if self._moments:
+            drive.moments(drive.faults.cycle(int(axis.program_position)))
+            if not self.running:
+                return  # an injected fault stopped it
+        if self.recorder_status is RecorderStatus.RECORDING and (
+            axis.recording_count >= self.recorder_length
+        ):
+            self.finish_recording()
+        if axis.program_status != 1 and not axis.fault_code:
+            self.status = ProgramStatus.DONE
+            self.finish_recording()
+
+    def finish_recording(self) -> None:
+        if self.drive.faults.plan.recorder_stall is not None:
+            if self.recorder_status is RecorderStatus.RECORDING:
+                self.drive.faults.count("stall")  # injected: the recorder never reports done
+            return
+        if self.recorder_status is RecorderStatus.RECORDING:
+            self._recording = np.array(self.drive.axis.recording(), dtype="<f4", copy=True)
+            self.recorder_status = RecorderStatus.DONE
+
+    def _recorder_count(self) -> int:
+        if self.recorder_status is RecorderStatus.RECORDING:
+            stall = self.drive.faults.plan.recorder_stall
+            count = int(self.drive.axis.recording_count)
+            return count if stall is None else min(count, stall)
+        if self.recorder_status is RecorderStatus.DONE and self._recording is not None:
+            return int(len(self._recording))
+        return 0
+
+    def _recorder_data(self) -> bytes:
+        if self.recorder_status is RecorderStatus.RECORDING:
+            return np.asarray(self.drive.axis.recording(), dtype="<f4").tobytes()
+        if self.recorder_status is RecorderStatus.DONE and self._recording is not None:
+            return self._recording.tobytes()
+        return b""
+
+    # ---------------------------------------------------------------- SDO
+    def readers(self) -> dict[int, Callable[[int], Any]]:
+        return {
+            0x2010: lambda sub: self.table.tobytes(),
+            0x2011: self._read_program,
+            0x2020: self._read_recorder,
+            0x2021: lambda sub: self._recorder_data(),
+        }
+
+    def writers(self) -> dict[int, Callable[[int, Any], None]]:
+        return {
+            0x2010: self._write_table,
+            0x2011: self._write_program,
+            0x2020: self._write_recorder,
+        }
+
+    def check_download(self, index: int, size: int | None) -> None:
+        """At the initiate request: a table that cannot fit is refused before its data."""
+        if index == 0x2010 and size is not None:
+            if size > 4 * self.drive.config.program_max_samples:
+                raise SdoAbortedError(_ABORT_OUT_OF_MEMORY)
+
+    def _read_program(self, sub: int) -> int | None:
+        axis = self.drive.axis
+        return {
+            1: int(self.running),
+            2: int(self.status),
+            3: len(self.table),
+            4: int(axis.program_position) if self.status else 0,
+        }.get(sub)
+
+    def _read_recorder(self, sub: int) -> int | None:
+        values = {
+            1: self.recorder_channels,
+            2: self.recorder_length,
+            3: self.recorder_trigger,
+            4: int(self.recorder_status in (RecorderStatus.ARMED, RecorderStatus.RECORDING)),
+            5: int(self.recorder_status),
+        }
+        if sub == 6:
+            return self._recorder_count()
+        return values.get(sub)
+
+    def _write_table(self, sub: int, data: bytes) -> None:
+        if len(data) % 4:
+            raise SdoAbortedError(_ABORT_LENGTH)
+        if len(data) > 4 * self.drive.config.program_max_samples:
+            raise SdoAbortedError(_ABORT_OUT_OF_MEMORY)
+        if self.running:
+            raise SdoAbortedError(_ABORT_DEVICE_STATE)
+        self.table = np.frombuffer(bytes(data), dtype="<i4").copy()
+
+    def _write_program(self, sub: int, value: int) -> None:
+        if sub != 1:
+            return
+        if value == 1:
+            self.start()
+        else:
+            self.abort()
+
+    def _write_recorder(self, sub: int, value: int) -> None:
+        if self.recorder_status is RecorderStatus.RECORDING and sub in (1, 2, 3):
+            raise SdoAbortedError(_ABORT_DEVICE_STATE)
+        if sub == 1:
+            self.recorder_channels = value
+        elif sub == 2:
+            self.recorder_length = value
+        elif sub == 3:
+            self.recorder_trigger = value
+        elif sub == 4:
+            if value == 1:
+                if self.recorder_status is RecorderStatus.RECORDING:
+                    raise SdoAbortedError(_ABORT_DEVICE_STATE)
+                self.recorder_status = RecorderStatus.ARMED
+            else:
+                if self.recorder_status is RecorderStatus.RECORDING:
+                    self.finish_recording()
+                self.recorder_status = RecorderStatus.IDLE
+            self._recording = None
