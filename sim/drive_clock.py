@@ -11,7 +11,9 @@ expected arrival, wrapped to +-half a SYNC period, clipped to a quarter) lengthe
 period's ticks by ``kp*e/r`` and the frequency term by ``ki*e/P``, with ``kp = 2*zeta*wn*P``,
 ``ki = (wn*P)^2``, ``wn = 2*pi*bandwidth``, ``zeta = 0.7``. The first SYNC (or the first after
 the lock was lost: no SYNC for 20 periods, or a new period) acquires at once: the next tick is
-moved so that this SYNC sits exactly ``phase`` cycles after a tick.
+moved so that this SYNC sits exactly ``phase`` cycles after a tick; for the first second after
+that the loop runs at 4 times its bandwidth (to pull in the crystal's frequency offset), then
+at its own.
 """
 
 from __future__ import annotations
@@ -24,6 +26,9 @@ ZETA = 0.7
 UNLOCK_PERIODS = 20.0
 #: the loop period never moves further than this from the crystal's own period
 MAX_PULL = 0.01
+#: after acquiring, the loop runs this much wider for ACQUIRE_S seconds
+ACQUIRE_GAIN = 4.0
+ACQUIRE_S = 1.0
 
 
 class LoopClock:
@@ -85,6 +90,7 @@ class SyncPll:
         #: fractional correction of the crystal's period (the PLL's frequency term)
         self.drift = 0.0
         self.last_sync_s = -math.inf
+        self.locked_at_s = -math.inf
         #: the last phase error measured [s] (for tests and diagnostics)
         self.error_s = 0.0
 
@@ -118,7 +124,8 @@ class SyncPll:
         e -= period * round(e / period)
         self.error_s = e
         e = min(max(e, -0.25 * period), 0.25 * period)
-        wp = 2.0 * math.pi * self.bandwidth_hz * period
+        wide = at_s - self.locked_at_s < ACQUIRE_S
+        wp = 2.0 * math.pi * self.bandwidth_hz * period * (ACQUIRE_GAIN if wide else 1.0)
         self.drift = min(max(self.drift + wp * wp * e / period, -MAX_PULL), MAX_PULL)
         new = clock.own_s * (1.0 + self.drift) + 2.0 * ZETA * wp * e / r
         lo, hi = clock.own_s * (1.0 - 2 * MAX_PULL), clock.own_s * (1.0 + 2 * MAX_PULL)
@@ -133,3 +140,4 @@ class SyncPll:
         self.drift = 0.0
         self.error_s = 0.0
         self.locked = True
+        self.locked_at_s = at_s

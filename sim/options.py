@@ -33,7 +33,7 @@ class DriveOptions:
     pll: bool = True
     #: PLL natural frequency [Hz] (second order, damping 0.7): slow, so host jitter of a few
     #: hundred us does not move the loop
-    pll_bandwidth_hz: float = 0.5
+    pll_bandwidth_hz: float = 0.2
     #: phase of the (average) SYNC arrival after the loop tick that samples it [cycles, 0..1)
     sync_phase_cycles: float = 0.25
     #: TPDO values are this many loop cycles older than the tick at or before the SYNC (0..2)
