@@ -8,7 +8,6 @@ nothing depends on the machine's speed; the one realtime test checks pacing to t
 from __future__ import annotations
 
 import dataclasses
-import logging
 import struct
 import time
 from collections.abc import Callable, Iterator
@@ -92,16 +91,6 @@ def bench(mode: str = "virtual", **kwargs: object) -> Iterator[Bench]:
         drive.close()
         net.disconnect()
         world.close()
-
-
-@pytest.fixture(autouse=True)
-def _quiet_p402() -> Iterator[None]:
-    """BaseNode402 warns on every statusword read without a TPDO; the sim has no PDOs."""
-    logger = logging.getLogger("canopen.profiles.p402")
-    level = logger.level
-    logger.setLevel(logging.ERROR)
-    yield
-    logger.setLevel(level)
 
 
 @pytest.fixture
