@@ -89,7 +89,7 @@ def add_csp_objects(
 ) -> None:
     """Add the CSP objects (SYNC, SYNC window, PDOs, 0x607A, 0x60B2, 0x60C2; the SYNC counter
     echo 0x2030 if ``echo``, the lockstep declaration 0x2FF0 if ``lockstep``)."""
-    u8, u16, u32 = od.UNSIGNED8, od.UNSIGNED16, od.UNSIGNED32
+    u8, u32 = od.UNSIGNED8, od.UNSIGNED32
     objs: list[od.ODVariable | od.ODRecord] = [
         _var("COB-ID SYNC message", 0x1005, 0, u32, default=0x80),
         _var("Communication cycle period", 0x1006, 0, u32, default=0),
@@ -108,37 +108,7 @@ def add_csp_objects(
         ),
     ]
     for n in range(PDO_COUNT):
-        for com, mapping, base, kind, top in (
-            (0x1400, 0x1600, 0x200, "RPDO", 2),
-            (0x1800, 0x1A00, 0x180, "TPDO", 6),
-        ):
-            members = [
-                _var("Highest sub-index supported", com + n, 0, u8, "ro", default=top),
-                _var(
-                    "COB-ID", com + n, 1, u32, default=PDO_NOT_VALID | (base + 0x100 * n + node_id)
-                ),
-                _var("Transmission type", com + n, 2, u8, default=255),
-            ]
-            if kind == "TPDO":
-                members += [
-                    _var("Inhibit time", com + n, 3, u16, default=0),
-                    _var("Event timer", com + n, 5, u16, default=0),
-                    _var("SYNC start value", com + n, 6, u8, default=0),
-                ]
-            objs.append(_record(f"{kind}{n + 1} communication parameter", com + n, members))
-            objs.append(
-                _record(
-                    f"{kind}{n + 1} mapping parameter",
-                    mapping + n,
-                    [
-                        _var("Number of mapped objects", mapping + n, 0, u8, default=0, lo=0, hi=8),
-                        *(
-                            _var(f"Mapped object {s}", mapping + n, s, u32, default=0)
-                            for s in range(1, 9)
-                        ),
-                    ],
-                )
-            )
+        objs += _pdo_objects(n, node_id)
     if echo:
         objs.append(_var("SYNC counter echo", 0x2030, 0, u8, "ro", default=0))
     if lockstep:
@@ -148,6 +118,33 @@ def add_csp_objects(
     for index, sub in RPDO_MAPPABLE | TPDO_MAPPABLE | ({ECHO} if echo else set()):
         var = dictionary[index]
         (var if isinstance(var, od.ODVariable) else var[sub]).pdo_mappable = True
+
+
+def _pdo_objects(n: int, node_id: int) -> list[od.ODVariable | od.ODRecord]:
+    """Communication and mapping parameters of RPDO and TPDO ``n + 1``."""
+    u8, u16, u32 = od.UNSIGNED8, od.UNSIGNED16, od.UNSIGNED32
+    objs: list[od.ODVariable | od.ODRecord] = []
+    for com, mapping, base, kind, top in (
+        (0x1400, 0x1600, 0x200, "RPDO", 2),
+        (0x1800, 0x1A00, 0x180, "TPDO", 6),
+    ):
+        cob = PDO_NOT_VALID | (base + 0x100 * n + node_id)
+        members = [
+            _var("Highest sub-index supported", com + n, 0, u8, "ro", default=top),
+            _var("COB-ID", com + n, 1, u32, default=cob),
+            _var("Transmission type", com + n, 2, u8, default=255),
+        ]
+        if kind == "TPDO":
+            members += [
+                _var("Inhibit time", com + n, 3, u16, default=0),
+                _var("Event timer", com + n, 5, u16, default=0),
+                _var("SYNC start value", com + n, 6, u8, default=0),
+            ]
+        entries = [_var(f"Mapped object {s}", mapping + n, s, u32, default=0) for s in range(1, 9)]
+        count = _var("Number of mapped objects", mapping + n, 0, u8, default=0, lo=0, hi=8)
+        objs.append(_record(f"{kind}{n + 1} communication parameter", com + n, members))
+        objs.append(_record(f"{kind}{n + 1} mapping parameter", mapping + n, [count, *entries]))
+    return objs
 
 
 @dataclass

@@ -345,3 +345,29 @@ def test_lockstep_advances_one_period_per_sync_only() -> None:
         b.clock.sleep(0.001)
         assert b.drive.axis.cycle - cycles == 4 * R
         assert math.isfinite(b.tpdo()[-1][0])
+
+
+def test_communication_cycle_period_0x1006_is_the_period_too() -> None:
+    with csp_bench(period=(1, -3)) as b:  # 0x60C2 = 1 ms (2.5 cycles) is overridden ...
+        b.dl(0x1006, 0, "I", 2000)  # ... by 0x1006 = 2000 us
+        assert b.drive.whole_cycles_per_sync() == R
+        p0 = b.enable()
+        _stream(b, [p0] * 20)
+        b.clock.sleep(0.05)
+        emcy = b.emcy()
+        assert emcy and emcy[0][1] == 0x8700  # SYNC monitoring uses the same period
+        assert emcy[0][0] - b.syncs()[-1] == pytest.approx(5 * P, abs=T + 2e-4)
+
+
+def test_torque_actual_filtered_option() -> None:
+    """A current step seen through 0x6077: instantaneous by default, first-order filtered
+    (5 ms) as an option."""
+    out = {}
+    for tau in (None, 0.005):
+        with csp_bench(DriveOptions(torque_filter_s=tau), tpdos=((0x6077,),)) as b:
+            p0 = b.enable()
+            _stream(b, [p0] * 20 + [p0 + 200] * 30)
+            out[tau] = [v[0] for _, v in b.tpdo()]
+    raw, filtered = np.array(out[None]), np.array(out[0.005])
+    assert np.max(np.abs(raw[10:20] - filtered[10:20])) <= 2  # settled: the same value
+    assert np.max(np.abs(np.diff(filtered[20:]))) < np.max(np.abs(np.diff(raw[20:])))
