@@ -417,6 +417,11 @@ class SimDrive:
     def mode_changed(self) -> None:
         """Hook: 0x6061 has just followed 0x6060."""
 
+    @property
+    def table(self) -> Any:
+        """The program table loaded (int32 array, ``program.table``)."""
+        return self.program.table
+
     def gains(self) -> dict[str, float]:
         """The gains in force (SimAxis attribute -> value), read without the bus."""
         with self.lock:

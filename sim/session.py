@@ -70,6 +70,8 @@ class SimSession:
     """A World with simulated drives (module docstring). Closes everything on :meth:`close`.
 
     :param axes: The drives: their hardware (node ids must differ).
+    :param drive_kwargs: More keyword arguments for every
+        :class:`~canfftune_sim.csp.SimCspDrive` (e.g. ``tpdo_fault``).
     """
 
     def __init__(
@@ -85,6 +87,7 @@ class SimSession:
         faults: FaultPlan | None = None,
         watchdog_s: float | None = None,
         channel: str | None = None,
+        **drive_kwargs: Any,
     ) -> None:
         ids = [a.config.node_id for a in axes]
         if not ids or len(set(ids)) != len(ids):
@@ -98,7 +101,12 @@ class SimSession:
         try:
             for axis in axes:
                 drive = SimCspDrive(
-                    axis.config, seed=seed, options=options, faults=faults, watchdog_s=watchdog_s
+                    axis.config,
+                    seed=seed,
+                    options=options,
+                    faults=faults,
+                    watchdog_s=watchdog_s,
+                    **drive_kwargs,
                 )
                 drive.attach(self.world, name=f"drive-{axis.config.node_id}")
                 self.drives.append(drive)
