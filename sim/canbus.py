@@ -332,6 +332,10 @@ class HostBus(Endpoint, can.BusABC):
         self._cond = threading.Condition()
         self._recv_idle = False
         self._recv_used = False
+        #: latest times a frame entered the wire / reached the host (FIFO order)
+        self._last_send_t = -float("inf")
+        self._last_rx_t = -float("inf")
+        self._pending_rx = 0
         with world.lock:
             world.wire.add(self)
             world.host_buses.append(self)
@@ -344,9 +348,11 @@ class HostBus(Endpoint, can.BusABC):
         world = self.world
         with world.lock:
             t = world.time_for_external()
-            latency = world.timing.send_latency_s()
-            if latency > 0:
-                world.schedule(t + latency, lambda: self._enter_wire(msg), bus=True)
+            # an adapter is a FIFO: a frame never overtakes the one sent before it
+            t_wire = max(t + world.timing.send_latency_s(), self._last_send_t)
+            self._last_send_t = t_wire
+            if t_wire > t:
+                world.schedule(t_wire, lambda: self._enter_wire(msg), bus=True)
             else:
                 self._enter_wire(msg)
         world.settle()
@@ -377,11 +383,19 @@ class HostBus(Endpoint, can.BusABC):
         if msg.is_rx and timing.drop_received():
             return
         latency = timing.receive_latency_s() if msg.is_rx else 0.0
-        if latency > 0:
-            msg.timestamp += latency
-            self.world.schedule(msg.timestamp, lambda: self._put(msg), bus=True)
+        # frames reach the host in the order they were on the wire (the adapter is a FIFO)
+        t = max(msg.timestamp + latency, self._last_rx_t)
+        self._last_rx_t = t
+        if t > msg.timestamp or self._pending_rx:
+            msg.timestamp = t
+            self._pending_rx += 1
+            self.world.schedule(t, lambda: self._put_later(msg), bus=True)
         else:
             self._put(msg)
+
+    def _put_later(self, msg: can.Message) -> None:
+        self._pending_rx -= 1
+        self._put(msg)
 
     def _put(self, msg: can.Message) -> None:
         with self._cond:

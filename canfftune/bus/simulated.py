@@ -1,62 +1,75 @@
-"""``--sim``: the simulated drives of profiles on a fresh in-process virtual CAN bus.
+"""``--sim``: the simulated drives of profiles on an in-process, bit-timed simulated CAN bus.
 
 The simulated drive is its own package (``canfftune_sim``, from ``sim/``); it is imported here
-only when a simulation is asked for, and it never imports canfftune.
+only when a simulation is asked for, and it never imports canfftune. Its bus is opened like any
+other python-can bus (interface ``canfftune_sim``, the session's channel), and the session's
+clock is the clock every wait of the run must use: in virtual time (the default) simulated time
+passes only when the tool sleeps on that clock or sends a frame, so a run is faster than real
+time; with ``realtime`` the drives and the bus run at wall-clock speed, as real ones do.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import uuid
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ..errors import SimulationError
-from .network import NOTIFIER_CYCLE_S, BusConfig
+from .clock import Clock
+from .network import BusConfig
+
+#: the simulated bus' bit rate when none is given [bit/s]
+DEFAULT_BITRATE = 1_000_000
 
 
-def _make(path: Path, node_id: int | None, seed: int | None) -> Any:
-    from canfftune_sim.config import load_sim_config
-    from canfftune_sim.csp import SimCspDrive
+@dataclass(frozen=True)
+class SimulatedBus:
+    """An open simulation: the bus to connect to, the clock to wait with, and the session
+    (``canfftune_sim.session.SimSession``: its drives and ``bus_stats()``)."""
 
-    if node_id is None:
-        return SimCspDrive.from_profile(path, seed=seed)
-    return SimCspDrive(dataclasses.replace(load_sim_config(path), node_id=node_id), seed=seed)
+    config: BusConfig
+    clock: Clock
+    session: Any
+
+    def bus_stats(self) -> dict[str, Any]:
+        """Frames, payload bytes, wire time [s], bit rate [bit/s] and load of the bus so far."""
+        return dict(self.session.bus_stats())
 
 
 @contextmanager
 def simulated_bus(
-    drives: Sequence[tuple[Path, int | None]], seed: int | None = None
-) -> Iterator[BusConfig]:
+    drives: Sequence[tuple[Path, int | None]],
+    seed: int | None = None,
+    *,
+    bitrate: int | None = None,
+    realtime: bool = False,
+    lockstep: bool = False,
+    **session_kwargs: Any,
+) -> Iterator[SimulatedBus]:
     """The simulated drive of each ``(profile path, node id)`` (its ``[sim]`` table; node id
-    None: the table's) on one new virtual bus, CSP-capable so that any profile works; yields the
-    bus to connect to and closes everything after. A single drive's fault layer (if its
-    ``[sim]`` injects frame faults) wraps the bus."""
+    None: the table's) on one new simulated bus at ``bitrate`` [bit/s] (default 1 Mbit/s);
+    yields it and closes everything after. ``lockstep``: the SYNC-stepped test accelerator
+    instead of free-running drives (tests only). Other keyword arguments go to the session."""
     try:
-        import can
-        import canopen
-
-        import canfftune_sim  # noqa: F401 - installed with the distribution
-    except ImportError as err:  # pragma: no cover
+        from canfftune_sim.session import INTERFACE, SimSession
+    except ImportError as err:  # pragma: no cover - installed with the distribution
         raise SimulationError(f"the simulated drive is not installed ({err})") from err
-    channel = f"canfftune-sim-{uuid.uuid4().hex[:12]}"
-    sims: list[Any] = []
-    for path, node_id in drives:
-        try:
-            sims.append(_make(path, node_id, seed))
-        except (ValueError, OSError) as err:
-            raise SimulationError(f"{path}: [sim]: {err}") from err
-    bus = can.Bus(interface="virtual", channel=channel)
-    net = canopen.Network(sims[0].wrap_bus(bus) if len(sims) == 1 else bus)
-    net.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
-    net.connect()
+    rate = DEFAULT_BITRATE if bitrate is None else int(bitrate)
     try:
-        for sim in sims:
-            sim.attach(net)
-        yield BusConfig("virtual", channel, None)
+        session = SimSession.from_machine(
+            [(path, node_id) for path, node_id in drives],
+            seed=seed,
+            bitrate=rate,
+            mode="realtime" if realtime else "virtual",
+            lockstep=lockstep,
+            **session_kwargs,
+        )
+    except (ValueError, OSError) as err:
+        where = drives[0][0] if len(drives) == 1 else "the machine's profiles"
+        raise SimulationError(f"{where}: [sim]: {err}") from err
+    try:
+        yield SimulatedBus(BusConfig(INTERFACE, session.channel, rate), session.clock, session)
     finally:
-        for sim in sims:
-            sim.close()
-        net.disconnect()
+        session.close()

@@ -49,11 +49,13 @@ def bus_options(f: F) -> F:
 
 @dataclass(frozen=True)
 class RunFlags:
-    """The run flags of ``tune`` (one axis or a machine): simulate (with a noise seed), do not
-    ask, stop before the first motion, store, repeat the test program, print JSON."""
+    """The run flags of ``tune`` (one axis or a machine): simulate (with a noise seed, in real
+    time), do not ask, stop before the first motion, store, repeat the test program, print
+    JSON."""
 
     sim: bool = False
     seed: int | None = None
+    realtime: bool = False
     yes: bool = False
     dry_run: bool = False
     store: bool = False
@@ -62,10 +64,12 @@ class RunFlags:
 
 
 def check_sim(sim: bool, bus: BusConfig) -> None:
-    """``--sim`` brings its own bus: refuse bus flags with it."""
-    if sim and (bus.interface or bus.channel or bus.bitrate):
+    """``--sim`` brings its own bus (``--bitrate`` sets its bit rate): refuse the other bus
+    flags with it."""
+    if sim and (bus.interface or bus.channel):
         raise click.UsageError(
-            "--sim runs on its own in-process bus: leave out --interface/--channel/--bitrate"
+            "--sim runs on its own in-process bus: leave out --interface/--channel "
+            "(--bitrate sets its bit rate)"
         )
 
 
@@ -74,6 +78,10 @@ def check_run_options(bus: BusConfig, flags: RunFlags) -> None:
     check_sim(flags.sim, bus)
     if flags.seed is not None and not flags.sim:
         raise click.UsageError("--seed sets the simulated drive's noise: it needs --sim")
+    if flags.realtime and not flags.sim:
+        raise click.UsageError(
+            "--realtime runs the simulated drive at wall-clock speed: it needs --sim"
+        )
     if flags.dry_run and flags.store:
         raise click.UsageError("--dry-run moves and writes nothing, so there is nothing to --store")
 

@@ -54,7 +54,7 @@ def restore(
         raise click.UsageError("--sim needs --profile (its [sim] table describes the drive)")
     with contextlib.ExitStack() as stack:
         cfg = (
-            stack.enter_context(simulated_bus([(sim_profile, None)]))
+            stack.enter_context(simulated_bus([(sim_profile, None)], bitrate=bitrate)).config
             if sim and sim_profile is not None
             else BusConfig(interface, channel, bitrate)
         )

@@ -70,7 +70,7 @@ def scan(
     with contextlib.ExitStack() as stack:
         if machine_path is not None:
             drives = [(a.profile_path, a.node_id) for a in load_machine(machine_path).axes]
-            cfg = stack.enter_context(simulated_bus(drives))
+            cfg = stack.enter_context(simulated_bus(drives, bitrate=bitrate)).config
         else:
             cfg = BusConfig(interface, channel, bitrate)
         net = stack.enter_context(network(cfg))

@@ -12,6 +12,7 @@ from typing import Any
 
 import click
 
+from ..bus.clock import MONOTONIC, Clock
 from ..bus.network import BusConfig, network
 from ..bus.simulated import simulated_bus
 from ..config.profile import load_profile
@@ -50,9 +51,15 @@ def _run_options(f: Callable[..., Any]) -> Callable[..., Any]:
             "--sim",
             is_flag=True,
             help="Tune the simulated drive of the profile's [sim] table on an in-process "
-            "virtual bus.",
+            "simulated bus (bit-timed: --bitrate, default 1 Mbit/s).",
         ),
         click.option("--seed", type=int, default=None, help="With --sim: noise seed."),
+        click.option(
+            "--realtime",
+            is_flag=True,
+            help="With --sim: the simulated drive and bus run at wall-clock speed, as a real "
+            "drive does (default: faster than real time).",
+        ),
         click.option("--yes", is_flag=True, help="Do not ask before moving the axis."),
         click.option(
             "--dry-run", is_flag=True, help="Everything before the first motion, then stop."
@@ -139,24 +146,33 @@ def _tune_one(
     profile = load_profile(profile_path)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     out = new_run_dir(parent or Path("canfftune-runs"), profile.drive.name, stamp)
-    opts = TuneOptions(
-        out_dir=out,
-        store=flags.store,
-        dry_run=flags.dry_run,
-        repeat=flags.repeat,
-        bus=None if flags.sim else bus.kwargs(),
-    )
     confirm = None if (flags.sim or flags.yes) else ask
     try:
         with contextlib.ExitStack() as stack:
-            cfg = (
-                stack.enter_context(simulated_bus([(profile_path, None)], flags.seed))
-                if flags.sim
-                else bus
+            cfg: BusConfig = bus
+            clock: Clock = MONOTONIC
+            if flags.sim:
+                sim = stack.enter_context(
+                    simulated_bus(
+                        [(profile_path, None)],
+                        flags.seed,
+                        bitrate=bus.bitrate,
+                        realtime=flags.realtime,
+                    )
+                )
+                cfg, clock = sim.config, sim.clock
+            opts = TuneOptions(
+                out_dir=out,
+                store=flags.store,
+                dry_run=flags.dry_run,
+                repeat=flags.repeat,
+                bus=None if flags.sim else bus.kwargs(),
+                clock=clock,
             )
             net = stack.enter_context(network(cfg))
             try:
-                res = Run(Drive(net, profile), opts, RichReporter(), confirm).execute()
+                drive = Drive(net, profile, clock=clock)
+                res = Run(drive, opts, RichReporter(), confirm).execute()
             finally:
                 interrupts.settle()  # what is left is reporting: print it whole
     finally:

@@ -16,6 +16,7 @@ import click
 from rich.markup import escape
 from rich.table import Table
 
+from ..bus.clock import MONOTONIC, Clock
 from ..bus.network import BusConfig, network
 from ..bus.simulated import simulated_bus
 from ..config.machine import MachineAxis, load_machine
@@ -99,11 +100,17 @@ def tune_machine(
     machine = load_machine(machine_path)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     out = new_run_dir(out_dir or Path("canfftune-runs"), machine.name.replace(" ", "-"), stamp)
-    opts = TuneOptions(out_dir=out, store=flags.store, dry_run=flags.dry_run)
     prompt = None if (flags.sim or flags.yes) else (confirm or ask)
     drives = [(a.profile_path, a.node_id) for a in machine.axes]
     with contextlib.ExitStack() as stack:
-        cfg = stack.enter_context(simulated_bus(drives, flags.seed)) if flags.sim else bus
+        cfg: BusConfig = bus
+        clock: Clock = MONOTONIC
+        if flags.sim:
+            sim = stack.enter_context(
+                simulated_bus(drives, flags.seed, bitrate=bus.bitrate, realtime=flags.realtime)
+            )
+            cfg, clock = sim.config, sim.clock
+        opts = TuneOptions(out_dir=out, store=flags.store, dry_run=flags.dry_run, clock=clock)
         net = stack.enter_context(network(cfg))
         try:
             outcomes = run_machine(machine, net, opts, _AxisReporter, prompt)

@@ -335,3 +335,26 @@ def test_gateway_bridges_a_real_bus():
     finally:
         inner.shutdown()
         outside.shutdown()
+
+
+def test_the_host_adapter_keeps_the_order_of_frames():
+    """Latencies are drawn per frame, but an adapter is a FIFO: nothing overtakes."""
+    timing = HostTiming(5, send=Latency(0.2e-3, 1.5), receive=Latency(0.3e-3, 1.5))
+    with World(timing=timing) as w:
+        sends = [(k * 20e-6, _msg(0x181, bytes([k % 256]))) for k in range(300)]
+        Recorder(w, sends)
+        sink = Recorder(w)
+        bus = HostBus(w.channel)
+        try:
+            for k in range(300):
+                bus.send(_msg(0x201, bytes([k % 256])))
+            w.clock.sleep(0.5)
+            got = [bus.recv(0) for _ in range(300)]
+        finally:
+            bus.shutdown()
+        assert [m.data[0] for m in got if m is not None] == [k % 256 for k in range(300)]
+        times = [m.timestamp for m in got if m is not None]
+        assert times == sorted(times)
+        assert [m.data[0] for m in sink.got if m.arbitration_id == 0x201] == [
+            k % 256 for k in range(300)
+        ]
