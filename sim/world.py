@@ -347,6 +347,19 @@ class HostClock:
     def __init__(self, world: World) -> None:
         self.world = world
 
+    @property
+    def virtual(self) -> bool:
+        """True if time passes only when the host waits on this clock (virtual mode): a wait
+        for anything else (an SDO answer) must then go through :meth:`sleep_until` too."""
+        return self.world.mode == "virtual"
+
+    def drain(self) -> None:
+        """Virtual mode: wait (really) until the host buses' receive threads have dispatched
+        every frame delivered so far. Realtime: nothing."""
+        if self.world.mode == "virtual":
+            for bus in list(self.world.host_buses):
+                bus.wait_drained()
+
     def now(self) -> float:
         """Simulated (virtual) or monotonic (realtime) time [s]."""
         if self.world.mode == "realtime":
@@ -364,8 +377,7 @@ class HostClock:
                 time.sleep(left - self.SPIN_S if left > self.SPIN_S else 0)
         late = w.timing.wake_lateness_s(w.now)
         w.run_until(max(t, w.now) + late)
-        for bus in list(w.host_buses):
-            bus.wait_drained()
+        self.drain()
 
     def sleep(self, dt_s: float) -> None:
         """``sleep_until(now() + dt_s)``."""

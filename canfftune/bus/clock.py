@@ -1,14 +1,21 @@
-"""The clock the motion paths pace and time out with: ``now()`` [s] and ``sleep_until(t)``.
+"""The clock every wait goes through: ``now()`` [s] and ``sleep_until(t)``.
 
-Every wait of a motion path (the table path's poll loop, the CSP stream's SYNC pacing, the CiA
-402 and recorder waits of the drive) goes through a :class:`Clock`, so a test or a simulation can
-pass its own (virtual time, a scripted interrupt) instead of the real monotonic clock.
+Every wait of the tool (the table path's poll loop, the CSP stream's SYNC pacing, the CiA 402
+and recorder waits of the drive, the wait for an SDO answer) goes through a :class:`Clock`, so a
+test or a simulation can pass its own instead of the real monotonic clock. A *virtual* clock
+(``clock.virtual`` is True: a simulation in which time passes only while the tool waits on the
+clock) is waited on in small steps, also for an SDO answer (:class:`ClockQueue`), so that the
+simulated drive can answer, or time out, in its own time.
 """
 
 from __future__ import annotations
 
+import queue
 import time
-from typing import Protocol
+from typing import Any, Protocol
+
+#: a wait on a virtual clock advances it in steps of this much [s]
+VIRTUAL_STEP_S = 0.001
 
 
 class Clock(Protocol):
@@ -26,6 +33,8 @@ class Clock(Protocol):
 class MonotonicClock:
     """The real clock: :func:`time.monotonic` and :func:`time.sleep`."""
 
+    virtual = False
+
     def now(self) -> float:
         """:func:`time.monotonic` [s]."""
         return time.monotonic()
@@ -39,3 +48,42 @@ class MonotonicClock:
 
 #: the default clock of every path and drive
 MONOTONIC = MonotonicClock()
+
+
+def is_virtual(clock: Clock) -> bool:
+    """Whether time passes only while the tool waits on ``clock`` (a virtual simulation)."""
+    return bool(getattr(clock, "virtual", False))
+
+
+class ClockQueue(queue.Queue[Any]):
+    """A queue whose timed ``get`` waits on a :class:`Clock` (canopen's SDO answers arrive in
+    one): on a real clock an ordinary blocking wait; on a virtual clock the frames already
+    delivered are taken first, then the clock is advanced in :data:`VIRTUAL_STEP_S` steps until
+    an item arrives or ``timeout`` [s] of the clock's time has passed."""
+
+    def __init__(self, clock: Clock) -> None:
+        super().__init__()
+        self.clock = clock
+
+    def get(self, block: bool = True, timeout: float | None = None) -> Any:
+        """An item; ``queue.Empty`` once ``timeout`` [s of the clock] passed without one."""
+        clock = self.clock
+        if not block or not is_virtual(clock):
+            return super().get(block, timeout)
+        drain = getattr(clock, "drain", None)
+        deadline = clock.now() + (60.0 if timeout is None else timeout)
+        while True:
+            try:
+                return super().get_nowait()
+            except queue.Empty:
+                pass
+            if drain is not None:
+                drain()
+                try:
+                    return super().get_nowait()
+                except queue.Empty:
+                    pass
+            now = clock.now()
+            if now >= deadline:
+                raise queue.Empty
+            clock.sleep_until(min(deadline, now + VIRTUAL_STEP_S))

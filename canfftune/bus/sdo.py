@@ -31,7 +31,6 @@ from __future__ import annotations
 import io
 import queue
 import struct
-import time
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
@@ -51,6 +50,7 @@ from canopen.sdo.constants import (
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from ..errors import BusError, DriveTimeout, SdoAbort
+from .clock import MONOTONIC, Clock, ClockQueue
 
 T = TypeVar("T")
 #: ``(done, total)`` [bytes] of a block transfer
@@ -93,13 +93,18 @@ class SdoClient:
         timeout_s: float = 0.5,
         retries: int = 2,
         guard: Callable[[], None] | None = None,
+        clock: Clock = MONOTONIC,
     ) -> None:
         self.node = node
         self.timeout_s = timeout_s
         self.retries = retries
         self.guard = guard
+        self.clock = clock
         node.sdo.RESPONSE_TIMEOUT = timeout_s
         node.sdo.MAX_RETRIES = 1  # one try inside canopen: run() repeats
+        # every answer (also to canopen's own segmented and block transfers) is waited for on
+        # the clock: a simulated drive answers, or times out, in its own time
+        node.sdo.responses = ClockQueue(clock)
 
     # --- the policy --------------------------------------------------------------------------
     def run(
@@ -143,13 +148,12 @@ class SdoClient:
             return out
         raise BusError(f"{what}: no attempt was made")  # attempts >= 1: never reached
 
-    @staticmethod
-    def _resend_or_raise(err: can.CanError, what: str, attempts: int, last: bool) -> None:
+    def _resend_or_raise(self, err: can.CanError, what: str, attempts: int, last: bool) -> None:
         """After a frame the adapter could not send: pause before the next try, or give up."""
         if last:
             tries = f" ({attempts} attempts)" if attempts > 1 else ""
             raise BusError(f"CAN error on {what}{tries}: {err}") from err
-        time.sleep(RESEND_PAUSE_S)
+        self.clock.sleep_until(self.clock.now() + RESEND_PAUSE_S)
 
     @staticmethod
     def _ask(took_effect: Callable[[], bool | None] | None) -> bool | None:
@@ -190,9 +194,10 @@ class SdoClient:
         except queue.Empty:
             pass
         sdo.send_request(request)
-        deadline = time.monotonic() + self.timeout_s
+        clock = self.clock
+        deadline = clock.now() + self.timeout_s
         while True:
-            left = deadline - time.monotonic()
+            left = deadline - clock.now()
             try:
                 if left <= 0:
                     raise queue.Empty

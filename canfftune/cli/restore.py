@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from ..bus.clock import MONOTONIC, Clock
 from ..bus.network import BusConfig, network
 from ..bus.simulated import simulated_bus
 from ..config.profile import load_profile
@@ -53,13 +54,13 @@ def restore(
     if sim and sim_profile is None:
         raise click.UsageError("--sim needs --profile (its [sim] table describes the drive)")
     with contextlib.ExitStack() as stack:
-        cfg = (
-            stack.enter_context(simulated_bus([(sim_profile, None)], bitrate=bitrate)).config
-            if sim and sim_profile is not None
-            else BusConfig(interface, channel, bitrate)
-        )
+        cfg: BusConfig = BusConfig(interface, channel, bitrate)
+        clock: Clock = MONOTONIC
+        if sim and sim_profile is not None:
+            simulated = stack.enter_context(simulated_bus([(sim_profile, None)], bitrate=bitrate))
+            cfg, clock = simulated.config, simulated.clock
         net = stack.enter_context(network(cfg))
-        values = restore_backup(DriveNode(net, b.node_id), b)
+        values = restore_backup(DriveNode(net, b.node_id, clock=clock), b)
     console.print(
         "restored and read back: " + ", ".join(f"{k} = {v:.7g}" for k, v in values.items())
     )

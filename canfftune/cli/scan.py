@@ -10,6 +10,7 @@ from typing import Any
 import click
 from rich.table import Table
 
+from ..bus.clock import MONOTONIC, Clock
 from ..bus.network import BusConfig, network
 from ..bus.simulated import simulated_bus
 from ..config.machine import load_machine
@@ -68,13 +69,14 @@ def scan(
     for text in problems:
         err_console.print(f"skipped {text}", style="yellow", markup=False, highlight=False)
     with contextlib.ExitStack() as stack:
+        cfg: BusConfig = BusConfig(interface, channel, bitrate)
+        clock: Clock = MONOTONIC
         if machine_path is not None:
             drives = [(a.profile_path, a.node_id) for a in load_machine(machine_path).axes]
-            cfg = stack.enter_context(simulated_bus(drives, bitrate=bitrate)).config
-        else:
-            cfg = BusConfig(interface, channel, bitrate)
+            simulated = stack.enter_context(simulated_bus(drives, bitrate=bitrate))
+            cfg, clock = simulated.config, simulated.clock
         net = stack.enter_context(network(cfg))
-        nodes = scan_bus(net, wait_s)
+        nodes = scan_bus(net, wait_s, clock=clock)
     rows = [_row(n, fitting_profiles(n, profiles)) for n in nodes]
     if as_json:
         click.echo(json.dumps({"nodes": rows}))

@@ -47,7 +47,7 @@ class Drive(DriveNode):
         recorder_timeout_s: float = 2.0,
         clock: Clock = MONOTONIC,
     ) -> None:
-        super().__init__(net, profile.drive.node_id, sdo_timeout_s, retries)
+        super().__init__(net, profile.drive.node_id, sdo_timeout_s, retries, clock)
         self.profile = profile
         self.units = DriveUnits.from_profile(profile)
         self.clock = clock

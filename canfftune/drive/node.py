@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 import canopen
 
+from ..bus.clock import MONOTONIC, Clock
 from ..bus.sdo import SdoClient
 from ..config.objects import ObjectRef
 from ..errors import DriveError
@@ -26,18 +27,25 @@ IDENTITY_INDEX = 0x1018
 class DriveNode:
     """One node on a canopen.Network (module docstring).
 
-    ``sdo_timeout_s`` [s] is how long one SDO request waits for its answer, ``retries`` how
-    often a lost exchange is repeated.
+    ``sdo_timeout_s`` [s] is how long one SDO request waits for its answer (on ``clock``),
+    ``retries`` how often a lost exchange is repeated.
     """
 
     def __init__(
-        self, net: canopen.Network, node_id: int, sdo_timeout_s: float = 0.5, retries: int = 2
+        self,
+        net: canopen.Network,
+        node_id: int,
+        sdo_timeout_s: float = 0.5,
+        retries: int = 2,
+        clock: Clock = MONOTONIC,
     ) -> None:
         self.node_id = node_id
         self.network = net
         self.node = canopen.RemoteNode(node_id, canopen.ObjectDictionary())
         net.add_node(self.node)
-        self.sdo = SdoClient(self.node, sdo_timeout_s, retries, guard=self._check_reset)
+        self.sdo = SdoClient(
+            self.node, sdo_timeout_s, retries, guard=self._check_reset, clock=clock
+        )
         self._boot_ups = 0
         self._boot_ups_accepted = 0
         self.node.nmt.add_heartbeat_callback(self._on_nmt_state)

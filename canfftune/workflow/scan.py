@@ -8,13 +8,13 @@ mangled) are warned about.
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import canopen
 
+from ..bus.clock import MONOTONIC, Clock
 from ..config.profile import Profile, load_profile
 from ..config.tables import read_toml
 from ..drive.node import DriveNode
@@ -94,8 +94,10 @@ def _name(node: DriveNode) -> str | None:
     return data.decode("latin-1").rstrip("\0")
 
 
-def _info(net: canopen.Network, node_id: int, sdo_timeout_s: float, answers: int) -> NodeInfo:
-    node = DriveNode(net, node_id, sdo_timeout_s, retries=0)
+def _info(
+    net: canopen.Network, node_id: int, sdo_timeout_s: float, answers: int, clock: Clock
+) -> NodeInfo:
+    node = DriveNode(net, node_id, sdo_timeout_s, retries=0, clock=clock)
     try:
         name = _name(node)
         vendor, product, revision, serial = (_u32(node, 0x1018, s) for s in range(1, 5))
@@ -107,19 +109,27 @@ def _info(net: canopen.Network, node_id: int, sdo_timeout_s: float, answers: int
 
 
 def scan_bus(
-    net: canopen.Network, wait_s: float = 0.5, sdo_timeout_s: float = 0.3, limit: int = 127
+    net: canopen.Network,
+    wait_s: float = 0.5,
+    sdo_timeout_s: float = 0.3,
+    limit: int = 127,
+    clock: Clock = MONOTONIC,
 ) -> list[NodeInfo]:
     """Ask every node id 1..``limit`` (canopen's NodeScanner: an SDO read of 0x1000), wait
-    ``wait_s`` [s] for answers (counted per node id, see :attr:`NodeInfo.answers`), then read
-    each responder's identity by SDO (``sdo_timeout_s`` [s] per request, no retry)."""
+    ``wait_s`` [s] of ``clock`` for answers (counted per node id, see
+    :attr:`NodeInfo.answers`), then read each responder's identity by SDO (``sdo_timeout_s``
+    [s] per request, no retry)."""
     already = set(net.scanner.nodes)
     net.scanner.reset()
     with _AnswerCounter(net, limit) as counter:
         net.scanner.search(limit)
-        threading.Event().wait(wait_s)  # the answers arrive on the notifier thread
+        clock.sleep_until(clock.now() + wait_s)  # the answers arrive on the notifier thread
+        drain = getattr(clock, "drain", None)
+        if drain is not None:
+            drain()
     found = sorted(set(net.scanner.nodes) | already)
     return [
-        _info(net, node_id, sdo_timeout_s, counter.counts.get(node_id, 1))
+        _info(net, node_id, sdo_timeout_s, counter.counts.get(node_id, 1), clock)
         for node_id in found
         if node_id not in net.nodes  # a node this network already talks to
     ]

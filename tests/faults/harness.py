@@ -15,9 +15,7 @@ from __future__ import annotations
 import copy
 import json
 import threading
-import time
 import tomllib
-import uuid
 from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -28,8 +26,9 @@ from typing import Any
 import can
 import canopen
 import numpy as np
-from can.interfaces import virtual
+import pytest
 
+from canfftune.bus.clock import Clock
 from canfftune.bus.network import BusConfig, network
 from canfftune.config.profile import Profile, profile_from_dict
 from canfftune.drive.drive import Drive
@@ -42,6 +41,8 @@ from canfftune.workflow.run import Run, TuneOptions, TuneResult
 from canfftune_sim.config import sim_config_from_dict
 from canfftune_sim.faults import FaultPlan
 from canfftune_sim.node import SimDrive
+from canfftune_sim.session import INTERFACE, Axis, SimSession
+from canfftune_sim.world import World
 
 ROOT = Path(__file__).resolve().parents[2]
 BASE = tomllib.loads((ROOT / "profiles" / "paper-axis.toml").read_text())
@@ -112,12 +113,14 @@ class Outcome:
         return f"stopped at {self.step} (exit {self.exit_code}), {left}, {gains}"
 
 
-def _wait(cond: Callable[[], bool], timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
+def _wait(session: SimSession, cond: Callable[[], bool], timeout_s: float) -> bool:
+    """Wait in the simulation's time (the drives act only while simulated time passes)."""
+    clock = session.clock
+    deadline = clock.now() + timeout_s
     while not cond():
-        if time.monotonic() > deadline:
+        if clock.now() > deadline:
             return False
-        time.sleep(0.01)
+        clock.sleep(0.01)
     return True
 
 
@@ -125,22 +128,22 @@ def _wait(cond: Callable[[], bool], timeout_s: float) -> bool:
 def sim_on_bus(
     plan: FaultPlan | None,
     watchdog_s: float | None,
-    channel: str,
     preset: dict[str, float] | None = None,
-) -> Iterator[SimDrive]:
-    sim = SimDrive(sim_config_from_dict(FAST, "fast-axis.toml"), faults=plan, watchdog_s=watchdog_s)
-    sim.preset_gains(
-        {SIM_ATTR[n]: v for n, v in (preset if preset is not None else PRESET).items()}
+) -> Iterator[SimSession]:
+    """The fast axis' simulated drive (faults injected) alone on a simulated bus."""
+    session = SimSession(
+        [Axis(sim_config_from_dict(FAST, "fast-axis.toml"), csp=False)],
+        faults=plan,
+        watchdog_s=watchdog_s,
+        timing="ideal",
     )
-    net = canopen.Network(sim.wrap_bus(can.Bus(interface="virtual", channel=channel)))
-    net.NOTIFIER_CYCLE = 0.02
     try:
-        net.connect()
-        sim.attach(net)
-        yield sim
+        session.drive.preset_gains(
+            {SIM_ATTR[n]: v for n, v in (preset if preset is not None else PRESET).items()}
+        )
+        yield session
     finally:
-        sim.close()
-        net.disconnect()
+        session.close()
 
 
 @dataclass(frozen=True)
@@ -157,6 +160,8 @@ class Settings:
     patch: Callable[[Drive, Run], None] | None = None
     tool_bus: Callable[[can.BusABC], can.BusABC] | None = None
     profile: Profile = FAST_PROFILE
+    #: the clock the run's motion path waits with, made from the simulation's clock
+    clock: Callable[[Clock], Clock] | None = None
 
 
 def run(plan: FaultPlan | None, tmp_path: Path, **settings: Any) -> Outcome:
@@ -165,12 +170,13 @@ def run(plan: FaultPlan | None, tmp_path: Path, **settings: Any) -> Outcome:
     st = Settings(**settings)
     sdo_timeout_s, state_timeout_s, watchdog_s = st.sdo_timeout_s, st.state_timeout_s, st.watchdog_s
     opts, preset, patch, tool_bus, profile = st.opts, st.preset, st.patch, st.tool_bus, st.profile
-    channel = f"faults-{uuid.uuid4().hex[:12]}"
     out_dir = tmp_path / "run"
-    with sim_on_bus(plan, watchdog_s, channel, preset) as sim:
+    with sim_on_bus(plan, watchdog_s, preset) as session:
+        sim = session.drive
+        channel = session.channel
         result: TuneResult | None = None
         error: TuneFailed | None = None
-        cfg = BusConfig("virtual", channel)
+        cfg = BusConfig(INTERFACE, channel)
         with _tool_network(cfg, tool_bus) as net:
             drive = Drive(
                 net,
@@ -179,8 +185,11 @@ def run(plan: FaultPlan | None, tmp_path: Path, **settings: Any) -> Outcome:
                 retries=2,
                 state_timeout_s=state_timeout_s,
                 recorder_timeout_s=0.3,
+                clock=session.clock,
             )
-            tune = Run(drive, TuneOptions(out_dir=out_dir, **(opts or {})), Quiet())
+            clock = session.clock if st.clock is None else st.clock(session.clock)
+            tune_opts = TuneOptions(out_dir=out_dir, clock=clock, **(opts or {}))
+            tune = Run(drive, tune_opts, Quiet())
             if patch is not None:
                 patch(drive, tune)
             try:
@@ -191,6 +200,7 @@ def run(plan: FaultPlan | None, tmp_path: Path, **settings: Any) -> Outcome:
             # the tool could not reach the drive (silent node, lost bus): the drive's own
             # watchdog must remove the torque
             _wait(
+                session,
                 lambda: sim.state.name not in ("OPERATION_ENABLED", "QUICK_STOP_ACTIVE"),
                 10 * (watchdog_s or 0.5),
             )
@@ -199,13 +209,14 @@ def run(plan: FaultPlan | None, tmp_path: Path, **settings: Any) -> Outcome:
             # the tool said so: once the node answers again, `canfftune restore` brings the old
             # gains back (that is the guarantee for a node that went away mid-run)
             sim.faults.speak_again()
-            _restore(cfg, out_dir / "backup.json", profile)
+            _restore(cfg, out_dir / "backup.json", profile, session.clock)
             restored = True
         state = sim.state.name
         now = sim.gains()
         gains = {n: now[attr] for n, attr in SIM_ATTR.items()}
         injected = Counter(sim.faults.injected)
-    assert channel not in virtual.channels, "a bus on the test channel was left open"
+    with pytest.raises(KeyError):  # the simulated bus and everything on it is closed
+        World.lookup(channel)
     exit_code = 0 if error is None else error.exit_code
     line = "ok" if error is None else f"error: {error}"
     return Outcome(result, error, exit_code, line, state, gains, injected, out_dir, restored, sim)
@@ -219,7 +230,7 @@ def _tool_network(
         with network(cfg) as net:
             yield net
         return
-    bus = wrap(can.Bus(interface="virtual", channel=cfg.channel))
+    bus = wrap(can.Bus(interface=INTERFACE, channel=cfg.channel))
     net = canopen.Network(bus)
     net.NOTIFIER_CYCLE = 0.02
     net.connect()
@@ -229,11 +240,11 @@ def _tool_network(
         net.disconnect()
 
 
-def _restore(cfg: BusConfig, backup: Path, profile: Profile) -> None:
+def _restore(cfg: BusConfig, backup: Path, profile: Profile, clock: Clock) -> None:
     b = read_backup(backup)
     check_against(b, profile)
     with network(cfg) as net:
-        restore_backup(DriveNode(net, b.node_id, sdo_timeout_s=0.2), b)
+        restore_backup(DriveNode(net, b.node_id, sdo_timeout_s=0.2, clock=clock), b)
 
 
 def check_guarantees(out: Outcome, row: str | None = None) -> None:

@@ -1,11 +1,11 @@
 """The fault layer itself and the tool's SDO exchange, frame by frame: the CRC corruption hits
 exactly the end frame of the chosen block transfer, frame decisions do not depend on timing, a
-late or duplicated answer is never taken for the answer to another request."""
+late or duplicated answer is never taken for the answer to another request (duplicated frames
+themselves: ``tests/sim/test_session.py``)."""
 
 from __future__ import annotations
 
 import struct
-import uuid
 
 import can
 import canopen
@@ -16,7 +16,8 @@ from canfftune.drive.drive import Drive
 from canfftune.drive.table import ProgramTable
 from canfftune.errors import CanfftuneError, DriveTimeout
 from canfftune.planning.trajectory import hold
-from canfftune_sim.faults import FaultPlan, FaultState, FaultyBus
+from canfftune_sim.faults import FaultPlan, FaultState
+from canfftune_sim.session import INTERFACE
 
 from .harness import FAST_PROFILE, PRESET, sim_on_bus
 
@@ -27,14 +28,13 @@ def bench():
     made = []
 
     def make(plan: FaultPlan):
-        channel = f"fb-{uuid.uuid4().hex[:12]}"
-        ctx = sim_on_bus(plan, None, channel)
-        sim = ctx.__enter__()
+        ctx = sim_on_bus(plan, None)
+        session = ctx.__enter__()
         net = canopen.Network()
         net.NOTIFIER_CYCLE = 0.02
-        net.connect(interface="virtual", channel=channel)
+        net.connect(interface=INTERFACE, channel=session.channel)
         made.append((ctx, net))
-        return sim, net
+        return session.drive, net
 
     yield make
     for ctx, net in made:
@@ -94,20 +94,6 @@ def test_frame_decisions_depend_on_content_and_occurrence_not_on_order():
     assert lost_a == lost_b and 30 < len(lost_a) < 90
     other = FaultState(FaultPlan(seed=8, drop=0.3), 1)
     assert [k for k, m in enumerate(frames) if not other.frames(m, "rx")[0]] != lost_a
-
-
-def test_duplicated_frames_arrive_twice():
-    channel = f"dup-{uuid.uuid4().hex}"
-    inner = can.Bus(interface="virtual", channel=channel)
-    peer = can.Bus(interface="virtual", channel=channel)
-    bus = FaultyBus(inner, FaultState(FaultPlan(duplicate=1.0), 1))
-    try:
-        bus.send(can.Message(arbitration_id=0x581, data=b"\x60\0\0\0\0\0\0\0"))
-        assert peer.recv(0.5) is not None and peer.recv(0.5) is not None
-        assert peer.recv(0.05) is None
-    finally:
-        bus.shutdown()
-        peer.shutdown()
 
 
 def _drive(bench):
@@ -173,7 +159,7 @@ def test_check_ready_refuses_a_program_someone_else_runs(bench):
     traj = hold(1000.0, 30.0)  # long enough to still run when the check reads it
     table.load_program(traj)
     drive.enable()
-    sim.realtime = True  # paced: it keeps running while the check reads the status
+    # simulated time passes only while the tool waits: the program is still running
     table.start_program()
     with pytest.raises(CanfftuneError, match="playing a program"):
         drive.check_ready()

@@ -7,13 +7,13 @@ from __future__ import annotations
 import pytest
 from click.testing import CliRunner
 
-from canfftune.bus.clock import MonotonicClock
+from canfftune.bus.clock import Clock
 from canfftune.cli import main
 from canfftune.drive.cia402 import Controlword
 from canfftune.drive.drive import Drive
 from canfftune.drive.table import ProgramTable
 from canfftune_sim.faults import Abort, FaultPlan
-from canfftune_sim.node import SimDrive
+from canfftune_sim.session import SimSession
 from tests.helpers import run_dir
 
 from .harness import check_guarantees, run
@@ -54,22 +54,34 @@ def test_ctrl_c_in_a_status_poll_quick_stops_before_the_next_poll(tmp_path):
     assert ("read", 0x2011, 2, None) not in after  # no poll in between
 
 
-class _InterruptingClock(MonotonicClock):
-    """The real clock, but the second wait between polls is a Ctrl-C."""
+class _InterruptingClock:
+    """The simulation's clock, but the second wait between polls is a Ctrl-C."""
 
     def __init__(self) -> None:
         self.waits = 0
+        self.inner: Clock | None = None
+
+    def wrap(self, inner: Clock) -> _InterruptingClock:
+        self.inner = inner
+        return self
+
+    def now(self) -> float:
+        if self.inner is None:
+            raise RuntimeError("not wrapped")
+        return self.inner.now()
 
     def sleep_until(self, t: float) -> None:
         self.waits += 1
         if self.waits == 2:
             raise KeyboardInterrupt
-        super().sleep_until(t)
+        if self.inner is None:
+            raise RuntimeError("not wrapped")
+        self.inner.sleep_until(t)
 
 
 def test_ctrl_c_between_polls(tmp_path):
     clock = _InterruptingClock()
-    out = run(None, tmp_path, opts={"clock": clock})
+    out = run(None, tmp_path, clock=clock.wrap)
     check_guarantees(out, "Ctrl-C during the motion (in a poll, between polls, twice)")
     assert clock.waits == 2 and out.exit_code == 130, out.line
     assert "failed: interrupted" in out.line, out.line
@@ -116,18 +128,16 @@ def test_ctrl_c_in_a_block_transfer(tmp_path, label):
 
 def _cli_with(monkeypatch, plan: FaultPlan, *args: str):
     """`canfftune tune --sim` on the paper axis with ``plan`` injected into its drive."""
-    made: list[SimDrive] = []
-    real = SimDrive.from_profile.__func__
+    made: list[SimSession] = []
+    real = SimSession.__init__
 
-    def from_profile(cls, path, seed=None, realtime=False):  # noqa: ANN001
-        sim = real(cls, path, seed=seed, realtime=realtime)
-        sim.faults = type(sim.faults)(plan, sim.config.node_id)
-        made.append(sim)
-        return sim
+    def init(self, axes, **kwargs):  # noqa: ANN001, ANN003
+        real(self, axes, **{**kwargs, "faults": plan})
+        made.append(self)
 
-    monkeypatch.setattr(SimDrive, "from_profile", classmethod(from_profile))
+    monkeypatch.setattr(SimSession, "__init__", init)
     r = CliRunner().invoke(main, ["tune", "--sim", "--profile", "profiles/paper-axis.toml", *args])
-    return r, made[0]
+    return r, made[0].drive
 
 
 def test_cli_one_line_exit_1_and_the_drive_left_safe(tmp_path, monkeypatch):
