@@ -75,22 +75,20 @@ def sim_truth(profile_path) -> dict[str, float]:
 
 @contextlib.contextmanager
 def drive_on_bus(profile: Path, gains: dict[str, float]) -> Iterator[tuple[Any, str]]:
-    """The profile's simulated drive with ``gains`` stored (the sim's names), on a new virtual
-    channel of its own: (the drive, the channel) for the command line's ``--channel``."""
+    """The profile's simulated drive with ``gains`` stored (the sim's names), running in real
+    time behind a python-can virtual bus of its own, as a real drive on a real bus: (the drive,
+    the channel) for the command line's ``--interface virtual --channel``."""
     import can
-    import canopen
 
-    from canfftune_sim.csp import SimCspDrive
+    from canfftune_sim.session import SimSession
 
     channel = f"cli-test-{uuid.uuid4().hex[:10]}"
-    sim = SimCspDrive.from_profile(profile)
-    sim.preset_gains(gains)
-    net = canopen.Network(can.Bus(interface="virtual", channel=channel))
-    net.NOTIFIER_CYCLE = 0.05
-    net.connect()
-    try:
-        sim.attach(net)
-        yield sim, channel
-    finally:
-        sim.close()
-        net.disconnect()
+    with SimSession.from_profile(profile, mode="realtime", timing="ideal") as session:
+        session.drive.preset_gains(gains)
+        bus = can.Bus(interface="virtual", channel=channel)
+        try:
+            session.world.gateway(bus)
+            yield session.drive, channel
+        finally:
+            session.close()
+            bus.shutdown()

@@ -58,8 +58,10 @@ def test_lead_compensation_cuts_the_tracking_error_by_hundreds(runs, name, cut):
     doc = runs[name]
     loop = doc["current_loop"]
     assert loop["source"] == "identified" and loop["lead_applied"] is True
-    assert loop["ci95_s"][0] <= 0.0008 <= loop["ci95_s"][1]  # the sim's 2*Tkt
-    assert doc["written"]["ff_lead"] == pytest.approx(0.0008 * 2500 + 0.5, rel=0.02)
+    # the sim's 2*Tkt, within four standard errors (the 95 % interval misses it for 1 seed in 20)
+    assert abs(loop["tau_s"] - 0.0008) <= 4 * loop["tau_stderr_s"], loop
+    # the lead written is the identified loop's: tau plus half a cycle, in cycles
+    assert doc["written"]["ff_lead"] == pytest.approx(loop["tau_s"] * 2500 + 0.5, rel=1e-6)
     assert doc["tracking"]["ratio"] >= cut, doc["tracking"]
 
 

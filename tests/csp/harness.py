@@ -1,11 +1,10 @@
-"""A simulated CSP drive and the tool's network on one virtual bus, for the CSP tests."""
+"""A simulated CSP drive and the tool's network on one simulated bus, for the CSP tests."""
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
 import tomllib
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -13,10 +12,12 @@ from typing import Any
 import can
 import canopen
 
+from canfftune.bus.clock import Clock
 from canfftune.config.profile import Profile, profile_from_dict
 from canfftune.drive.drive import Drive
 from canfftune_sim.config import sim_config_from_dict
 from canfftune_sim.csp import SimCspDrive
+from canfftune_sim.session import INTERFACE, Axis, SimSession
 
 CSP_PROFILE = Path("profiles/paper-axis-csp.toml")
 OFFSETS_PROFILE = Path("profiles/paper-axis-csp-offsets.toml")
@@ -59,28 +60,46 @@ class Bench:
     net: canopen.Network
     drive: Drive
     profile: Profile
+    session: SimSession
+
+    @property
+    def clock(self) -> Clock:
+        """The simulation's clock: every wait of the tool goes through it."""
+        return self.session.clock
 
 
 @contextlib.contextmanager
 def bench(
-    prof: Profile | None = None, doc: dict[str, Any] | None = None, **sim_kw: Any
+    prof: Profile | None = None,
+    doc: dict[str, Any] | None = None,
+    lockstep: bool | None = None,
+    **sim_kw: Any,
 ) -> Iterator[Bench]:
-    """The sim of the profile's [sim] table and a tool-side drive on one bus."""
+    """The sim of the profile's [sim] table and a tool-side drive on one simulated bus, an
+    ideal host; ``lockstep`` (default: when the profile paces lockstep) the SYNC-stepped test
+    accelerator instead of the free-running drive."""
     prof = prof or profile()
     doc = doc or tomllib.loads(Path(prof.path).read_text())
-    channel = f"csp-test-{uuid.uuid4().hex[:10]}"
+    if lockstep is None:
+        lockstep = (prof.csp or {}).get("pacing") == "lockstep"
     with contextlib.ExitStack() as stack:  # closed in reverse, also when a step fails
-        sim = SimCspDrive(sim_config_from_dict(doc, prof.path), **sim_kw)
-        snet = _network(stack, channel)
-        stack.callback(sim.close)
-        sim.attach(snet)  # its boot-up is sent before the tool's bus exists, as with --sim
-        net = _network(stack, channel)
-        yield Bench(sim, net, Drive(net, prof, sdo_timeout_s=0.3), prof)
+        session = stack.enter_context(
+            SimSession(
+                [Axis(sim_config_from_dict(doc, prof.path), csp=True)],
+                lockstep=lockstep,
+                timing="ideal",
+                **sim_kw,
+            )
+        )
+        net = _network(stack, session.channel)
+        drive = Drive(net, prof, sdo_timeout_s=0.3, clock=session.clock)
+        yield Bench(session.drive, net, drive, prof, session)
 
 
 def _network(stack: contextlib.ExitStack, channel: str) -> canopen.Network:
-    """A connected network on ``channel``, disconnected when ``stack`` closes."""
-    bus = can.Bus(interface="virtual", channel=channel)
+    """A connected network on the simulated bus ``channel``, disconnected when ``stack``
+    closes."""
+    bus = can.Bus(interface=INTERFACE, channel=channel)
     net = canopen.Network(bus)
     net.NOTIFIER_CYCLE = 0.05
     stack.callback(bus.shutdown)  # if connect() fails, the bus still closes

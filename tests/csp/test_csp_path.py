@@ -29,7 +29,7 @@ MOVE = build_program([Segment(2 * math.pi, MoveLimits(60.0, 2000.0, 1e5))], 2500
 
 
 def _play(b, traj=MOVE, label="move"):
-    path = make_path(b.drive)
+    path = make_path(b.drive, clock=b.clock)
     assert isinstance(path, CspPath)
     rec = path.play(Move(traj, CHANNELS, label), Quiet())
     return path, rec
@@ -100,7 +100,7 @@ def test_wall_clock_pacing_records_the_same_as_lockstep():
 def test_missing_tpdos_refused():
     prof = profile(tpdo_timeout_s=0.02)
     with bench(prof, tpdo_fault=_fault_at({300, 301}, 2, "drop")) as b:
-        path = make_path(b.drive)
+        path = make_path(b.drive, clock=b.clock)
         with pytest.raises(DriveError) as err:
             path.play(Move(MOVE, CHANNELS, "move"), Quiet())
     text = str(err.value)
@@ -171,7 +171,7 @@ def test_a_fault_during_the_stream_stops_it():
 
 def test_torque_offsets_are_streamed_from_the_upstream_gains():
     with bench(profile(OFFSETS_PROFILE)) as b:
-        path = make_path(b.drive)
+        path = make_path(b.drive, clock=b.clock)
         assert isinstance(path, CspPath) and path.upstream is not None
         assert path.upstream.names == ("kaff", "kb", "kfff", "kc")
         gains = path.gains

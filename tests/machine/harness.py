@@ -3,19 +3,17 @@
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 import can
-import canopen
 
 from canfftune.bus.network import BusConfig
 from canfftune.cli import main
 from canfftune.config.machine import Machine
-from canfftune_sim.config import load_sim_config
 from canfftune_sim.csp import SimCspDrive
+from canfftune_sim.session import SimSession
 
 PROFILES = Path("profiles").resolve()
 
@@ -35,24 +33,19 @@ def axis(name: str, profile: str, node_id: int, extra: str = "") -> str:
 def sims(
     machine: Machine, channel: str | None = None, only: tuple[str, ...] | None = None
 ) -> Iterator[tuple[dict[str, SimCspDrive], BusConfig]]:
-    """The machine's simulated drives (or ``only`` those axes) on one virtual bus of their
-    own, by axis name; on ``channel`` (default a new one)."""
+    """The machine's simulated drives (or ``only`` those axes), running in real time behind a
+    python-can virtual bus (``channel``, default a new one), by axis name."""
     channel = channel or f"machine-test-{uuid.uuid4().hex[:10]}"
-    net = canopen.Network(can.Bus(interface="virtual", channel=channel))
-    net.NOTIFIER_CYCLE = 0.05
-    net.connect()
-    out: dict[str, SimCspDrive] = {}
+    axes = [a for a in machine.axes if only is None or a.name in only]
+    bus = can.Bus(interface="virtual", channel=channel)
     try:
-        for a in machine.axes:
-            if only is not None and a.name not in only:
-                continue
-            sim = SimCspDrive(
-                dataclasses.replace(load_sim_config(a.profile_path), node_id=a.node_id)
+        with SimSession.from_machine(
+            [(a.profile_path, a.node_id) for a in axes], mode="realtime", timing="ideal"
+        ) as session:
+            session.world.gateway(bus)
+            yield (
+                dict(zip((a.name for a in axes), session.drives, strict=True)),
+                BusConfig("virtual", channel),
             )
-            out[a.name] = sim
-            sim.attach(net)
-        yield out, BusConfig("virtual", channel)
     finally:
-        for sim in out.values():
-            sim.close()
-        net.disconnect()
+        bus.shutdown()

@@ -17,8 +17,10 @@ def test_report_pngs(tmp_path):
     from canfftune.workflow.report import write_plots
 
     prof = load_profile("profiles/paper-axis.toml")
-    with simulated_bus([(Path(prof.path), None)]) as cfg, network(cfg) as net:
-        res = Run(Drive(net, prof), TuneOptions(out_dir=tmp_path), QuietReporter()).execute()
+    with simulated_bus([(Path(prof.path), None)]) as sim, network(sim.config) as net:
+        drive = Drive(net, prof, clock=sim.clock)
+        opts = TuneOptions(out_dir=tmp_path, clock=sim.clock)
+        res = Run(drive, opts, QuietReporter()).execute()
     paths = write_plots(tmp_path, res, 10000 / (2 * math.pi))
     assert {p.name for p in paths} == {"fit.png", "recording.png", "tracking.png", "summary.md"}
     summary = (tmp_path / "summary.md").read_text()

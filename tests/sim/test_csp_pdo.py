@@ -1,11 +1,11 @@
-"""The simulated CSP drive on its own: PDO rules, SYNC-driven time, the table drive unchanged."""
+"""The simulated CSP drive on its own: PDO rules, periods, the SYNC-stepped test accelerator
+(``lockstep``) and the table drive unchanged by CSP."""
 
 from __future__ import annotations
 
 import contextlib
 import struct
 import threading
-import uuid
 
 import can
 import canopen
@@ -19,21 +19,36 @@ from canfftune.motion.table import Polling, TablePath
 from canfftune_sim.config import load_sim_config
 from canfftune_sim.csp import SimCspDrive
 from canfftune_sim.node import SimDrive
+from canfftune_sim.options import DriveOptions
+from canfftune_sim.session import INTERFACE
+from canfftune_sim.world import World
 
-from .harness import Quiet
+
+class Quiet:
+    """A Reporter that says nothing."""
+
+    def step(self, text: str) -> None:
+        pass
+
+    def progress(self, label, total, unit):
+        return lambda done, total: None
+
+    def end_progress(self) -> None:
+        pass
 
 
 @contextlib.contextmanager
-def client(sim_cls=SimCspDrive, profile="profiles/paper-axis.toml", remote=True, **kw):
-    """The sim and (``remote``) a canopen RemoteNode describing it with the sim's own
-    dictionary."""
-    channel = f"simcsp-{uuid.uuid4().hex[:10]}"
+def client(sim_cls=SimCspDrive, profile="profiles/paper-axis.toml", remote=True, lockstep=True):
+    """The sim (by default the SYNC-stepped test accelerator) on a simulated bus and
+    (``remote``) a canopen RemoteNode describing it with the sim's own dictionary."""
     with contextlib.ExitStack() as stack:  # closed in reverse, also when a step fails
-        sim = sim_cls(load_sim_config(profile), **kw)
-        snet = _network(stack, channel)
+        world = stack.enter_context(World())
+        options = DriveOptions.lockstep_preset() if lockstep else None
+        sim = sim_cls(load_sim_config(profile), options=options)
         stack.callback(sim.close)
-        sim.attach(snet)  # its boot-up is sent before the tool's bus exists, as with --sim
-        net = _network(stack, channel)
+        sim.attach(world)  # its boot-up is sent before the tool's bus exists, as with --sim
+        world.settle()
+        net = _network(stack, world.channel)
         node = canopen.RemoteNode(1, sim.node.object_dictionary)
         node.sdo.RESPONSE_TIMEOUT = 0.5
         if remote:
@@ -42,8 +57,9 @@ def client(sim_cls=SimCspDrive, profile="profiles/paper-axis.toml", remote=True,
 
 
 def _network(stack: contextlib.ExitStack, channel: str) -> canopen.Network:
-    """A connected network on ``channel``, disconnected when ``stack`` closes."""
-    bus = can.Bus(interface="virtual", channel=channel)
+    """A connected network on the simulated bus ``channel``, disconnected when ``stack``
+    closes."""
+    bus = can.Bus(interface=INTERFACE, channel=channel)
     net = canopen.Network(bus)
     net.NOTIFIER_CYCLE = 0.05
     stack.callback(bus.shutdown)  # if connect() fails, the bus still closes
@@ -230,12 +246,15 @@ def test_the_table_drive_is_unchanged():
     traj = build_program([Segment(20.0, MoveLimits(100.0, 2000.0, 1e5))], 2500.0, 0.02, 0.02)
     out = []
     for cls in (SimDrive, SimCspDrive):
-        with client(cls, remote=False) as (sim, net, _):
-            drive = Drive(net, load_profile("profiles/paper-axis.toml"), sdo_timeout_s=0.5)
+        with client(cls, remote=False, lockstep=False) as (sim, net, _):
+            clock = sim.world.clock
+            drive = Drive(
+                net, load_profile("profiles/paper-axis.toml"), sdo_timeout_s=0.5, clock=clock
+            )
             gains = DriveGains(drive)
             gains.write({"kaff": 7854.0, "kc": 2000.0})
             channels = ("position_demand", "position_actual", "current_actual")
-            rec = TablePath(drive, Polling(poll_s=0.001)).play(
+            rec = TablePath(drive, Polling(poll_s=0.001), clock).play(
                 Move(traj, channels, "move"), Quiet()
             )
             assert gains.read()["kaff"] == 7854.0
