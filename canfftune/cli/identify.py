@@ -10,14 +10,15 @@ import click
 
 from ..config.profile import Profile, load_profile
 from ..drive.units import DriveUnits
-from ..errors import TraceError
+from ..errors import IdentificationError, TraceError
 from ..identify.fit import CURRENT_CHOICES, CurrentChoice
+from ..identify.trust import failures
 from ..traces.trace import read_trace
 from ..workflow.analysis import fit_settings, identify_trace
 from ..workflow.documents import outcome_json
-from .console import console
+from .console import console, err_console
 from .options import FILE, file_option
-from .render import fit_table, gains_table, parameter_table
+from .render import checks_table, fit_table, gains_table, parameter_table
 
 
 def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | None) -> float:
@@ -56,6 +57,11 @@ def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | 
     help="Which current to fit (overrides the profile).",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
+@click.option(
+    "--untrusted-ok",
+    is_flag=True,
+    help="Show the result of a trace that fails the checks on the identification (exit 0).",
+)
 def identify(
     trace: Path,
     profile_path: Path | None,
@@ -63,10 +69,14 @@ def identify(
     cutoff_hz: float | None,
     current: CurrentChoice | None,
     as_json: bool,
+    untrusted_ok: bool,
 ) -> None:
     """Identify J, B, Mf and Ma from TRACE (CSV or .npz) and compute the feedforward gains.
 
     Without --profile the flags suffice; gains then need the profile's scaling and are omitted.
+    A trace that fails a check on the identification itself (a misattributed or made-up
+    sample, phases that disagree on the inertia, a capture too slow) exits 1 with the failed
+    checks, unless --untrusted-ok.
     """
     profile = load_profile(profile_path) if profile_path is not None else None
     tr = read_trace(trace)
@@ -80,6 +90,11 @@ def identify(
         profile.limits if profile else None,
         with_lead=profile is not None and "ff_lead" in profile.objects,
     )
+    if not out.trusted:
+        text = f"the identification is not trusted: {failures(out.checks)}"
+        if not untrusted_ok:
+            raise IdentificationError(f"{text} (--untrusted-ok shows the result anyway)")
+        err_console.print(f"warning: {text}", style="bold yellow", markup=False)
     if as_json:
         click.echo(json.dumps(outcome_json(out)))
         return
@@ -89,3 +104,4 @@ def identify(
     else:
         console.print("gains: pass --profile to compute them in the drive's units")
     console.print(fit_table(out.ident))
+    console.print(checks_table(out.checks))

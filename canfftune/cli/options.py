@@ -51,7 +51,7 @@ def bus_options(f: F) -> F:
 class RunFlags:
     """The run flags of ``tune`` (one axis or a machine): simulate (with a noise seed, in real
     time), do not ask, stop before the first motion, store, repeat the test program, print
-    JSON."""
+    JSON, the most refinement iterations (None: as many as pay, up to three)."""
 
     sim: bool = False
     seed: int | None = None
@@ -61,6 +61,7 @@ class RunFlags:
     store: bool = False
     repeat: int = 1
     as_json: bool = False
+    refine: int | None = None
 
 
 def check_sim(sim: bool, bus: BusConfig) -> None:

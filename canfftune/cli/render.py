@@ -1,12 +1,16 @@
-"""Rich tables shared by the commands: parameters, gains, fit diagnostics."""
+"""Rich tables shared by the commands: parameters, gains, fit diagnostics, the checks on the
+identification, the validations and the refined parameters."""
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 from rich.table import Table
 
 from ..drive.units import Gains
 from ..identify.fit import PARAMETER_UNITS, Identification
-from ..workflow.run import Tracking
+from ..identify.trust import Check
+from ..workflow.validation import MIN_SHARE, Proof, Tracking
 
 _LABELS = ("J  inertia", "B  viscous friction", "Mf Coulomb friction", "Ma constant torque")
 
@@ -68,5 +72,65 @@ def tracking_table(tr: Tracking) -> Table:
         f"{tr.rms_before_counts:.4g}",
         f"{tr.rms_after_counts:.4g}",
         f"{ratio_rms:.3g}x",
+    )
+    return t
+
+
+def checks_table(checks: Sequence[Check]) -> Table:
+    """The checks on the identification: value, limit, passed."""
+    t = Table(title="Checks on the identification", title_justify="left")
+    t.add_column("check")
+    t.add_column("value", justify="right")
+    t.add_column("limit", justify="right")
+    t.add_column("")
+    for c in checks:
+        unit = f" {c.unit}" if c.unit else ""
+        bound = "<=" if c.kind == "max" else ">="
+        t.add_row(
+            c.name,
+            f"{c.value:.4g}{unit}",
+            f"{bound} {c.limit:.4g}{unit}",
+            "ok" if c.passed else "FAIL",
+        )
+    return t
+
+
+def refinement_table(proof: Proof) -> Table:
+    """Identified and refined parameters with their 95 % intervals, and the ones in use."""
+    t = Table(title="Parameters: identified, from the tracking error, used", title_justify="left")
+    t.add_column("parameter")
+    t.add_column("identified ±95 %", justify="right")
+    t.add_column("from tracking error ±95 %", justify="right")
+    t.add_column("used", justify="right")
+    for label, p in zip(_LABELS, proof.refined().values(), strict=True):
+        ident = f"{p['identified']:.6g} ± {p['identified_ci95'][1] - p['identified']:.2g}"
+        ref = (
+            f"{p['refined']:.6g} ± {p['refined_ci95'][1] - p['refined']:.2g}"
+            if p["fitted"]
+            else "not identifiable"
+        )
+        t.add_row(label, ident, ref, f"{p['used']:.6g}")
+    return t
+
+
+def trials_table(proof: Proof) -> Table:
+    """Each validation with feedforward: peak and RMS error, the predicted peak, the kept one."""
+    t = Table(title="Validations with feedforward", title_justify="left")
+    t.add_column("trial")
+    t.add_column("peak [counts]", justify="right")
+    t.add_column("predicted [counts]", justify="right")
+    t.add_column("RMS [counts]", justify="right")
+    t.add_column("")
+    for k, tr in enumerate(proof.trials):
+        t.add_row(
+            "identified" if k == 0 else f"refined {k}",
+            f"{tr.peak_counts:.4g}",
+            f"{tr.predicted_peak_counts:.4g}",
+            f"{tr.rms_counts:.4g}",
+            "kept" if k == proof.kept else "",
+        )
+    t.caption = (
+        f"tracking ratio {proof.measured_ratio:.3g}x, predicted {proof.predicted_ratio:.3g}x "
+        f"(share {proof.share:.3g}, at least {MIN_SHARE:g}); refinement: {proof.stopped}"
     )
     return t

@@ -23,10 +23,19 @@ from ..traces.files import new_run_dir, write_json
 from ..workflow import interrupts
 from ..workflow.documents import error_json, result_json
 from ..workflow.run import Run, TuneOptions, TuneResult
+from ..workflow.validation import MAX_REFINE
 from .console import console, err_console
 from .options import RunFlags, ask, bus_options, check_run_options, file_option
 from .progress import RichReporter
-from .render import fit_table, gains_table, parameter_table, tracking_table
+from .render import (
+    checks_table,
+    fit_table,
+    gains_table,
+    parameter_table,
+    refinement_table,
+    tracking_table,
+    trials_table,
+)
 from .tune_machine import tune_machine
 
 Decorator = Callable[[Callable[..., Any]], Callable[..., Any]]
@@ -38,7 +47,7 @@ def _folder(flag: str, dest: str, help: str) -> Decorator:
 
 
 def _run_options(f: Callable[..., Any]) -> Callable[..., Any]:
-    """--repeat, --sim, --seed, --yes, --dry-run, --store, --out, --report, --json."""
+    """--repeat, --sim, --seed, --yes, --dry-run, --store, --out, --report, --json, --refine."""
     options: list[Decorator] = [
         click.option(
             "--repeat",
@@ -81,6 +90,13 @@ def _run_options(f: Callable[..., Any]) -> Callable[..., Any]:
             "Like --out, and (with the plot extra) PNG figures and a summary in the run folder.",
         ),
         click.option("--json", "as_json", is_flag=True, help="Print one JSON object."),
+        click.option(
+            "--refine",
+            type=click.IntRange(0, MAX_REFINE),
+            default=None,
+            help="Refine the gains from the validation's tracking error at most N times "
+            f"(default: up to {MAX_REFINE}, each only while the error says it pays; 0: never).",
+        ),
     ]
     for opt in reversed(options):
         f = opt(f)
@@ -168,6 +184,7 @@ def _tune_one(
                 repeat=flags.repeat,
                 bus=None if flags.sim else bus.kwargs(),
                 clock=clock,
+                refine=flags.refine,
             )
             net = stack.enter_context(network(cfg))
             try:
@@ -200,8 +217,12 @@ def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool) -> None:
     if res.outcome.gains is not None:
         console.print(gains_table(res.outcome.gains))
     console.print(fit_table(res.outcome.ident))
+    console.print(checks_table(res.outcome.checks))
     if res.tracking is not None:
         console.print(tracking_table(res.tracking))
+    if res.proof is not None:
+        console.print(trials_table(res.proof))
+        console.print(refinement_table(res.proof))
     console.print(
         f"trace {res.files.get('trace')}, backup {res.files.get('backup')}, report "
         f"{doc['files']['report']}; stored: {'yes' if res.stored else 'no'}; drive "

@@ -110,7 +110,9 @@ def tune_machine(
                 simulated_bus(drives, flags.seed, bitrate=bus.bitrate, realtime=flags.realtime)
             )
             cfg, clock = sim.config, sim.clock
-        opts = TuneOptions(out_dir=out, store=flags.store, dry_run=flags.dry_run, clock=clock)
+        opts = TuneOptions(
+            out_dir=out, store=flags.store, dry_run=flags.dry_run, clock=clock, refine=flags.refine
+        )
         net = stack.enter_context(network(cfg))
         try:
             outcomes = run_machine(machine, net, opts, _AxisReporter, prompt)

@@ -26,11 +26,29 @@ class Recording:
     channels: Mapping[str, FloatArray]
 
 
+def _complete(cols: dict[str, FloatArray], ch: Mapping[str, FloatArray], fs: float, n: int) -> str:
+    """Add what a trace needs and the recording lacks (a velocity from the position, a current
+    column) and the ``valid`` column; the velocity convention (``velocity`` metadata)."""
+    velocity = "instant"  # re-timed by the drive's own delay
+    if "velocity_rad_s" not in cols:
+        if "position_rad" not in cols:
+            raise DriveError("the recording has neither velocity nor position actual")
+        cols["velocity_rad_s"] = np.gradient(cols["position_rad"], 1.0 / fs)
+        velocity = "central"
+    if not any(k in cols for k in ("current_a", "current_cmd_a")):
+        cols["current_cmd_a"] = np.zeros(n)  # a trace needs a current column
+    if "valid" in ch:
+        cols["valid"] = (np.asarray(ch["valid"]) != 0).astype(np.float64)
+    return velocity
+
+
 def to_trace(rec: Recording, units: DriveUnits, metadata: Mapping[str, str]) -> Trace:
     """The SI trace of a recording: positions [rad], velocity [rad/s] re-timed by the drive's
     ``velocity_delay_s`` so that every column describes the same instant, currents [A]. Timed
     at the recording's own rate ``rec.fs_hz`` (a cyclic capture may run below the drive's loop
-    rate)."""
+    rate). A ``valid`` channel (1/0 per sample, from a path that knows which samples it lost or
+    made up) becomes the ``valid`` column. The metadata say the drive's loop rate
+    (``loop_hz``) and how the velocity column was made (``velocity``)."""
     fs = rec.fs_hz
     n = next(iter(rec.channels.values())).size
     t = np.arange(n, dtype=np.float64) / fs
@@ -47,11 +65,12 @@ def to_trace(rec: Recording, units: DriveUnits, metadata: Mapping[str, str]) -> 
     for src, dst in _POSITIONS:
         if src in ch:
             cols[dst] = units.position_rad(ch[src])
-    if "velocity_rad_s" not in cols:
-        if "position_rad" not in cols:
-            raise DriveError("the recording has neither velocity nor position actual")
-        cols["velocity_rad_s"] = np.gradient(cols["position_rad"], 1.0 / fs)
-    if not any(k in cols for k in ("current_a", "current_cmd_a")):
-        cols["current_cmd_a"] = np.zeros(n)  # a trace needs a current column
-    meta = {"kt_nm_per_a": repr(units.kt_nm_per_a), "fs_hz": repr(fs), **metadata}
+    velocity = _complete(cols, ch, fs, n)
+    meta = {
+        "kt_nm_per_a": repr(units.kt_nm_per_a),
+        "fs_hz": repr(fs),
+        "loop_hz": repr(units.fs_hz),
+        "velocity": velocity,
+        **metadata,
+    }
     return make_trace(cols, meta, "recording")

@@ -150,3 +150,38 @@ def _tau_stderr(
         omega = float(g @ g)
     jtj = float(sens @ sens)
     return resid, math.sqrt(omega) / jtj if jtj > 0 else math.inf
+
+
+def ripple_offset_s(loop: CurrentLoop) -> float:
+    """How much earlier [s] than its samples the current of a first-order loop driven by a
+    held command acts on average: the samples at the cycle starts sit at the bottom of the
+    in-cycle response, ``T/(1 - a) - tau - T/2`` later than the continuous current's mean
+    (``a = exp(-T/tau)``; about ``T²/(12 tau)``, and ``T/2`` for an ideal loop)."""
+    dt = 1.0 / loop.fs_hz
+    if loop.tau_s <= 0.0:
+        return 0.5 * dt
+    a = math.exp(-dt / loop.tau_s)
+    return dt / (1.0 - a) - loop.tau_s - 0.5 * dt
+
+
+def applied_current(command_a: FloatArray, loop: CurrentLoop) -> FloatArray:
+    """The current [A] that a command [A] held over each cycle produces in ``loop``, as the
+    mechanics feel it, sampled like the command: the loop starts at rest (the power stage just
+    enabled), answers ``dead_cycles`` late through ``1/(tau*s + 1)`` (the module's model), and
+    the samples are re-timed by :func:`ripple_offset_s` so that a smooth torque through them
+    equals the torque the mechanics integrate. Columns of a 2-D ``command_a`` are separate
+    commands."""
+    u = np.asarray(command_a, dtype=np.float64)
+    dt = 1.0 / loop.fs_hz
+    a = math.exp(-dt / loop.tau_s) if loop.tau_s > 0.0 else 0.0
+    lag = loop.dead_cycles + 1
+    n = u.shape[0]
+    shifted = np.zeros_like(u)
+    if n > lag:
+        shifted[lag:] = u[: n - lag]
+    i = signal.lfilter([1.0 - a], [1.0, -a], shifted, axis=0)
+    k = np.arange(n, dtype=np.float64)
+    ahead = k + ripple_offset_s(loop) / dt
+    if i.ndim == 1:
+        return np.asarray(np.interp(ahead, k, i), dtype=np.float64)
+    return np.column_stack([np.interp(ahead, k, col) for col in i.T])

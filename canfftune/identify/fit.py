@@ -17,7 +17,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import linalg
+from scipy import linalg, ndimage
 
 from ..errors import IdentificationError
 from .signals import FloatArray, current_loop_model, derivative, keep_mask, lowpass_zero_phase
@@ -106,12 +106,17 @@ class Identification:
 
 @dataclass(frozen=True)
 class FitData:
-    """The conditioned signals the fit used, for plots: torque measured vs model [N·m]."""
+    """The conditioned signals the fit used (for plots and the checks of
+    :mod:`canfftune.identify.trust`): torque measured vs model [N·m], the samples kept, and the
+    filtered velocity [rad/s], acceleration [rad/s²] and sign column."""
 
     t_s: FloatArray
     torque_nm: FloatArray
     model_nm: FloatArray
     keep: NDArray[np.bool_]
+    velocity_rad_s: FloatArray | None = None
+    acceleration_rad_s2: FloatArray | None = None
+    sign: FloatArray | None = None
 
 
 def _require_finite(name: str, x: FloatArray) -> None:
@@ -193,6 +198,33 @@ class _Conditioned:
     current: FittedCurrent
 
 
+def bridge_invalid(x: FloatArray, valid: NDArray[np.bool_] | None) -> FloatArray:
+    """``x`` with its invalid samples (``valid`` False) replaced by the straight line between
+    the valid ones around them (the filter then sees no step; the fit leaves them out)."""
+    x = np.asarray(x, dtype=np.float64)
+    if valid is None or bool(np.all(valid)) or not np.any(valid):
+        return x
+    k = np.arange(x.size, dtype=np.float64)
+    return np.asarray(np.interp(k, k[valid], x[valid]), dtype=np.float64)
+
+
+def _bridged(
+    velocity_rad_s: FloatArray,
+    currents: tuple[FloatArray | None, FloatArray | None],
+    ok: NDArray[np.bool_] | None,
+) -> tuple[FloatArray, tuple[FloatArray | None, FloatArray | None]]:
+    """Velocity and currents with their invalid samples bridged (:func:`bridge_invalid`)."""
+    if ok is not None and ok.shape != np.shape(velocity_rad_s):
+        raise IdentificationError(
+            f"valid has {ok.size} samples, velocity {np.size(velocity_rad_s)}"
+        )
+    a, c = currents
+    return bridge_invalid(velocity_rad_s, ok), (
+        None if a is None else bridge_invalid(a, ok),
+        None if c is None else bridge_invalid(c, ok),
+    )
+
+
 def _check_inputs(
     fs_hz: float,
     w: FloatArray,
@@ -229,6 +261,7 @@ def _condition(
     i: FloatArray,
     which: FittedCurrent,
     s: FitSettings,
+    valid: NDArray[np.bool_] | None = None,
 ) -> _Conditioned:
     """Filter torque, velocity and the sign column alike, differentiate, and keep the samples
     away from standstill and from the filter's start-up at both ends."""
@@ -243,6 +276,10 @@ def _condition(
     edge = int(math.ceil(fs_hz / s.cutoff_hz))  # filter start-up transients at both ends
     keep[:edge] = False
     keep[-edge:] = False
+    if valid is not None and not bool(np.all(valid)):
+        # an invalid sample and the filter's reach around it (bridged, not measured)
+        bad = ndimage.maximum_filter1d((~valid).astype(np.uint8), size=2 * edge + 1)
+        keep &= ~bad.astype(bool)
     return _Conditioned(torque, wf, sf, acc, keep, which)
 
 
@@ -335,18 +372,22 @@ def fit_axis(
     current_a: FloatArray | None = None,
     current_cmd_a: FloatArray | None = None,
     settings: FitSettings | None = None,
+    valid: NDArray[np.bool_] | None = None,
 ) -> tuple[Identification, FitData]:
     """Identify J [kg·m²], B [N·m·s/rad], Mf [N·m], Ma [N·m] from uniformly sampled velocity
     [rad/s] at ``fs_hz`` [Hz] and current [A] (measured, or the command, see
-    :func:`choose_current`) with the torque constant ``kt_nm_per_a`` [N·m/A].
+    :func:`choose_current`) with the torque constant ``kt_nm_per_a`` [N·m/A]. Samples marked
+    not ``valid`` (lost or made up by the capture; they may be NaN) are bridged for the filter
+    and left out of the fit with the filter's reach around them.
 
     Raises IdentificationError, with what to change, when the data cannot identify the axis.
     """
     s = settings or FitSettings()
-    w = np.asarray(velocity_rad_s, dtype=np.float64)
-    _check_inputs(fs_hz, w, kt_nm_per_a, (current_a, current_cmd_a), s)
-    i, which = choose_current(current_a, current_cmd_a, fs_hz, s)
-    c = _condition(fs_hz, w, kt_nm_per_a, i, which, s)
+    ok = None if valid is None else np.asarray(valid, dtype=bool)
+    w, cur = _bridged(velocity_rad_s, (current_a, current_cmd_a), ok)
+    _check_inputs(fs_hz, w, kt_nm_per_a, cur, s)
+    i, which = choose_current(cur[0], cur[1], fs_hz, s)
+    c = _condition(fs_hz, w, kt_nm_per_a, i, which, s, ok)
     _check_excitation(c, s)
     keep = c.keep
     n_keep = int(keep.sum())
@@ -379,5 +420,8 @@ def fit_axis(
         torque_nm=c.torque_nm,
         model_nm=model,
         keep=keep,
+        velocity_rad_s=c.velocity_rad_s,
+        acceleration_rad_s2=c.acceleration_rad_s2,
+        sign=c.sign,
     )
     return ident, data

@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy import signal
 
 from ..errors import IdentificationError
@@ -28,6 +29,8 @@ from .signals import FloatArray
 #: default model orders (poles, zeros), largest dead time tried [samples], Steiglitz-McBride
 #: iterations
 NA, NB, MAX_DELAY, ITERATIONS = 3, 4, 2, 25
+#: Steiglitz-McBride stops once no pole coefficient moves by more than this
+CONVERGED = 1e-7
 #: a response whose simulation explains less than this of the error's variance is refused
 MIN_SIM_R2 = 0.95
 
@@ -55,6 +58,37 @@ class LoopResponse:
     def dc_gain_rad_per_nm(self) -> float:
         """Steady-state error per N·m of constant torque [rad/N·m] (0 with integral action)."""
         return float(sum(self.b) / sum(self.a))
+
+
+def still_samples(position_rad: FloatArray) -> NDArray[np.bool_]:
+    """Samples at which the axis stood still: the position did not change since the sample
+    before (held by static friction, or stopped)."""
+    x = np.asarray(position_rad, dtype=np.float64)
+    return np.concatenate([[True], np.diff(x) == 0.0]) if x.size else np.zeros(0, dtype=bool)
+
+
+def needed_torque(
+    params: tuple[float, float, float, float],
+    acc_rad_s2: FloatArray,
+    vel_rad_s: FloatArray,
+    position_rad: FloatArray,
+    motor_torque_nm: FloatArray | None = None,
+) -> FloatArray:
+    """The torque [N·m] the axis needed to follow the demand (acceleration [rad/s²], velocity
+    [rad/s]) with ``params`` = (J [kg·m²], B [N·m·s/rad], Mf [N·m], Ma [N·m]): the input the
+    loop answers with its tracking error. The friction is the Coulomb friction of the *actual*
+    motion (the sign of the actual position's change, ``position_rad``); where the axis stood
+    still, static friction held it and took whatever the motor applied, so with the motor
+    torque [N·m] (Kt times the torque-producing current) the friction there is that torque
+    less the constant one: the loop stays linear in this input through standstills."""
+    j, b, mf, ma = params
+    x = np.asarray(position_rad, dtype=np.float64)
+    step = np.gradient(x) if x.size > 1 else np.zeros_like(x)
+    friction = mf * np.sign(step)
+    if motor_torque_nm is not None:
+        still = still_samples(x)
+        friction = np.where(still, np.asarray(motor_torque_nm, dtype=np.float64) - ma, friction)
+    return np.asarray(j * acc_rad_s2 + b * vel_rad_s + friction + ma, dtype=np.float64)
 
 
 def _lagged(x: FloatArray, start: int, lags: range) -> FloatArray:
@@ -95,7 +129,11 @@ def _steiglitz_mcbride(
             [-_lagged(yf, start, range(1, na + 1)), _lagged(uf, start, range(d, d + nb))]
         )
         theta, *_ = np.linalg.lstsq(x, yf[start:], rcond=None)
-        a = _stable(np.concatenate([[1.0], theta[:na]]))
+        a_new = _stable(np.concatenate([[1.0], theta[:na]]))
+        done = a_new.size == a.size and float(np.max(np.abs(a_new - a))) < CONVERGED
+        a = a_new
+        if done:
+            break
     return a, _fit_b(a, u, y, nb, d)
 
 

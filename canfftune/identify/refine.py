@@ -1,20 +1,33 @@
-"""Refine the feedforward's parameters from the tracking error a validation move left.
+"""Predict the tracking error a set of feedforward parameters leaves, and refine the parameters
+from the error a validation move with them left.
 
-Iterative feedforward tuning: the error of a run with feedforward is the loop's answer to the
-torque the feedforward did not supply. Written in the four basis signals of the feedforward
-(acceleration [rad/s²], velocity [rad/s], sign of velocity, constant 1) as the drive applied
-them, that missing torque is ``dJ*acc + dB*vel + dMf*sign + dMa``, so
+Iterative feedforward tuning. With ``G`` the loop's response from torque to tracking error
+(:class:`~canfftune.identify.loop.LoopResponse`), the error of a move with feedforward is the
+loop's answer to the torque the feedforward did not supply::
 
-    e = G(dJ*acc + dB*vel + dMf*sign + dMa) + noise
+    e = G(nominal @ p_true - applied @ p)
 
-with ``G`` the :class:`~canfftune.identify.loop.LoopResponse` from torque to error. Each basis
-signal is passed through ``G`` and the error regressed on them (least squares, QR); the
-parameters of the next trial are the present ones plus the correction. Timing the tool knows
-(current-loop lag, a torque offset held over a cycle, latency) belongs in the basis signals as
-applied, not in the parameters, so the refined parameters stay physical.
+``nominal`` holds the four basis signals of the motion the drive's position loop follows
+(acceleration [rad/s²], velocity [rad/s], sign of velocity, constant 1: the torque the axis needs
+per unit of J, B, Mf, Ma) and ``applied`` the same four as the drive's feedforward puts them on
+the axis (evaluated ahead by its lead, held over a cycle, through the current loop):
+:class:`FeedforwardBasis`, which the motion path computes for its own timing. So the
+timing the tool knows is modelled, not folded into the parameters:
 
-Standard errors come from batch means of the scores (the residual is correlated by the loop).
-Pure numpy/scipy on SI arrays; no I/O.
+- the error the parameters ``p`` should leave is ``G((nominal - applied) @ p)`` (the timing
+  residual, :func:`predict_error`);
+- subtracting it from a measured error leaves ``G(nominal @ (p_true - p))``: the correction is
+  the least-squares regression of that on the basis signals through ``G``
+  (:func:`correction`).
+
+Where the axis stands still, static friction holds it with whatever torque it gets: the loop is
+not linear there. Those samples are left out, and the loop's unknown state when the axis moves
+again gets free-response regressors of its own. A Coulomb-friction or constant-torque error is
+a torque step at a start, whose answer is a free response too: the tracking error refines J and
+B, and reports Mf and Ma as not fitted (:data:`REFINABLE`). The loop colours the noise: the
+regression is prewhitened by an autoregressive filter fitted to its own residual (generalised
+least squares), and the standard errors come from batch means of the whitened scores. Pure
+numpy/scipy on SI arrays; no I/O.
 """
 
 from __future__ import annotations
@@ -23,29 +36,93 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import linalg
+from numpy.typing import NDArray
+from scipy import linalg, ndimage, signal
 
 from ..errors import IdentificationError
-from .loop import LoopResponse
+from .loop import LoopResponse, still_samples
 from .signals import FloatArray
 
 #: the four parameters, in the order of the basis signals
 NAMES = ("J_kgm2", "B_nms_per_rad", "Mf_nm", "Ma_nm")
+#: the parameters a tracking error can correct: J and B (Coulomb friction and the constant show
+#: only as steps at the starts, which the loop's unknown state after a standstill absorbs)
+REFINABLE = (True, True, False, False)
 #: two-sided 95 % quantile (large sample)
 Z95 = 1.959963984540054
+#: order of the autoregressive filter that whitens the regression's residual
+AR_ORDER = 8
+
+Params = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class FeedforwardBasis:
+    """The feedforward's four basis signals along one move, sampled like its recording at
+    ``fs_hz`` [Hz], columns acceleration [rad/s²], velocity [rad/s], sign of velocity,
+    constant: ``nominal`` of the motion the drive's position loop follows, ``applied`` as the
+    drive's feedforward puts them on the axis (so ``applied @ p`` is the feedforward torque
+    [N·m] of the parameters ``p``)."""
+
+    nominal: FloatArray
+    applied: FloatArray
+    fs_hz: float
+
+    def __post_init__(self) -> None:
+        n = np.shape(self.nominal)
+        if len(n) != 2 or n[1] != 4 or np.shape(self.applied) != n:
+            raise IdentificationError(
+                f"a feedforward basis is two n x 4 arrays, got {np.shape(self.nominal)} and "
+                f"{np.shape(self.applied)}"
+            )
+
+    def moving(self) -> NDArray[np.bool_]:
+        """Samples at which the demand moves."""
+        return np.asarray(self.nominal[:, 1] != 0.0)
+
+    def timing_residual_nm(self, params: Params) -> FloatArray:
+        """The torque [N·m] the feedforward of ``params`` misses by its timing alone, while the
+        demand moves (0 at standstill, where static friction takes it)."""
+        p = np.asarray(params, dtype=np.float64)
+        return np.asarray((self.nominal - self.applied) @ p * self.moving(), dtype=np.float64)
+
+
+def predict_error(basis: FeedforwardBasis, params: Params, response: LoopResponse) -> FloatArray:
+    """The tracking error [rad] the feedforward of ``params`` should leave along the move: the
+    loop's answer to its timing residual (:meth:`FeedforwardBasis.timing_residual_nm`)."""
+    return response.apply(basis.timing_residual_nm(params))
 
 
 @dataclass(frozen=True)
 class Correction:
     """The correction to add to J [kg·m²], B [N·m·s/rad], Mf [N·m], Ma [N·m], with standard
-    errors, the share of the error's variance it explains and the RMS error it leaves [rad].
-    ``fitted`` says which were estimated (a basis the move does not excite is left at 0)."""
+    errors (SI); ``fitted`` says which were estimated (the constant never is, and a basis the
+    move does not excite is left at 0). ``r2`` is the share of the regressed error's variance
+    explained, ``rms_left_rad`` the RMS of what the regression leaves on the rows used (noise,
+    what the model misses), ``rms_error_rad`` the RMS of the measured error and
+    ``rms_after_rad`` that of the measured error less the part :meth:`step` removes (same rows),
+    ``peak_left_rad`` the peak error [rad] the parameters corrected by :meth:`step` should
+    leave over the whole move; ``restarts`` counts the starts from standstill that got
+    free-response regressors."""
 
-    delta: tuple[float, float, float, float]
-    stderr: tuple[float, float, float, float]
+    delta: Params
+    stderr: Params
     fitted: tuple[bool, bool, bool, bool]
     r2: float
     rms_left_rad: float
+    peak_left_rad: float
+    restarts: int
+    rms_error_rad: float = math.nan
+    rms_after_rad: float = math.nan
+
+    @property
+    def expected_rms_gain(self) -> float:
+        """The share by which :meth:`step` should cut the RMS error (conservative: what the
+        wrong parameters did through the loop's state after a standstill is counted as
+        staying)."""
+        if not self.rms_error_rad > 0:
+            return 0.0
+        return 1.0 - self.rms_after_rad / self.rms_error_rad
 
     def as_dict(self) -> dict[str, dict[str, float | bool]]:
         """Per parameter: the correction, its standard error (SI) and whether it was fitted."""
@@ -61,12 +138,43 @@ class Correction:
             for d, s, f in zip(self.delta, self.stderr, self.fitted, strict=True)
         )
 
+    def step(self, z: float = Z95) -> Params:
+        """The correction to apply: each fitted component beyond ``z`` standard errors (the
+        others stay where they are rather than move by noise)."""
+        return tuple(  # type: ignore[return-value]
+            d if f and abs(d) > z * s else 0.0
+            for d, s, f in zip(self.delta, self.stderr, self.fitted, strict=True)
+        )
 
-def basis_signals(acc_rad_s2: FloatArray, vel_rad_s: FloatArray) -> FloatArray:
-    """The four feedforward basis signals (columns: acceleration, velocity, sign, constant)."""
-    a = np.asarray(acc_rad_s2, dtype=np.float64)
-    v = np.asarray(vel_rad_s, dtype=np.float64)
-    return np.column_stack([a, v, np.sign(v), np.ones_like(v)])
+
+def moving_rows(
+    position_rad: FloatArray, demand_moving: NDArray[np.bool_], guard: int
+) -> NDArray[np.bool_]:
+    """The samples the loop is linear on: the demand moves and the actual position
+    (``position_rad``) changed, with ``guard`` samples either side of every standstill left
+    out too."""
+    still = still_samples(position_rad) | ~np.asarray(demand_moving, dtype=bool)
+    if guard > 0:
+        still = ndimage.maximum_filter1d(
+            still.astype(np.uint8), size=2 * guard + 1, mode="nearest"
+        ).astype(bool)
+    return np.asarray(~still)
+
+
+def _restart_columns(rows: NDArray[np.bool_], a: FloatArray) -> list[FloatArray]:
+    """Free responses of ``1/A(z)`` (one per lag up to the order) from each start of a run of
+    ``rows``: the loop's unknown state after a standstill."""
+    starts = np.flatnonzero(rows & ~np.concatenate([[False], rows[:-1]]))
+    cols: list[FloatArray] = []
+    n, order = rows.size, a.size - 1
+    for s0 in starts:
+        for lag in range(order):
+            if s0 + lag >= n:
+                break
+            imp = np.zeros(n)
+            imp[s0 + lag] = 1.0
+            cols.append(np.asarray(signal.lfilter([1.0], a, imp), dtype=np.float64))
+    return cols
 
 
 def _batch_stderr(x: FloatArray, resid: FloatArray, r_inv: FloatArray, block: int) -> FloatArray:
@@ -82,43 +190,95 @@ def _batch_stderr(x: FloatArray, resid: FloatArray, r_inv: FloatArray, block: in
     return np.sqrt(np.maximum(np.diag(inv @ omega @ inv), 0.0))
 
 
+def _check(error: FloatArray, basis: FeedforwardBasis, rows: NDArray[np.bool_]) -> None:
+    if basis.nominal.shape[0] != error.size or rows.shape != error.shape:
+        raise IdentificationError(
+            f"the error has {error.size} samples, the basis {basis.nominal.shape[0]} and the "
+            f"row mask {rows.size}: they must describe the same move"
+        )
+    if not (np.all(np.isfinite(error)) and np.all(np.isfinite(basis.nominal))):
+        raise IdentificationError("tracking error or basis has NaN/inf samples")
+    if int(rows.sum()) < 100:
+        raise IdentificationError(
+            f"only {int(rows.sum())} samples of the move are in motion: too few to refine from"
+        )
+
+
+def _prewhiten(
+    y: FloatArray, x: FloatArray, rows: NDArray[np.bool_], order: int
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """``y`` and the columns of ``x`` through the AR(``order``) filter that whitens the
+    residual of a first least-squares fit on ``rows`` (generalised least squares: the loop
+    colours the noise, and ordinary least squares would trust it too much), with the rows
+    whose filter reaches an excluded row left out."""
+    th, *_ = np.linalg.lstsq(x[rows], y[rows], rcond=None)
+    res = np.where(rows, y - x @ th, 0.0)
+    ok = rows.copy()
+    for k in range(1, order + 1):
+        ok &= np.concatenate([np.zeros(k, dtype=bool), rows[:-k]])
+    lagged = np.column_stack([np.concatenate([np.zeros(k), res[:-k]]) for k in range(1, order + 1)])
+    ar, *_ = np.linalg.lstsq(lagged[ok], res[ok], rcond=None)
+    filt = np.concatenate([[1.0], -ar])
+    yw = np.asarray(signal.lfilter(filt, [1.0], y), dtype=np.float64)
+    xw = np.asarray(signal.lfilter(filt, [1.0], x, axis=0), dtype=np.float64)
+    return yw, xw, ok
+
+
+def _solve(
+    y: FloatArray, x: FloatArray, rows: NDArray[np.bool_], block: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Least squares (QR on scaled columns) over ``rows``: solution, batch-means standard
+    errors and residual."""
+    scale = np.sqrt(np.mean(x[rows] ** 2, axis=0))
+    scale = np.where(scale > 0, scale, 1.0)
+    xs = x[rows] / scale
+    q, r = linalg.qr(xs, mode="economic")
+    theta = linalg.solve_triangular(r, q.T @ y[rows]) / scale
+    resid = y[rows] - x[rows] @ theta
+    r_inv = linalg.solve_triangular(r, np.eye(r.shape[0]))
+    return theta, _batch_stderr(xs, resid, r_inv, block) / scale, resid
+
+
 def correction(
     error_rad: FloatArray,
-    basis: FloatArray,
+    basis: FeedforwardBasis,
+    params: Params,
     response: LoopResponse,
+    rows: NDArray[np.bool_],
     block_s: float = 0.1,
     min_share: float = 1e-3,
 ) -> Correction:
-    """Regress the tracking error [rad] of a run with feedforward on the ``basis`` signals (as
-    from :func:`basis_signals`, as the drive applied them) passed through ``response``.
-    A basis whose filtered signal is below ``min_share`` of the largest one (not excited) is
-    not fitted. Raises IdentificationError for mismatched or non-finite input."""
+    """Regress the tracking error [rad] a move with the feedforward of ``params`` left, less
+    the error its timing alone should leave, on the basis signals through ``response``
+    (module docstring), over ``rows`` (:func:`moving_rows`), prewhitened
+    (:data:`AR_ORDER`). A basis whose filtered signal is below ``min_share`` of the largest
+    one is not fitted. Raises IdentificationError for mismatched or non-finite input."""
     e = np.asarray(error_rad, dtype=np.float64)
-    phi = np.asarray(basis, dtype=np.float64)
-    if phi.ndim != 2 or phi.shape != (e.size, 4):
-        raise IdentificationError(f"basis must be {e.size} x 4, got {phi.shape}")
-    if not (np.all(np.isfinite(e)) and np.all(np.isfinite(phi))):
-        raise IdentificationError("tracking error or basis has NaN/inf samples")
-    cols = np.column_stack([response.apply(phi[:, k]) for k in range(4)])
-    size = np.sqrt(np.mean(cols**2, axis=0))
-    scale = np.where(size > 0, size, 1.0)
-    use = size > min_share * float(np.max(size))
-    x = cols[:, use] / scale[use]
-    q, r = linalg.qr(x, mode="economic")
-    theta = linalg.solve_triangular(r, q.T @ e)
-    resid = e - x @ theta
-    r_inv = linalg.solve_triangular(r, np.eye(r.shape[0]))
+    rows = np.asarray(rows, dtype=bool)
+    _check(e, basis, rows)
+    y = e - predict_error(basis, params, response)
+    cols = np.column_stack([response.apply(basis.nominal[:, k]) for k in range(4)])
+    size = np.sqrt(np.mean(cols[rows] ** 2, axis=0))
+    use = (size > min_share * float(np.max(size))) & np.array(REFINABLE)
+    restart = _restart_columns(rows, np.asarray(response.a, dtype=np.float64))
+    x_all = np.column_stack([cols[:, use], *restart]) if restart else cols[:, use]
+    yw, xw, rows_w = _prewhiten(y, x_all, rows, AR_ORDER)
     block = max(int(round(block_s * response.fs_hz)), 1)
-    se = _batch_stderr(x, resid, r_inv, block)
+    theta, se, resid = _solve(yw, xw, rows_w, block)
+    k = int(use.sum())
     delta, stderr = np.zeros(4), np.full(4, math.nan)
-    delta[use] = theta / scale[use]
-    stderr[use] = se / scale[use]
-    sst = float(e @ e)
-    r2 = 1.0 - float(resid @ resid) / sst if sst > 0 else 0.0
+    delta[use], stderr[use] = theta[:k], se[:k]
+    step = np.where(use & (np.abs(delta) > Z95 * np.nan_to_num(stderr, nan=np.inf)), delta, 0.0)
+    fix = cols @ step
+    sst = float(yw[rows_w] @ yw[rows_w])
     return Correction(
         tuple(float(v) for v in delta),  # type: ignore[arg-type]
         tuple(float(v) for v in stderr),  # type: ignore[arg-type]
         tuple(bool(u) for u in use),  # type: ignore[arg-type]
-        r2,
-        float(np.sqrt(np.mean(resid**2))),
+        1.0 - float(resid @ resid) / sst if sst > 0 else 0.0,
+        float(np.sqrt(np.mean((y - x_all @ theta)[rows] ** 2))),
+        float(np.max(np.abs(e - fix))),
+        len(restart) // max(len(response.a) - 1, 1),
+        float(np.sqrt(np.mean(e[rows] ** 2))),
+        float(np.sqrt(np.mean((e - fix)[rows] ** 2))),
     )

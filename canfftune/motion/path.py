@@ -11,11 +11,16 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
 
 from ..config.objects import RecorderChannel
 from ..drive.gains import GainStore
 from ..drive.recording import Recording
+from ..identify.current_loop import CurrentLoop, applied_current
+from ..identify.refine import FeedforwardBasis
+from ..identify.signals import FloatArray
 from ..planning.trajectory import Trajectory
 
 
@@ -83,3 +88,68 @@ class MotionPath(Protocol):
     def stats(self) -> Sequence[Mapping[str, Any]]:
         """What the path saw on the bus in each run so far (for reports; may be empty)."""
         ...
+
+
+@runtime_checkable
+class AppliesFeedforward(Protocol):
+    """A motion path that knows how its drive applies the feedforward along a move (the hook
+    the prediction and the refinement of the gains use; a path without it gets
+    :func:`trajectory_basis`)."""
+
+    def feedforward_basis(
+        self, traj: Trajectory, lead_s: float, loop: CurrentLoop
+    ) -> FeedforwardBasis:
+        """The four basis signals of ``traj`` (acceleration [rad/s²], velocity [rad/s], sign of
+        velocity, 1) sampled like this path's recording of it: ``nominal`` of the demand the
+        drive's position loop follows (as the drive interpolates and quantises it), ``applied``
+        as the drive's feedforward puts each on the axis, per unit of J, B, Mf, Ma: evaluated
+        ``lead_s`` [s] ahead (the drive's lead parameter as written, 0 without one), with the
+        path's own timing (a value held over a cycle, a latency), through the current loop
+        ``loop`` from rest at enabling (:func:`~canfftune.identify.current_loop.applied_current`).
+        Pure: no I/O."""
+        ...
+
+
+def _ahead(x: FloatArray, cycles: float) -> FloatArray:
+    """``x`` evaluated ``cycles`` samples ahead (linear interpolation; 0 past the end, where the
+    drive holds the last demand)."""
+    if cycles <= 0.0:
+        return x
+    k = np.arange(x.size + 1, dtype=np.float64)
+    return np.asarray(np.interp(k[:-1] + cycles, k, np.append(x, 0.0), right=0.0))
+
+
+def demand_basis(
+    acc_rad_s2: FloatArray,
+    vel_rad_s: FloatArray,
+    fs_hz: float,
+    lead_s: float,
+    loop: CurrentLoop,
+) -> FeedforwardBasis:
+    """The basis of a drive that adds its feedforward of the demand's own acceleration [rad/s²]
+    and velocity [rad/s] (one value per cycle at ``fs_hz`` [Hz]) evaluated ``lead_s`` [s] ahead,
+    held over the cycle, through the current loop ``loop``."""
+    acc = np.asarray(acc_rad_s2, dtype=np.float64)
+    vel = np.asarray(vel_rad_s, dtype=np.float64)
+    ones = np.ones_like(vel)
+    nominal = np.column_stack([acc, vel, np.sign(vel), ones])
+    cycles = lead_s * fs_hz
+    va = _ahead(vel, cycles)
+    command = np.column_stack([_ahead(acc, cycles), va, np.sign(va), ones])
+    return FeedforwardBasis(nominal, applied_current(command, loop), fs_hz)
+
+
+def trajectory_basis(traj: Trajectory, lead_s: float, loop: CurrentLoop) -> FeedforwardBasis:
+    """The basis of a path that does not know better: the planned acceleration and velocity
+    applied as :func:`demand_basis` says."""
+    return demand_basis(traj.acceleration_rad_s2, traj.velocity_rad_s, traj.fs_hz, lead_s, loop)
+
+
+def feedforward_basis(
+    path: MotionPath, traj: Trajectory, lead_s: float, loop: CurrentLoop
+) -> FeedforwardBasis:
+    """The path's own :meth:`AppliesFeedforward.feedforward_basis`, else
+    :func:`trajectory_basis`."""
+    if isinstance(path, AppliesFeedforward):
+        return path.feedforward_basis(traj, lead_s, loop)
+    return trajectory_basis(traj, lead_s, loop)

@@ -11,6 +11,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from ..bus.clock import MONOTONIC, Clock
 from ..drive.cia402 import Cia402State
 from ..drive.drive import Drive
@@ -18,8 +20,10 @@ from ..drive.gains import DriveGains, GainStore
 from ..drive.recording import Recording
 from ..drive.table import ProgramStatus, ProgramTable
 from ..errors import DriveError
+from ..identify.current_loop import CurrentLoop
+from ..identify.refine import FeedforwardBasis
 from ..planning.trajectory import Trajectory
-from .path import Move, Reporter
+from .path import Move, Reporter, demand_basis
 
 
 @dataclass(frozen=True)
@@ -54,6 +58,22 @@ class TablePath:
     def stats(self) -> Sequence[Mapping[str, Any]]:
         """Nothing to report: the drive records by itself."""
         return ()
+
+    def feedforward_basis(
+        self, traj: Trajectory, lead_s: float, loop: CurrentLoop
+    ) -> FeedforwardBasis:
+        """The drive's own feedforward inputs (docs/drive-interface.md): central differences of
+        the setpoints as downloaded (quantised to the table's LSB), the ends held, ``lead_s``
+        [s] ahead by linear interpolation; see
+        :meth:`~canfftune.motion.path.AppliesFeedforward.feedforward_basis`."""
+        u = self.d.units
+        fs = u.fs_hz
+        lsb = np.frombuffer(self.table.table_bytes(traj), dtype="<i4").astype(np.float64)
+        p = lsb / (u.counts_per_rad * u.program_lsb_per_count)
+        padded = np.concatenate([p[:1], p, p[-1:]])
+        vel = 0.5 * (padded[2:] - padded[:-2]) * fs
+        acc = (padded[2:] - 2.0 * padded[1:-1] + padded[:-2]) * fs * fs
+        return demand_basis(acc, vel, fs, lead_s, loop)
 
     def stop(self) -> None:
         """Stop the program table."""

@@ -11,11 +11,15 @@ current_a              A       measured current (torque-producing, Iq)
 current_cmd_a          A       current command (at least one of the two currents)
 position_rad           rad     actual position (optional)
 position_demand_rad    rad     position demand (optional)
+valid                  1       1: captured as it happened, 0: lost, late or made up by the
+                               capture (optional; such rows may hold NaN, the fit leaves them
+                               out)
 =====================  ======  =========================================================
 
 A CSV starts with optional ``# key: value`` metadata lines (``kt_nm_per_a``, ``fs_hz``, ``drive``,
-``profile``...), then one header row, then one row per sample. Writes are atomic (temporary file
-and rename), so a crash never leaves half a trace.
+``profile``, ``loop_hz``: the drive's control rate, ``velocity``: how the velocity column was
+made, one of :data:`VELOCITY_CONVENTIONS`...), then one header row, then one row per sample.
+Writes are atomic (temporary file and rename), so a crash never leaves half a trace.
 """
 
 from __future__ import annotations
@@ -40,7 +44,11 @@ FloatArray = NDArray[np.float64]
 
 REQUIRED = ("t_s", "velocity_rad_s")
 CURRENTS = ("current_a", "current_cmd_a")
-OPTIONAL = ("current_a", "current_cmd_a", "position_rad", "position_demand_rad")
+OPTIONAL = ("current_a", "current_cmd_a", "position_rad", "position_demand_rad", "valid")
+#: the ``velocity`` metadata: the column is the backward difference of the position over the
+#: last sample (half a sample late), the central difference (zero phase), or the velocity at
+#: the instant ``t_s``
+VELOCITY_CONVENTIONS = ("backward", "central", "instant")
 COLUMNS = REQUIRED + OPTIONAL
 #: largest trace accepted (rows): ten times what the drive's recorder holds, two minutes at
 #: 16 kHz; identification needs a few hundred bytes per row, so this bounds memory to ~1 GB
@@ -134,7 +142,16 @@ def make_trace(
             raise TraceError(f"{source}: column {k!r} has {v.size} rows, t_s has {n}")
     if n == 0:
         raise TraceError(f"{source}: the trace has no rows")
-    return Trace(cols, dict(metadata or {}))
+    if "valid" in cols and not np.all((cols["valid"] == 0.0) | (cols["valid"] == 1.0)):
+        raise TraceError(f"{source}: column 'valid' must hold 0 or 1 in every row")
+    meta = dict(metadata or {})
+    conv = meta.get("velocity")
+    if conv is not None and conv not in VELOCITY_CONVENTIONS:
+        raise TraceError(
+            f"{source}: metadata velocity = {conv!r}; expected one of "
+            f"{', '.join(VELOCITY_CONVENTIONS)}"
+        )
+    return Trace(cols, meta)
 
 
 def _header(f: IO[str], source: str) -> tuple[dict[str, str], list[str]]:

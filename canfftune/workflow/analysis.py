@@ -10,13 +10,31 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..config.profile import Limits, Profile
 from ..drive.units import DriveUnits, Gains
 from ..errors import IdentificationError
 from ..identify.current_loop import CurrentLoop, from_profile, identify_current_loop
-from ..identify.fit import CurrentChoice, FitData, FitSettings, Identification, fit_axis
+from ..identify.fit import (
+    CurrentChoice,
+    FitData,
+    FitSettings,
+    Identification,
+    bridge_invalid,
+    fit_axis,
+)
 from ..identify.gains import feedforward_gains
+from ..identify.signals import FloatArray
+from ..identify.trust import (
+    Check,
+    acceleration_check,
+    capture_checks,
+    current_step_check,
+    j_phase_checks,
+    residual_check,
+    trusted,
+)
 from ..traces.trace import Trace
 
 #: without a profile: no feed axis turns faster [rad/s] (about 190 000 rpm) ...
@@ -40,6 +58,16 @@ class Outcome:
     current_loop: CurrentLoop | None = None
     #: whether the gains include the feedforward lead (the drive has such a parameter)
     lead_applied: bool = False
+    #: the checks on the identification itself (:mod:`canfftune.identify.trust`)
+    checks: tuple[Check, ...] = ()
+    #: where the velocity came from ("position": its central difference; "column"; "column,
+    #: re-timed": a backward difference moved back by half a sample)
+    velocity_source: str = "column"
+
+    @property
+    def trusted(self) -> bool:
+        """Every check on the identification passed."""
+        return trusted(self.checks)
 
 
 def fit_settings(
@@ -102,11 +130,87 @@ def current_loop_of(trace: Trace, fs_hz: float, tau_fallback_s: float) -> Curren
     profile's time constant when the trace lacks one of them (or they do not identify it)."""
     cmd, meas = trace.get("current_cmd_a"), trace.get("current_a")
     if cmd is not None and meas is not None:
+        valid = _valid(trace)
+        cmd, meas = bridge_invalid(cmd, valid), bridge_invalid(meas, valid)
         try:
             return identify_current_loop(cmd, meas, fs_hz)
         except IdentificationError:
             pass
     return from_profile(tau_fallback_s, fs_hz)
+
+
+def trace_velocity(trace: Trace) -> tuple[FloatArray, str]:
+    """The velocity [rad/s] to fit and where it came from: the zero-phase central difference
+    of ``position_rad`` when the trace has one (a drive's velocity is often the backward
+    difference, half a sample late: about 0.3 % on J); else the velocity column, moved back
+    by half a sample when the metadata say ``velocity: backward``."""
+    valid = _valid(trace)
+    x = trace.get("position_rad")
+    dt = 1.0 / trace.fs_hz
+    if x is not None and x.size > 1:
+        xb = bridge_invalid(x, valid)
+        if np.all(np.isfinite(xb)):
+            return np.asarray(np.gradient(xb, dt), dtype=np.float64), "position"
+    v = trace.velocity_rad_s
+    if trace.metadata.get("velocity") == "backward" and v.size > 1:
+        k = np.arange(v.size, dtype=np.float64)
+        return np.asarray(np.interp(k + 0.5, k, v), dtype=np.float64), "column, re-timed"
+    return v, "column"
+
+
+def _valid(trace: Trace) -> NDArray[np.bool_] | None:
+    col = trace.get("valid")
+    return None if col is None else np.asarray(col != 0.0)
+
+
+def _meta_float(trace: Trace, key: str) -> float | None:
+    try:
+        v = float(trace.metadata[key])
+    except (KeyError, ValueError):
+        return None
+    return v if math.isfinite(v) and v > 0 else None
+
+
+def trust_checks(
+    trace: Trace,
+    velocity_rad_s: FloatArray,
+    fit: FitData,
+    ident: Identification,
+    loop: CurrentLoop,
+    kt_nm_per_a: float,
+    loop_hz: float | None,
+) -> tuple[Check, ...]:
+    """The checks of :mod:`canfftune.identify.trust` on one identified trace (the drive's loop
+    rate ``loop_hz`` [Hz] if known)."""
+    fs = trace.fs_hz
+    valid = _valid(trace)
+    ok = np.ones(len(trace), dtype=bool) if valid is None else valid
+    currents = [
+        np.abs(c[ok]) for c in (trace.get("current_a"), trace.get("current_cmd_a")) if c is not None
+    ]
+    top_a = max(float(np.max(c, initial=0.0)) for c in currents)
+    block = max(1, int(math.ceil(4.0 * fs / ident.cutoff_hz)))
+    out = j_phase_checks(fit, ident, block)
+    out.append(acceleration_check(velocity_rad_s, fs, fit, ident, abs(kt_nm_per_a) * top_a))
+    measured = trace.get("current_a")
+    if measured is not None:
+        out.append(current_step_check(bridge_invalid(measured, valid), fs, loop.tau_s, top_a))
+    out.append(residual_check(fit))
+    out += capture_checks(fs, ident.cutoff_hz, loop_hz, int((~ok).sum()), len(trace))
+    return tuple(out)
+
+
+def gains_of(
+    params: tuple[float, float, float, float],
+    units: DriveUnits,
+    loop: CurrentLoop | None,
+    with_lead: bool,
+) -> Gains:
+    """The gains (drive units) of ``params`` = (J, B, Mf, Ma) in SI, with the lead that
+    cancels the current loop's lag if ``with_lead``."""
+    j, b, mf, ma = params
+    lead = loop.lead_s if with_lead and loop is not None else None
+    return units.drive_gains(feedforward_gains(j, b, mf, ma, units.kt_nm_per_a, lead_s=lead))
 
 
 def identify_trace(
@@ -132,24 +236,22 @@ def identify_trace(
             f"{PLAUSIBLE_FS_HZ[0]:g}..{PLAUSIBLE_FS_HZ[1]:g} Hz; is t_s in "
             "seconds?"
         )
+    velocity, source = trace_velocity(trace)
     ident, data = fit_axis(
         fs_hz,
-        trace.velocity_rad_s,
+        velocity,
         kt_nm_per_a,
         current_a=trace.get("current_a"),
         current_cmd_a=trace.get("current_cmd_a"),
         settings=settings,
+        valid=_valid(trace),
     )
     loop = current_loop_of(trace, fs_hz, settings.current_loop_tau_s)
+    loop_hz = units.fs_hz if units is not None else _meta_float(trace, "loop_hz")
+    checks = trust_checks(trace, velocity, data, ident, loop, kt_nm_per_a, loop_hz)
     gains = None
     if units is not None:
-        si = feedforward_gains(
-            ident.j_kgm2.value,
-            ident.b_nms_per_rad.value,
-            ident.mf_nm.value,
-            ident.ma_nm.value,
-            units.kt_nm_per_a,
-            lead_s=loop.lead_s if with_lead else None,
-        )
-        gains = units.drive_gains(si)
-    return Outcome(ident, data, gains, loop, with_lead and units is not None)
+        values = tuple(e.value for e in ident.estimates)
+        gains = gains_of(values, units, loop, with_lead)  # type: ignore[arg-type]
+    lead = with_lead and units is not None
+    return Outcome(ident, data, gains, loop, lead, checks, source)

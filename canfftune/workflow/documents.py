@@ -49,6 +49,8 @@ def outcome_json(out: Outcome) -> dict[str, Any]:
         if out.gains is None
         else {name: {"value": g.value, "unit": g.unit} for name, g in out.gains.as_dict().items()},
         "current_loop": current_loop_json(out),
+        "checks": [c.as_dict() for c in out.checks],
+        "trusted": out.trusted,
         "fit": {
             "r2": ident.r2,
             "rms_nm": ident.rms_nm,
@@ -58,6 +60,7 @@ def outcome_json(out: Outcome) -> dict[str, Any]:
             "current": ident.current,
             "cutoff_hz": ident.cutoff_hz,
             "fs_hz": ident.fs_hz,
+            "velocity": out.velocity_source,
         },
     }
 
@@ -66,6 +69,7 @@ def result_json(res: TuneResult) -> dict[str, Any]:
     """The JSON object of ``tune --json`` (the keys of ``identify --json`` and the run's)."""
     out: dict[str, Any] = outcome_json(res.outcome) if res.outcome is not None else {}
     out["tracking"] = res.tracking.as_dict() if res.tracking is not None else None
+    out["validation"] = res.proof.as_dict() if res.proof is not None else None
     out["files"] = {
         "trace": res.files.get("trace"),
         "backup": res.files.get("backup"),

@@ -1,7 +1,8 @@
 """The commissioning workflow of one axis, step by step (:class:`Step`)::
 
-    connect -> check -> backup -> excite -> capture -> identify -> validate (no FF) -> write
-    + verify -> validate (with FF) -> store, or roll back
+    connect -> check -> backup -> excite -> capture -> identify (+ checks, loop response) ->
+    validate (no FF) -> write + verify -> validate (with FF) [-> refine: write + validate]... ->
+    keep the best (if it reaches the share of its prediction) -> store, or roll back
 
 :class:`Run` talks to the drive through :class:`~canfftune.drive.drive.Drive`, moves it
 through a :class:`~canfftune.motion.path.MotionPath` (which also says where the gains live)
@@ -13,7 +14,9 @@ on disk.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
+import functools
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -34,20 +37,23 @@ from ..errors import (
     CanfftuneError,
     Declined,
     DriveError,
+    IdentificationError,
     TuneFailed,
-    ValidationError,
 )
-from ..motion.path import MotionPath, Move, Reporter
+from ..identify.current_loop import CurrentLoop
+from ..identify.trust import failures
+from ..motion.path import MotionPath, Move, Reporter, feedforward_basis
 from ..motion.select import make_path
 from ..motion.table import Polling
 from ..planning.trajectory import Trajectory
 from ..traces.files import write_new_json
 from ..traces.trace import write_trace
 from . import interrupts
-from .analysis import Outcome, fit_settings, identify_trace
+from .analysis import Outcome, fit_settings, gains_of, identify_trace
 from .backup import backup_document
 from .checks import check_gains, check_validation_current, describe_program, plan_programs
 from .rollback import UNTOUCHED, Left, Rollback
+from .validation import Proof, Prover, Tracking, fit_loop, refusal, tracking_of
 
 IDENT_CHANNELS: tuple[RecorderChannel, ...] = (
     "position_demand",
@@ -78,8 +84,9 @@ class TuneOptions:
     """How to run: the run folder, store after a good validation, stop before the first motion,
     how the table path polls its program, the settling standstill before each validation move
     [s] (the position loop settles with the gains in force; not counted in the tracking error),
-    the test program's repeats in one recording, the bus (kept in the backup as a hint), and the
-    clock every wait uses."""
+    the test program's repeats in one recording, the bus (kept in the backup as a hint), the
+    clock every wait uses, and the most refinement iterations (None: up to three, each only
+    if the measured error says it pays; :mod:`.validation`)."""
 
     out_dir: Path
     store: bool = False
@@ -89,41 +96,14 @@ class TuneOptions:
     repeat: int = 1
     bus: Mapping[str, Any] | None = None
     clock: Clock = MONOTONIC
-
-
-@dataclass(frozen=True)
-class Tracking:
-    """Tracking error of the validation move, position counts."""
-
-    peak_before_counts: float
-    peak_after_counts: float
-    rms_before_counts: float
-    rms_after_counts: float
-
-    @property
-    def ratio(self) -> float:
-        """Peak without / with feedforward (inf for a zero error with it)."""
-        return (
-            self.peak_before_counts / self.peak_after_counts
-            if self.peak_after_counts > 0
-            else math.inf
-        )
-
-    def as_dict(self) -> dict[str, float]:
-        """The fields and the ratio, for JSON."""
-        return {
-            "peak_before_counts": self.peak_before_counts,
-            "peak_after_counts": self.peak_after_counts,
-            "ratio": self.ratio,
-            "rms_before_counts": self.rms_before_counts,
-            "rms_after_counts": self.rms_after_counts,
-        }
+    refine: int | None = None
 
 
 @dataclass(frozen=True)
 class TuneResult:
     """A finished run: the identification (None after a dry run), the gains written (drive
-    units), the tracking, the files, whether stored, the final state, identity and backup."""
+    units), the tracking, the files, whether stored, the final state, identity and backup, and
+    what the validations proved (prediction, refinement)."""
 
     outcome: Outcome | None
     written: Mapping[str, float | int]
@@ -133,16 +113,7 @@ class TuneResult:
     final_state: str
     identity: tuple[int, int, int]
     backup: Mapping[str, float | int] = field(default_factory=dict)
-
-
-def tracking_of(rec: Recording) -> tuple[float, float]:
-    """Peak and RMS of |position demand - position actual| [counts], from the first moving
-    sample of the demand to the end (the settling standstill before it is not counted)."""
-    demand = rec.channels["position_demand"]
-    moving = np.flatnonzero(demand != demand[0])
-    start = max(int(moving[0]) - 1, 0) if moving.size else 0
-    e = demand[start:] - rec.channels["position_actual"][start:]
-    return float(np.max(np.abs(e))), float(np.sqrt(np.mean(e**2)))
+    proof: Proof | None = None
 
 
 class Run:
@@ -220,16 +191,17 @@ class Run:
             )
         rec = self._excite(ident_prog)
         self._capture(rec)
-        out, target = self._identify(rec, val_prog)
+        out, target, prover = self._identify(rec, ident_prog, val_prog)
         before = self._validate(val_prog, with_ff=False)
-        self._write(target)
-        after = self._validate(val_prog, with_ff=True)
+        after, target, proof = self._prove(prover, val_prog, out, target, before)
         self.ui.step("disabling the drive")
         final = disabled_text(self.d.disable())
         self._save_trace("validation_after", after, "validation with feedforward")
-        tracking = self._compare(before, after)
+        tracking = self._compare(before, after, proof)
         stored = self._store()
-        return TuneResult(out, target, tracking, dict(self.files), stored, final, identity, backup)
+        return TuneResult(
+            out, target, tracking, dict(self.files), stored, final, identity, backup, proof
+        )
 
     # --- the steps ----------------------------------------------------------------------------
     def _connect(self) -> tuple[int, int, int]:
@@ -286,8 +258,8 @@ class Run:
         self._save_trace("trace", rec, "identification")
 
     def _identify(
-        self, rec: Recording, val_prog: Trajectory
-    ) -> tuple[Outcome, dict[str, float | int]]:
+        self, rec: Recording, ident_prog: Trajectory, val_prog: Trajectory
+    ) -> tuple[Outcome, dict[str, float | int], Prover]:
         self._step(Step.IDENTIFY, "identifying the axis")
         prof, d = self.profile, self.d
         lead = d.has("ff_lead")
@@ -299,28 +271,96 @@ class Run:
             prof.limits,
             with_lead=lead,
         )
-        if out.current_loop is not None:
-            cl = out.current_loop
-            self.ui.step(
-                f"current loop ({cl.source}): tau {cl.tau_s * 1e3:.3f} ms, dead time "
-                f"{cl.dead_cycles} cycles; feedforward lead {cl.lead_s * 1e3:.3f} ms"
-                + ("" if lead else " (the drive has no lead parameter)")
-            )
-        if out.gains is None:  # identify_trace computes them whenever it has the units
+        cl = out.current_loop
+        if out.gains is None or cl is None:  # identify_trace computes them
             raise DriveError("no gains were computed")
-        values = {n: float(v) for n, v in out.gains.values().items()}
-        check_gains(values, prof)
-        check_validation_current(val_prog, out.ident, prof)
-        return out, {n: self.path.gains.stored_value(n, v) for n, v in values.items()}
-
-    def _validate(self, val_prog: Trajectory, with_ff: bool) -> Recording:
-        self._step(
-            Step.VALIDATE,
-            "validation move with the new feedforward"
-            if with_ff
-            else "validation move without feedforward",
+        self.ui.step(
+            f"current loop ({cl.source}): tau {cl.tau_s * 1e3:.3f} ms, dead time "
+            f"{cl.dead_cycles} cycles; feedforward lead {cl.lead_s * 1e3:.3f} ms"
+            + ("" if lead else " (the drive has no lead parameter)")
         )
-        label = "validation move (with FF)" if with_ff else "validation move (no FF)"
+        if not out.trusted:
+            raise IdentificationError(f"the identification is not trusted: {failures(out.checks)}")
+        check_validation_current(val_prog, out.ident, prof)
+        target = self._target(out.gains.values())
+        out, prover = self._prover(rec, ident_prog, val_prog, out, cl)
+        return out, target, prover
+
+    def _prover(
+        self,
+        rec: Recording,
+        ident_prog: Trajectory,
+        val_prog: Trajectory,
+        out: Outcome,
+        cl: CurrentLoop,
+    ) -> tuple[Outcome, Prover]:
+        """The loop's response from torque to tracking error, from the identification run
+        (without feedforward; its fit is a check too), and the prover of the validations."""
+        trace = self.d.to_trace(rec, {})
+        nominal = feedforward_basis(self.path, ident_prog, 0.0, cl)
+        kt = self.profile.scaling.kt_nm_per_a
+        loop = fit_loop(trace, nominal, out, kt)
+        out = dataclasses.replace(out, checks=(*out.checks, loop.check()))
+        if not out.trusted:
+            raise IdentificationError(f"the identification is not trusted: {failures(out.checks)}")
+        basis = feedforward_basis(self.path, val_prog, cl.lead_s if out.lead_applied else 0.0, cl)
+        refit = functools.partial(fit_loop, trace, nominal, out, kt)
+        return out, Prover(basis, loop, out, self.d.units, self.opts.refine, refit)
+
+    def _target(self, gains: Mapping[str, float]) -> dict[str, float | int]:
+        """The gains as the drive will hold them, checked against the profile's limits."""
+        values = {n: float(v) for n, v in gains.items()}
+        check_gains(values, self.profile)
+        return {n: self.path.gains.stored_value(n, v) for n, v in values.items()}
+
+    def _prove(
+        self,
+        prover: Prover,
+        val_prog: Trajectory,
+        out: Outcome,
+        target: dict[str, float | int],
+        before: Recording,
+    ) -> tuple[Recording, dict[str, float | int], Proof]:
+        """Write, validate, refine while it pays (:class:`.validation.Prover`); the best
+        trial's gains stay written."""
+        params = tuple(e.value for e in out.ident.estimates)
+        recs: list[Recording] = []
+        while True:
+            self._write(target)
+            recs.append(self._validate(val_prog, with_ff=True, trial=len(recs)))
+            t = prover.add(recs[-1], params, target)  # type: ignore[arg-type]
+            self.ui.step(
+                f"peak tracking error {t.peak_counts:.4g} counts (predicted "
+                f"{t.predicted_peak_counts:.4g})"
+            )
+            nxt = prover.next_params()
+            if nxt is None:
+                break
+            params = nxt
+            target = self._target(
+                gains_of(nxt, self.d.units, out.current_loop, out.lead_applied).values()
+            )
+            self.d.disable()  # the gains are written without torque
+        k = prover.best()
+        if len(recs) > 1:
+            for i, r in enumerate(recs):
+                self._save_trace(f"validation_trial_{i}", r, f"validation trial {i}")
+        if k != len(recs) - 1:
+            self.d.disable()
+            target = prover.trials[k].gains
+            self._write(target)
+        return recs[k], dict(target), prover.verdict(tracking_of(before)[0])
+
+    def _validate(self, val_prog: Trajectory, with_ff: bool, trial: int = 0) -> Recording:
+        ff = "refined feedforward" if trial else "new feedforward"
+        self._step(
+            Step.VALIDATE, f"validation move with{f' the {ff}' if with_ff else 'out feedforward'}"
+        )
+        label = (
+            "validation move ("
+            + (f"refined {trial}" if trial else "with FF" if with_ff else "no FF")
+            + ")"
+        )
         rec = self.path.play(Move(val_prog, VALIDATION_CHANNELS, label, fresh=True), self.ui)
         if not with_ff:
             self.d.disable()  # the gains are written without torque
@@ -338,14 +378,11 @@ class Run:
                     "did not take the gain"
                 )
 
-    def _compare(self, before: Recording, after: Recording) -> Tracking:
+    def _compare(self, before: Recording, after: Recording, proof: Proof) -> Tracking:
         pb, rb = tracking_of(before)
         pa, ra = tracking_of(after)
-        if not pa < pb:
-            raise ValidationError(
-                f"the new gains did not reduce the tracking error (peak {pb:.1f} -> "
-                f"{pa:.1f} counts); the old gains were restored"
-            )
+        if not proof.passed:
+            raise refusal(proof)
         return Tracking(pb, pa, rb, ra)
 
     def _store(self) -> bool:

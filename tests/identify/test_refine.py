@@ -1,4 +1,5 @@
-"""Loop response and refinement against the simulated closed loop (paper axis, table mode)."""
+"""Loop response, prediction and refinement against the simulated closed loop (paper axis,
+table mode: the drive's own central differences of the table, its lead, its current loop)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,15 @@ import pytest
 from scipy import signal
 
 from canfftune.errors import IdentificationError
-from canfftune.identify.loop import LoopResponse, fit_loop_response
-from canfftune.identify.refine import basis_signals, correction
+from canfftune.identify.current_loop import CurrentLoop, applied_current, ripple_offset_s
+from canfftune.identify.loop import LoopResponse, fit_loop_response, needed_torque
+from canfftune.identify.refine import (
+    FeedforwardBasis,
+    correction,
+    moving_rows,
+    predict_error,
+)
+from canfftune.motion.path import demand_basis
 from canfftune.planning.program import Segment, build_program
 from canfftune.planning.scurve import MoveLimits
 from canfftune.planning.trajectory import concatenate, hold
@@ -21,6 +29,8 @@ CFG = sim_config_from_dict({"sim": {}})  # the paper's axis (every key at its de
 FS = CFG.fs_hz
 CPR = CFG.position_counts_per_rev / (2 * math.pi)
 TRUE = np.array([CFG.j_kgm2, CFG.b_nms_per_rad, CFG.mf_nm, CFG.ma_nm])
+LOOP = CurrentLoop(CFG.current_loop_tau_s, 0.0, 0, 0.0, FS, "identified")
+LEAD = LOOP.lead_s
 VAL = concatenate(
     [
         hold(FS, 0.5),
@@ -29,68 +39,109 @@ VAL = concatenate(
         ),
     ]
 )
-ACC, VEL = VAL.acceleration_rad_s2, VAL.velocity_rad_s
+TABLE = np.rint(VAL.position_rad * CPR * CFG.program_lsb_per_count).astype(np.int32)
 
 
-def _run(params, lead_cycles=2.5):
-    """The validation move from a fresh enable with feedforward from ``params``: the tracking
-    error and the actual position [rad]."""
+def _basis(lead_s: float = LEAD) -> FeedforwardBasis:
+    """What the table path computes: central differences of the table as downloaded."""
+    p = TABLE / CFG.program_lsb_per_count / CPR
+    pad = np.concatenate([p[:1], p, p[-1:]])
+    vel = 0.5 * (pad[2:] - pad[:-2]) * FS
+    acc = (pad[2:] - 2 * pad[1:-1] + pad[:-2]) * FS * FS
+    return demand_basis(acc, vel, FS, lead_s, LOOP)
+
+
+BASIS = _basis()
+
+
+def _run(params, lead_s: float = LEAD):
+    """The validation move from a fresh enable with feedforward from ``params``: tracking error
+    and actual position [rad], measured current [A]."""
     j, b, mf, ma = params
     kdt, kdp, kt = CFG.current_counts_per_a, CFG.position_counts_per_rev, CFG.kt_nm_per_a
     ax = SimAxis(CFG, seed=1)
     ax.kaff = 2 * math.pi * j * kdt * FS**2 / (kt * kdp)
     ax.kb = 2 * math.pi * b * kdt * FS / (kt * kdp)
-    ax.kfff, ax.kc, ax.ff_lead_cycles = mf * kdt / kt, ma * kdt / kt, lead_cycles
+    ax.kfff, ax.kc, ax.ff_lead_cycles = mf * kdt / kt, ma * kdt / kt, lead_s * FS
     ax.enabled = True
-    table = np.rint(VAL.position_rad * CPR * CFG.program_lsb_per_count).astype(np.int32)
-    ax.start_program(table, 0b11, table.size)
-    while ax.advance(2000):
+    ax.start_program(TABLE, 0b10011, TABLE.size)
+    while ax.advance(5000):
         pass
     rec = ax.recording().astype(np.float64)
-    return (rec[:, 0] - rec[:, 1]) / CPR, rec[:, 1] / CPR
+    return (rec[:, 0] - rec[:, 1]) / CPR, rec[:, 1] / CPR, rec[:, 2] / kdt
 
 
 @pytest.fixture(scope="module")
 def response() -> LoopResponse:
-    e0, pos = _run((0.0, 0.0, 0.0, 0.0), 0.0)
-    v_act = np.gradient(pos, 1 / FS)
-    sign_act = np.where(np.abs(v_act) > 0.02, np.sign(v_act), 0.0)
-    torque = TRUE[0] * ACC + TRUE[1] * VEL + TRUE[2] * sign_act + TRUE[3]
+    e0, x0, i0 = _run((0.0, 0.0, 0.0, 0.0), 0.0)
+    nom = BASIS.nominal
+    torque = needed_torque(tuple(TRUE), nom[:, 0], nom[:, 1], x0, CFG.kt_nm_per_a * i0)
     return fit_loop_response(torque, e0, FS)
 
 
+def _rows(x):
+    return moving_rows(x, BASIS.moving(), 10)
+
+
 def test_the_response_explains_the_error_without_feedforward(response):
-    assert response.sim_r2 > 0.99
+    assert response.sim_r2 > 0.9999
     assert np.max(np.abs(np.roots(response.a))) < 1.0
     assert abs(response.dc_gain_rad_per_nm()) < 1e-2  # integral action: no steady error
 
 
-@pytest.mark.parametrize("scale", [(0.97, 1, 1, 1), (0.67, 1, 1, 1), (1.0, 1.05, 0.95, 1.0)])
-def test_one_refinement_step_cuts_the_parameter_error(response, scale):
+def test_standstills_taken_from_the_motor_torque_make_the_loop_linear(response):
+    """Where static friction holds the axis, Coulomb friction times the sign is not the torque
+    the loop answered: with it the response explains far less."""
+    e0, x0, _ = _run((0.0, 0.0, 0.0, 0.0), 0.0)
+    nom = BASIS.nominal
+    plain = fit_loop_response(needed_torque(tuple(TRUE), nom[:, 0], nom[:, 1], x0), e0, FS)
+    assert 1 - plain.sim_r2 > 30 * (1 - response.sim_r2)
+
+
+def test_the_prediction_matches_the_measured_error_of_exact_gains(response):
+    e, _, _ = _run(TRUE)
+    pred = predict_error(BASIS, tuple(TRUE), response)
+    peak_m, peak_p = np.max(np.abs(e)) * CPR, np.max(np.abs(pred)) * CPR
+    assert 0.5 < peak_p / peak_m < 1.5, (peak_p, peak_m)
+
+
+def test_without_the_timing_model_the_prediction_misses():
+    """A basis without the lead and the current loop predicts a far larger error."""
+    plain = FeedforwardBasis(BASIS.nominal, BASIS.nominal, FS)
+    assert np.allclose(plain.timing_residual_nm(tuple(TRUE)), 0.0)
+    assert np.max(np.abs(BASIS.timing_residual_nm(tuple(TRUE)))) > 0.0
+
+
+@pytest.mark.parametrize("scale", [(0.9, 1, 1, 1), (1.1, 0.95, 1, 1), (0.97, 1.03, 1, 1)])
+def test_one_step_corrects_inertia_and_viscous_friction(response, scale):
     start = np.array(scale) * TRUE
-    e1, _ = _run(start)
-    c = correction(e1, basis_signals(ACC, VEL), response)
-    assert c.fitted == (True, True, True, False)  # a constant is absorbed by the integrator
-    new = start + np.array(c.delta)
-    before = np.max(np.abs(start[:3] / TRUE[:3] - 1))
-    after = np.max(np.abs(new[:3] / TRUE[:3] - 1))
-    assert after <= 0.4 * before, (before, new[:3] / TRUE[:3] - 1)
+    e, x, _ = _run(start)
+    c = correction(e, BASIS, tuple(start), response, _rows(x))
+    assert c.fitted == (True, True, False, False)  # friction steps: the loop's state absorbs them
     assert c.significant()
-
-
-def test_refinement_converges_in_three_trials(response):
-    params = np.array([0.67, 1.0, 1.0, 1.0]) * TRUE
-    for _ in range(3):
-        e, _ = _run(params)
-        params = params + np.array(correction(e, basis_signals(ACC, VEL), response).delta)
-    assert np.allclose(params[:3] / TRUE[:3], 1.0, atol=2e-3)
+    new = start + np.array(c.step())
+    np.testing.assert_allclose(new[:2], TRUE[:2], rtol=5e-4)
+    assert c.expected_rms_gain > 0.3
 
 
 def test_exact_gains_need_no_correction(response):
-    e, _ = _run(TRUE)
-    c = correction(e, basis_signals(ACC, VEL), response)
-    assert not c.significant()
-    assert np.allclose(np.array(c.delta[:3]) / TRUE[:3], 0.0, atol=1e-3)
+    e, x, _ = _run(TRUE)
+    c = correction(e, BASIS, tuple(TRUE), response, _rows(x))
+    np.testing.assert_allclose(np.array(c.delta[:2]) / TRUE[:2], 0.0, atol=5e-5)
+    assert c.expected_rms_gain < 0.1
+
+
+def test_the_ripple_offset_makes_the_sampled_current_the_mean_current():
+    """A ramp command held over each cycle: through the first-order loop its mean current lags
+    by tau + T/2, and that is what the re-timed samples show."""
+    n = 400
+    u = np.arange(n, dtype=np.float64)  # one unit per cycle
+    i = applied_current(u, LOOP)
+    lag_cycles = (LOOP.tau_s + 0.5 / FS) * FS
+    np.testing.assert_allclose(i[200:-1] - (u[200:-1] - lag_cycles), 0.0, atol=1e-9)
+    ideal = CurrentLoop(0.0, 0.0, 0, 0.0, FS, "profile")
+    assert ripple_offset_s(ideal) == pytest.approx(0.5 / FS)
+    assert ripple_offset_s(LOOP) == pytest.approx((1 / FS) ** 2 / (12 * LOOP.tau_s), rel=0.02)
 
 
 def test_a_known_discrete_system_is_recovered():
@@ -103,7 +154,7 @@ def test_a_known_discrete_system_is_recovered():
     np.testing.assert_allclose(fit.apply(u), signal.lfilter(b, a, u), atol=5e-5)
 
 
-def test_bad_input_is_refused():
+def test_bad_input_is_refused(response):
     with pytest.raises(IdentificationError, match="one length"):
         fit_loop_response(np.ones(10), np.ones(11), 1000.0)
     with pytest.raises(IdentificationError, match="no tracking error"):
@@ -111,3 +162,10 @@ def test_bad_input_is_refused():
     with pytest.raises(IdentificationError, match="not explained"):
         rng = np.random.default_rng(0)
         fit_loop_response(rng.standard_normal(2000), rng.standard_normal(2000), 1000.0)
+    with pytest.raises(IdentificationError, match="n x 4"):
+        FeedforwardBasis(np.zeros((10, 3)), np.zeros((10, 3)), FS)
+    e = np.zeros(TABLE.size)
+    with pytest.raises(IdentificationError, match="same move"):
+        correction(e[:-1], BASIS, tuple(TRUE), response, np.ones(e.size - 1, dtype=bool))
+    with pytest.raises(IdentificationError, match="too few"):
+        correction(e, BASIS, tuple(TRUE), response, np.zeros(e.size, dtype=bool))

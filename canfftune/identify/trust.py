@@ -1,0 +1,244 @@
+"""Checks on an identification itself: does the trace hold what the fit assumes?
+
+A fit can be precise and wrong: a capture that misattributes samples, fills gaps, samples too
+slowly for its filter or aliases the loop's ripple still gives a tight interval. These checks
+look for what such a capture leaves behind, each as a :class:`Check` (name, value, limit,
+passed):
+
+- ``j_phases``: J fitted on the acceleration phases alone and on the deceleration phases alone
+  (B, Mf, Ma held at the fit's values) agree within max(4 sigma, :data:`J_REL_TOL`);
+- ``j_segments``: J fitted on each move alone agrees with the whole fit's within the same
+  bound (the worst move is reported);
+- ``acceleration``: no sample accelerates faster than the largest torque in the trace can
+  (plus the measurement's own scatter): a sample from another instant;
+- ``current_step``: no measured current changes faster between two samples than the current
+  loop can move it;
+- ``residual``: no stretch of the fit's residual stands out of its scatter (interpolated or
+  shifted samples);
+- ``invalid_share``: few samples marked invalid by the capture;
+- ``capture_vs_cutoff`` and ``capture_vs_loop``: the capture rate against the filter's cutoff
+  and against the drive's loop rate.
+
+Pure numpy on the fit's conditioned data (:class:`~canfftune.identify.fit.FitData`); no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .fit import FitData, Identification
+from .signals import FloatArray
+
+#: J on sub-sets may differ by 4 standard errors or this share of J, whichever is larger
+J_REL_TOL = 0.02
+J_SIGMAS = 4.0
+#: a sub-set of fewer samples with clear acceleration does not get its own J
+MIN_SUBSET = 100
+#: the acceleration counts where it exceeds this share of the largest one
+ACC_SHARE = 0.1
+#: the physical bounds get this margin, plus this many robust standard deviations of scatter
+PHYSICAL_MARGIN = 0.5
+SCATTER_SIGMAS = 8.0
+#: the residual may reach this many robust standard deviations, or this share of the torque
+RESIDUAL_SIGMAS = 10.0
+RESIDUAL_SHARE = 0.05
+#: at most this share of invalid samples
+MAX_INVALID_SHARE = 0.02
+#: the capture rate must be at least this many times the filter's cutoff
+MIN_CAPTURE_PER_CUTOFF = 3.0
+#: a capture may sample every n-th loop cycle, n a whole number up to this
+MAX_CYCLES_PER_SAMPLE = 10.0
+
+Kind = Literal["max", "min"]
+
+
+@dataclass(frozen=True)
+class Check:
+    """One check: ``value`` against ``limit`` (``kind`` "max": value <= limit passes, "min":
+    value >= limit), in ``unit``; ``passed`` may also encode a rule the numbers alone do not
+    (a whole number of loop cycles)."""
+
+    name: str
+    value: float
+    limit: float
+    passed: bool
+    unit: str = ""
+    kind: Kind = "max"
+
+    def as_dict(self) -> dict[str, float | str | bool]:
+        """``{name, value, limit, passed}`` for JSON (unit and kind too)."""
+        return {
+            "name": self.name,
+            "value": self.value,
+            "limit": self.limit,
+            "passed": self.passed,
+            "unit": self.unit,
+            "kind": self.kind,
+        }
+
+    def text(self) -> str:
+        """``name value op limit unit``, e.g. ``j_phases 3.2 % > 1 %``."""
+        op = (
+            ("<=" if self.passed else ">") if self.kind == "max" else (">=" if self.passed else "<")
+        )
+        unit = f" {self.unit}" if self.unit else ""
+        return f"{self.name} {self.value:.3g}{unit} {op} {self.limit:.3g}{unit}"
+
+
+def _check(name: str, value: float, limit: float, unit: str = "", kind: Kind = "max") -> Check:
+    ok = value <= limit if kind == "max" else value >= limit
+    return Check(name, float(value), float(limit), bool(ok and math.isfinite(value)), unit, kind)
+
+
+def trusted(checks: Sequence[Check]) -> bool:
+    """Every check passed."""
+    return all(c.passed for c in checks)
+
+
+def failures(checks: Sequence[Check]) -> str:
+    """The failed checks, ``; ``-separated (empty when all passed)."""
+    return "; ".join(c.text() for c in checks if not c.passed)
+
+
+def _robust_sigma(x: FloatArray) -> float:
+    """1.4826 times the median absolute deviation: the scatter, blind to a few outliers."""
+    if x.size == 0:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(x - np.median(x))))
+
+
+def _j_subset(
+    fit: FitData, ident: Identification, rows: NDArray[np.bool_], block: int
+) -> tuple[float, float] | None:
+    """J [kg·m²] and its standard error fitted on ``rows`` alone, B, Mf, Ma held."""
+    a, v, s = fit.acceleration_rad_s2, fit.velocity_rad_s, fit.sign
+    if a is None or v is None or s is None or int(rows.sum()) < MIN_SUBSET:
+        return None
+    b, mf, ma = ident.b_nms_per_rad.value, ident.mf_nm.value, ident.ma_nm.value
+    ar = a[rows]
+    r = fit.torque_nm[rows] - (b * v[rows] + mf * s[rows] + ma)
+    saa = float(ar @ ar)
+    j = float(ar @ r) / saa
+    g = ar * (r - j * ar)
+    nb = g.size // block
+    if nb >= 8:
+        sums = g[: nb * block].reshape(nb, block).sum(axis=1)
+        omega = float(sums @ sums) * g.size / (nb * block)
+    else:
+        omega = float(g @ g) * block
+    return j, math.sqrt(omega) / saa
+
+
+def _j_bound(j: float, se: float) -> float:
+    return max(J_SIGMAS * se, J_REL_TOL * j)
+
+
+def _accelerating(fit: FitData) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Kept samples that clearly speed up, and those that clearly slow down."""
+    a, v = fit.acceleration_rad_s2, fit.velocity_rad_s
+    if a is None or v is None:
+        empty = np.zeros(fit.keep.size, dtype=bool)
+        return empty, empty
+    big = np.abs(a) > ACC_SHARE * float(np.max(np.abs(a[fit.keep]), initial=0.0))
+    up = fit.keep & big & (a * v > 0)
+    down = fit.keep & big & (a * v < 0)
+    return up, down
+
+
+def j_phase_checks(fit: FitData, ident: Identification, block: int) -> list[Check]:
+    """``j_phases`` and ``j_segments`` (module docstring); relative values [%]."""
+    j = ident.j_kgm2.value
+    out: list[Check] = []
+    up, down = _accelerating(fit)
+    ja, jd = _j_subset(fit, ident, up, block), _j_subset(fit, ident, down, block)
+    if ja is not None and jd is not None:
+        diff = abs(ja[0] - jd[0])
+        bound = max(J_SIGMAS * math.hypot(ja[1], jd[1]), J_REL_TOL * j)
+        out.append(_check("j_phases", 100 * diff / j, 100 * bound / j, "%"))
+    worst: tuple[float, float] | None = None
+    for run in _runs(fit.keep):
+        rows = np.zeros_like(fit.keep)
+        rows[run] = True
+        sub = _j_subset(fit, ident, rows & (up | down), block)
+        if sub is None:
+            continue
+        score = (abs(sub[0] - j), _j_bound(j, sub[1]))
+        if worst is None or score[0] / score[1] > worst[0] / worst[1]:
+            worst = score
+    if worst is not None:
+        out.append(_check("j_segments", 100 * worst[0] / j, 100 * worst[1] / j, "%"))
+    return out
+
+
+def _runs(mask: NDArray[np.bool_]) -> list[slice]:
+    """The runs of True in ``mask`` (one per move between standstills)."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    return [slice(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def acceleration_check(
+    velocity_rad_s: FloatArray,
+    fs_hz: float,
+    fit: FitData,
+    ident: Identification,
+    peak_torque_nm: float,
+) -> Check:
+    """``acceleration``: the largest raw acceleration [rad/s²] (central difference of the
+    velocity the fit used) against what the largest torque in the trace can do to the
+    identified inertia, with :data:`PHYSICAL_MARGIN`, plus :data:`SCATTER_SIGMAS` robust
+    standard deviations of the raw acceleration about the filtered one."""
+    raw = np.gradient(np.asarray(velocity_rad_s, dtype=np.float64), 1.0 / fs_hz)
+    j = abs(ident.j_kgm2.value)
+    loss = abs(ident.mf_nm.value) + abs(ident.ma_nm.value)
+    loss += abs(ident.b_nms_per_rad.value) * float(np.max(np.abs(velocity_rad_s)))
+    physical = (peak_torque_nm + loss) / j if j > 0 else math.inf
+    filt = fit.acceleration_rad_s2
+    scatter = _robust_sigma(raw - filt) if filt is not None else 0.0
+    limit = physical * (1.0 + PHYSICAL_MARGIN) + SCATTER_SIGMAS * scatter
+    return _check("acceleration", float(np.max(np.abs(raw))), limit, "rad/s²")
+
+
+def current_step_check(current_a: FloatArray, fs_hz: float, tau_s: float, top_a: float) -> Check:
+    """``current_step``: the largest change of the measured current [A] between two samples
+    against what a first-order loop of time constant ``tau_s`` [s] can do between commands
+    and currents of at most ``top_a`` [A] (2·top·(1 - exp(-T/tau))), plus the scatter."""
+    i = np.asarray(current_a, dtype=np.float64)
+    step = np.abs(np.diff(i))
+    reach = 1.0 - math.exp(-1.0 / (fs_hz * tau_s)) if tau_s > 0 else 1.0
+    scatter = _robust_sigma(np.diff(i, 2)) / math.sqrt(6.0) if i.size > 2 else 0.0
+    limit = 2.0 * top_a * reach * (1.0 + PHYSICAL_MARGIN) + SCATTER_SIGMAS * scatter
+    return _check("current_step", float(np.max(step, initial=0.0)), limit, "A")
+
+
+def residual_check(fit: FitData) -> Check:
+    """``residual``: the largest |measured - model| torque [N·m] on the kept samples against
+    :data:`RESIDUAL_SIGMAS` robust standard deviations of it or :data:`RESIDUAL_SHARE` of the
+    largest torque, whichever is larger."""
+    r = (fit.torque_nm - fit.model_nm)[fit.keep]
+    peak = float(np.max(np.abs(fit.torque_nm[fit.keep]), initial=0.0))
+    limit = max(RESIDUAL_SIGMAS * _robust_sigma(r), RESIDUAL_SHARE * peak)
+    return _check("residual", float(np.max(np.abs(r), initial=0.0)), limit, "N·m")
+
+
+def capture_checks(
+    fs_hz: float, cutoff_hz: float, loop_hz: float | None, invalid: int, total: int
+) -> list[Check]:
+    """``invalid_share`` [%], ``capture_vs_cutoff`` (capture rate / cutoff) and, with the
+    drive's loop rate ``loop_hz`` [Hz], ``capture_vs_loop`` (loop cycles per sample, a whole
+    number from 1 to :data:`MAX_CYCLES_PER_SAMPLE`)."""
+    out = [
+        _check("invalid_share", 100.0 * invalid / max(total, 1), 100.0 * MAX_INVALID_SHARE, "%"),
+        _check("capture_vs_cutoff", fs_hz / cutoff_hz, MIN_CAPTURE_PER_CUTOFF, "", "min"),
+    ]
+    if loop_hz is not None and math.isfinite(loop_hz) and loop_hz > 0:
+        n = loop_hz / fs_hz
+        whole = abs(n - round(n)) <= 1e-3 * max(n, 1.0) and round(n) >= 1
+        c = _check("capture_vs_loop", n, MAX_CYCLES_PER_SAMPLE, "cycles/sample")
+        out.append(Check(c.name, c.value, c.limit, c.passed and whole, c.unit, c.kind))
+    return out

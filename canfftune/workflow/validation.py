@@ -1,0 +1,381 @@
+"""Gains proven on the axis: predict the validation, refine from the measured tracking error,
+keep or refuse (docs/method.md, "Proving the gains").
+
+1. From the identification run (no feedforward) the loop's response from torque to tracking
+   error is fitted (:func:`fit_loop`), with the torque the identified model needed.
+2. The error the new gains should leave is predicted: the loop's answer to the torque the
+   feedforward misses by its timing (:func:`canfftune.identify.refine.predict_error`, with the
+   motion path's own :class:`~canfftune.identify.refine.FeedforwardBasis`), plus the part of
+   the error the loop model does not explain (noise, quantisation).
+3. Each validation with feedforward is a :class:`Trial`: its measured error is regressed on the
+   basis signals through the loop (:func:`canfftune.identify.refine.correction`), and while the
+   correction is significant, pays (auto) and the last iteration paid, the corrected
+   parameters are the next trial's (:meth:`Prover.next_params`).
+4. The best trial's gains stay only if its tracking ratio reaches :data:`MIN_SHARE` of the
+   predicted one (:meth:`Prover.verdict`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..drive.recording import Recording
+from ..drive.units import DriveUnits
+from ..errors import ValidationError
+from ..identify.fit import PARAMETER_NAMES, Z95
+from ..identify.loop import LoopResponse, fit_loop_response, needed_torque
+from ..identify.refine import Correction, FeedforwardBasis, Params, correction, predict_error
+from ..identify.refine import moving_rows as linear_rows
+from ..identify.signals import current_loop_model
+from ..identify.trust import Check
+from ..traces.trace import Trace
+from .analysis import Outcome
+
+#: a validation must cut the peak error at least this share as much as predicted
+MIN_SHARE = 0.5
+#: refinement stops when an iteration improves (or would improve) the peak by less than this
+MIN_IMPROVEMENT = 0.1
+#: at most this many refinement iterations (also the default, each only if it pays)
+MAX_REFINE = 3
+#: a correction is applied only if one of its parameters moves by this many standard errors
+Z_REFINE = 4.0
+#: ... and none moves by more than this share of its value (a model that far off is wrong)
+MAX_STEP = 0.5
+#: samples this long either side of a standstill are left out of the refinement [s]
+GUARD_S = 0.004
+#: the loop response must explain this share of the identification run's tracking error
+MIN_LOOP_R2 = 0.99
+
+
+@dataclass(frozen=True)
+class Tracking:
+    """Tracking error of the validation move, position counts."""
+
+    peak_before_counts: float
+    peak_after_counts: float
+    rms_before_counts: float
+    rms_after_counts: float
+
+    @property
+    def ratio(self) -> float:
+        """Peak without / with feedforward (inf for a zero error with it)."""
+        return (
+            self.peak_before_counts / self.peak_after_counts
+            if self.peak_after_counts > 0
+            else math.inf
+        )
+
+    def as_dict(self) -> dict[str, float]:
+        """The fields and the ratio, for JSON."""
+        return {
+            "peak_before_counts": self.peak_before_counts,
+            "peak_after_counts": self.peak_after_counts,
+            "ratio": self.ratio,
+            "rms_before_counts": self.rms_before_counts,
+            "rms_after_counts": self.rms_after_counts,
+        }
+
+
+def tracking_of(rec: Recording) -> tuple[float, float]:
+    """Peak and RMS of |position demand - position actual| [counts], from the first moving
+    sample of the demand to the end (the settling standstill before it is not counted)."""
+    demand = rec.channels["position_demand"]
+    moving = np.flatnonzero(demand != demand[0])
+    start = max(int(moving[0]) - 1, 0) if moving.size else 0
+    e = demand[start:] - rec.channels["position_actual"][start:]
+    return float(np.max(np.abs(e))), float(np.sqrt(np.mean(e**2)))
+
+
+@dataclass(frozen=True)
+class LoopModel:
+    """The loop's response from torque [N·m] to tracking error [rad] and the part of the
+    error it does not explain on the run it was fitted to: its peak and RMS [rad]."""
+
+    response: LoopResponse
+    floor_peak_rad: float
+    floor_rms_rad: float
+
+    def check(self) -> Check:
+        """``loop_response``: the share of the error's variance the response explains."""
+        r2 = self.response.sim_r2
+        return Check("loop_response", r2, MIN_LOOP_R2, r2 >= MIN_LOOP_R2, "", "min")
+
+
+def fit_loop(
+    trace: Trace,
+    nominal: FeedforwardBasis,
+    out: Outcome,
+    kt_nm_per_a: float,
+    params: Params | None = None,
+) -> LoopModel:
+    """The loop model from the identification ``trace`` (demand, actual position, current; no
+    feedforward, from the instant of enabling) and the ``nominal`` basis of its program, with
+    ``params`` (default: the identified parameters of ``out``). IdentificationError if no
+    stable model explains it."""
+    demand, actual = trace.get("position_demand_rad"), trace.get("position_rad")
+    current = trace.get("current_a")
+    if current is None and out.current_loop is not None:
+        cmd = trace.get("current_cmd_a")
+        if cmd is not None:
+            current = current_loop_model(cmd, trace.fs_hz, out.current_loop.tau_s)
+    if demand is None or actual is None:
+        raise ValidationError("the identification run has no position demand and actual")
+    e = demand - actual
+    if params is None:
+        params = tuple(out.ident.values().values())  # type: ignore[assignment]
+    torque = needed_torque(
+        params,  # type: ignore[arg-type]
+        nominal.nominal[:, 0],
+        nominal.nominal[:, 1],
+        actual,
+        None if current is None else kt_nm_per_a * current,
+    )
+    resp = fit_loop_response(torque, e, trace.fs_hz)
+    resid = e - resp.apply(torque)
+    return LoopModel(resp, float(np.max(np.abs(resid))), float(np.sqrt(np.mean(resid**2))))
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One validation move with feedforward: the parameters (SI) whose gains (drive units) it
+    ran with, its peak and RMS tracking error [counts], the peak predicted before it ran from
+    the loop model, and the correction its error asks for."""
+
+    params: Params
+    gains: dict[str, float | int]
+    peak_counts: float
+    rms_counts: float
+    predicted_peak_counts: float
+    correction: Correction | None
+
+    def as_dict(self) -> dict[str, Any]:
+        """For JSON (SI parameters by name)."""
+        return {
+            "parameters": dict(zip(PARAMETER_NAMES, self.params, strict=True)),
+            "gains": dict(self.gains),
+            "peak_counts": self.peak_counts,
+            "rms_counts": self.rms_counts,
+            "predicted_peak_counts": self.predicted_peak_counts,
+            "correction": None if self.correction is None else self.correction.as_dict(),
+            "expected_rms_gain": None
+            if self.correction is None
+            else self.correction.expected_rms_gain,
+        }
+
+
+@dataclass(frozen=True)
+class Proof:
+    """What the validations showed: the trials, which one's gains stay (``kept``), the peak
+    error without feedforward [counts], the predicted and measured tracking ratios of the kept
+    trial and their share, whether the gains stay (``passed``), the refinement's limit and why
+    it stopped."""
+
+    trials: tuple[Trial, ...]
+    kept: int
+    peak_before_counts: float
+    predicted_ratio: float
+    measured_ratio: float
+    share: float
+    passed: bool
+    refine_limit: int
+    stopped: str
+    identified: Params
+    identified_stderr: Params
+    loop_r2: float = field(default=math.nan)
+
+    @property
+    def used(self) -> Trial:
+        """The trial whose gains stay in the drive."""
+        return self.trials[self.kept]
+
+    def refined(self) -> dict[str, dict[str, Any]]:
+        """Per parameter: identified value and interval, the tracking error's estimate (the
+        parameters used plus the kept trial's correction) with its interval, the value used
+        and whether the tracking error could estimate it."""
+        used = self.used
+        c = used.correction
+        out: dict[str, dict[str, Any]] = {}
+        for k, name in enumerate(PARAMETER_NAMES):
+            fitted = c is not None and c.fitted[k]
+            est = used.params[k] + (c.delta[k] if c is not None and fitted else 0.0)
+            se = c.stderr[k] if c is not None and fitted else math.nan
+            ise = self.identified_stderr[k]
+            out[name] = {
+                "identified": self.identified[k],
+                "identified_ci95": [self.identified[k] - Z95 * ise, self.identified[k] + Z95 * ise],
+                "refined": est if fitted else None,
+                "refined_ci95": [est - Z95 * se, est + Z95 * se] if fitted else None,
+                "used": used.params[k],
+                "fitted": fitted,
+            }
+        return out
+
+    def as_dict(self) -> dict[str, Any]:
+        """The ``validation`` object of ``tune --json``."""
+        return {
+            "trials": [t.as_dict() for t in self.trials],
+            "kept_trial": self.kept,
+            "used": "identified" if self.kept == 0 else "refined",
+            "peak_before_counts": self.peak_before_counts,
+            "predicted_peak_counts": self.used.predicted_peak_counts,
+            "predicted_ratio": self.predicted_ratio,
+            "measured_ratio": self.measured_ratio,
+            "share": self.share,
+            "min_share": MIN_SHARE,
+            "passed": self.passed,
+            "refine": {
+                "limit": self.refine_limit,
+                "iterations": len(self.trials) - 1,
+                "stopped": self.stopped,
+                "min_improvement": MIN_IMPROVEMENT,
+            },
+            "loop_response_r2": self.loop_r2,
+            "parameters": self.refined(),
+        }
+
+
+class Prover:
+    """The trials of one run (module docstring): ``basis`` of the validation move on this
+    path, the ``loop`` model, the identified ``outcome``, the drive's ``units``, at most
+    ``refine`` refinement iterations (None: up to :data:`MAX_REFINE`, each only if the
+    correction predicts it pays), and ``refit`` (the loop model fitted again with refined
+    parameters: a loop fitted with a biased model is biased too)."""
+
+    def __init__(
+        self,
+        basis: FeedforwardBasis,
+        loop: LoopModel,
+        outcome: Outcome,
+        units: DriveUnits,
+        refine: int | None = None,
+        refit: Callable[[Params], LoopModel] | None = None,
+    ) -> None:
+        self.basis, self.loop, self.units, self.refit = basis, loop, units, refit
+        self.auto = refine is None
+        self.limit = MAX_REFINE if refine is None else refine
+        self.ident = outcome.ident
+        self.trials: list[Trial] = []
+        self.stopped = "not refined"
+
+    @staticmethod
+    def _window(changed: NDArray[np.bool_]) -> int:
+        """The first sample the tracking error counts from: one before the first at which
+        ``changed`` is non-zero (as :func:`tracking_of`)."""
+        moving = np.flatnonzero(changed)
+        return max(int(moving[0]) - 1, 0) if moving.size else 0
+
+    def predicted_peak_counts(self, params: Params) -> float:
+        """The peak error [counts] ``params`` should leave: timing residual plus floor."""
+        e = predict_error(self.basis, params, self.loop.response)
+        start = self._window(self.basis.moving())
+        peak = float(np.max(np.abs(e[start:]))) if e.size > start else 0.0
+        return (peak + self.loop.floor_peak_rad) * self.units.counts_per_rad
+
+    def add(self, rec: Recording, params: Params, gains: dict[str, float | int]) -> Trial:
+        """Assess one validation with feedforward (``rec``, drive units) and keep it."""
+        demand = rec.channels["position_demand"]
+        err = demand - rec.channels["position_actual"]
+        start = self._window(demand != demand[0])
+        e_rad = self.units.position_rad(err)
+        corr = None
+        rows = linear_rows(
+            self.units.position_rad(rec.channels["position_actual"]),
+            self.basis.moving(),
+            max(1, int(round(GUARD_S * self.basis.fs_hz))),
+        )
+        if e_rad.size == self.basis.nominal.shape[0]:
+            corr = correction(e_rad, self.basis, params, self.loop.response, rows)
+        tail = err[start:]
+        trial = Trial(
+            params,
+            dict(gains),
+            float(np.max(np.abs(tail))),
+            float(np.sqrt(np.mean(tail**2))),
+            self.predicted_peak_counts(params),
+            corr,
+        )
+        self.trials.append(trial)
+        return trial
+
+    def best(self) -> int:
+        """Index of the trial with the smallest peak error."""
+        return int(np.argmin([t.peak_counts for t in self.trials]))
+
+    def next_params(self) -> Params | None:
+        """The parameters of the next trial, or None (``stopped`` says why)."""
+        last = self.trials[-1]
+        if len(self.trials) >= 2:
+            before = min(t.peak_counts for t in self.trials[:-1])
+            gain = 1.0 - last.peak_counts / before if before > 0 else 0.0
+            if gain < MIN_IMPROVEMENT:
+                self.stopped = f"the last iteration improved the peak by {100 * gain:.3g} %"
+                return None
+        if len(self.trials) > self.limit:
+            self.stopped = f"{self.limit} iteration(s) done (--refine {self.limit})"
+            return None
+        return self._step(last)
+
+    def _step(self, last: Trial) -> Params | None:
+        c = last.correction
+        if c is None or not c.significant(Z_REFINE):
+            self.stopped = "no correction beyond 4 standard errors"
+            return None
+        step = c.step()
+        big = [abs(d) > MAX_STEP * abs(p) for d, p in zip(step, last.params, strict=True) if d]
+        if any(big):
+            self.stopped = "the correction moves a parameter by more than half: not applied"
+            return None
+        gain = c.expected_rms_gain
+        if self.auto and gain < MIN_IMPROVEMENT:
+            self.stopped = f"the correction would cut the RMS error by {100 * gain:.3g} %"
+            return None
+        new: Params = tuple(p + d for p, d in zip(last.params, step, strict=True))  # type: ignore[assignment]
+        if self.refit is not None:
+            self.loop = self.refit(new)
+        return new
+
+    def verdict(self, peak_before_counts: float) -> Proof:
+        """The proof of the best trial (see :class:`Proof`); ``passed`` False when it cut the
+        peak error less than :data:`MIN_SHARE` of the predicted ratio."""
+        k = self.best()
+        t = self.trials[k]
+        pred = peak_before_counts / t.predicted_peak_counts if t.predicted_peak_counts else math.inf
+        meas = peak_before_counts / t.peak_counts if t.peak_counts > 0 else math.inf
+        share = meas / pred if math.isfinite(pred) and pred > 0 else 1.0
+        return Proof(
+            tuple(self.trials),
+            k,
+            peak_before_counts,
+            pred,
+            meas,
+            min(share, math.inf),
+            bool(t.peak_counts < peak_before_counts and share >= MIN_SHARE),
+            self.limit,
+            self.stopped,
+            tuple(e.value for e in self.ident.estimates),  # type: ignore[arg-type]
+            tuple(e.stderr for e in self.ident.estimates),  # type: ignore[arg-type]
+            self.loop.response.sim_r2,
+        )
+
+
+def refusal(proof: Proof) -> ValidationError:
+    """The one line of a proof that did not pass, with the numbers."""
+    t = proof.used
+    if not t.peak_counts < proof.peak_before_counts:
+        return ValidationError(
+            f"the new gains did not reduce the tracking error (peak "
+            f"{proof.peak_before_counts:.1f} -> {t.peak_counts:.1f} counts); the old gains "
+            "were restored"
+        )
+    return ValidationError(
+        f"the validation cut the peak tracking error {proof.measured_ratio:.3g}x "
+        f"({proof.peak_before_counts:.4g} -> {t.peak_counts:.4g} counts), the prediction "
+        f"{proof.predicted_ratio:.3g}x ({t.predicted_peak_counts:.4g} counts): share "
+        f"{proof.share:.3g} < {MIN_SHARE:g}; the old gains were restored"
+    )
