@@ -204,13 +204,30 @@ def acceleration_check(
     return _check("acceleration", float(np.max(np.abs(raw))), limit, "rad/s²")
 
 
-def current_step_check(current_a: FloatArray, fs_hz: float, tau_s: float, top_a: float) -> Check:
-    """``current_step``: the largest change of the measured current [A] between two samples
-    against what a first-order loop of time constant ``tau_s`` [s] can do between commands
-    and currents of at most ``top_a`` [A] (2·top·(1 - exp(-T/tau))), plus the scatter."""
+def current_step_check(
+    current_a: FloatArray,
+    fs_hz: float,
+    tau_s: float,
+    top_a: float,
+    command_a: FloatArray | None = None,
+    dead_cycles: int = 0,
+) -> Check:
+    """``current_step``: how far the measured current [A] jumps from where the current loop
+    (first order, time constant ``tau_s`` [s]) can take it in one cycle. With the command
+    [A] recorded, against the loop's one-step prediction from the previous current and the
+    command (``dead_cycles`` late); the limit is :data:`SCATTER_SIGMAS` robust standard
+    deviations of that prediction's error, or 2 % of the largest current. Without it, the
+    step between two samples against 2·top·(1 - exp(-T/tau)) with :data:`PHYSICAL_MARGIN`
+    (``top_a`` the largest current [A]) plus the scatter."""
     i = np.asarray(current_a, dtype=np.float64)
-    step = np.abs(np.diff(i))
     reach = 1.0 - math.exp(-1.0 / (fs_hz * tau_s)) if tau_s > 0 else 1.0
+    if command_a is not None and i.size > dead_cycles + 2:
+        u = np.asarray(command_a, dtype=np.float64)
+        lag = dead_cycles + 1
+        miss = i[lag:] - ((1.0 - reach) * i[lag - 1 : -1] + reach * u[: u.size - lag])
+        limit = max(SCATTER_SIGMAS * _robust_sigma(miss), 0.02 * top_a)
+        return _check("current_step", float(np.max(np.abs(miss))), limit, "A")
+    step = np.abs(np.diff(i))
     scatter = _robust_sigma(np.diff(i, 2)) / math.sqrt(6.0) if i.size > 2 else 0.0
     limit = 2.0 * top_a * reach * (1.0 + PHYSICAL_MARGIN) + SCATTER_SIGMAS * scatter
     return _check("current_step", float(np.max(step, initial=0.0)), limit, "A")

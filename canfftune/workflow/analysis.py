@@ -192,9 +192,18 @@ def trust_checks(
     block = max(1, int(math.ceil(4.0 * fs / ident.cutoff_hz)))
     out = j_phase_checks(fit, ident, block)
     out.append(acceleration_check(velocity_rad_s, fs, fit, ident, abs(kt_nm_per_a) * top_a))
-    measured = trace.get("current_a")
+    measured, command = trace.get("current_a"), trace.get("current_cmd_a")
     if measured is not None:
-        out.append(current_step_check(bridge_invalid(measured, valid), fs, loop.tau_s, top_a))
+        out.append(
+            current_step_check(
+                bridge_invalid(measured, valid),
+                fs,
+                loop.tau_s,
+                top_a,
+                None if command is None else bridge_invalid(command, valid),
+                loop.dead_cycles,
+            )
+        )
     out.append(residual_check(fit))
     out += capture_checks(fs, ident.cutoff_hz, loop_hz, int((~ok).sum()), len(trace))
     return tuple(out)
