@@ -40,7 +40,9 @@ def _bias(monkeypatch: pytest.MonkeyPatch, scale: tuple[float, float, float, flo
 
     def biased(*args, **kwargs):
         out = real(*args, **kwargs)
-        ests = [Estimate(e.value * s, e.stderr) for e, s in zip(out.ident.estimates, scale)]
+        ests = [
+            Estimate(e.value * s, e.stderr) for e, s in zip(out.ident.estimates, scale, strict=True)
+        ]
         ident = dataclasses.replace(
             out.ident, j_kgm2=ests[0], b_nms_per_rad=ests[1], mf_nm=ests[2], ma_nm=ests[3]
         )
