@@ -99,9 +99,9 @@ class Correction:
     errors (SI); ``fitted`` says which were estimated (the constant never is, and a basis the
     move does not excite is left at 0). ``r2`` is the share of the regressed error's variance
     explained, ``rms_left_rad`` the RMS of what the regression leaves on the rows used (noise,
-    what the model misses), ``rms_error_rad`` the RMS of the measured error and
-    ``rms_after_rad`` that of the measured error less the part :meth:`step` removes (same rows),
-    ``peak_left_rad`` the peak error [rad] the parameters corrected by :meth:`step` should
+    what the model misses), ``peak_error_rad`` the peak of the measured error and
+    ``peak_after_rad`` that of the measured error less the part :meth:`step` removes (same
+    rows), ``peak_left_rad`` the peak error [rad] the parameters corrected by :meth:`step` should
     leave over the whole move; ``restarts`` counts the starts from standstill that got
     free-response regressors."""
 
@@ -112,17 +112,17 @@ class Correction:
     rms_left_rad: float
     peak_left_rad: float
     restarts: int
-    rms_error_rad: float = math.nan
-    rms_after_rad: float = math.nan
+    peak_error_rad: float = math.nan
+    peak_after_rad: float = math.nan
 
     @property
-    def expected_rms_gain(self) -> float:
-        """The share by which :meth:`step` should cut the RMS error (conservative: what the
-        wrong parameters did through the loop's state after a standstill is counted as
-        staying)."""
-        if not self.rms_error_rad > 0:
+    def expected_gain(self) -> float:
+        """The share by which :meth:`step` should cut the peak error while the axis moves
+        (conservative: what the wrong parameters did through the loop's state after a
+        standstill, and this trial's noise, are counted as staying)."""
+        if not self.peak_error_rad > 0:
             return 0.0
-        return 1.0 - self.rms_after_rad / self.rms_error_rad
+        return 1.0 - self.peak_after_rad / self.peak_error_rad
 
     def as_dict(self) -> dict[str, dict[str, float | bool]]:
         """Per parameter: the correction, its standard error (SI) and whether it was fitted."""
@@ -279,6 +279,6 @@ def correction(
         float(np.sqrt(np.mean((y - x_all @ theta)[rows] ** 2))),
         float(np.max(np.abs(e - fix))),
         len(restart) // max(len(response.a) - 1, 1),
-        float(np.sqrt(np.mean(e[rows] ** 2))),
-        float(np.sqrt(np.mean((e - fix)[rows] ** 2))),
+        float(np.max(np.abs(e[rows]))),
+        float(np.max(np.abs((e - fix)[rows]))),
     )

@@ -19,9 +19,11 @@ from ..drive.drive import Drive
 from ..drive.gains import DriveGains, GainStore
 from ..drive.recording import Recording
 from ..drive.table import ProgramStatus, ProgramTable
+from ..drive.units import DriveUnits
 from ..errors import DriveError
 from ..identify.current_loop import CurrentLoop
 from ..identify.refine import FeedforwardBasis
+from ..identify.signals import FloatArray
 from ..planning.trajectory import Trajectory
 from .path import Move, Reporter, demand_basis
 
@@ -35,6 +37,22 @@ class Polling:
     poll_s: float = 0.02
     timeout_factor: float = 3.0
     timeout_margin_s: float = 5.0
+
+
+def table_basis(
+    table_lsb: FloatArray, units: DriveUnits, lead_s: float, loop: CurrentLoop
+) -> FeedforwardBasis:
+    """The feedforward basis of a program table (setpoints in LSBs, relative to the start) as
+    the drive plays it (docs/drive-interface.md): central differences of the setpoints, the
+    ends held, ``lead_s`` [s] ahead, through the current loop ``loop``."""
+    fs = units.fs_hz
+    p = np.asarray(table_lsb, dtype=np.float64) / (
+        units.counts_per_rad * units.program_lsb_per_count
+    )
+    padded = np.concatenate([p[:1], p, p[-1:]])
+    vel = 0.5 * (padded[2:] - padded[:-2]) * fs
+    acc = (padded[2:] - 2.0 * padded[1:-1] + padded[:-2]) * fs * fs
+    return demand_basis(acc, vel, fs, lead_s, loop)
 
 
 class TablePath:
@@ -66,14 +84,8 @@ class TablePath:
         the setpoints as downloaded (quantised to the table's LSB), the ends held, ``lead_s``
         [s] ahead by linear interpolation; see
         :meth:`~canfftune.motion.path.AppliesFeedforward.feedforward_basis`."""
-        u = self.d.units
-        fs = u.fs_hz
         lsb = np.frombuffer(self.table.table_bytes(traj), dtype="<i4").astype(np.float64)
-        p = lsb / (u.counts_per_rad * u.program_lsb_per_count)
-        padded = np.concatenate([p[:1], p, p[-1:]])
-        vel = 0.5 * (padded[2:] - padded[:-2]) * fs
-        acc = (padded[2:] - 2.0 * padded[1:-1] + padded[:-2]) * fs * fs
-        return demand_basis(acc, vel, fs, lead_s, loop)
+        return table_basis(lsb, self.d.units, lead_s, loop)
 
     def stop(self) -> None:
         """Stop the program table."""

@@ -163,9 +163,7 @@ class Trial:
             "rms_counts": self.rms_counts,
             "predicted_peak_counts": self.predicted_peak_counts,
             "correction": None if self.correction is None else self.correction.as_dict(),
-            "expected_rms_gain": None
-            if self.correction is None
-            else self.correction.expected_rms_gain,
+            "expected_gain": None if self.correction is None else self.correction.expected_gain,
         }
 
 
@@ -331,9 +329,9 @@ class Prover:
         if any(big):
             self.stopped = "the correction moves a parameter by more than half: not applied"
             return None
-        gain = c.expected_rms_gain
+        gain = c.expected_gain
         if self.auto and gain < MIN_IMPROVEMENT:
-            self.stopped = f"the correction would cut the RMS error by {100 * gain:.3g} %"
+            self.stopped = f"the correction would cut the peak error by {100 * gain:.3g} %"
             return None
         new: Params = tuple(p + d for p, d in zip(last.params, step, strict=True))  # type: ignore[assignment]
         if self.refit is not None:

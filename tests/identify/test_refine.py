@@ -121,14 +121,14 @@ def test_one_step_corrects_inertia_and_viscous_friction(response, scale):
     assert c.significant()
     new = start + np.array(c.step())
     np.testing.assert_allclose(new[:2], TRUE[:2], rtol=5e-4)
-    assert c.expected_rms_gain > 0.3
+    assert c.expected_gain > 0.3
 
 
 def test_exact_gains_need_no_correction(response):
     e, x, _ = _run(TRUE)
     c = correction(e, BASIS, tuple(TRUE), response, _rows(x))
     np.testing.assert_allclose(np.array(c.delta[:2]) / TRUE[:2], 0.0, atol=5e-5)
-    assert c.expected_rms_gain < 0.1
+    assert c.expected_gain < 0.1
 
 
 def test_the_ripple_offset_makes_the_sampled_current_the_mean_current():
