@@ -76,32 +76,35 @@ def tracking_table(tr: Tracking) -> Table:
     return t
 
 
+def _table(title: str, first: str, *right: str) -> Table:
+    """A table with a left-aligned first column and right-aligned others."""
+    t = Table(title=title, title_justify="left")
+    t.add_column(first)
+    for name in right:
+        t.add_column(name, justify="right")
+    return t
+
+
 def checks_table(checks: Sequence[Check]) -> Table:
     """The checks on the identification: value, limit, passed."""
-    t = Table(title="Checks on the identification", title_justify="left")
-    t.add_column("check")
-    t.add_column("value", justify="right")
-    t.add_column("limit", justify="right")
-    t.add_column("")
+    t = _table("Checks on the identification", "check", "value", "limit", "")
     for c in checks:
         unit = f" {c.unit}" if c.unit else ""
         bound = "<=" if c.kind == "max" else ">="
-        t.add_row(
-            c.name,
-            f"{c.value:.4g}{unit}",
-            f"{bound} {c.limit:.4g}{unit}",
-            "ok" if c.passed else "FAIL",
-        )
+        verdict = "ok" if c.passed else "FAIL"
+        t.add_row(c.name, f"{c.value:.4g}{unit}", f"{bound} {c.limit:.4g}{unit}", verdict)
     return t
 
 
 def refinement_table(proof: Proof) -> Table:
     """Identified and refined parameters with their 95 % intervals, and the ones in use."""
-    t = Table(title="Parameters: identified, from the tracking error, used", title_justify="left")
-    t.add_column("parameter")
-    t.add_column("identified ±95 %", justify="right")
-    t.add_column("from tracking error ±95 %", justify="right")
-    t.add_column("used", justify="right")
+    t = _table(
+        "Parameters: identified, from the tracking error, used",
+        "parameter",
+        "identified ±95 %",
+        "from tracking error ±95 %",
+        "used",
+    )
     for label, p in zip(_LABELS, proof.refined().values(), strict=True):
         ident = f"{p['identified']:.6g} ± {p['identified_ci95'][1] - p['identified']:.2g}"
         ref = (
@@ -115,12 +118,14 @@ def refinement_table(proof: Proof) -> Table:
 
 def trials_table(proof: Proof) -> Table:
     """Each validation with feedforward: peak and RMS error, the predicted peak, the kept one."""
-    t = Table(title="Validations with feedforward", title_justify="left")
-    t.add_column("trial")
-    t.add_column("peak [counts]", justify="right")
-    t.add_column("predicted [counts]", justify="right")
-    t.add_column("RMS [counts]", justify="right")
-    t.add_column("")
+    t = _table(
+        "Validations with feedforward",
+        "trial",
+        "peak [counts]",
+        "predicted [counts]",
+        "RMS [counts]",
+        "",
+    )
     for k, tr in enumerate(proof.trials):
         t.add_row(
             "identified" if k == 0 else f"refined {k}",

@@ -30,7 +30,7 @@ from .signals import FloatArray
 #: iterations
 NA, NB, MAX_DELAY, ITERATIONS = 3, 4, 2, 25
 #: Steiglitz-McBride stops once no pole coefficient moves by more than this
-CONVERGED = 1e-7
+CONVERGED = 1e-5
 #: a response whose simulation explains less than this of the error's variance is refused
 MIN_SIM_R2 = 0.95
 

@@ -18,6 +18,7 @@ from canfftune.planning.program import Segment, build_program
 from canfftune.planning.scurve import MoveLimits
 from canfftune.traces.trace import make_trace
 from canfftune.workflow.analysis import fit_settings, identify_trace, trace_velocity
+from canfftune.workflow.run import IDENT_CHANNELS
 from canfftune_sim.axis import SimAxis
 from canfftune_sim.config import sim_config_from_dict
 
@@ -35,8 +36,7 @@ PROGRAM = build_program(
     dwell_s=0.05,
     rest_s=0.1,
 )
-CHANNELS = ("position_demand", "position_actual", "velocity_actual", "current_command")
-CHANNELS += ("current_actual",)
+CHANNELS = IDENT_CHANNELS  # the recorder's bit order: the simulated axis records all five
 TRUE = (0.001, 0.02, 0.5, 1.0)
 
 
