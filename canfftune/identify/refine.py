@@ -76,6 +76,22 @@ class FeedforwardBasis:
                 f"{np.shape(self.applied)}"
             )
 
+    def at(self, fs_hz: float, n: int) -> FeedforwardBasis:
+        """The basis at ``n`` samples ``1/fs_hz`` [Hz] apart from the same start (linear
+        interpolation, the sign columns signs again; itself if it is sampled so already): for a
+        recording at another rate than the move was planned."""
+        if n == self.nominal.shape[0] and fs_hz == self.fs_hz:
+            return self
+        t = np.arange(n, dtype=np.float64) / fs_hz
+        ts = np.arange(self.nominal.shape[0], dtype=np.float64) / self.fs_hz
+
+        def resample(x: FloatArray) -> FloatArray:
+            out = np.column_stack([np.interp(t, ts, c) for c in x.T])
+            out[:, 2] = np.sign(out[:, 2])
+            return out
+
+        return FeedforwardBasis(resample(self.nominal), resample(self.applied), fs_hz)
+
     def moving(self) -> NDArray[np.bool_]:
         """Samples at which the demand moves."""
         return np.asarray(self.nominal[:, 1] != 0.0)

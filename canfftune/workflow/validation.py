@@ -127,6 +127,7 @@ def fit_loop(
     if demand is None or actual is None:
         raise ValidationError("the identification run has no position demand and actual")
     e = demand - actual
+    nominal = nominal.at(trace.fs_hz, e.size)
     if params is None:
         params = tuple(out.ident.values().values())  # type: ignore[assignment]
     torque = needed_torque(
@@ -279,6 +280,7 @@ class Prover:
         """Assess one validation with feedforward (``rec``, drive units) and keep it."""
         demand = rec.channels["position_demand"]
         err = demand - rec.channels["position_actual"]
+        self.basis = self.basis.at(rec.fs_hz, err.size)
         start = self._window(demand != demand[0])
         e_rad = self.units.position_rad(err)
         corr = None
@@ -287,7 +289,7 @@ class Prover:
             self.basis.moving(),
             max(1, int(round(GUARD_S * self.basis.fs_hz))),
         )
-        if e_rad.size == self.basis.nominal.shape[0]:
+        if self.loop.response.fs_hz == rec.fs_hz:
             corr = correction(e_rad, self.basis, params, self.loop.response, rows)
         tail = err[start:]
         trial = Trial(
@@ -321,7 +323,10 @@ class Prover:
 
     def _step(self, last: Trial) -> Params | None:
         c = last.correction
-        if c is None or not c.significant(Z_REFINE):
+        if c is None:
+            self.stopped = "the validation is recorded at another rate than the loop response"
+            return None
+        if not c.significant(Z_REFINE):
             self.stopped = "no correction beyond 4 standard errors"
             return None
         step = c.step()

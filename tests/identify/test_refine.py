@@ -169,3 +169,11 @@ def test_bad_input_is_refused(response):
         correction(e[:-1], BASIS, tuple(TRUE), response, np.ones(e.size - 1, dtype=bool))
     with pytest.raises(IdentificationError, match="too few"):
         correction(e, BASIS, tuple(TRUE), response, np.zeros(e.size, dtype=bool))
+
+
+def test_a_basis_resamples_to_a_recording_at_another_rate():
+    half = BASIS.at(FS / 2, (BASIS.nominal.shape[0] + 1) // 2)
+    assert half.fs_hz == FS / 2
+    np.testing.assert_allclose(half.nominal[:, :2], BASIS.nominal[::2, :2], atol=1e-9)
+    assert set(np.unique(half.nominal[:, 2])) <= {-1.0, 0.0, 1.0}
+    assert BASIS.at(FS, BASIS.nominal.shape[0]) is BASIS
