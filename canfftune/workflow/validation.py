@@ -17,6 +17,7 @@ keep or refuse (docs/method.md, "Proving the gains").
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -27,7 +28,7 @@ from numpy.typing import NDArray
 
 from ..drive.recording import Recording
 from ..drive.units import DriveUnits
-from ..errors import ValidationError
+from ..errors import IdentificationError, ValidationError
 from ..identify.fit import PARAMETER_NAMES, Z95
 from ..identify.loop import LoopResponse, fit_loop_response, needed_torque
 from ..identify.refine import Correction, FeedforwardBasis, Params, correction, predict_error
@@ -317,7 +318,8 @@ class Prover:
                 self.stopped = f"the last iteration improved the peak by {100 * gain:.3g} %"
                 return None
         if len(self.trials) > self.limit:
-            self.stopped = f"{self.limit} iteration(s) done (--refine {self.limit})"
+            how = "the most" if self.auto else f"--refine {self.limit}"
+            self.stopped = f"{self.limit} iteration(s) done ({how})"
             return None
         return self._step(last)
 
@@ -340,7 +342,8 @@ class Prover:
             return None
         new: Params = tuple(p + d for p, d in zip(last.params, step, strict=True))  # type: ignore[assignment]
         if self.refit is not None:
-            self.loop = self.refit(new)
+            with contextlib.suppress(IdentificationError):  # else the last loop model stays
+                self.loop = self.refit(new)
         return new
 
     def verdict(self, peak_before_counts: float) -> Proof:
@@ -357,7 +360,7 @@ class Prover:
             peak_before_counts,
             pred,
             meas,
-            min(share, math.inf),
+            share,
             bool(t.peak_counts < peak_before_counts and share >= MIN_SHARE),
             self.limit,
             self.stopped,

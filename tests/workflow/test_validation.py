@@ -1,0 +1,119 @@
+"""The prover's rules on trials built by hand: when refinement goes on or stops, which trial is
+kept, and the one line of a refusal."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from canfftune.config.profile import load_profile
+from canfftune.drive.units import DriveUnits
+from canfftune.identify.current_loop import CurrentLoop
+from canfftune.identify.fit import Estimate, FitData, Identification
+from canfftune.identify.loop import LoopResponse
+from canfftune.identify.refine import Correction
+from canfftune.motion.path import demand_basis
+from canfftune.workflow.analysis import Outcome
+from canfftune.workflow.validation import LoopModel, Prover, Trial, refusal
+
+UNITS = DriveUnits.from_profile(load_profile("profiles/paper-axis.toml"))
+P0 = (0.001, 0.02, 0.5, 1.0)
+
+
+def _prover(refine: int | None = None) -> Prover:
+    n = 200
+    vel = np.concatenate([np.zeros(50), np.full(100, 10.0), np.zeros(50)])
+    basis = demand_basis(
+        np.zeros(n), vel, UNITS.fs_hz, 0.0, CurrentLoop(0, 0, 0, 0, 2500, "profile")
+    )
+    loop = LoopModel(LoopResponse((1e-6,), (1.0, -0.5), 0, UNITS.fs_hz, 0.9999, 0.0), 1e-4, 1e-5)
+    est = [Estimate(v, 0.01 * v) for v in P0]
+    ident = Identification(*est, 0.99, 0.01, 2.0, 1000, 10, "measured", 88.0, 2500.0)
+    fit = FitData(np.zeros(1), np.zeros(1), np.zeros(1), np.ones(1, dtype=bool))
+    return Prover(basis, loop, Outcome(ident, fit, None), UNITS, refine)
+
+
+def _corr(delta_j: float, stderr_j: float, gain: float = 0.5) -> Correction:
+    return Correction(
+        (delta_j, 0.0, 0.0, 0.0),
+        (stderr_j, 1.0, math.nan, math.nan),
+        (True, True, False, False),
+        0.9,
+        1e-5,
+        1e-4,
+        2,
+        1.0,
+        1.0 - gain,
+    )
+
+
+def _trial(peak: float, corr: Correction | None, params=P0) -> Trial:
+    return Trial(params, {"kaff": 1.0}, peak, peak / 3, 10.0, corr)
+
+
+def test_a_significant_correction_that_pays_makes_the_next_parameters():
+    p = _prover()
+    p.trials.append(_trial(100.0, _corr(1e-4, 1e-6)))
+    nxt = p.next_params()
+    assert nxt is not None and nxt[0] == pytest.approx(P0[0] + 1e-4) and nxt[1:] == P0[1:]
+
+
+@pytest.mark.parametrize(
+    "corr,refine,why",
+    [
+        (_corr(1e-6, 1e-6), None, "no correction beyond 4 standard errors"),
+        (_corr(1e-4, 1e-6, gain=0.05), None, "would cut the peak error by 5 %"),
+        (_corr(6e-4, 1e-6), None, "more than half"),
+        (_corr(1e-4, 1e-6), 0, "0 iteration(s) done (--refine 0)"),
+    ],
+)
+def test_refinement_stops_and_says_why(corr, refine, why):
+    p = _prover(refine)
+    p.trials.append(_trial(100.0, corr))
+    assert p.next_params() is None and why in p.stopped
+
+
+def test_an_explicit_refine_runs_what_the_prediction_doubts():
+    p = _prover(2)
+    p.trials.append(_trial(100.0, _corr(1e-4, 1e-6, gain=0.05)))
+    assert p.next_params() is not None
+
+
+def test_a_worse_iteration_stops_and_the_best_trial_is_kept():
+    p = _prover()
+    p.trials += [_trial(100.0, _corr(1e-4, 1e-6)), _trial(20.0, _corr(1e-5, 1e-7))]
+    assert p.next_params() is not None  # 80 % better: go on
+    p.trials.append(_trial(19.0, _corr(1e-6, 1e-8)))
+    assert p.next_params() is None and "improved the peak by 5 %" in p.stopped
+    proof = p.verdict(2000.0)
+    assert proof.kept == 2 and proof.used.peak_counts == 19.0
+    assert proof.measured_ratio == pytest.approx(2000 / 19)
+    assert proof.predicted_ratio == pytest.approx(2000 / 10)
+    assert proof.share == pytest.approx(10 / 19) and proof.passed
+
+
+def test_a_trial_far_worse_than_predicted_is_refused_with_the_numbers():
+    p = _prover(0)
+    p.trials.append(_trial(90.59, None))
+    proof = p.verdict(2655.3)
+    assert not proof.passed
+    assert str(refusal(proof)) == (
+        "the validation cut the peak tracking error 29.3x (2655 -> 90.59 counts), the "
+        "prediction 266x (10 counts): share 0.11 < 0.5; the old gains were restored"
+    )
+    p = _prover(0)
+    p.trials.append(_trial(3000.0, None))
+    assert "did not reduce the tracking error" in str(refusal(p.verdict(2655.3)))
+
+
+def test_the_proof_reports_identified_refined_and_used_parameters():
+    p = _prover()
+    p.trials.append(_trial(5.0, _corr(2e-6, 1e-7)))
+    doc = p.verdict(2000.0).as_dict()
+    j = doc["parameters"]["J_kgm2"]
+    assert j["identified"] == P0[0] and j["used"] == P0[0]
+    assert j["refined"] == pytest.approx(P0[0] + 2e-6) and j["fitted"]
+    assert doc["parameters"]["Mf_nm"]["refined"] is None
+    assert doc["used"] == "identified" and doc["refine"]["iterations"] == 0
