@@ -29,8 +29,8 @@ def _prover(refine: int | None = None) -> Prover:
         np.zeros(n), vel, UNITS.fs_hz, 0.0, CurrentLoop(0, 0, 0, 0, 2500, "profile")
     )
     loop = LoopModel(LoopResponse((1e-6,), (1.0, -0.5), 0, UNITS.fs_hz, 0.9999, 0.0), 1e-4, 1e-5)
-    est = [Estimate(v, 0.01 * v) for v in P0]
-    ident = Identification(*est, 0.99, 0.01, 2.0, 1000, 10, "measured", 88.0, 2500.0)
+    j, b, mf, ma = (Estimate(v, 0.01 * v) for v in P0)
+    ident = Identification(j, b, mf, ma, 0.99, 0.01, 2.0, 1000, 10, "measured", 88.0, 2500.0)
     fit = FitData(np.zeros(1), np.zeros(1), np.zeros(1), np.ones(1, dtype=bool))
     return Prover(basis, loop, Outcome(ident, fit, None), UNITS, refine)
 
