@@ -300,8 +300,10 @@ class HostBus(Endpoint, can.BusABC):
 
     ``send()`` stamps the frame at the world's time, adds the host timing model's send latency
     (the adapter) and, in virtual mode, runs the world until the wire is quiet. Received frames
-    carry ``timestamp`` = their delivery time plus the model's receive latency, in the world's
-    time base; the model may also drop some (adapter receive overflow).
+    (and the own ones, with ``receive_own_messages``) carry ``timestamp`` = the end of their
+    wire time, in the world's time base (an adapter's hardware timestamp), and reach the host
+    after the model's receive latency, in wire order; the model may also drop some (adapter
+    receive overflow).
     """
 
     def __init__(
@@ -379,17 +381,19 @@ class HostBus(Endpoint, can.BusABC):
 
     # ------------------------------------------------------------------ receiving
     def deliver(self, msg: can.Message) -> None:
+        """A frame at the end of its wire time: stamped with that time (as an adapter with
+        hardware timestamps does), handed to the host after the timing model's latency, in
+        the order the frames were on the wire."""
         timing = self.world.timing
         if msg.is_rx and timing.drop_received():
             return
         latency = timing.receive_latency_s() if msg.is_rx else 0.0
-        # frames reach the host in the order they were on the wire (the adapter is a FIFO)
         t = max(msg.timestamp + latency, self._last_rx_t)
         self._last_rx_t = t
         if t > msg.timestamp or self._pending_rx:
-            msg.timestamp = t
+            # off the wire, in the adapter: the wire is quiet, a host send does not wait for it
             self._pending_rx += 1
-            self.world.schedule(t, lambda: self._put_later(msg), bus=True)
+            self.world.schedule(t, lambda: self._put_later(msg))
         else:
             self._put(msg)
 

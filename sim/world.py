@@ -13,8 +13,9 @@ Two modes:
   only when the host asks for it. :meth:`World.run_until` (what the host clock's
   ``sleep_until`` calls) runs every event up to a time; a frame the host sends runs the world
   until the wire is quiet again (:meth:`World.settle`: the frame and what is queued because of it,
-  e.g. an SDO answer the drive's server sent at once, have been delivered). Between host calls no
-  simulated time passes: the host's own computation is free.
+  e.g. an SDO answer the drive's server sent at once, have left the wire; a receive latency of
+  the host's adapter is not waited for: a host that waits for an answer waits on the clock).
+  Between host calls no simulated time passes: the host's own computation is free.
 - ``"realtime"``: a world thread runs each event when :func:`time.monotonic` reaches it, and
   ``World.now`` is in the :func:`time.monotonic` time base. Frames from other threads (the host's
   bus, a gateway to a real bus) enter the wire when they arrive. For serving the simulated drive
