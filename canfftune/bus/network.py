@@ -29,10 +29,15 @@ class BusConfig:
     interface: str | None = None
     channel: str | None = None
     bitrate: int | None = None
+    #: the tool's own frames come back from the wire (the CSP path times its SYNCs and setpoints
+    #: by them); interfaces that cannot are used without
+    receive_own_messages: bool = False
 
     def kwargs(self) -> dict[str, Any]:
         """The keyword arguments of ``can.Bus`` (only those given)."""
         kw: dict[str, Any] = {}
+        if self.receive_own_messages:
+            kw["receive_own_messages"] = True
         if self.interface is not None:
             kw["interface"] = self.interface
         if self.channel is not None:
@@ -40,6 +45,16 @@ class BusConfig:
         if self.bitrate is not None:
             kw["bitrate"] = self.bitrate
         return kw
+
+    def resolved_bitrate(self) -> int | None:
+        """The bit rate [bit/s]: given, or python-can's configuration's; None if neither."""
+        if self.bitrate is not None:
+            return self.bitrate
+        try:
+            rate = can.util.load_config(config=self.kwargs()).get("bitrate")
+        except (can.CanError, ValueError, TypeError):
+            return None
+        return int(rate) if isinstance(rate, int | float) and rate > 0 else None
 
     def describe(self) -> str:
         """``interface:channel`` as python-can resolves them."""

@@ -4,6 +4,7 @@ with ``--machine`` every axis of a machine (:mod:`.tune_machine`)."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 from collections.abc import Callable
 from datetime import datetime
@@ -149,7 +150,8 @@ def _tune_one(
     confirm = None if (flags.sim or flags.yes) else ask
     try:
         with contextlib.ExitStack() as stack:
-            cfg: BusConfig = bus
+            own = profile.drive.motion == "csp"  # the CSP path times its frames by their echo
+            cfg: BusConfig = dataclasses.replace(bus, receive_own_messages=own)
             clock: Clock = MONOTONIC
             if flags.sim:
                 sim = stack.enter_context(
@@ -160,7 +162,8 @@ def _tune_one(
                         realtime=flags.realtime,
                     )
                 )
-                cfg, clock = sim.config, sim.clock
+                cfg = dataclasses.replace(sim.config, receive_own_messages=own)
+                clock = sim.clock
             opts = TuneOptions(
                 out_dir=out,
                 store=flags.store,
@@ -168,6 +171,7 @@ def _tune_one(
                 repeat=flags.repeat,
                 bus=None if flags.sim else bus.kwargs(),
                 clock=clock,
+                bitrate_bit_s=cfg.resolved_bitrate(),
             )
             net = stack.enter_context(network(cfg))
             try:

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 from collections.abc import Callable
 from datetime import datetime
@@ -103,14 +104,22 @@ def tune_machine(
     prompt = None if (flags.sim or flags.yes) else (confirm or ask)
     drives = [(a.profile_path, a.node_id) for a in machine.axes]
     with contextlib.ExitStack() as stack:
-        cfg: BusConfig = bus
+        own = any(a.profile.drive.motion == "csp" for a in machine.axes)
+        cfg: BusConfig = dataclasses.replace(bus, receive_own_messages=own)
         clock: Clock = MONOTONIC
         if flags.sim:
             sim = stack.enter_context(
                 simulated_bus(drives, flags.seed, bitrate=bus.bitrate, realtime=flags.realtime)
             )
-            cfg, clock = sim.config, sim.clock
-        opts = TuneOptions(out_dir=out, store=flags.store, dry_run=flags.dry_run, clock=clock)
+            cfg = dataclasses.replace(sim.config, receive_own_messages=own)
+            clock = sim.clock
+        opts = TuneOptions(
+            out_dir=out,
+            store=flags.store,
+            dry_run=flags.dry_run,
+            clock=clock,
+            bitrate_bit_s=cfg.resolved_bitrate(),
+        )
         net = stack.enter_context(network(cfg))
         try:
             outcomes = run_machine(machine, net, opts, _AxisReporter, prompt)

@@ -3,8 +3,8 @@
 Used when ``[drive] motion = "csp"`` (CiA 402 cyclic synchronous position, see docs/csp.md).
 Every key is optional; a bad one raises :class:`~canfftune.errors.ProfileError` naming the file,
 the key (``csp.<key>``), the value and what is expected. Unknown keys are errors. The objects a
-PDO carries are names from the profile's ``[objects]`` (plus ``sync_echo``, defined here), so the
-tool knows their index, subindex and type.
+PDO carries are names from the profile's ``[objects]`` (CiA 402's own objects by default), so
+the tool knows their index, subindex and type.
 """
 
 from __future__ import annotations
@@ -13,16 +13,15 @@ from dataclasses import dataclass
 from typing import Literal, get_args
 
 from ..errors import ProfileError
-from .objects import GAIN_NAMES, OBJECT_TYPES, ObjectRef
+from .objects import GAIN_NAMES, ObjectRef
 from .profile import Profile
 from .tables import Table
 
 Pacing = Literal["wall_clock", "lockstep"]
-GapPolicy = Literal["refuse", "interpolate"]
 CurrentSource = Literal["current_actual", "torque_actual"]
 VelocitySource = Literal["position", "velocity_actual"]
 Feedforward = Literal["drive_gains", "torque_offset"]
-PeriodObject = Literal["interpolation_time_period", "communication_cycle_period", "none"]
+PeriodObject = Literal["auto", "interpolation_time_period", "communication_cycle_period"]
 Direction = Literal["rpdo", "tpdo"]
 HINT = "docs/csp.md"
 #: bytes of each mappable object type
@@ -37,11 +36,14 @@ TPDO_OBJECTS = (
     "torque_actual",
     "error_code",
     "modes_display",
-    "sync_echo",
+    "following_error_actual",
+    "position_demand_value",
 )
 #: COB-IDs a PDO may use (the predefined connection set's PDO range)
 PDO_COB_RANGE = (0x181, 0x57F)
 _PDO_BASE: dict[Direction, int] = {"rpdo": 0x200, "tpdo": 0x180}
+#: the planned bus load a stream may use at most by default (the rest: SDO, EMCY, heartbeat)
+DEFAULT_MAX_LOAD = 0.7
 
 
 @dataclass(frozen=True)
@@ -64,19 +66,23 @@ class PdoSpec:
 class CspConfig:
     """How the CSP path streams and records. Rates in Hz, times in s.
 
-    ``cycle_hz`` is the SYNC rate, the setpoint rate and the capture rate (<= the drive's Fs).
-    ``pacing``: ``"wall_clock"`` sends SYNC every 1/cycle_hz s (a real drive);
-    ``"lockstep"`` sends the next SYNC as soon as the TPDOs of the last one are in (a drive that
-    advances per SYNC, i.e. the simulated one: runs are then faster than real time and exactly
-    repeatable). ``gap``: what to do with cycles whose TPDO is missing (``"refuse"`` the run, or
-    ``"interpolate"`` gaps of up to ``max_gap_cycles``). ``current_source``: record 0x6078
-    (current counts, ``[scaling]``) or 0x6077 (per mille of 0x6076, converted through Kt).
-    ``velocity_source``: ``"position"`` derives the velocity from position actual (central
-    difference at the capture rate, which averages the encoder's quantisation over the SYNC
-    period), ``"velocity_actual"`` records 0x606C (the drive's own, sampled once per SYNC).
-    ``feedforward``: ``"drive_gains"`` writes the gain objects, ``"torque_offset"`` keeps the
-    gains in the tool (the upstream controller) and streams 0x60B2 with the setpoints,
-    evaluated ``offset_lead_s`` ahead of each setpoint.
+    ``cycle_hz`` is the SYNC rate, the setpoint rate and the capture rate; the drive's loop
+    rate (``scaling.fs_hz``) must be a whole multiple of it. ``pacing``: ``"wall_clock"`` (the
+    SYNC is produced on absolute deadlines by the bus' periodic sender, the setpoints are sent
+    right after each SYNC: any real drive), or ``"lockstep"`` (the next SYNC once the TPDOs of the
+    last are in: only against a simulated drive that declares itself a lockstep test
+    accelerator). ``current_source``: 0x6078 (per mille of 0x6075) or 0x6077 (per mille of
+    0x6076, converted through Kt). ``velocity_source``: ``"position"`` (central difference of
+    position actual) or ``"velocity_actual"`` (0x606C). ``feedforward``: ``"drive_gains"``
+    writes the gain objects, ``"torque_offset"`` keeps the gains in the tool and streams 0x60B2
+    (each offset is the mean torque over its SYNC period, ``offset_lead_s`` ahead; None: the
+    current loop's lag). ``latency_cycles``: the setpoint-to-feedback latency used to align the
+    tracking error when 0x60F4 is not recorded (None: measured). ``validation_attempts``: a
+    validation whose moving part had a late setpoint is repeated up to this many runs in all.
+    ``max_bus_load`` [0..1] and ``bitrate_bit_s`` (the bus' bit rate when neither
+    ``--bitrate`` nor python-can's configuration gives one) bound the stream before motion.
+    ``check_scaling``: compare the drive's position scaling and polarity (0x608F, 0x6091,
+    0x6092, 0x607E) with the profile.
     """
 
     cycle_hz: float
@@ -84,48 +90,36 @@ class CspConfig:
     current_source: CurrentSource
     velocity_source: VelocitySource
     feedforward: Feedforward
-    offset_lead_s: float
-    gap: GapPolicy
-    max_gap_cycles: int
+    offset_lead_s: float | None
+    latency_cycles: int | None
     tpdo_timeout_s: float
+    validation_attempts: int
+    max_bus_load: float
+    bitrate_bit_s: int | None
     sync_cob_id: int
-    #: 0: SYNC without a counter; 2..240: SYNC carries a counter 1..overflow (0x1019)
-    sync_counter_overflow: int
-    #: a drive object that reports the counter of the last SYNC (mappable into a TPDO)
-    sync_echo: ObjectRef | None
     period_object: PeriodObject
+    check_scaling: bool
     rpdos: tuple[PdoSpec, ...]
     tpdos: tuple[PdoSpec, ...]
 
     def ref(self, profile: Profile, name: str) -> ObjectRef:
         """The object a PDO entry names."""
-        if name == "sync_echo" and self.sync_echo is not None:
-            return self.sync_echo
         return profile.objects[name]
 
+    def loop_cycles_per_sync(self, profile: Profile) -> int:
+        """Drive loop cycles per SYNC period."""
+        return round(profile.scaling.fs_hz / self.cycle_hz)
 
-def _echo(t: Table) -> ObjectRef | None:
-    if not t.has("sync_echo"):
-        t.raw("sync_echo", None)
-        return None
-    e = t.table("sync_echo")
-    ref = ObjectRef(
-        e.integer("index", 0x1000, 0xFFFF),
-        e.integer("subindex", 0, 255, default=0),
-        e.choice("type", OBJECT_TYPES, default="uint8"),
-    )
-    e.done()
-    if ref.type != "uint8":
-        raise t.fail("sync_echo", f"type = {ref.type!r}: the SYNC counter is a uint8")
-    return ref
+    def frame_bytes(self, profile: Profile) -> list[int]:
+        """Data bytes of the frames of one cycle: the SYNC, each RPDO, each TPDO."""
+        return [0] + [
+            sum(TYPE_BYTES[self.ref(profile, o).type] for o in s.objects)
+            for s in (*self.rpdos, *self.tpdos)
+        ]
 
 
 def _pdos(
-    t: Table,
-    direction: Direction,
-    default: tuple[PdoSpec, ...],
-    profile: Profile,
-    echo: ObjectRef | None,
+    t: Table, direction: Direction, default: tuple[PdoSpec, ...], profile: Profile
 ) -> tuple[PdoSpec, ...]:
     raw = t.raw(direction, None)
     if raw is None:
@@ -148,17 +142,12 @@ def _pdos(
                 f"missing: {direction.upper()} {spec.number} has no "
                 "predefined COB-ID (only 1..4); give one",
             )
-        _check_pdo_objects(t, key, direction, spec, profile, echo)
+        _check_pdo_objects(t, key, direction, spec, profile)
     return specs
 
 
 def _check_pdo_objects(
-    t: Table,
-    key: str,
-    direction: Direction,
-    spec: PdoSpec,
-    profile: Profile,
-    echo: ObjectRef | None,
+    t: Table, key: str, direction: Direction, spec: PdoSpec, profile: Profile
 ) -> None:
     """Each object may go in this kind of PDO, is mapped, is a number; at most 8 bytes."""
     allowed = RPDO_OBJECTS if direction == "rpdo" else TPDO_OBJECTS
@@ -170,13 +159,11 @@ def _check_pdo_objects(
                 f"= {list(spec.objects)!r}: {name!r} cannot go "
                 f"in an {direction.upper()}; expected some of {', '.join(allowed)}",
             )
-        ref = echo if name == "sync_echo" else profile.objects.get(name)
+        ref = profile.objects.get(name)
         if ref is None:
             raise t.fail(
                 f"{key}.objects",
-                f"= {list(spec.objects)!r}: {name!r} is not mapped; add it to [objects]"
-                if name != "sync_echo"
-                else f"= {list(spec.objects)!r}: 'sync_echo' needs csp.sync_echo",
+                f"= {list(spec.objects)!r}: {name!r} is not mapped; add it to [objects]",
             )
         if ref.type not in TYPE_BYTES:
             raise t.fail(f"{key}.objects", f"{name!r} is a {ref.type}: a PDO carries numbers")
@@ -212,7 +199,7 @@ def _placement(t: Table, cfg: CspConfig) -> None:
     )
     for direction, specs, need in pairs:
         carried = [o for s in specs for o in s.objects]
-        for name in sorted(set(carried) - {"sync_echo"}):  # the echo may go in every TPDO
+        for name in sorted(set(carried)):
             if carried.count(name) > 1:
                 raise t.fail(
                     direction, f"{name!r} is carried {carried.count(name)} times; map it in one PDO"
@@ -243,39 +230,39 @@ def period_value(period_s: float) -> tuple[int, int] | None:
     return None
 
 
-def _check_period(t: Table, cfg: CspConfig) -> None:
-    period_s = 1.0 / cfg.cycle_hz
-    if cfg.period_object == "interpolation_time_period" and period_value(period_s) is None:
+def _check_rate(t: Table, cycle: float, profile: Profile) -> None:
+    """The capture rate divides the loop rate, sits above twice the cutoff, and fits 0x60C2
+    or 0x1006 (whole microseconds)."""
+    fs, cutoff = profile.scaling.fs_hz, profile.identify.cutoff_hz
+    ratio = fs / cycle
+    if abs(ratio - round(ratio)) > 1e-9 * ratio:
         raise t.fail(
             "cycle_hz",
-            f"= {cfg.cycle_hz!r}: 0x60C2 cannot express 1/cycle_hz = "
-            f"{period_s:.6g} s as 1..255 times a power of ten; choose another rate or "
-            "period_object",
+            f"= {cycle!r}: the drive's loop ({fs:g} Hz, scaling.fs_hz) interpolates a whole "
+            f"number of its cycles per SYNC; choose {fs:g} Hz divided by a whole number",
         )
-    if (
-        cfg.period_object == "communication_cycle_period"
-        and abs(period_s * 1e6 - round(period_s * 1e6)) > 1e-6
-    ):
+    if cycle <= 2.0 * cutoff:
         raise t.fail(
             "cycle_hz",
-            f"= {cfg.cycle_hz!r}: 0x1006 takes whole microseconds, "
-            f"1/cycle_hz = {period_s * 1e6:.6g} µs",
+            f"= {cycle!r}: identification at the capture rate needs it above "
+            f"twice identify.cutoff_hz ({cutoff:g} Hz)",
+        )
+    period_s = 1.0 / cycle
+    if period_value(period_s) is None and abs(period_s * 1e6 - round(period_s * 1e6)) > 1e-6:
+        raise t.fail(
+            "cycle_hz",
+            f"= {cycle!r}: neither 0x60C2 nor 0x1006 (whole microseconds) can express the "
+            f"period {period_s:.6g} s; choose another rate",
         )
 
 
 def _sources(t: Table, profile: Profile) -> tuple[CurrentSource, VelocitySource, Feedforward]:
     """What is recorded as current and velocity, and how the feedforward reaches the drive;
     each needs its objects mapped."""
-    source = t.choice(
-        "current_source",
-        get_args(CurrentSource),
-        default="torque_actual"
-        if "torque_actual" in profile.objects and "current_actual" not in profile.objects
-        else "current_actual",
-    )
+    source = t.choice("current_source", get_args(CurrentSource), default="torque_actual")
     velocity = t.choice("velocity_source", get_args(VelocitySource), default="position")
-    ff = t.choice("feedforward", get_args(Feedforward), default="drive_gains")
-    needs = [source] + (["rated_torque"] if source == "torque_actual" else [])
+    ff = t.choice("feedforward", get_args(Feedforward), default="torque_offset")
+    needs = [source] + (["rated_torque"] if source == "torque_actual" else ["motor_rated_current"])
     needs += list(GAIN_NAMES) if ff == "drive_gains" else ["torque_offset", "rated_torque"]
     for name in needs:
         if name not in profile.objects:
@@ -290,28 +277,11 @@ def _sources(t: Table, profile: Profile) -> tuple[CurrentSource, VelocitySource,
     return source, velocity, ff
 
 
-def _sync_counter(t: Table) -> tuple[int, ObjectRef | None]:
-    """The SYNC counter overflow (0: none, 2..240) and the object that echoes it."""
-    overflow = t.raw("sync_counter_overflow", 0)
-    if (
-        isinstance(overflow, bool)
-        or not isinstance(overflow, int)
-        or not (overflow == 0 or 2 <= overflow <= 240)
-    ):
-        raise t.fail("sync_counter_overflow", f"= {overflow!r}: expected 0 (no counter) or 2..240")
-    echo = _echo(t)
-    if echo is not None and overflow == 0:
-        raise t.fail(
-            "sync_echo",
-            "needs csp.sync_counter_overflow (2..240): without a counter there is nothing to echo",
-        )
-    return overflow, echo
-
-
 def _default_pdos(
-    ff: Feedforward, velocity: VelocitySource, source: CurrentSource, echo: ObjectRef | None
+    ff: Feedforward, velocity: VelocitySource, source: CurrentSource
 ) -> tuple[tuple[PdoSpec, ...], tuple[PdoSpec, ...]]:
-    """The RPDOs and TPDOs used when ``[csp]`` names none."""
+    """The RPDOs and TPDOs used when ``[csp]`` names none: the setpoint (and torque offset);
+    position and following error actual, statusword and the current (and velocity actual)."""
     rpdos = (
         PdoSpec(
             1, None, ("target_position",) + (("torque_offset",) if ff == "torque_offset" else ())
@@ -319,12 +289,8 @@ def _default_pdos(
     )
     vel: tuple[str, ...] = ("velocity_actual",) if velocity == "velocity_actual" else ()
     tpdos = (
-        (PdoSpec(1, None, ("position_actual", *vel)), PdoSpec(2, None, ("statusword", source)))
-        if echo is None
-        else (
-            PdoSpec(1, None, ("position_actual", source, "sync_echo")),
-            PdoSpec(2, None, (*vel, "statusword", "sync_echo")),
-        )
+        PdoSpec(1, None, ("position_actual", "following_error_actual")),
+        PdoSpec(2, None, ("statusword", source, *vel)),
     )
     return rpdos, tpdos
 
@@ -332,39 +298,36 @@ def _default_pdos(
 def csp_config(profile: Profile) -> CspConfig:
     """Validate ``profile.csp`` (the raw ``[csp]`` table, or None for all defaults)."""
     t = Table(profile.path, "csp", dict(profile.csp) if profile.csp is not None else {}, HINT)
-    fs, cutoff = profile.scaling.fs_hz, profile.identify.cutoff_hz
-    cycle = t.number("cycle_hz", 0.0, fs, default=fs, lo_open=True)
-    if cycle <= 2.0 * cutoff:
-        raise t.fail(
-            "cycle_hz",
-            f"= {cycle!r}: identification at the capture rate needs it above "
-            f"twice identify.cutoff_hz ({cutoff:g} Hz)",
-        )
+    fs = profile.scaling.fs_hz
+    cycle = t.number("cycle_hz", 0.0, fs, default=min(fs, 500.0), lo_open=True)
+    _check_rate(t, cycle, profile)
     source, velocity, ff = _sources(t, profile)
-    overflow, echo = _sync_counter(t)
-    default_r, default_t = _default_pdos(ff, velocity, source, echo)
+    default_r, default_t = _default_pdos(ff, velocity, source)
+    latency = t.raw("latency_cycles", "auto")
+    if latency != "auto":
+        latency = t.integer("latency_cycles", 0, 16)
+    bitrate = t.integer("bitrate_bit_s", 1000, 1_000_000) if t.has("bitrate_bit_s") else None
+    t.raw("bitrate_bit_s", None)
     cfg = CspConfig(
         cycle_hz=cycle,
         pacing=t.choice("pacing", get_args(Pacing), default="wall_clock"),
         current_source=source,
         velocity_source=velocity,
         feedforward=ff,
-        offset_lead_s=t.number("offset_lead_s", 0.0, 0.1, default=0.0),
-        gap=t.choice("gap", get_args(GapPolicy), default="refuse"),
-        max_gap_cycles=t.integer("max_gap_cycles", 1, 1000, default=3),
-        tpdo_timeout_s=t.number("tpdo_timeout_s", 0.0, 10.0, default=0.1, lo_open=True),
+        offset_lead_s=t.opt_number("offset_lead_s", 0.0, 0.1),
+        latency_cycles=None if latency == "auto" else int(latency),
+        tpdo_timeout_s=t.number("tpdo_timeout_s", 0.0, 10.0, default=0.05, lo_open=True),
+        validation_attempts=t.integer("validation_attempts", 1, 10, default=3),
+        max_bus_load=t.number("max_bus_load", 0.0, 1.0, default=DEFAULT_MAX_LOAD, lo_open=True),
+        bitrate_bit_s=bitrate,
         sync_cob_id=t.integer("sync_cob_id", 0x01, 0x7FF, default=0x80),
-        sync_counter_overflow=overflow,
-        sync_echo=echo,
-        period_object=t.choice(
-            "period_object", get_args(PeriodObject), default="interpolation_time_period"
-        ),
-        rpdos=_pdos(t, "rpdo", default_r, profile, echo),
-        tpdos=_pdos(t, "tpdo", default_t, profile, echo),
+        period_object=t.choice("period_object", get_args(PeriodObject), default="auto"),
+        check_scaling=t.boolean("check_scaling", default=True),
+        rpdos=_pdos(t, "rpdo", default_r, profile),
+        tpdos=_pdos(t, "tpdo", default_t, profile),
     )
     t.done()
     _placement(t, cfg)
-    _check_period(t, cfg)
     _check_objects(t, cfg, profile)
     return cfg
 

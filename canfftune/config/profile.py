@@ -29,6 +29,7 @@ from .objects import (
     OPTIONAL_OBJECTS,
     RECORDER_CHANNELS,
     REQUIRED_OBJECTS,
+    STANDARD_OBJECTS,
     MotionKind,
     ObjectRef,
     RecorderChannel,
@@ -284,11 +285,13 @@ def _identify(t: Table, fs_hz: float) -> IdentifySettings:
 
 
 def _objects(t: Table, motion: MotionKind) -> dict[str, ObjectRef]:
+    """The objects of ``[objects]``; a CSP profile (a standard CiA 402 drive) starts from
+    :data:`STANDARD_OBJECTS` and names only what differs."""
     required = REQUIRED_OBJECTS[motion]
-    out: dict[str, ObjectRef] = {}
+    out: dict[str, ObjectRef] = dict(STANDARD_OBJECTS) if motion == "csp" else {}
     for name in dict.fromkeys(required + OPTIONAL_OBJECTS):
         if not t.has(name):
-            if name in required:
+            if name in required and name not in out:
                 t.raw(name)  # raises "missing"
             continue
         o = t.table(name)
@@ -354,9 +357,11 @@ def profile_from_dict(data: Mapping[str, Any], path: str = "<profile>") -> Profi
     if _looks_like_a_machine_file(data):
         raise ProfileError(path, "", "this is a machine file ([[axis]] tables): use --machine")
     top = Table(path, "", dict(data))
-    drive_t, scaling_t, limits_t, identify_t, objects_t = (
-        top.table(k) for k in ("drive", "scaling", "limits", "identify", "objects")
+    drive_t, scaling_t, limits_t, identify_t = (
+        top.table(k) for k in ("drive", "scaling", "limits", "identify")
     )
+    # a standard drive's profile may leave [objects] out (CiA 402's own objects)
+    objects_t = top.opt_table("objects")
     program_t = top.opt_table("program")
     recorder_t = top.opt_table("recorder")
     csp_raw = top.raw("csp", None)
@@ -374,7 +379,9 @@ def profile_from_dict(data: Mapping[str, Any], path: str = "<profile>") -> Profi
         limits=limits,
         program=_program(program_t) if program_t is not None else _designed(path, limits, scaling),
         identify=_identify(identify_t, scaling.fs_hz),
-        objects=_objects(objects_t, drive.motion),
+        objects=_objects(
+            objects_t if objects_t is not None else Table(path, "objects", {}), drive.motion
+        ),
         recorder=_recorder(recorder_t),
         csp=csp_raw,
     )

@@ -135,6 +135,13 @@ class Table:
             raise self.fail(key, f"= {v!r}: expected an integer {lo}..{hi}")
         return v
 
+    def boolean(self, key: str, default: Any = MISSING) -> bool:
+        """``true`` or ``false``."""
+        v = self.raw(key, default)
+        if not isinstance(v, bool):
+            raise self.fail(key, f"= {v!r}: expected true or false")
+        return v
+
     def string(self, key: str, default: Any = MISSING) -> str:
         """A non-empty string."""
         v = self.raw(key, default)

@@ -20,10 +20,12 @@ _POSITIONS = (("position_actual", "position_rad"), ("position_demand", "position
 class Recording:
     """What a motion path recorded, in drive units: one column per recorded channel name
     (positions in counts, velocity in the recorder's unit, currents in current counts),
-    sampled at ``fs_hz`` [Hz]."""
+    sampled at ``fs_hz`` [Hz]; ``valid`` (1/0 per sample, None: all valid) marks the samples a
+    motion path could not attribute or that a host glitch touched."""
 
     fs_hz: float
     channels: Mapping[str, FloatArray]
+    valid: FloatArray | None = None
 
 
 def to_trace(rec: Recording, units: DriveUnits, metadata: Mapping[str, str]) -> Trace:
@@ -54,4 +56,11 @@ def to_trace(rec: Recording, units: DriveUnits, metadata: Mapping[str, str]) -> 
     if not any(k in cols for k in ("current_a", "current_cmd_a")):
         cols["current_cmd_a"] = np.zeros(n)  # a trace needs a current column
     meta = {"kt_nm_per_a": repr(units.kt_nm_per_a), "fs_hz": repr(fs), **metadata}
-    return make_trace(cols, meta, "recording")
+    return make_trace({**cols, **_valid_column(rec)}, meta, "recording")
+
+
+def _valid_column(rec: Recording) -> dict[str, FloatArray]:
+    """The trace's ``valid`` column, if the recording marks samples."""
+    if rec.valid is None:
+        return {}
+    return {"valid": np.asarray(rec.valid, dtype=np.float64)}

@@ -229,9 +229,11 @@ def _condition(
     i: FloatArray,
     which: FittedCurrent,
     s: FitSettings,
+    ok: NDArray[np.bool_] | None = None,
 ) -> _Conditioned:
     """Filter torque, velocity and the sign column alike, differentiate, and keep the samples
-    away from standstill and from the filter's start-up at both ends."""
+    away from standstill, from invalid samples (``ok`` False) and from the filter's start-up at
+    both ends."""
     dt = 1.0 / fs_hz
     filt = lowpass_zero_phase(np.vstack([kt_nm_per_a * i, w]), fs_hz, s.cutoff_hz, s.filter_order)
     torque, wf = filt[0], filt[1]
@@ -243,7 +245,16 @@ def _condition(
     edge = int(math.ceil(fs_hz / s.cutoff_hz))  # filter start-up transients at both ends
     keep[:edge] = False
     keep[-edge:] = False
+    if ok is not None and not ok.all():  # the filter spreads a bad sample this far
+        keep &= keep_mask(ok.astype(np.float64), 0.5, edge)
     return _Conditioned(torque, wf, sf, acc, keep, which)
+
+
+def _bridge(x: FloatArray, ok: NDArray[np.bool_]) -> FloatArray:
+    """``x`` with its invalid samples replaced by straight lines between valid neighbours
+    (only so that the filter does not spread them; they are not fitted)."""
+    idx = np.arange(x.size)
+    return np.asarray(np.interp(idx, idx[ok], x[ok]), dtype=np.float64)
 
 
 def _check_excitation(c: _Conditioned, s: FitSettings) -> None:
@@ -335,10 +346,13 @@ def fit_axis(
     current_a: FloatArray | None = None,
     current_cmd_a: FloatArray | None = None,
     settings: FitSettings | None = None,
+    valid: FloatArray | None = None,
 ) -> tuple[Identification, FitData]:
     """Identify J [kg·m²], B [N·m·s/rad], Mf [N·m], Ma [N·m] from uniformly sampled velocity
     [rad/s] at ``fs_hz`` [Hz] and current [A] (measured, or the command, see
-    :func:`choose_current`) with the torque constant ``kt_nm_per_a`` [N·m/A].
+    :func:`choose_current`) with the torque constant ``kt_nm_per_a`` [N·m/A]. Samples whose
+    ``valid`` is 0 (a motion path could not attribute them) are bridged before the filter and
+    left out of the fit with the filter's reach either side.
 
     Raises IdentificationError, with what to change, when the data cannot identify the axis.
     """
@@ -346,7 +360,12 @@ def fit_axis(
     w = np.asarray(velocity_rad_s, dtype=np.float64)
     _check_inputs(fs_hz, w, kt_nm_per_a, (current_a, current_cmd_a), s)
     i, which = choose_current(current_a, current_cmd_a, fs_hz, s)
-    c = _condition(fs_hz, w, kt_nm_per_a, i, which, s)
+    ok = None if valid is None else np.asarray(valid, dtype=np.float64) > 0.5
+    if ok is not None and not ok.all():
+        if int(ok.sum()) < 2:
+            raise IdentificationError("no sample of the trace is valid (its valid column is 0)")
+        w, i = _bridge(w, ok), _bridge(i, ok)
+    c = _condition(fs_hz, w, kt_nm_per_a, i, which, s, ok)
     _check_excitation(c, s)
     keep = c.keep
     n_keep = int(keep.sum())

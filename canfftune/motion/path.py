@@ -13,9 +13,10 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from ..config.objects import RecorderChannel
+from ..config.objects import ObjectRef, RecorderChannel
 from ..drive.gains import GainStore
 from ..drive.recording import Recording
+from ..drive.settings import Setting
 from ..planning.trajectory import Trajectory
 
 
@@ -82,4 +83,19 @@ class MotionPath(Protocol):
 
     def stats(self) -> Sequence[Mapping[str, Any]]:
         """What the path saw on the bus in each run so far (for reports; may be empty)."""
+        ...
+
+    def settings(self) -> Sequence[tuple[str, ObjectRef]]:
+        """Every drive setting a run of this path writes (PDO mapping, SYNC, the mode...): the
+        run backs them up first and gives them back to :meth:`restore` at its end."""
+        ...
+
+    def preflight(self, bitrate_bit_s: int | None, ui: Reporter) -> None:
+        """Checks before any motion that read only (bus budget, what the drive supports);
+        raises CanfftuneError to refuse the run. ``bitrate_bit_s``: the bus' (None: unknown)."""
+        ...
+
+    def restore(self, settings: Sequence[Setting]) -> list[str]:
+        """Write the settings taken before the run back (the run's end, and the rollback);
+        what could not be written, as text."""
         ...

@@ -12,10 +12,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..bus.clock import MONOTONIC, Clock
+from ..config.objects import ObjectRef
 from ..drive.cia402 import Cia402State
 from ..drive.drive import Drive
 from ..drive.gains import DriveGains, GainStore
 from ..drive.recording import Recording
+from ..drive.settings import Setting, restore_settings
 from ..drive.table import ProgramStatus, ProgramTable
 from ..errors import DriveError
 from ..planning.trajectory import Trajectory
@@ -58,6 +60,17 @@ class TablePath:
     def stop(self) -> None:
         """Stop the program table."""
         self.table.stop_program()
+
+    def settings(self) -> Sequence[tuple[str, ObjectRef]]:
+        """A run switches the mode of operation to the program table's."""
+        return [("modes_of_operation", self.d.ref("modes_of_operation"))]
+
+    def preflight(self, bitrate_bit_s: int | None, ui: Reporter) -> None:
+        """Nothing to check before motion: the drive plays its table by itself."""
+
+    def restore(self, settings: Sequence[Setting]) -> list[str]:
+        """Write the settings back (the drive is disabled by then)."""
+        return restore_settings(self.d, settings)
 
     def play(self, move: Move, ui: Reporter) -> Recording:
         """Download, arm, enable, start, wait, upload (module docstring)."""

@@ -11,6 +11,8 @@ current_a              A       measured current (torque-producing, Iq)
 current_cmd_a          A       current command (at least one of the two currents)
 position_rad           rad     actual position (optional)
 position_demand_rad    rad     position demand (optional)
+valid                  1       1 for a sample the motion path could attribute, 0 for one it
+                               could not (excluded from identification, with a guard)
 =====================  ======  =========================================================
 
 A CSV starts with optional ``# key: value`` metadata lines (``kt_nm_per_a``, ``fs_hz``, ``drive``,
@@ -40,7 +42,7 @@ FloatArray = NDArray[np.float64]
 
 REQUIRED = ("t_s", "velocity_rad_s")
 CURRENTS = ("current_a", "current_cmd_a")
-OPTIONAL = ("current_a", "current_cmd_a", "position_rad", "position_demand_rad")
+OPTIONAL = ("current_a", "current_cmd_a", "position_rad", "position_demand_rad", "valid")
 COLUMNS = REQUIRED + OPTIONAL
 #: largest trace accepted (rows): ten times what the drive's recorder holds, two minutes at
 #: 16 kHz; identification needs a few hundred bytes per row, so this bounds memory to ~1 GB

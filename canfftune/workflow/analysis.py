@@ -139,6 +139,7 @@ def identify_trace(
         current_a=trace.get("current_a"),
         current_cmd_a=trace.get("current_cmd_a"),
         settings=settings,
+        valid=trace.get("valid"),
     )
     loop = current_loop_of(trace, fs_hz, settings.current_loop_tau_s)
     gains = None

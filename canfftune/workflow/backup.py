@@ -8,7 +8,13 @@ no profile and works from any folder::
      "bus": {"interface": "socketcan", "channel": "can0", "bitrate": 500000},   # optional hint
      "profile": "/abs/path/paper-axis.toml",                                    # reference only
      "objects": [{"name": "kaff", "index": 8193, "subindex": 1, "type": "real32",
-                  "value": 40.0}, ...]}
+                  "value": 40.0}, ...],
+     "settings": [{"name": "rpdo1.cob_id", "index": 5120, "subindex": 1, "type": "uint32",
+                   "value": 513}, ...]}                                    # optional
+
+``objects`` are the gains; ``settings`` the other drive settings the run changes for its
+duration (PDO mapping, SYNC objects, mode of operation, ...), restored first and in CiA 301's
+order (:mod:`canfftune.drive.settings`).
 
 Format 1 (earlier versions) keyed the objects by name and named a profile (a path relative to
 where the run started); it is still read, and needs a profile.
@@ -28,6 +34,7 @@ from ..config.objects import OBJECT_TYPES, TUNED_NAMES, ObjectRef
 from ..config.profile import Profile
 from ..drive.node import DriveNode
 from ..drive.objects import same_value
+from ..drive.settings import Setting, restore_settings
 from ..errors import BackupError, DriveError
 from . import interrupts
 
@@ -66,6 +73,7 @@ class Backup:
     objects: tuple[BackupObject, ...]
     profile: str | None = None
     bus: Mapping[str, Any] | None = None
+    settings: tuple[Setting, ...] = ()
 
     def values(self) -> dict[str, float | int]:
         """The backed-up values by object name."""
@@ -103,6 +111,20 @@ def _object(path: str, name: Any, o: Any) -> BackupObject:
             f"{path}: backup object {name!r} ({o!r}) is not a gain (expected one of "
             f"{', '.join(BACKUP_NAMES)} with index, subindex, type and value); refusing"
         )
+    return _entry(path, name, o)
+
+
+def _setting(path: str, o: Any) -> Setting:
+    """One entry of ``settings``."""
+    name = o.get("name") if isinstance(o, Mapping) else None
+    if not isinstance(name, str) or not name:
+        raise BackupError(f"{path}: backup setting {o!r} has no name; refusing")
+    e = _entry(path, name, o)
+    return Setting(e.name, e.ref, e.value)
+
+
+def _entry(path: str, name: str, o: Mapping[str, Any]) -> BackupObject:
+    """Index, subindex, numeric type and value of one entry."""
     index, sub, typ = o.get("index"), o.get("subindex"), o.get("type")
     if (
         isinstance(index, bool)
@@ -151,6 +173,9 @@ def backup_from_dict(doc: Any, path: str = "<backup>") -> Backup:
     )
     profile = doc.get("profile")
     bus = doc.get("bus")
+    raw_settings = doc.get("settings", [])
+    if not isinstance(raw_settings, list):
+        raise _fail(path, f"settings = {raw_settings!r}: expected a list")
     return Backup(
         path=path,
         version=version,
@@ -159,6 +184,7 @@ def backup_from_dict(doc: Any, path: str = "<backup>") -> Backup:
         objects=_objects(path, doc.get("objects"), version),
         profile=profile if isinstance(profile, str) and profile else None,
         bus=bus if isinstance(bus, Mapping) else None,
+        settings=tuple(_setting(path, o) for o in raw_settings),
     )
 
 
@@ -195,9 +221,11 @@ def backup_document(
     identity: tuple[int, int, int],
     values: Mapping[str, float | int],
     bus: Mapping[str, Any] | None = None,
+    settings: Sequence[Setting] = (),
 ) -> dict[str, Any]:
-    """A self-contained backup (format 2, module docstring) of ``values`` (drive units) read
-    from the drive of ``profile`` with ``identity``; ``bus`` is kept as a hint."""
+    """A self-contained backup (format 2, module docstring) of ``values`` (drive units) and
+    ``settings`` read from the drive of ``profile`` with ``identity``; ``bus`` is kept as a
+    hint."""
     doc: dict[str, Any] = {
         "canfftune_backup": BACKUP_VERSION,
         "created": datetime.now(UTC).isoformat(),
@@ -220,6 +248,17 @@ def backup_document(
             for n, v in values.items()
         ],
     }
+    if settings:
+        doc["settings"] = [
+            {
+                "name": st.name,
+                "index": st.ref.index,
+                "subindex": st.ref.subindex,
+                "type": st.ref.type,
+                "value": st.value,
+            }
+            for st in settings
+        ]
     if bus:
         doc["bus"] = dict(bus)
     return doc
@@ -237,8 +276,11 @@ def restore_backup(node: DriveNode, backup: Backup) -> dict[str, float | int]:
             f"{tuple(hex(x) for x in backup.identity)}; refusing"
         )
     with interrupts.deferred():
+        failed = restore_settings(node, backup.settings)
         for o in backup.objects:
             node.write_ref(o.ref, o.name, o.value)
+    if failed:
+        raise DriveError(f"settings not restored: {'; '.join(failed)}")
     back = {o.name: node.read_ref(o.ref, o.name) for o in backup.objects}
     for o in backup.objects:
         if not same_value(back[o.name], o.value):

@@ -74,6 +74,10 @@ def result_json(res: TuneResult) -> dict[str, Any]:
     out["written"] = dict(res.written)
     out["stored"] = res.stored
     out["drive_state"] = res.final_state
+    if res.stream:
+        out["stream"] = [dict(s) for s in res.stream]
+    if res.budget is not None:
+        out["bus_budget"] = dict(res.budget)
     return out
 
 

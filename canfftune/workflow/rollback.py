@@ -61,6 +61,8 @@ class Rollback:
     gains: GainStore
     backup: Mapping[str, float | int] | None
     backup_file: str
+    #: writes the drive settings the run changed back; returns what failed, as text
+    restore_settings: Callable[[], list[str]] | None = None
 
     def _abandoned(self, at: str) -> Left | None:
         if not interrupts.abandoned():
@@ -101,7 +103,19 @@ class Rollback:
         if stop is not None:
             return stop
         note, restored = self._restore_gains()
-        return Left(f"{text}, {note}", state, restored)
+        return Left(f"{text}, {note}{self._settings_note()}", state, restored)
+
+    def _settings_note(self) -> str:
+        """Write the settings back; "" if they are, else what to run."""
+        if self.restore_settings is None:
+            return ""
+        try:
+            failed = self.restore_settings()
+        except BaseException as err:  # noqa: BLE001 - the rollback goes on
+            failed = [short(err)]
+        if not failed:
+            return ""
+        return f", settings NOT restored ({failed[0]}); run canfftune restore {self.backup_file}"
 
     def _disable(self) -> tuple[str, Cia402State | None]:
         """Disable: the text, and the state reached (None: unknown)."""

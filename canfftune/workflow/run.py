@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -29,6 +29,7 @@ from ..drive.cia402 import disabled_text
 from ..drive.drive import Drive
 from ..drive.objects import same_value
 from ..drive.recording import Recording
+from ..drive.settings import Setting, read_settings
 from ..errors import (
     BackupError,
     CanfftuneError,
@@ -78,8 +79,8 @@ class TuneOptions:
     """How to run: the run folder, store after a good validation, stop before the first motion,
     how the table path polls its program, the settling standstill before each validation move
     [s] (the position loop settles with the gains in force; not counted in the tracking error),
-    the test program's repeats in one recording, the bus (kept in the backup as a hint), and the
-    clock every wait uses."""
+    the test program's repeats in one recording, the bus (kept in the backup as a hint), the
+    clock every wait uses and the bus' bit rate [bit/s]."""
 
     out_dir: Path
     store: bool = False
@@ -89,6 +90,8 @@ class TuneOptions:
     repeat: int = 1
     bus: Mapping[str, Any] | None = None
     clock: Clock = MONOTONIC
+    #: the bus' bit rate [bit/s] for the CSP bus budget (None: unknown)
+    bitrate_bit_s: int | None = None
 
 
 @dataclass(frozen=True)
@@ -133,15 +136,36 @@ class TuneResult:
     final_state: str
     identity: tuple[int, int, int]
     backup: Mapping[str, float | int] = field(default_factory=dict)
+    #: what the motion path saw on the bus in each run (CSP: jitter, late setpoints, ...)
+    stream: Sequence[Mapping[str, Any]] = ()
+    #: the CSP stream's bus budget (None for the table path)
+    budget: Mapping[str, Any] | None = None
+
+
+#: after a sample a motion path marked invalid (a host glitch), the axis' answer to it is not
+#: the feedforward's doing for this long [s]: left out of the tracking error
+GLITCH_SETTLE_S = 0.05
 
 
 def tracking_of(rec: Recording) -> tuple[float, float]:
     """Peak and RMS of |position demand - position actual| [counts], from the first moving
-    sample of the demand to the end (the settling standstill before it is not counted)."""
+    sample of the demand to the end (the settling standstill before it is not counted), without
+    the samples a motion path marked invalid and :data:`GLITCH_SETTLE_S` after each."""
     demand = rec.channels["position_demand"]
     moving = np.flatnonzero(demand != demand[0])
     start = max(int(moving[0]) - 1, 0) if moving.size else 0
-    e = demand[start:] - rec.channels["position_actual"][start:]
+    e = (demand - rec.channels["position_actual"])[start:]
+    if rec.valid is not None:
+        bad = np.asarray(rec.valid[start:]) < 0.5
+        if bad.any():
+            reach = max(int(round(GLITCH_SETTLE_S * rec.fs_hz)), 1)
+            kernel = np.ones(reach + 1)
+            bad = np.convolve(bad.astype(np.float64), kernel)[: bad.size] > 0
+            if bad.all():
+                raise ValidationError(
+                    "every sample of the validation move was hit by a host glitch"
+                )
+            e = e[~bad]
     return float(np.max(np.abs(e))), float(np.sqrt(np.mean(e**2)))
 
 
@@ -162,6 +186,7 @@ class Run:
         self.profile = drive.profile
         self.files: dict[str, str] = {}
         self.backup: dict[str, float | int] | None = None
+        self.settings: tuple[Setting, ...] = ()
         self.touched = False
         self.step_name = Step.CONNECT
 
@@ -208,7 +233,14 @@ class Run:
         if not self.touched:
             return UNTOUCHED
         backup_file = self.files.get("backup", "BACKUP.json")
-        return Rollback(self.d, self.path.stop, self.path.gains, self.backup, backup_file).run()
+        return Rollback(
+            self.d,
+            self.path.stop,
+            self.path.gains,
+            self.backup,
+            backup_file,
+            lambda: self.path.restore(self.settings),
+        ).run()
 
     def _execute(self) -> TuneResult:
         identity = self._connect()
@@ -228,8 +260,29 @@ class Run:
         final = disabled_text(self.d.disable())
         self._save_trace("validation_after", after, "validation with feedforward")
         tracking = self._compare(before, after)
+        self._restore_settings()
         stored = self._store()
-        return TuneResult(out, target, tracking, dict(self.files), stored, final, identity, backup)
+        return TuneResult(
+            out,
+            target,
+            tracking,
+            dict(self.files),
+            stored,
+            final,
+            identity,
+            backup,
+            tuple(self.path.stats()),
+            getattr(self.path, "budget", None),
+        )
+
+    def _restore_settings(self) -> None:
+        """The settings the run changed go back (the gains stay: they are the result)."""
+        if not self.settings:
+            return
+        self.ui.step(f"restoring the {len(self.settings)} drive settings the run changed")
+        failed = self.path.restore(self.settings)
+        if failed:
+            raise DriveError(f"settings not restored: {'; '.join(failed)}")
 
     # --- the steps ----------------------------------------------------------------------------
     def _connect(self) -> tuple[int, int, int]:
@@ -247,6 +300,7 @@ class Run:
         for line in describe_program(self.profile, self.opts.repeat, ident.duration_s):
             self.ui.step(line)
         self.d.check_ready()
+        self.path.preflight(self.opts.bitrate_bit_s, self.ui)
         travel = max(
             float(np.max(np.abs(ident.position_rad))), float(np.max(np.abs(val.position_rad)))
         )
@@ -258,9 +312,10 @@ class Run:
         return ident, val
 
     def _backup(self, identity: tuple[int, int, int]) -> dict[str, float | int]:
-        self._step(Step.BACKUP, "backing up the gains")
+        self._step(Step.BACKUP, "backing up the gains and the settings the run changes")
         self.backup = self.path.gains.read()
-        doc = backup_document(self.profile, identity, self.backup, self.opts.bus)
+        self.settings = read_settings(self.d, self.path.settings())
+        doc = backup_document(self.profile, identity, self.backup, self.opts.bus, self.settings)
         path = self.opts.out_dir / "backup.json"
         try:
             self.files["backup"] = str(write_new_json(path, doc))

@@ -1,5 +1,22 @@
-"""From the TPDO frames of one CSP run to a recording: decode, count missed and late frames,
-refuse or fill gaps (``csp.gap``), convert torque actual to current counts."""
+"""From the frames of one CSP run to a recording, without any echo object.
+
+A synchronous TPDO answers every SYNC once and CAN keeps the order of one identifier, so the
+``k``-th frame of each TPDO answers the ``k``-th SYNC: a late frame is not a missing one. The
+counts must agree (the tool's own SYNCs, received back, against each TPDO's frames), else the
+run is refused. Each sample describes the instant of its SYNC (the drive's last loop tick at or
+before it).
+
+What each SYNC latched is known from the times of the tool's own frames: setpoint ``j`` went on
+the wire before SYNC ``k`` and after SYNC ``k - 1``, or it did not (the host was late: the drive
+held the last target, and caught up a cycle later). Such cycles, a SYNC that came late on the
+wire (more than half a drive loop cycle off its grid, so the drive may have sampled another
+tick) and the cycles without data are marked invalid (``valid`` = 0): never filled in silently.
+
+The position demand recorded is the drive's own (position actual + following error actual,
+0x60F4, where a TPDO carries it), or the latched setpoints aligned by the latency measured on
+the run: the whole SYNC periods from the setpoint sequence, and the part of a period from the
+fit of the actual position (stated in :class:`StreamStats`).
+"""
 
 from __future__ import annotations
 
@@ -10,13 +27,13 @@ from typing import Any
 
 import numpy as np
 
-from ...config.csp import CspConfig, PdoSpec
-from ...config.objects import RecorderChannel
+from ...config.csp import CspConfig
 from ...config.profile import Profile
 from ...drive.recording import Recording
 from ...drive.units import DriveUnits, FloatArray
 from ...errors import DriveError
-from .stream import Capture
+from .setup import Layout, Mapped
+from .stream import Capture, StreamLog
 
 NUMPY_TYPES = {
     "int8": "i1",
@@ -27,135 +44,229 @@ NUMPY_TYPES = {
     "uint32": "<u4",
     "real32": "<f4",
 }
-#: TPDO entries that a gap holds at the last value received (the others are interpolated)
-_HELD = ("statusword", "error_code", "modes_display", "sync_echo")
+#: a SYNC further than this many drive loop cycles off its grid may have been sampled on
+#: another tick: its sample is invalid
+MAX_SYNC_OFFSET_CYCLES = 0.5
 
 
 @dataclass(frozen=True)
 class StreamStats:
-    """What one CSP run saw on the bus: cycles at ``cycle_hz`` [Hz]; (TPDO, cycle) pairs
-    without a frame after late frames were attributed; frames after their cycle's window;
-    samples filled by interpolation; the longest gap [cycles]."""
+    """What one CSP run saw on the bus (times in s).
+
+    ``cycles``: SYNCs; ``sync_jitter_*_s``: |SYNC period - nominal| (p50, p99, max) on the
+    wire; ``late_setpoints``: cycles whose setpoint missed its SYNC; ``late_syncs``: SYNCs off
+    their grid; ``invalid``: samples marked invalid; ``latency_syncs``: setpoint-to-feedback
+    latency [SYNC periods] and ``tracking_source`` where the recorded demand comes from."""
 
     label: str
     cycles: int
     cycle_hz: float
-    missed: int
-    late: int
-    interpolated: int
-    longest_gap: int
+    sync_jitter_p50_s: float
+    sync_jitter_p99_s: float
+    sync_jitter_max_s: float
+    late_setpoints: int
+    late_setpoints_moving: int
+    late_syncs: int
+    invalid: int
+    latency_syncs: float
+    tracking_source: str
+    own_frames: bool
 
     def as_dict(self) -> dict[str, Any]:
         """The fields, for JSON."""
         return dataclasses.asdict(self)
 
 
-def runs_of(mask: np.ndarray) -> list[tuple[int, int]]:
-    """(start, length) of each run of True."""
-    if not mask.any():
-        return []
-    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
-    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    return [(int(s), int(e - s)) for s, e in zip(starts, ends, strict=True)]
-
-
-def offset_of(cfg: CspConfig, profile: Profile, spec: PdoSpec, name: str) -> int:
-    """Byte offset of ``name`` in the PDO ``spec``."""
+def offset_of(cfg: CspConfig, profile: Profile, objects: Sequence[str], name: str) -> int:
+    """Byte offset of ``name`` in a PDO carrying ``objects``."""
     pos = 0
-    for o in spec.objects:
+    for o in objects:
         if o == name:
             return pos
         pos += np.dtype(NUMPY_TYPES[cfg.ref(profile, o).type]).itemsize
     raise KeyError(name)
 
 
-def _fill(col: FloatArray, ok: np.ndarray, held: bool) -> FloatArray:
-    """A column with its missing samples held (a status) or interpolated."""
-    idx = np.flatnonzero(ok)
-    if held:
-        n = col.size
-        return col[idx[np.maximum(np.searchsorted(idx, np.arange(n), "right") - 1, 0)]]
-    col[~ok] = np.interp(np.flatnonzero(~ok), idx, col[idx])
-    return col
+def _decode(
+    cfg: CspConfig, profile: Profile, layout: Layout, frames: Sequence[bytes]
+) -> dict[str, FloatArray]:
+    dtype = np.dtype([(o, NUMPY_TYPES[cfg.ref(profile, o).type]) for o in layout.objects])
+    raw = b"".join(f[: dtype.itemsize].ljust(dtype.itemsize, b"\0") for f in frames)
+    arr = np.frombuffer(raw, dtype=dtype)
+    return {o: arr[o].astype(np.float64) for o in layout.objects}
 
 
+def _latched(rpdo_t: Sequence[float], sync_t: FloatArray) -> np.ndarray:
+    """For each SYNC, the index of the last setpoint on the wire before it (-1: none)."""
+    return np.searchsorted(np.asarray(rpdo_t, dtype=np.float64), sync_t, side="left") - 1
+
+
+def _jitter(sync_t: FloatArray, period_s: float) -> tuple[float, float, float]:
+    if sync_t.size < 3:
+        return 0.0, 0.0, 0.0
+    dev = np.abs(np.diff(sync_t) - period_s)
+    return float(np.percentile(dev, 50)), float(np.percentile(dev, 99)), float(dev.max())
+
+
+def _grid_offsets(sync_t: FloatArray) -> FloatArray:
+    """Each SYNC's offset from the straight line through all of them [s]."""
+    k = np.arange(sync_t.size, dtype=np.float64)
+    if sync_t.size < 2:
+        return np.zeros_like(sync_t)
+    fit = np.polyfit(k, sync_t, 1)
+    return np.asarray(sync_t - np.polyval(fit, k))
+
+
+def _fractional_delay(
+    targets: FloatArray, actual: FloatArray, whole: int, moving: np.ndarray
+) -> float:
+    """The part of a SYNC period by which the drive's demand trails the latched setpoints
+    (0..1), least squares on the moving samples: demand = targets shifted by ``whole + f``."""
+    shifted = np.roll(targets, whole)
+    prev = np.roll(targets, whole + 1)
+    d = (shifted - prev)[moving]
+    r = (shifted - actual)[moving]
+    if d.size == 0 or float(d @ d) == 0.0:
+        return 0.0
+    return float(np.clip((d @ r) / (d @ d), 0.0, 1.0))
+
+
+@dataclass
 class Assembler:
-    """Builds the recording of one run, appending its :class:`StreamStats` to ``stats``."""
+    """Builds the recording of one run (module docstring)."""
 
-    def __init__(self, cfg: CspConfig, profile: Profile, stats: list[StreamStats]) -> None:
-        self.cfg, self.profile, self.stats = cfg, profile, stats
+    cfg: CspConfig
+    profile: Profile
+    mapped: Mapped
+    units: DriveUnits
 
-    def _decode(self, i: int, spec: PdoSpec, cap: Capture) -> tuple[np.ndarray, np.ndarray]:
-        """TPDO ``i``'s frames as a structured array, and which cycles had one."""
-        dtype = np.dtype(
-            [(o, NUMPY_TYPES[self.cfg.ref(self.profile, o).type]) for o in spec.objects]
-        )
-        frames = cap.frames[i]
-        ok = np.array([f is not None for f in frames])
-        blank = bytes(dtype.itemsize)
-        data = b"".join(
-            f[: dtype.itemsize].ljust(dtype.itemsize, b"\0") if f is not None else blank
-            for f in frames
-        )
-        return np.frombuffer(data, dtype=dtype), ok
+    def _sync_times(self, cap: Capture, log: StreamLog) -> tuple[FloatArray, bool]:
+        own = len(cap.sync_t) >= max(log.syncs - 1, 1) and len(cap.rpdo_t) > 0
+        if own:
+            return np.asarray(cap.sync_t, dtype=np.float64), True
+        return np.asarray(log.t0 + np.arange(log.syncs) * log.period_s, dtype=np.float64), False
 
-    def _refuse(
-        self,
-        spec: PdoSpec,
-        ok: np.ndarray,
-        gaps: list[tuple[int, int]],
-        cap: Capture,
-        label: str,
-        missed: int,
-        longest: int,
-    ) -> DriveError:
-        cfg, n = self.cfg, ok.size
-        self.stats.append(StreamStats(label, n, cfg.cycle_hz, missed, cap.late, 0, longest))
-        extra = f", max_gap_cycles = {cfg.max_gap_cycles}" if cfg.gap == "interpolate" else ""
-        return DriveError(
-            f"the {label}: TPDO{spec.number} missing in {int((~ok).sum())} of {n} "
-            f"cycles ({cap.late} frames late), longest gap {longest} cycles, first at "
-            f"cycle {gaps[0][0]}; csp.gap = {cfg.gap!r}{extra}"
-            "; check the bus load and the drive's PDO timing"
-        )
+    def _counts(self, cap: Capture, n_sync: int, label: str) -> None:
+        for i, (frames, layout) in enumerate(zip(cap.tpdo, self.mapped.tpdos, strict=True)):
+            if len(frames) != n_sync:
+                raise DriveError(
+                    f"the {label}: TPDO{self.cfg.tpdos[i].number} (COB-ID 0x{layout.cob_id:03X})"
+                    f" answered {len(frames)} of the run's {n_sync} SYNCs: frames were lost on "
+                    "the bus or in an adapter, or another node sends SYNC; the samples cannot "
+                    "be attributed without guessing, so the run is refused; check the bus load "
+                    "and the adapter"
+                )
 
-    def recording(
-        self,
-        cap: Capture,
-        targets: FloatArray,
-        channels: Sequence[RecorderChannel],
-        label: str,
-        units: DriveUnits,
-        rated_torque_nm: float | None,
-    ) -> Recording:
-        """The run's recording at the capture rate (drive units; see the module docstring)."""
+    def build(
+        self, cap: Capture, log: StreamLog, targets: FloatArray, label: str
+    ) -> tuple[Recording, StreamStats]:
+        """The recording (drive units, at the SYNC rate, with ``valid``) and the stats."""
         cfg = self.cfg
-        n = targets.size
+        sync_t, own = self._sync_times(cap, log)
+        n_sync = sync_t.size
+        self._counts(cap, n_sync, label)
         cols: dict[str, FloatArray] = {}
-        missed = filled = longest = 0
-        for i, spec in enumerate(cfg.tpdos):
-            arr, ok = self._decode(i, spec, cap)
-            gaps = runs_of(~ok)
-            missed += int((~ok).sum())
-            longest = max([longest, *(g for _, g in gaps)])
-            if gaps and (cfg.gap == "refuse" or longest > cfg.max_gap_cycles):
-                raise self._refuse(spec, ok, gaps, cap, label, missed, longest)
-            for o in spec.objects:
-                col = arr[o].astype(np.float64)
-                cols[o] = _fill(col, ok, o in _HELD) if gaps and ok.any() else col
-            if gaps:
-                filled += int((~ok).sum())
-        self.stats.append(StreamStats(label, n, cfg.cycle_hz, missed, cap.late, filled, longest))
-        if cfg.current_source == "torque_actual":
-            if rated_torque_nm is None:
-                raise DriveError("torque actual needs the rated torque (0x6076), not read")
-            torque_nm = cols["torque_actual"] * rated_torque_nm / 1000.0
-            cols["current_actual"] = units.current_counts(torque_nm / units.kt_nm_per_a)
-        cols["position_demand"] = targets.astype(np.float64)
-        # velocity_source = "position": no velocity column, so the trace takes the central
-        # difference of position actual at the capture rate (drive.recording.to_trace)
-        recorded = ("position_demand", "position_actual", "current_actual") + (
-            ("velocity_actual",) if cfg.velocity_source == "velocity_actual" else ()
+        for frames, layout in zip(cap.tpdo, self.mapped.tpdos, strict=True):
+            cols.update(_decode(cfg, self.profile, layout, [f for _, f in frames]))
+        rpdo_t = cap.rpdo_t if own else log.setpoint_t
+        if log.lockstep:
+            latched = np.minimum(np.arange(n_sync), targets.size - 1)
+        else:
+            latched = np.minimum(_latched(rpdo_t, sync_t), targets.size - 1)
+        held = np.where(latched >= 0, targets[np.maximum(latched, 0)], targets[0])
+        valid, late, late_moving = self._validity(latched, held, sync_t, own, targets.size)
+        demand, latency, source = self._demand(cols, held, valid)
+        rec = self._recording(cols, demand, valid)
+        p50, p99, pmax = _jitter(sync_t, log.period_s)
+        stats = StreamStats(
+            label,
+            n_sync,
+            cfg.cycle_hz,
+            p50,
+            p99,
+            pmax,
+            late,
+            late_moving,
+            int(np.sum(np.abs(_grid_offsets(sync_t)) > self._sync_tolerance_s())) if own else 0,
+            int(np.sum(~valid)),
+            latency,
+            source,
+            own,
         )
-        wanted = [c for c in recorded if c in channels]
-        return Recording(cfg.cycle_hz, {c: cols[c] for c in wanted})
+        return rec, stats
+
+    def _sync_tolerance_s(self) -> float:
+        return MAX_SYNC_OFFSET_CYCLES / self.profile.scaling.fs_hz
+
+    def _validity(
+        self, latched: np.ndarray, held: FloatArray, sync_t: FloatArray, own: bool, n: int
+    ) -> tuple[np.ndarray, int, int]:
+        """Valid samples; late setpoints in all and while moving."""
+        step = np.diff(latched, prepend=latched[0])
+        pending = (latched >= 0) & (latched < n - 1)
+        miss = pending & (step != 1)
+        miss[0] = False
+        miss |= np.concatenate(([False], miss[:-1]))  # the catch-up cycle after a miss
+        bad = miss.copy()
+        if own:
+            bad |= np.abs(_grid_offsets(sync_t)) > self._sync_tolerance_s()
+        moving = np.concatenate(([False], np.diff(held) != 0))
+        moving |= np.roll(moving, -1)
+        late = int(np.sum(pending & (step != 1)) - (1 if pending[0] else 0))
+        late_moving = int(np.sum(pending & (step != 1) & moving))
+        return ~bad, max(late, 0), late_moving
+
+    def _demand(
+        self, cols: dict[str, FloatArray], held: FloatArray, valid: np.ndarray
+    ) -> tuple[FloatArray, float, str]:
+        """The drive's demand at each sample, its latency [SYNC periods] and where it came
+        from."""
+        actual = cols["position_actual"]
+        if "following_error_actual" in cols:
+            demand = actual + cols["following_error_actual"]
+            return demand, self._latency_of(held, demand, valid), "0x60F4 following error actual"
+        if "position_demand_value" in cols:
+            demand = cols["position_demand_value"]
+            return demand, self._latency_of(held, demand, valid), "0x6062 position demand value"
+        latency = (
+            float(self.cfg.latency_cycles)
+            if self.cfg.latency_cycles is not None
+            else self._latency_of(held, actual, valid)
+        )
+        return self._shifted(held, latency), latency, f"setpoints aligned by {latency:.2f} SYNCs"
+
+    @staticmethod
+    def _shifted(held: FloatArray, latency: float) -> FloatArray:
+        k = np.arange(held.size, dtype=np.float64)
+        return np.interp(k - latency, k, held)
+
+    def _latency_of(self, held: FloatArray, follower: FloatArray, valid: np.ndarray) -> float:
+        """SYNC periods by which ``follower`` trails the latched setpoints ``held``: whole
+        periods by the smallest error, then the fraction by least squares."""
+        moving = valid & (np.abs(np.diff(held, prepend=held[0])) > 0)
+        if not moving.any():
+            return 0.0
+        errs = [float(np.mean((np.roll(held, w) - follower)[moving] ** 2)) for w in range(5)]
+        whole = int(np.argmin(errs))
+        if whole > 0:
+            whole -= 1  # the fraction is measured from the period before
+        return whole + _fractional_delay(held, follower, whole, moving)
+
+    def _recording(
+        self, cols: dict[str, FloatArray], demand: FloatArray, valid: np.ndarray
+    ) -> Recording:
+        """Drive units: counts, counts/s, current counts."""
+        cfg, units = self.cfg, self.units
+        out: dict[str, FloatArray] = {
+            "position_demand": demand,
+            "position_actual": cols["position_actual"],
+        }
+        if cfg.current_source == "torque_actual":
+            rated = self.mapped.rated_torque_nm or 0.0
+            amps = cols["torque_actual"] / 1000.0 * rated / units.kt_nm_per_a
+        else:
+            amps = cols["current_actual"] / 1000.0 * (self.mapped.rated_current_a or 0.0)
+        out["current_actual"] = units.current_counts(amps)
+        if cfg.velocity_source == "velocity_actual":
+            out["velocity_actual"] = cols["velocity_actual"]
+        return Recording(cfg.cycle_hz, out, valid.astype(np.float64))

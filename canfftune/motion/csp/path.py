@@ -1,50 +1,63 @@
-"""The CiA 402 cyclic synchronous position (CSP) path: setpoints by RPDO on SYNC, capture by TPDO.
+"""The CiA 402 cyclic synchronous position (CSP) path: setpoints by RPDO on SYNC, capture by TPDO,
+standard objects only (docs/csp.md).
 
 :class:`CspPath` is the :class:`~canfftune.motion.path.MotionPath` of a profile with ``[drive]
-motion = "csp"`` (docs/csp.md). Per run it
+motion = "csp"``. Before any motion (:meth:`CspPath.preflight`) it checks the bus budget of the
+stream at the bus' bit rate and what the drive supports (:mod:`.setup`). Per run it
 
-1. (first run only) maps the PDOs of ``[csp]`` (:mod:`.setup`: NMT Pre-Operational, mapping
-   saved, SYNC period and counter, rated torque, NMT Operational);
+1. (first run only) maps the PDOs and writes the SYNC objects (:mod:`.setup`; every object it
+   writes is named by :meth:`CspPath.settings`, backed up and restored by the run);
 2. samples the trajectory at ``csp.cycle_hz`` (cubic Hermite between the program's samples),
-   switches to CSP (0x6060 = 8), enables the drive from disabled, and reads position actual p0;
-3. streams (:mod:`.stream`): per cycle k the RPDO(s) (target ``p0 + round(position[k])``
-   counts, and with ``feedforward = "torque_offset"`` the torque offset) and a SYNC;
-4. disables the drive (no SYNC flows between runs) and returns the recording at ``cycle_hz``
-   in drive units (:mod:`.frames`): position demand = what it sent [counts], position actual
-   [counts], current actual [current counts; from 0x6077 through the profile's Kt] and, with
-   ``velocity_source = "velocity_actual"``, velocity actual [counts/s].
+   switches to CSP (0x6060 = 8, confirmed by 0x6061), enables the drive from disabled and reads
+   position actual p0;
+3. streams (:mod:`.stream`): the SYNC on absolute deadlines, setpoint ``p0 + round(position[j])``
+   counts (and the torque offset) right after SYNC ``j - 1``;
+4. disables the drive and returns the recording at ``cycle_hz`` in drive units
+   (:mod:`.frames`: attributed by count, invalid samples marked). A validation run (``fresh``)
+   whose moving part had a late setpoint is repeated, up to ``csp.validation_attempts`` runs.
 
-A cycle without a frame is *missed*; a frame that arrives after its cycle's window is *late*
-(and used if it can be attributed). Missed samples are refused or interpolated as ``csp.gap``
-says, after the move has been completed (stopping a CSP stream mid-move would be a velocity
-step). With ``feedforward = "torque_offset"`` the gains live in the tool
+With ``feedforward = "torque_offset"`` the gains live in the tool
 (:class:`~.upstream.UpstreamGains`).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from canopen.pdo import PdoMap
 from scipy.interpolate import CubicHermiteSpline
 
+from ...bus.budget import cycle_budget
 from ...bus.clock import MONOTONIC, Clock
 from ...config.csp import CspConfig, csp_config
+from ...config.objects import ObjectRef
 from ...drive.cia402 import describe
 from ...drive.drive import Drive
 from ...drive.gains import DriveGains, GainStore
 from ...drive.recording import Recording
+from ...drive.settings import Setting, restore_settings
 from ...drive.units import FloatArray
-from ...errors import DriveError
+from ...errors import DriveError, SafetyLimitError
 from ...planning.trajectory import Trajectory
 from ..path import Move, Reporter
 from .frames import NUMPY_TYPES, Assembler, StreamStats, offset_of
-from .setup import MODE_CSP, CspSetup, Mapped
-from .stream import Capture, Payload, Watch, stream
+from .setup import MODE_CSP, CspSetup, Mapped, settings_refs
+from .stream import (
+    Capture,
+    FieldCheck,
+    StreamLog,
+    Subscription,
+    stream_lockstep,
+    stream_wall_clock,
+    wait_for_tpdos,
+)
 from .upstream import UpstreamGains, torque_offsets, upstream_names
+
+#: how long the drive may take to show CSP in 0x6061 [s]
+MODE_SWITCH_TIMEOUT_S = 0.5
 
 
 class CspPath:
@@ -58,7 +71,7 @@ class CspPath:
         self.clock = clock
         self.runs: list[StreamStats] = []
         self._mapped: Mapped | None = None
-        self._capture: Capture | None = None
+        self.budget: dict[str, Any] | None = None
         store = DriveGains(drive)
         self.upstream = (
             UpstreamGains(store, upstream_names(self.profile.objects))
@@ -66,6 +79,7 @@ class CspPath:
             else None
         )
         self._gains: GainStore = self.upstream if self.upstream is not None else store
+        self._subscription: Subscription | None = None
 
     @property
     def gains(self) -> GainStore:
@@ -81,17 +95,55 @@ class CspPath:
         """The :class:`StreamStats` of each run so far, as dicts."""
         return [s.as_dict() for s in self.runs]
 
-    def stop(self) -> None:
-        """Nothing streams between runs (each run ends disabled): nothing to stop."""
+    def settings(self) -> Sequence[tuple[str, ObjectRef]]:
+        """Every object a run writes (the PDOs, SYNC objects, 0x60C2, the mode)."""
+        return settings_refs(self.cfg, self.profile.objects["modes_of_operation"])
 
-    def _on_tpdo(self, i: int, m: PdoMap) -> None:
-        cap = self._capture
-        if cap is not None:
-            cap.on_frame(i, bytes(m.data))
+    def preflight(self, bitrate_bit_s: int | None, ui: Reporter) -> None:
+        """Before any motion, reading only: the stream's worst-case bus load at the bit rate
+        (``bitrate_bit_s``, else ``csp.bitrate_bit_s``, else 1 Mbit/s, said so) and what the
+        drive supports (mode 8, the lockstep declaration, scaling and polarity)."""
+        cfg = self.cfg
+        rate = bitrate_bit_s or cfg.bitrate_bit_s
+        basis = "" if rate else " (bit rate not given: assumed)"
+        b = cycle_budget(
+            cfg.frame_bytes(self.profile), cfg.cycle_hz, rate or 1_000_000, cfg.max_bus_load
+        )
+        self.budget = b.as_dict()
+        ui.step(
+            f"bus budget: {b.bits_per_cycle} bits per cycle (worst case) at {cfg.cycle_hz:g} Hz"
+            f" = {100 * b.load:.1f} % of {b.bitrate_bit_s / 1000:g} kbit/s{basis}"
+        )
+        if not b.fits:
+            best = b.max_cycle_hz_dividing(self.profile.scaling.fs_hz)
+            hint = (
+                f"the highest cycle rate that fits is {best:g} Hz (csp.cycle_hz)"
+                if best is not None
+                else "no cycle rate fits: map fewer objects"
+            )
+            raise SafetyLimitError(
+                f"the CSP stream needs {100 * b.load:.0f} % of the {b.bitrate_bit_s} bit/s bus "
+                f"at {cfg.cycle_hz:g} Hz (limit {100 * cfg.max_bus_load:.0f} %, so SDO, EMCY "
+                f"and heartbeat still get through); {hint}"
+            )
+        CspSetup(self.d, cfg).check()
+
+    def stop(self) -> None:
+        """Take the capture off the network (nothing streams between runs)."""
+        if self._subscription is not None:
+            self._subscription.close()
+            self._subscription = None
+
+    def restore(self, settings: Sequence[Setting]) -> list[str]:
+        """Write ``settings`` (taken before the run) back; the drive is left in NMT
+        Pre-Operational (its state after power-on: the PDO mapping is restored there); what
+        could not be written, as text."""
+        self.stop()
+        return restore_settings(self.d, settings)
 
     def _setup(self, ui: Reporter) -> Mapped:
         if self._mapped is None:
-            self._mapped = CspSetup(self.d, self.cfg).run(ui, self._on_tpdo)
+            self._mapped = CspSetup(self.d, self.cfg).run(ui)
         return self._mapped
 
     # --- one run ------------------------------------------------------------------------
@@ -110,19 +162,22 @@ class CspPath:
         gains = self.upstream.current() if self.upstream is not None else None
         if gains is None or mapped.rated_torque_nm is None:
             return None
-        cfg = self.cfg
+        lead = self.cfg.offset_lead_s
+        if lead is None:
+            lead = self.profile.scaling.current_loop_tau_s
         return torque_offsets(
-            gains, traj, n, cfg.cycle_hz, cfg.offset_lead_s, self.d.units, mapped.rated_torque_nm
+            gains, traj, n, self.cfg.cycle_hz, lead, self.d.units, mapped.rated_torque_nm
         )
 
     def _payloads(
         self, targets: FloatArray, offsets: FloatArray | None, mapped: Mapped
-    ) -> list[Payload]:
-        """Every cycle's data of each RPDO, as one buffer and the frame size."""
+    ) -> list[tuple[int, bytes, int]]:
+        """Every cycle's data of each RPDO: its COB-ID, one buffer, and the frame size."""
         out = []
-        for spec, m in zip(self.cfg.rpdos, mapped.rpdos, strict=True):
+        for layout in mapped.rpdos:
             fields = [
-                (name, NUMPY_TYPES[self.cfg.ref(self.profile, name).type]) for name in spec.objects
+                (name, NUMPY_TYPES[self.cfg.ref(self.profile, name).type])
+                for name in layout.objects
             ]
             arr = np.zeros(targets.size, dtype=fields)
             for name, _ in fields:
@@ -131,23 +186,41 @@ class CspPath:
                     if name == "target_position"
                     else (offsets if offsets is not None else 0)
                 )
-            out.append(Payload(m, arr.tobytes(), arr.dtype.itemsize))
+            out.append((layout.cob_id, arr.tobytes(), arr.dtype.itemsize))
         return out
 
     def play(self, move: Move, ui: Reporter) -> Recording:
-        """Set up (once), stream the move from where the axis stands, record (module docstring;
-        every run starts from a just-enabled loop, ``fresh`` or not)."""
+        """Set up (once), stream the move from where the axis stands, record (module
+        docstring); a validation run with a late setpoint while moving is repeated."""
+        attempts = self.cfg.validation_attempts if move.fresh else 1
+        best: tuple[Recording, StreamStats] | None = None
+        for attempt in range(1, attempts + 1):
+            rec, st = self._play_once(move, ui)
+            if best is None or st.late_setpoints_moving < best[1].late_setpoints_moving:
+                best = (rec, st)
+            if st.late_setpoints_moving == 0:
+                break
+            if attempt < attempts:
+                ui.step(
+                    f"{move.label}: {st.late_setpoints_moving} setpoint(s) left the host too late "
+                    f"for their SYNC while the axis moved; repeating the move ({attempt + 1} of "
+                    f"{attempts}) instead of judging a glitch"
+                )
+        if best is None:  # attempts >= 1
+            raise DriveError(f"the {move.label} was not run")
+        self.runs.append(best[1])
+        return best[0]
+
+    def _play_once(self, move: Move, ui: Reporter) -> tuple[Recording, StreamStats]:
         d, cfg = self.d, self.cfg
-        traj, channels, label = move.traj, move.channels, move.label
+        traj, label = move.traj, move.label
         mapped = self._setup(ui)
-        pos = self._sample(traj)
-        n = pos.size
-        counts = np.rint(d.units.position_counts(pos))
+        counts = np.rint(d.units.position_counts(self._sample(traj)))
+        n = counts.size
         offsets = self._offsets(traj, n, mapped) if cfg.feedforward == "torque_offset" else None
-        d.write("modes_of_operation", MODE_CSP)
+        self._mode_csp()
         d.disable()  # every run starts from a just-enabled loop
-        p0 = int(d.read("position_actual"))
-        targets = p0 + counts
+        targets = int(d.read("position_actual")) + counts
         if np.max(np.abs(targets)) >= 2**31:
             raise DriveError(f"the {label} leaves the int32 range of the target position")
         payloads = self._payloads(targets, offsets, mapped)
@@ -155,51 +228,83 @@ class CspPath:
             f"{label}: streaming {n} setpoints at {cfg.cycle_hz:g} Hz"
             + (" with torque offsets" if offsets is not None else "")
         )
+        capture = self._capture(mapped, label)
         d.enable()
-        cap = self._stream(payloads, n, label, ui, mapped)
+        log = self._stream(payloads, n, capture, label, ui, mapped)
         d.disable()
-        rec = Assembler(cfg, self.profile, self.runs).recording(
-            cap, targets, channels, label, d.units, mapped.rated_torque_nm
-        )
-        st = self.runs[-1]
+        self.stop()
+        rec, st = Assembler(cfg, self.profile, mapped, d.units).build(capture, log, targets, label)
         ui.step(
-            f"{label}: {st.cycles} cycles, TPDO frames missed {st.missed}, late {st.late}, "
-            f"interpolated {st.interpolated}"
+            f"{label}: {st.cycles} cycles, SYNC period jitter p50/p99/max "
+            f"{st.sync_jitter_p50_s * 1e6:.0f}/{st.sync_jitter_p99_s * 1e6:.0f}/"
+            f"{st.sync_jitter_max_s * 1e6:.0f} µs, late setpoints {st.late_setpoints}, invalid "
+            f"samples {st.invalid}; tracking from {st.tracking_source}"
         )
-        return rec
+        return rec, st
 
-    def _stream(
-        self, payloads: list[Payload], n: int, label: str, ui: Reporter, mapped: Mapped
-    ) -> Capture:
+    def _mode_csp(self) -> None:
+        """0x6060 = 8, then wait until 0x6061 shows it."""
+        d, clock = self.d, self.clock
+        d.write("modes_of_operation", MODE_CSP)
+        if not d.has("modes_display"):
+            return
+        deadline = clock.now() + MODE_SWITCH_TIMEOUT_S
+        while (shown := int(d.read("modes_display"))) != MODE_CSP:
+            if clock.now() > deadline:
+                raise DriveError(
+                    f"the drive shows mode {shown} (0x6061) {MODE_SWITCH_TIMEOUT_S:g} s after "
+                    "0x6060 = 8 (cyclic synchronous position): it did not switch"
+                )
+            clock.sleep_until(clock.now() + 0.002)
+
+    def _capture(self, mapped: Mapped, label: str) -> Capture:
+        """A capture of this run's frames, subscribed to the network."""
         cfg, prof = self.cfg, self.profile
-        echo = {
-            i: offset_of(cfg, prof, spec, "sync_echo")
-            for i, spec in enumerate(cfg.tpdos)
-            if "sync_echo" in spec.objects
-        }
-        sw_tpdo = next(i for i, s in enumerate(cfg.tpdos) if "statusword" in s.objects)
-        watch = Watch(
-            sw_tpdo,
-            offset_of(cfg, prof, cfg.tpdos[sw_tpdo], "statusword"),
-            lambda sw: self._check_state(sw, label),
+        sw = next(i for i, t in enumerate(mapped.tpdos) if "statusword" in t.objects)
+        layout = mapped.tpdos[sw]
+        check = FieldCheck(
+            sw,
+            offset_of(cfg, prof, layout.objects, "statusword"),
+            "<H",
+            lambda word: self._state_failure(int(word), label),
         )
-        ov = cfg.sync_counter_overflow
-        cap = Capture(n, len(mapped.tpdos), echo, max(ov, 1))
-        self._capture = cap
-        cb = ui.progress(f"run {label}", n, "cycles")
-        try:
-            net = self.d.node.network
-            stream(cfg, net.send_message, payloads, cap, watch, self.clock, cb)
-        finally:
-            self._capture = None
-            ui.end_progress()
+        cap = Capture(len(mapped.tpdos), [check])
+        sub = Subscription(self.d.node.network)
+        sub.add(cfg.sync_cob_id, cap.on_sync)
+        sub.add(mapped.rpdos[0].cob_id, cap.on_rpdo)
+        for i, t in enumerate(mapped.tpdos):
+            sub.add(t.cob_id, functools.partial(_tpdo_frame, cap, i))
+        self._subscription = sub
         return cap
 
-    def _check_state(self, statusword: int, label: str) -> None:
-        if statusword & 0x6F != 0x27:
-            code = self.d.error_code()
-            raise DriveError(
-                f"drive left Operation Enabled ({describe(statusword)}, error code "
-                f"0x{code:04X}) during the {label}; check the following-error window and the "
-                "setpoints"
-            )
+    def _stream(
+        self,
+        payloads: list[tuple[int, bytes, int]],
+        n: int,
+        capture: Capture,
+        label: str,
+        ui: Reporter,
+        mapped: Mapped,
+    ) -> StreamLog:
+        cb = ui.progress(f"run {label}", n, "cycles")
+        net = self.d.node.network
+        run = stream_lockstep if mapped.lockstep else stream_wall_clock
+        try:
+            log = run(net, self.cfg, payloads, n, capture, self.clock, cb)
+            syncs = max(log.syncs, len(capture.sync_t))
+            wait_for_tpdos(capture, syncs, self.clock, self.cfg.tpdo_timeout_s)
+        finally:
+            ui.end_progress()
+        return log
+
+    def _state_failure(self, statusword: int, label: str) -> str | None:
+        if statusword & 0x6F == 0x27:
+            return None
+        return (
+            f"drive left Operation Enabled ({describe(statusword)}) during the {label}; check "
+            "its error code, the following-error window and the setpoints"
+        )
+
+
+def _tpdo_frame(cap: Capture, i: int, can_id: int, data: bytearray, timestamp: float) -> None:
+    cap.on_tpdo(i, bytes(data), timestamp)

@@ -1,208 +1,362 @@
-"""Setting a drive up for cyclic synchronous position: the PDO mapping of ``[csp]`` (with
-canopen's PDO classes on the :class:`canopen.RemoteNode`), the SYNC period and counter, and the
-rated torque. Every exchange goes through the drive's SDO policy (:mod:`canfftune.bus.sdo`).
+"""Setting a standard CiA 402 drive up for cyclic synchronous position, with standard objects
+only: the checks before anything is written (mode 8 supported, position scaling and polarity,
+a lockstep test drive where lockstep pacing is asked for), then the PDO mapping of ``[csp]``
+written as CiA 301 prescribes (PDO invalid, mapping cleared, entries, count, transmission type
+1, COB-ID valid; an RPDO's COB-ID without the reserved bit 30), the SYNC COB-ID, counter and
+period (0x1005, 0x1019, 0x60C2 and/or 0x1006), the rated torque or current.
+
+:func:`settings_refs` names every object this writes, so the run backs them up before and
+restores them after (:mod:`canfftune.drive.settings`). Every exchange goes through the drive's
+SDO policy (:mod:`canfftune.bus.sdo`).
 """
 
 from __future__ import annotations
 
-import functools
-import struct
-from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
-from canopen import objectdictionary as cod
-from canopen.pdo import PDO, RPDO, TPDO, PdoMap
-
-from ...config.csp import CspConfig, PdoSpec, period_value
+from ...config.csp import TYPE_BYTES, CspConfig, Direction, PdoSpec, period_value
 from ...config.objects import ObjectRef
 from ...drive.drive import Drive
-from ...errors import DriveError, SdoAbort
+from ...drive.settings import ABSENT, PDO_INVALID
+from ...errors import DriveError, ProfileError, SdoAbort
 from ..path import Reporter
 
 MODE_CSP = 8
-_OD_TYPES = {
-    "int8": cod.INTEGER8,
-    "uint8": cod.UNSIGNED8,
-    "int16": cod.INTEGER16,
-    "uint16": cod.UNSIGNED16,
-    "int32": cod.INTEGER32,
-    "uint32": cod.UNSIGNED32,
-    "real32": cod.REAL32,
+#: 0x6502 bits (CiA 402) and the modes they say the drive has
+_MODE_BITS = {
+    0: "profile position",
+    1: "velocity",
+    2: "profile velocity",
+    3: "profile torque",
+    5: "homing",
+    6: "interpolated position",
+    7: "cyclic synchronous position",
+    8: "cyclic synchronous velocity",
+    9: "cyclic synchronous torque",
 }
-_MISSING_OBJECT = (0x06020000, 0x06090011)
+#: a manufacturer object of the simulated test drive only: 1 = it advances one SYNC period per
+#: SYNC (a lockstep test accelerator)
+LOCKSTEP_DECLARATION = ObjectRef(0x2FF0, 0, "uint8")
+_COMM_BASE: dict[Direction, int] = {"rpdo": 0x1400, "tpdo": 0x1800}
+_MAP_BASE: dict[Direction, int] = {"rpdo": 0x1600, "tpdo": 0x1A00}
+_COB_BASE: dict[Direction, int] = {"rpdo": 0x200, "tpdo": 0x180}
+#: a TPDO's COB-ID bit 30: no remote request (RTR) allowed
+NO_RTR = 0x40000000
+#: the object cannot be mapped / the PDO length is exceeded
+_NOT_MAPPABLE = frozenset({0x06040041, 0x06040042})
+SYNC_COB = ObjectRef(0x1005, 0, "uint32")
+CYCLE_PERIOD = ObjectRef(0x1006, 0, "uint32")
+SYNC_OVERFLOW = ObjectRef(0x1019, 0, "uint8")
+IPOL_VALUE = ObjectRef(0x60C2, 1, "uint8")
+IPOL_INDEX = ObjectRef(0x60C2, 2, "int8")
 
 
-def _add_od(od: cod.ObjectDictionary, entries: Mapping[str, ObjectRef]) -> None:
-    """Describe the objects the PDOs carry in the RemoteNode's (otherwise empty) dictionary,
-    for canopen's PDO classes."""
-    for name, ref in entries.items():
-        var = cod.ODVariable(name, ref.index, ref.subindex)
-        var.data_type, var.access_type = _OD_TYPES[ref.type], "rw"
-        if ref.subindex == 0:
-            if ref.index not in od:
-                od.add_object(var)
-            continue
-        if ref.index not in od:
-            od.add_object(cod.ODRecord(name, ref.index))
-        rec = od[ref.index]
-        if isinstance(rec, cod.ODRecord) and ref.subindex not in rec:
-            rec.add_member(var)
+def _u32(index: int, sub: int) -> ObjectRef:
+    return ObjectRef(index, sub, "uint32")
 
 
-def _add_pdo_params(
-    od: cod.ObjectDictionary, numbers: Sequence[int], com: int, mapping: int
-) -> None:
-    """Describe the communication and mapping parameters of PDOs ``numbers``."""
-    for n in numbers:
-        for index, subs in (
-            (com + n - 1, ((1, cod.UNSIGNED32), (2, cod.UNSIGNED8))),
-            (mapping + n - 1, ((0, cod.UNSIGNED8), *((s, cod.UNSIGNED32) for s in range(1, 9)))),
-        ):
-            if index in od:
-                continue
-            rec = cod.ODRecord(f"PDO parameter 0x{index:04X}", index)
-            for sub, dtype in subs:
-                var = cod.ODVariable(f"sub{sub}", index, sub)
-                var.data_type, var.access_type = dtype, "rw"
-                rec.add_member(var)
-            od.add_object(rec)
+def _u8(index: int, sub: int) -> ObjectRef:
+    return ObjectRef(index, sub, "uint8")
+
+
+def pdo_numbers(cfg: CspConfig, direction: Direction) -> list[int]:
+    """The PDOs the set-up touches: those of ``[csp]``, and 1..4 (switched off if unused:
+    their frames would look like ours)."""
+    specs = cfg.rpdos if direction == "rpdo" else cfg.tpdos
+    return sorted({1, 2, 3, 4} | {s.number for s in specs})
+
+
+def settings_refs(cfg: CspConfig, modes_ref: ObjectRef) -> list[tuple[str, ObjectRef]]:
+    """Every object the set-up (and a run) writes: PDO communication and mapping parameters,
+    the SYNC objects, 0x60C2, and the mode of operation ``modes_ref``."""
+    refs: list[tuple[str, ObjectRef]] = []
+    for direction in ("rpdo", "tpdo"):
+        for n in pdo_numbers(cfg, direction):
+            comm, mapping = _COMM_BASE[direction] + n - 1, _MAP_BASE[direction] + n - 1
+            refs.append((f"{direction}{n}.cob_id", _u32(comm, 1)))
+            refs.append((f"{direction}{n}.transmission_type", _u8(comm, 2)))
+            refs.append((f"{direction}{n}.mapped", _u8(mapping, 0)))
+            refs += [(f"{direction}{n}.entry{s}", _u32(mapping, s)) for s in range(1, 9)]
+    refs += [
+        ("sync_cob_id", SYNC_COB),
+        ("communication_cycle_period", CYCLE_PERIOD),
+        ("sync_counter_overflow", SYNC_OVERFLOW),
+        ("interpolation_period_value", IPOL_VALUE),
+        ("interpolation_period_index", IPOL_INDEX),
+        ("modes_of_operation", modes_ref),
+    ]
+    return refs
+
+
+@dataclass(frozen=True)
+class Layout:
+    """One PDO as mapped: its COB-ID and objects (names, in order)."""
+
+    cob_id: int
+    objects: tuple[str, ...]
 
 
 @dataclass(frozen=True)
 class Mapped:
-    """A drive set up for CSP: its RPDO and TPDO maps (in ``[csp]`` order) and the rated
-    torque [N·m] (None if neither torque actual nor offsets are used)."""
+    """A drive set up for CSP: the RPDO and TPDO layouts (in ``[csp]`` order; a TPDO may have
+    lost an optional object the drive could not map), the rated torque [N·m] and the motor
+    rated current [A] (None where not used)."""
 
-    rpdos: tuple[PdoMap, ...]
-    tpdos: tuple[PdoMap, ...]
+    rpdos: tuple[Layout, ...]
+    tpdos: tuple[Layout, ...]
     rated_torque_nm: float | None
+    rated_current_a: float | None
+    lockstep: bool
+
+    def carries(self, name: str) -> bool:
+        """Whether a TPDO carries ``name``."""
+        return any(name in t.objects for t in self.tpdos)
+
+
+def describe_modes(bits: int) -> str:
+    """The modes a 0x6502 value names."""
+    names = [m for b, m in _MODE_BITS.items() if bits & (1 << b)]
+    if bits & 0xFFFF0000:
+        names.append("manufacturer modes")
+    return ", ".join(names) or "none"
 
 
 class CspSetup:
-    """Maps the PDOs and writes the SYNC settings of ``cfg`` into ``drive`` (once)."""
+    """Checks, then maps the PDOs and writes the SYNC settings of ``cfg`` (module docstring)."""
 
     def __init__(self, drive: Drive, cfg: CspConfig) -> None:
         self.d, self.cfg = drive, cfg
 
-    def run(self, ui: Reporter, on_tpdo: Callable[[int, PdoMap], None]) -> Mapped:
-        """Check the drive supports CSP, map the PDOs (``on_tpdo(i, map)`` receives TPDO
-        ``i``'s frames), write the SYNC settings, read the rated torque, NMT start."""
+    def check(self) -> bool:
+        """Before anything is written: mode 8 supported, lockstep only on a drive that
+        declares it, the position scaling and polarity; returns whether the drive is a lockstep
+        test drive."""
+        self._check_mode()
+        lockstep = self._declares_lockstep()
+        if self.cfg.pacing == "lockstep" and not lockstep:
+            raise ProfileError(
+                self.d.profile.path,
+                "csp.pacing",
+                '= "lockstep": only a simulated test drive that declares itself one (0x2FF0 = 1) '
+                f"advances per SYNC; node {self.d.node_id} runs on its own clock: use "
+                '"wall_clock"',
+            )
+        if self.cfg.check_scaling:
+            self._check_scaling()
+        return lockstep
+
+    def run(self, ui: Reporter) -> Mapped:
+        """Check (:meth:`check`), map the PDOs, write the SYNC settings, read the rated
+        torque or current, NMT Operational (to this node only)."""
         d, cfg = self.d, self.cfg
+        lockstep = self.check()
         ui.step(
             f"configuring {len(cfg.rpdos)} RPDO(s) and {len(cfg.tpdos)} TPDO(s) for cyclic "
             f"synchronous position at {cfg.cycle_hz:g} Hz"
         )
-        self._check_mode()
-        self._describe()
         d.sdo.call("NMT pre-operational", lambda: self._nmt("PRE-OPERATIONAL"))
-        self._disable_others()
-        node = d.node
-        rmaps = tuple(self._save(node.rpdo[s.number], s, "rpdo") for s in cfg.rpdos)
-        tmaps = tuple(self._save(node.tpdo[s.number], s, "tpdo") for s in cfg.tpdos)
-        for i, m in enumerate(tmaps):
-            m.add_callback(functools.partial(on_tpdo, i))
+        self._switch_off_others()
+        rpdos = tuple(self._map("rpdo", s, optional=()) for s in cfg.rpdos)
+        tpdos = tuple(
+            self._map("tpdo", s, optional=("following_error_actual", "position_demand_value"))
+            for s in cfg.tpdos
+        )
         self._write_sync_settings()
-        rated = self._rated_torque_nm()
+        torque, current = self._ratings()
         d.sdo.call("NMT start", lambda: self._nmt("OPERATIONAL"))
-        return Mapped(rmaps, tmaps, rated)
+        return Mapped(rpdos, tpdos, torque, current, lockstep)
 
+    # --- checks ---------------------------------------------------------------------------
     def _check_mode(self) -> None:
         try:
             modes: int | None = self.d.read_u32(
                 0x6502, 0, "reading the supported drive modes (0x6502)"
             )
-        except SdoAbort:
-            modes = None  # not every drive has 0x6502: the mapping will tell
-        if modes is not None and not modes & 0x80:
+        except SdoAbort as err:
+            if err.code not in ABSENT:
+                raise
+            modes = None  # not every drive has 0x6502: switching to mode 8 will tell
+        if modes is not None and not modes & (1 << 7):
             raise DriveError(
-                f"node {self.d.node_id} does not support cyclic synchronous position "
-                f'(0x6502 = 0x{modes:08X}, bit 7 clear); use motion = "table" or '
-                "another drive"
+                f"node {self.d.node_id} does not support cyclic synchronous position (0x6502 = "
+                f"0x{modes:08X}: {describe_modes(modes)}); use a profile for one of those modes "
+                "or another drive; nothing was written"
             )
 
-    def _describe(self) -> None:
-        """The RemoteNode's dictionary gets the PDO objects; canopen's PDO classes on it."""
-        cfg, prof, node = self.cfg, self.d.profile, self.d.node
-        od = node.object_dictionary
-        _add_od(
-            od, {name: cfg.ref(prof, name) for s in (*cfg.rpdos, *cfg.tpdos) for name in s.objects}
-        )
-        _add_pdo_params(od, sorted({1, 2, 3, 4} | {s.number for s in cfg.rpdos}), 0x1400, 0x1600)
-        _add_pdo_params(od, sorted({1, 2, 3, 4} | {s.number for s in cfg.tpdos}), 0x1800, 0x1A00)
-        node.rpdo, node.tpdo = RPDO(node), TPDO(node)
-        node.pdo = PDO(node, node.rpdo, node.tpdo)
-        for p in (node.rpdo, node.tpdo, node.pdo):
-            p.network = node.network
-
-    def _nmt(self, state: str) -> None:
-        self.d.node.nmt.state = state
-
-    def _disable_others(self) -> None:
-        """Other PDOs off: their frames would look like ours."""
-        cfg, node_id = self.cfg, self.d.node_id
-        used = {("r", s.number) for s in cfg.rpdos} | {("t", s.number) for s in cfg.tpdos}
-        for kind, com, base in (("r", 0x1400, 0x200), ("t", 0x1800, 0x180)):
-            for n in range(1, 5):
-                if (kind, n) not in used:
-                    cob = 0x80000000 | (base + 0x100 * (n - 1) + node_id)
-                    self._write_ignoring_missing(com + n - 1, 1, struct.pack("<I", cob))
-
-    def _write_ignoring_missing(self, index: int, sub: int, data: bytes) -> None:
+    def _declares_lockstep(self) -> bool:
         try:
-            self.d.sdo.download(index, sub, data, f"writing 0x{index:04X}:{sub}")
+            return self.d.read_ref(LOCKSTEP_DECLARATION, "lockstep declaration") == 1
         except SdoAbort as err:
-            if err.code not in _MISSING_OBJECT:
+            if err.code not in ABSENT:
                 raise
+            return False
 
-    def _save(self, m: PdoMap, spec: PdoSpec, direction: str) -> PdoMap:
-        """Map ``spec`` into ``m`` and save it (the same writes again: safe to repeat)."""
-        m.clear()
-        for name in spec.objects:
-            ref = self.cfg.ref(self.d.profile, name)
-            m.add_variable(ref.index, ref.subindex)
-        cob_id = spec.can_id("rpdo" if direction == "rpdo" else "tpdo", self.d.node_id)
-        m.cob_id, m.trans_type, m.enabled, m.rtr_allowed = cob_id, 1, True, False
-        what = (
-            f"saving the {direction.upper()}{spec.number} mapping ({', '.join(spec.objects)}) "
-            f"at COB-ID 0x{cob_id:03X}"
-        )
-        self.d.sdo.call(what, m.save)
-        return m
+    def _optional(self, name: str) -> float | int | None:
+        try:
+            return self.d.read(name)
+        except (SdoAbort, ProfileError) as err:
+            if isinstance(err, SdoAbort) and err.code not in ABSENT:
+                raise
+            return None
+
+    def _check_scaling(self) -> None:
+        """Position scaling (0x608F encoder increments per motor revolution, 0x6091 gear,
+        0x6092 feed constant) and polarity (0x607E) against the profile, where the drive
+        has them."""
+        prof = self.d.profile
+        polarity = self._optional("polarity")
+        if polarity is not None and int(polarity) & 0xC0:
+            raise DriveError(
+                f"node {self.d.node_id} inverts position/velocity (0x607E = 0x{int(polarity):02X}"
+                "): the tool's signs would disagree with the torque's; set 0x607E to 0 for the "
+                "run or add csp.check_scaling = false after checking the signs; nothing was "
+                "written"
+            )
+        per_shaft_rev = self._units_per_shaft_rev()
+        if per_shaft_rev is None:
+            return
+        want = prof.scaling.position_counts_per_rev
+        if abs(per_shaft_rev - want) > 1e-6 * want:
+            raise DriveError(
+                f"node {self.d.node_id} counts {per_shaft_rev:g} position units per revolution "
+                f"(0x608F/0x6091/0x6092), the profile {prof.path} says "
+                f"scaling.position_counts_per_rev = {want:g}; fix the profile; nothing was "
+                "written"
+            )
+
+    def _ratio(self, a: str, b: str) -> float | None:
+        """``a / b`` of two objects the drive has, else None."""
+        va, vb = self._optional(a), self._optional(b)
+        if va is None or vb is None or not float(vb) > 0:
+            return None
+        return float(va) / float(vb)
+
+    def _units_per_shaft_rev(self) -> float | None:
+        """Position units per revolution of the axis: the feed constant (0x6092) if the drive
+        has one, else encoder increments per motor revolution (0x608F) times the gear (0x6091,
+        motor per shaft revolutions); None if it has neither."""
+        feed = self._ratio("feed", "feed_shaft_revolutions")
+        if feed is not None:
+            return feed
+        encoder = self._ratio("encoder_increments", "encoder_revolutions")
+        if encoder is None:
+            return None
+        gear = self._ratio("gear_motor_revolutions", "gear_shaft_revolutions")
+        return encoder * (gear if gear is not None else 1.0)
+
+    # --- writes ---------------------------------------------------------------------------
+    def _nmt(self, state: str) -> None:
+        self.d.node.nmt.state = state  # canopen addresses the NMT command to this node only
+
+    def _write(self, ref: ObjectRef, value: int, what: str) -> None:
+        self.d.write_ref(ref, what, value)
+
+    def _cob(self, direction: Direction, n: int, spec: PdoSpec | None) -> int:
+        if spec is not None:
+            return spec.can_id(direction, self.d.node_id)
+        return _COB_BASE[direction] + 0x100 * (n - 1) + self.d.node_id
+
+    def _switch_off_others(self) -> None:
+        cfg = self.cfg
+        for direction in ("rpdo", "tpdo"):
+            used = {s.number for s in (cfg.rpdos if direction == "rpdo" else cfg.tpdos)}
+            for n in pdo_numbers(cfg, direction):
+                if n in used:
+                    continue
+                comm = _u32(_COMM_BASE[direction] + n - 1, 1)
+                try:
+                    cob = self._cob(direction, n, None) | PDO_INVALID
+                    self._write(comm, cob, f"{direction}{n}.cob_id (off)")
+                except SdoAbort as err:
+                    if err.code not in ABSENT:
+                        raise
+
+    def _entry(self, name: str) -> int:
+        ref = self.cfg.ref(self.d.profile, name)
+        return ref.index << 16 | ref.subindex << 8 | TYPE_BYTES[ref.type] * 8
+
+    def _map(self, direction: Direction, spec: PdoSpec, optional: tuple[str, ...]) -> Layout:
+        """Write one PDO (module docstring); an ``optional`` object the drive cannot map is
+        left out (its layout says so)."""
+        objects = list(spec.objects)
+        while True:
+            try:
+                return self._write_pdo(direction, spec, tuple(objects))
+            except SdoAbort as err:
+                dropped = next((o for o in objects if o in optional), None)
+                if err.code not in _NOT_MAPPABLE or dropped is None:
+                    raise
+                objects.remove(dropped)
+
+    def _write_pdo(self, direction: Direction, spec: PdoSpec, objects: tuple[str, ...]) -> Layout:
+        n = spec.number
+        comm, mapping = _COMM_BASE[direction] + n - 1, _MAP_BASE[direction] + n - 1
+        cob = self._cob(direction, n, spec)
+        valid = cob | (NO_RTR if direction == "tpdo" else 0)
+        label = f"{direction}{n}"
+        self._write(_u32(comm, 1), valid | PDO_INVALID, f"{label}.cob_id (invalid)")
+        self._write(_u8(mapping, 0), 0, f"{label}.mapped (cleared)")
+        for sub, name in enumerate(objects, start=1):
+            self._write(_u32(mapping, sub), self._entry(name), f"{label}.entry{sub} ({name})")
+        self._write(_u8(mapping, 0), len(objects), f"{label}.mapped")
+        self._write(_u8(comm, 2), 1, f"{label}.transmission_type (every SYNC)")
+        self._write(_u32(comm, 1), valid, f"{label}.cob_id")
+        return Layout(cob, objects)
+
+    def _try(self, ref: ObjectRef, value: int, what: str) -> bool:
+        """Write if the drive has the object; False if it has not."""
+        try:
+            self._write(ref, value, what)
+            return True
+        except SdoAbort as err:
+            if err.code not in ABSENT:
+                raise
+            return False
 
     def _write_sync_settings(self) -> None:
-        d, cfg = self.d, self.cfg
-        sdo = d.sdo
-        period_s = 1.0 / cfg.cycle_hz
-        if cfg.period_object == "communication_cycle_period":
-            sdo.download(0x1006, 0, struct.pack("<I", 0), "writing 0x1006 = 0 (before 0x1019)")
-        if cfg.sync_counter_overflow:
-            ov = cfg.sync_counter_overflow
-            sdo.download(0x1019, 0, bytes([ov]), f"writing the SYNC counter overflow 0x1019 = {ov}")
-        else:
-            self._write_ignoring_missing(0x1019, 0, b"\0")
-        if cfg.sync_cob_id != 0x80:
-            what = f"writing the SYNC COB-ID 0x1005 = 0x{cfg.sync_cob_id:03X}"
-            sdo.download(0x1005, 0, struct.pack("<I", cfg.sync_cob_id), what)
-        if cfg.period_object == "communication_cycle_period":
-            us = int(round(period_s * 1e6))
-            sdo.download(0x1006, 0, struct.pack("<I", us), f"writing 0x1006 = {us} µs")
-        elif cfg.period_object == "interpolation_time_period":
-            pv = period_value(period_s)
-            if pv is None:  # csp_config refused such a rate
-                raise DriveError(f"0x60C2 cannot express the SYNC period {period_s:g} s")
-            value, index = pv
-            what = f"writing the interpolation time period 0x60C2 = {value}e{index} s"
-            sdo.download(0x60C2, 1, bytes([value]), what)
-            sdo.download(0x60C2, 2, struct.pack("<b", index), what)
-
-    def _rated_torque_nm(self) -> float | None:
+        """SYNC COB-ID, no SYNC counter, the period in every object the drive has for it
+        (0x1006 is 0 while 0x1019 is written, as CiA 301 requires)."""
         cfg = self.cfg
-        if cfg.current_source != "torque_actual" and cfg.feedforward != "torque_offset":
-            return None
-        mnm = float(self.d.read("rated_torque"))
-        if not mnm > 0:
+        period_s = 1.0 / cfg.cycle_hz
+        self._write(SYNC_COB, cfg.sync_cob_id, "the SYNC COB-ID (0x1005, consumer)")
+        has_1006 = cfg.period_object != "interpolation_time_period" and self._try(
+            CYCLE_PERIOD, 0, "the communication cycle period (0x1006) = 0 before 0x1019"
+        )
+        self._try(SYNC_OVERFLOW, 0, "the SYNC counter overflow (0x1019): no counter")
+        written = []
+        if has_1006:
+            us = int(round(period_s * 1e6))
+            self._write(CYCLE_PERIOD, us, f"the communication cycle period (0x1006) = {us} µs")
+            written.append("0x1006")
+        pv = period_value(period_s)
+        if cfg.period_object != "communication_cycle_period" and pv is not None:
+            value, index = pv
+            what = f"the interpolation time period (0x60C2) = {value}e{index} s"
+            if self._try(IPOL_VALUE, value, what):
+                self._write(IPOL_INDEX, index, what)
+                written.append("0x60C2")
+        if not written:
             raise DriveError(
-                f"the drive reports a rated torque (0x6076) of {mnm:g} mN·m; "
-                "torque actual/offset need it > 0"
+                f"node {self.d.node_id} has neither 0x60C2 nor 0x1006 to take the SYNC period "
+                f"{period_s * 1e3:g} ms (csp.period_object = {cfg.period_object!r})"
             )
-        return mnm / 1000.0
+
+    def _ratings(self) -> tuple[float | None, float | None]:
+        """The rated torque [N·m] (0x6076, mN·m) and the motor rated current [A] (0x6075,
+        mA) where the path needs them."""
+        cfg = self.cfg
+        torque = current = None
+        if cfg.current_source == "torque_actual" or cfg.feedforward == "torque_offset":
+            torque = self._positive("rated_torque", "0x6076", "mN·m") / 1000.0
+        if cfg.current_source == "current_actual":
+            current = self._positive("motor_rated_current", "0x6075", "mA") / 1000.0
+        return torque, current
+
+    def _positive(self, name: str, index: str, unit: str) -> float:
+        value = float(self.d.read(name))
+        if not value > 0:
+            raise DriveError(
+                f"the drive reports {name.replace('_', ' ')} ({index}) = {value:g} {unit}; the "
+                "per mille values of CiA 402 need it > 0"
+            )
+        return value

@@ -1,121 +1,230 @@
-"""The CSP stream: per cycle the RPDO(s) and a SYNC, the TPDO frames collected by cycle.
+"""The CSP stream: SYNC on absolute deadlines, a setpoint right after each SYNC, and every
+frame of the run with its time.
 
-TPDO frames are attributed to cycles by the SYNC they followed, or exactly by the SYNC counter
-the drive echoes (``csp.sync_echo``). ``pacing = "lockstep"`` sends the next SYNC once the last
-cycle's TPDOs are in; ``"wall_clock"`` sends one every period of the injectable
-:class:`~canfftune.bus.clock.Clock`.
+``pacing = "wall_clock"`` (every real drive): the SYNC comes from the bus' periodic sender
+(python-can's ``send_periodic``: the kernel's broadcast manager on SocketCAN, exact on the
+simulated bus), so the host's own hiccups never delay or bunch a SYNC; the tool sends setpoint
+``j`` a little after SYNC ``j - 1`` (deadline ``t0 + (j - 1) * T + lead``), so it is latched at
+SYNC ``j`` (CiA 301: synchronous RPDO data take effect at the next SYNC). If the host wakes late
+past the next SYNC, the setpoints go on from where they were (the drive held the last target;
+skipping setpoints would be a position step) and the late cycles show in the frames' times.
+``pacing = "lockstep"`` (only a simulated test drive that declares itself one): setpoint, SYNC,
+wait for the TPDOs, next.
+
+:class:`Capture` collects, in the network's receive thread, the tool's own SYNC and setpoint
+frames as they went on the wire (``receive_own_messages``; without them the host's send times
+stand in) and each TPDO's frames, in order, with their timestamps; and runs the live checks of
+:class:`Watch` on every TPDO frame.
 """
 
 from __future__ import annotations
 
+import math
 import struct
 import threading
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
-from canopen.pdo import PdoMap
+import canopen
 
 from ...bus.clock import Clock
 from ...config.csp import CspConfig
+from ...errors import DriveError
 
+#: how long after a SYNC deadline the setpoint for the next SYNC is sent [s] (at most a quarter
+#: period): the SYNC is on the wire by then, the setpoint has the rest of the period to arrive
+SETPOINT_LEAD_S = 0.2e-3
+#: a setpoint sent closer than this to the next SYNC [s] (at most a quarter period) is taken to
+#: arrive after it: the next setpoint then waits a period, so a late host makes the drive hold one
+#: period, never skip a setpoint
+ARRIVAL_GUARD_S = 0.3e-3
+#: SYNCs streamed after the last setpoint was latched (it is reached one period later; the rest
+#: covers the drive's own latency)
+TAIL_SYNCS = 4
 
-class Capture:
-    """TPDO frames of one run by cycle; the notifier thread adds, the streaming thread waits."""
-
-    def __init__(self, n_cycles: int, n_maps: int, echo: Mapping[int, int], overflow: int) -> None:
-        self.cond = threading.Condition()
-        self.cycle = -1
-        self.frames: list[list[bytes | None]] = [[None] * n_cycles for _ in range(n_maps)]
-        self.have = [0] * n_cycles
-        self.n_maps = n_maps
-        self.echo, self.overflow = echo, overflow
-        self.late = 0
-
-    def begin(self, k: int) -> None:
-        """Cycle ``k`` starts: frames from now on answer its SYNC."""
-        with self.cond:
-            self.cycle = k
-
-    def on_frame(self, i: int, data: bytes) -> None:
-        """A frame of TPDO ``i`` arrived (notifier thread)."""
-        with self.cond:
-            now = self.cycle
-            k = now
-            off = self.echo.get(i)
-            if off is not None and len(data) > off:  # exact: the SYNC counter it answers
-                k = now - (now % self.overflow + 1 - data[off]) % self.overflow
-            if k < 0:
-                return  # before this run
-            if k < now:
-                self.late += 1
-            slot = self.frames[i]
-            if slot[k] is None:
-                self.have[k] += 1
-            elif k == now:
-                self.late += 1  # a second frame in this window: the first was a late one
-            slot[k] = bytes(data)
-            if self.have[now] == self.n_maps:
-                self.cond.notify_all()
-
-    def wait(self, k: int, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s`` [s] for every TPDO of cycle ``k``."""
-        with self.cond:
-            return self.cond.wait_for(lambda: self.have[k] == self.n_maps, timeout_s)
+#: ``(value of the field) -> message or None``: a live check of one TPDO field
+Check = Callable[[float], "str | None"]
 
 
 @dataclass(frozen=True)
-class Payload:
-    """Every cycle's data of one RPDO: its map, one buffer, and the frame size [bytes]."""
-
-    pdo: PdoMap
-    data: bytes
-    size: int
-
-
-@dataclass(frozen=True)
-class Watch:
-    """Where the statusword comes in (TPDO index, byte offset) and what checks it."""
+class FieldCheck:
+    """A live check of one field of one TPDO: which TPDO, the byte offset, the struct format,
+    and the check."""
 
     tpdo: int
     offset: int
-    check: Callable[[int], None]
+    fmt: str
+    check: Check
 
 
-def stream(
+@dataclass
+class Capture:
+    """Frames of one run (module docstring): ``sync_t``/``rpdo_t`` the own frames' times,
+    ``tpdo[i]`` TPDO ``i``'s (time, data) in order, ``failure`` the first live-check message."""
+
+    n_tpdos: int
+    checks: Sequence[FieldCheck] = ()
+    sync_t: list[float] = field(default_factory=list)
+    rpdo_t: list[float] = field(default_factory=list)
+    tpdo: list[list[tuple[float, bytes]]] = field(default_factory=list)
+    failure: str | None = None
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def __post_init__(self) -> None:
+        self.tpdo = [[] for _ in range(self.n_tpdos)]
+
+    def on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """An own SYNC came back from the wire."""
+        with self.lock:
+            self.sync_t.append(float(timestamp))
+
+    def on_rpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """An own setpoint came back from the wire."""
+        with self.lock:
+            self.rpdo_t.append(float(timestamp))
+
+    def on_tpdo(self, i: int, data: bytes, timestamp: float) -> None:
+        """A frame of TPDO ``i``: kept, and checked."""
+        with self.lock:
+            self.tpdo[i].append((float(timestamp), bytes(data)))
+            if self.failure is not None:
+                return
+            for c in self.checks:
+                if c.tpdo == i and len(data) >= c.offset + struct.calcsize(c.fmt):
+                    msg = c.check(float(struct.unpack_from(c.fmt, data, c.offset)[0]))
+                    if msg is not None:
+                        self.failure = msg
+                        return
+
+    def count(self, i: int) -> int:
+        """Frames of TPDO ``i`` so far."""
+        with self.lock:
+            return len(self.tpdo[i])
+
+    def raise_failure(self) -> None:
+        """Raise the first live check that failed (DriveError)."""
+        if self.failure is not None:
+            raise DriveError(self.failure)
+
+
+@dataclass
+class Subscription:
+    """The capture's callbacks on a network, taken off again by :meth:`close`."""
+
+    net: canopen.Network
+    pairs: list[tuple[int, Callable[[int, bytearray, float], None]]] = field(default_factory=list)
+
+    def add(self, cob: int, cb: Callable[[int, bytearray, float], None]) -> None:
+        """Subscribe ``cb`` to ``cob``."""
+        self.net.subscribe(cob, cb)
+        self.pairs.append((cob, cb))
+
+    def close(self) -> None:
+        """Unsubscribe everything."""
+        for cob, cb in self.pairs:
+            try:
+                self.net.unsubscribe(cob, cb)
+            except (KeyError, ValueError):
+                pass
+        self.pairs.clear()
+
+
+@dataclass
+class StreamLog:
+    """What the stream did: the host's clock time of SYNC 0 and of each setpoint [s], the SYNC
+    period [s], how many SYNCs it produced and the setpoint latched first (lockstep: sent
+    with its SYNC)."""
+
+    period_s: float
+    t0: float = math.nan
+    setpoint_t: list[float] = field(default_factory=list)
+    syncs: int = 0
+    lockstep: bool = False
+
+
+def _send(net: canopen.Network, payloads: Sequence[tuple[int, bytes, int]], j: int) -> None:
+    for cob, buf, size in payloads:
+        net.send_message(cob, buf[j * size : (j + 1) * size])
+
+
+def stream_wall_clock(
+    net: canopen.Network,
     cfg: CspConfig,
-    net_send: Callable[[int, bytes], None],
-    payloads: Sequence[Payload],
+    payloads: Sequence[tuple[int, bytes, int]],
+    n: int,
     capture: Capture,
-    watch: Watch,
     clock: Clock,
     progress: Callable[[float, float], None],
-) -> None:
-    """Send ``capture``'s cycles: the RPDO payloads, then SYNC (with its counter if configured;
-    sent by ``net_send(cob_id, data)``), then wait (lockstep: for the TPDOs; wall clock: for the
-    next period). Each cycle's statusword goes to ``watch.check`` as soon as it is in."""
-    n = len(capture.have)
-    ov = cfg.sync_counter_overflow
-    syncs = [bytes([c % ov + 1]) for c in range(ov)] if ov else [b""]
-    lockstep = cfg.pacing == "lockstep"
-    period_s, timeout_s = 1.0 / cfg.cycle_hz, cfg.tpdo_timeout_s
-    t0 = clock.now()
-    for k in range(n):
-        for p in payloads:
-            p.pdo.data = bytearray(p.data[k * p.size : (k + 1) * p.size])
-            p.pdo.transmit()
-        capture.begin(k)
-        net_send(cfg.sync_cob_id, syncs[k % len(syncs)])
-        if lockstep:
-            capture.wait(k, timeout_s)
-            last = k
-        else:
-            clock.sleep_until(t0 + (k + 1) * period_s)
-            last = k - 1
-        frame = capture.frames[watch.tpdo][last] if last >= 0 else None
-        if frame is not None:
-            watch.check(struct.unpack_from("<H", frame, watch.offset)[0])
-        if k % 500 == 0:
-            progress(k, n)
-    if not lockstep:
-        capture.wait(n - 1, timeout_s)
+) -> StreamLog:
+    """Stream ``n`` setpoints (``payloads``: per RPDO its COB-ID, all cycles' data, the frame
+    size) against the periodic SYNC (module docstring)."""
+    period = 1.0 / cfg.cycle_hz
+    lead = min(SETPOINT_LEAD_S, period / 4)
+    guard = min(ARRIVAL_GUARD_S, period / 4)
+    log = StreamLog(period)
+    _send(net, payloads, 0)  # latched by SYNC 0
+    log.setpoint_t.append(clock.now())
+    task = net.send_periodic(cfg.sync_cob_id, b"", period)
+    log.t0 = clock.now()
+    slot = 0  # the SYNC after which the next setpoint goes out
+    try:
+        for j in range(1, n):
+            clock.sleep_until(log.t0 + slot * period + lead)
+            now = clock.now()
+            # the SYNC that will have passed when this setpoint arrives (missed ones: go on)
+            slot = max(slot, math.floor((now + guard - log.t0) / period))
+            _send(net, payloads, j)
+            log.setpoint_t.append(now)
+            capture.raise_failure()
+            slot += 1
+            if j % 500 == 0:
+                progress(j, n)
+        clock.sleep_until(log.t0 + (slot + TAIL_SYNCS) * period - lead)
+        capture.raise_failure()
+    finally:
+        task.stop()
+    log.syncs = math.floor((clock.now() - log.t0) / period) + 1
     progress(n, n)
+    return log
+
+
+def stream_lockstep(
+    net: canopen.Network,
+    cfg: CspConfig,
+    payloads: Sequence[tuple[int, bytes, int]],
+    n: int,
+    capture: Capture,
+    clock: Clock,
+    progress: Callable[[float, float], None],
+) -> StreamLog:
+    """Setpoint ``j``, SYNC ``j``, wait for SYNC ``j``'s TPDOs (a lockstep test drive only)."""
+    log = StreamLog(1.0 / cfg.cycle_hz, lockstep=True)
+    log.t0 = clock.now()
+    for j in range(n + TAIL_SYNCS):
+        _send(net, payloads, min(j, n - 1))
+        log.setpoint_t.append(clock.now())
+        net.send_message(cfg.sync_cob_id, b"")
+        log.syncs += 1
+        deadline = clock.now() + cfg.tpdo_timeout_s
+        while min(capture.count(i) for i in range(capture.n_tpdos)) < log.syncs:
+            if clock.now() > deadline:
+                raise DriveError(
+                    f"the lockstep test drive did not answer SYNC {j} within "
+                    f"{cfg.tpdo_timeout_s:g} s"
+                )
+            clock.sleep_until(clock.now() + 1e-4)
+        capture.raise_failure()
+        if j % 500 == 0:
+            progress(j, n)
+    progress(n, n)
+    return log
+
+
+def wait_for_tpdos(capture: Capture, syncs: int, clock: Clock, timeout_s: float) -> None:
+    """Wait up to ``timeout_s`` [s] until every TPDO answered ``syncs`` SYNCs (the last frames
+    may still be on their way)."""
+    deadline = clock.now() + timeout_s
+    while clock.now() < deadline:
+        if all(capture.count(i) >= syncs for i in range(capture.n_tpdos)):
+            return
+        clock.sleep_until(min(deadline, clock.now() + 1e-3))

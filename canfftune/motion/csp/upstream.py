@@ -71,14 +71,23 @@ def torque_offsets(
     rated_torque_nm: float,
 ) -> FloatArray:
     """The torque offsets [per mille of the rated torque ``rated_torque_nm`` N·m] of ``n``
-    cycles at ``cycle_hz`` [Hz], the feedforward of ``gains`` (drive units) evaluated
-    ``lead_s`` [s] ahead of each setpoint."""
-    t = np.minimum(np.arange(n) / cycle_hz + lead_s, traj.duration_s)
+    setpoints at ``cycle_hz`` [Hz]: offset ``j`` travels with setpoint ``j`` and the drive holds
+    it over the SYNC period in which its demand moves from setpoint ``j - 1`` to ``j``, so it is
+    the mean of the feedforward of ``gains`` (drive units) over that period of the trajectory,
+    ``lead_s`` [s] ahead (the current loop's lag)."""
     ts = traj.t_s
+    t = ts + lead_s
     w = np.interp(t, ts, traj.velocity_rad_s)
     a = np.interp(t, ts, traj.acceleration_rad_s2)
     current_a = units.feedforward_current_a(gains, w, a)
-    per_mille = np.rint(current_a * units.kt_nm_per_a / rated_torque_nm * 1000.0)
+    cum = np.concatenate(([0.0], np.cumsum(0.5 * (current_a[1:] + current_a[:-1]) * np.diff(ts))))
+    period = 1.0 / cycle_hz
+    ends = np.minimum(np.arange(n) * period, traj.duration_s)
+    starts = np.maximum(ends - period, 0.0)
+    span = np.maximum(ends - starts, 1e-12)
+    mean_a = (np.interp(ends, ts, cum) - np.interp(starts, ts, cum)) / span
+    mean_a = np.where(ends > starts, mean_a, current_a[0])
+    per_mille = np.rint(mean_a * units.kt_nm_per_a / rated_torque_nm * 1000.0)
     if np.max(np.abs(per_mille)) > 32767:
         raise DriveError(
             f"the torque offset reaches {np.max(np.abs(per_mille)):.0f} per "
