@@ -92,7 +92,7 @@ class HostTiming:
         return cls(
             seed,
             wake=Latency(30e-6, 0.5, ((0.003, 0.8e-3, 1.3e-3),)),
-            send=Latency(0.1e-3, 0.35, ((0.005, 0.3e-3, 0.8e-3),)),
+            send=Latency(0.1e-3, 0.35),
             receive=Latency(0.25e-3, 0.45, ((0.012, 1.0e-3, 4.0e-3), (0.001, 5e-3, 9e-3))),
             stall_rate_hz=stall_rate_hz,
             receive_loss=receive_loss,

@@ -67,6 +67,10 @@ class DriveOptions:
     rated_torque_nm: float | None = None
     #: 0x6080 max motor speed [rpm] (0x607F max profile velocity defaults to the same speed)
     max_motor_speed_rpm: int = 4000
+    #: 0x607E polarity the drive reports (bit 7 position, bit 6 velocity inverted)
+    polarity: int = 0
+    #: position units per revolution the drive reports in 0x608F/0x6092 (None: [sim]'s counts)
+    position_units_per_rev: int | None = None
     #: 0x6007 abort connection option code after a heartbeat loss (0x1016): 0 none, 1 fault,
     #: 2 disable voltage, 3 quick stop; CiA 402's default is 1
     abort_connection: int = 1

@@ -12,6 +12,9 @@ what they mean), served by :class:`~canfftune_sim.node.SimDrive`:
 | 0x607D:1/2 software position limits | counts | a position demand outside stops the axis |
 | 0x607F max profile velocity | counts/s | a faster position demand stops the axis |
 | 0x6080 max motor speed | rpm | a faster velocity actual stops the axis |
+| 0x607E polarity | bits 6/7 | reported (``DriveOptions.polarity``); the drive does not invert |
+| 0x608F, 0x6091, 0x6092 | increments, revolutions, feed | position units per revolution: the
+  ``[sim]`` counts per revolution (``DriveOptions.position_units_per_rev`` to make them differ) |
 
 Defaults: rated torque ``Kt * current_limit_a / 3`` (5000 mN·m on the paper axis), rated current
 = rated torque / Kt (10 000 mA), max current = the hardware limit (3000 per mille), no following
@@ -60,6 +63,9 @@ class StandardObjects:
         self.max_profile_counts_s = int(round(self.max_motor_rpm * per_rev / 60.0))
         self.abort_connection = int(options.abort_connection)
         self.consumer_heartbeat = 0
+        self.polarity = int(options.polarity)
+        units = options.position_units_per_rev
+        self.units_per_rev = int(round(per_rev if units is None else units))
         #: called after a change that moves the current limit (the drive re-applies it)
         self.on_limit_change: Callable[[], None] = lambda: None
 
@@ -119,6 +125,10 @@ class StandardObjects:
             0x607D: lambda: {1: self.position_min, 2: self.position_max}.get(sub),
             0x607F: lambda: self.max_profile_counts_s,
             0x6080: lambda: self.max_motor_rpm,
+            0x607E: lambda: self.polarity,
+            0x608F: lambda: {1: self.units_per_rev, 2: 1}.get(sub),
+            0x6091: lambda: {1: 1, 2: 1}.get(sub),
+            0x6092: lambda: {1: self.units_per_rev, 2: 1}.get(sub),
         }[index]()
 
     def write(self, index: int, sub: int, value: int) -> None:
@@ -147,6 +157,8 @@ class StandardObjects:
             self.max_profile_counts_s = int(value)
         elif index == 0x6080:
             self.max_motor_rpm = int(value)
+        elif index == 0x607E:
+            self.polarity = int(value)
         self.on_limit_change()
 
     def snapshot(self) -> dict[tuple[int, int], int]:
@@ -157,4 +169,18 @@ class StandardObjects:
         for (index, sub), value in stored.items():
             self.write(index, sub, value)
 
-    INDICES = (0x1016, 0x6007, 0x6066, 0x6073, 0x6075, 0x6076, 0x607D, 0x607F, 0x6080)
+    INDICES = (
+        0x1016,
+        0x6007,
+        0x6066,
+        0x6073,
+        0x6075,
+        0x6076,
+        0x607D,
+        0x607E,
+        0x607F,
+        0x6080,
+        0x608F,
+        0x6091,
+        0x6092,
+    )

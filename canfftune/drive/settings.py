@@ -28,6 +28,10 @@ PDO_INVALID = 0x80000000
 #: an RPDO's COB-ID bit 30 is reserved (a strict drive refuses it)
 RPDO_RESERVED = 0x40000000
 SYNC_PERIOD, SYNC_OVERFLOW = 0x1006, 0x1019
+#: the interpolation time period: value (sub 1) and power of ten (sub 2), a pair whose
+#: intermediate combination a drive may refuse (value or range aborts)
+IPOL_PERIOD = 0x60C2
+_RANGE_ABORTS = frozenset({0x06090030, 0x06090031, 0x06090032})
 
 
 @dataclass(frozen=True)
@@ -112,15 +116,50 @@ class Restorer:
         if cob is not None:
             self._write(cob.name, cob.ref, cob.value)
 
+    def _pair(self, pair: Sequence[Setting]) -> None:
+        """Both halves of a value pair: in the order given, or (if the first half's
+        intermediate combination is refused) the other way round."""
+        first, second = pair
+        try:
+            self.node.write_ref(first.ref, first.name, first.value)
+        except SdoAbort as err:
+            if err.code not in _RANGE_ABORTS:
+                self.failed.append(f"{first.name} ({first.ref}): {err}")
+                return
+            if self._write(second.name, second.ref, second.value):
+                self._write(first.name, first.ref, first.value)
+            return
+        except CanfftuneError as err:
+            self.failed.append(f"{first.name} ({first.ref}): {err}")
+            return
+        self._write(second.name, second.ref, second.value)
+
+    def _changed(self, settings: Sequence[Setting]) -> list[Setting]:
+        """The settings whose value differs from the backup now (or cannot be read); a PDO
+        whose objects are all as they were is left alone."""
+        differs: list[Setting] = []
+        for s in settings:
+            try:
+                if self.node.read_ref(s.ref, s.name) == s.value:
+                    continue
+            except CanfftuneError:
+                pass
+            differs.append(s)
+        touched = {comm_index(s.ref.index) for s in differs if is_pdo_object(s.ref.index)}
+        return [
+            s
+            for s in settings
+            if s in differs or (is_pdo_object(s.ref.index) and comm_index(s.ref.index) in touched)
+        ]
+
     def run(self, settings: Sequence[Setting]) -> list[str]:
-        """Write ``settings`` back (each even if another fails); the failures, as text."""
+        """Write back the ``settings`` the run changed (each even if another fails); the
+        failures, as text."""
+        settings = self._changed(settings)
         pdos: dict[int, list[Setting]] = {}
-        others: list[Setting] = []
         for s in settings:
             if is_pdo_object(s.ref.index):
                 pdos.setdefault(comm_index(s.ref.index), []).append(s)
-            else:
-                others.append(s)
         if pdos:  # CiA 301: the PDO mapping changes in NMT Pre-Operational
             try:
                 self.node.sdo.call("NMT pre-operational", self._pre_operational)
@@ -128,13 +167,27 @@ class Restorer:
                 self.failed.append(f"NMT pre-operational: {err}")
         for group in pdos.values():
             self._pdo(group)
+        self._others([s for s in settings if not is_pdo_object(s.ref.index)])
+        return self.failed
+
+    def _others(self, others: list[Setting]) -> None:
+        """The settings that are no PDO's: 0x1006 zero while 0x1019 is written, the 0x60C2
+        pair last."""
         period = next((s for s in others if s.ref.index == SYNC_PERIOD), None)
         if period is not None and any(s.ref.index == SYNC_OVERFLOW for s in others):
             self._write(period.name, period.ref, 0)  # 0x1019 is written only while 0x1006 = 0
             others = [s for s in others if s is not period] + [period]
+        ipol = sorted(
+            (s for s in others if s.ref.index == IPOL_PERIOD), key=lambda s: s.ref.subindex
+        )
         for s in others:
-            self._write(s.name, s.ref, s.value)
-        return self.failed
+            if s.ref.index != IPOL_PERIOD:
+                self._write(s.name, s.ref, s.value)
+        if len(ipol) == 2:
+            self._pair(ipol)
+        else:
+            for s in ipol:
+                self._write(s.name, s.ref, s.value)
 
 
 def restore_settings(node: DriveNode, settings: Sequence[Setting]) -> list[str]:

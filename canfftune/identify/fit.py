@@ -250,6 +250,18 @@ def _condition(
     return _Conditioned(torque, wf, sf, acc, keep, which)
 
 
+def _valid_mask(valid: FloatArray | None) -> NDArray[np.bool_] | None:
+    """The samples a ``valid`` column keeps (None: all); IdentificationError if none."""
+    if valid is None:
+        return None
+    ok = np.asarray(valid, dtype=np.float64) > 0.5
+    if ok.all():
+        return None
+    if int(ok.sum()) < 2:
+        raise IdentificationError("no sample of the trace is valid (its valid column is 0)")
+    return np.asarray(ok)
+
+
 def _bridge(x: FloatArray, ok: NDArray[np.bool_]) -> FloatArray:
     """``x`` with its invalid samples replaced by straight lines between valid neighbours
     (only so that the filter does not spread them; they are not fitted)."""
@@ -360,10 +372,8 @@ def fit_axis(
     w = np.asarray(velocity_rad_s, dtype=np.float64)
     _check_inputs(fs_hz, w, kt_nm_per_a, (current_a, current_cmd_a), s)
     i, which = choose_current(current_a, current_cmd_a, fs_hz, s)
-    ok = None if valid is None else np.asarray(valid, dtype=np.float64) > 0.5
-    if ok is not None and not ok.all():
-        if int(ok.sum()) < 2:
-            raise IdentificationError("no sample of the trace is valid (its valid column is 0)")
+    ok = _valid_mask(valid)
+    if ok is not None:
         w, i = _bridge(w, ok), _bridge(i, ok)
     c = _condition(fs_hz, w, kt_nm_per_a, i, which, s, ok)
     _check_excitation(c, s)

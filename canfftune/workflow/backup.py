@@ -149,8 +149,8 @@ def _objects(path: str, raw: Any, version: int) -> tuple[BackupObject, ...]:
         if not isinstance(raw, Mapping) or not raw:
             raise _fail(path, "it holds no objects")
         items: Sequence[tuple[Any, Any]] = list(raw.items())
-    else:
-        if not isinstance(raw, list) or not raw:
+    else:  # a drive whose gains live in the tool (torque offsets) has only settings
+        if not isinstance(raw, list):
             raise _fail(path, "it holds no objects")
         items = [(o.get("name") if isinstance(o, Mapping) else None, o) for o in raw]
     objs = tuple(_object(path, name, o) for name, o in items)
@@ -176,6 +176,8 @@ def backup_from_dict(doc: Any, path: str = "<backup>") -> Backup:
     raw_settings = doc.get("settings", [])
     if not isinstance(raw_settings, list):
         raise _fail(path, f"settings = {raw_settings!r}: expected a list")
+    if not raw_settings and not doc.get("objects"):
+        raise _fail(path, "it holds no objects")
     return Backup(
         path=path,
         version=version,

@@ -101,9 +101,10 @@ def test_pdo_cob_ids_must_not_collide(tmp_path):
         (PROFILES / "paper-axis-csp.toml")
         .read_text()
         .replace(
-            "[[csp.tpdo]]                         # each TPDO carries the echo: frames are "
-            "attributed exactly\nnumber = 1\n",
-            "[[csp.tpdo]]\nnumber = 1\ncob_id = 0x182\n",
+            'feedforward = "drive_gains"',
+            'feedforward = "drive_gains"\n\n[[csp.tpdo]]\nnumber = 1\ncob_id = 0x182\n'
+            'objects = ["position_actual"]\n\n[[csp.tpdo]]\nnumber = 2\n'
+            'objects = ["statusword", "torque_actual"]\n#',
         )
     )
     assert "cob_id = 0x182" in text

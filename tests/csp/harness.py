@@ -21,6 +21,7 @@ from canfftune_sim.session import INTERFACE, Axis, SimSession
 
 CSP_PROFILE = Path("profiles/paper-axis-csp.toml")
 OFFSETS_PROFILE = Path("profiles/paper-axis-csp-offsets.toml")
+STANDARD_PROFILE = Path("profiles/cia402-csp.toml")
 
 
 class Quiet:
@@ -73,11 +74,13 @@ def bench(
     prof: Profile | None = None,
     doc: dict[str, Any] | None = None,
     lockstep: bool | None = None,
+    timing: Any = "ideal",
     **sim_kw: Any,
 ) -> Iterator[Bench]:
-    """The sim of the profile's [sim] table and a tool-side drive on one simulated bus, an
-    ideal host; ``lockstep`` (default: when the profile paces lockstep) the SYNC-stepped test
-    accelerator instead of the free-running drive."""
+    """The sim of the profile's [sim] table and a tool-side drive on one simulated bus with
+    the tool's own frames echoed, a host as ``timing`` says (default ideal); ``lockstep``
+    (default: when the profile paces lockstep) the SYNC-stepped test accelerator instead of the
+    free-running drive."""
     prof = prof or profile()
     doc = doc or tomllib.loads(Path(prof.path).read_text())
     if lockstep is None:
@@ -87,7 +90,7 @@ def bench(
             SimSession(
                 [Axis(sim_config_from_dict(doc, prof.path), csp=True)],
                 lockstep=lockstep,
-                timing="ideal",
+                timing=timing,
                 **sim_kw,
             )
         )
@@ -99,7 +102,7 @@ def bench(
 def _network(stack: contextlib.ExitStack, channel: str) -> canopen.Network:
     """A connected network on the simulated bus ``channel``, disconnected when ``stack``
     closes."""
-    bus = can.Bus(interface=INTERFACE, channel=channel)
+    bus = can.Bus(interface=INTERFACE, channel=channel, receive_own_messages=True)
     net = canopen.Network(bus)
     net.NOTIFIER_CYCLE = 0.05
     stack.callback(bus.shutdown)  # if connect() fails, the bus still closes

@@ -466,16 +466,14 @@ def _play_with(table: np.ndarray, poll: Callable[..., None]) -> bytes:
             return f.read()
 
 
-def test_program_runs_at_least_25x_faster_than_real_time(b: Bench) -> None:
+def test_a_program_plays_in_world_time(b: Bench) -> None:
+    """Its speed is a benchmark (bench/sim_world_speed.py); here: it finishes in world time."""
     table = smooth_move(20_000.0, 12_300)  # 5 s of world time
     download_table(b.node, table)
     enable(b.node)
-    t0 = time.perf_counter()
     set_raw(b.node, 0x2011, 1, 1)
     b.world.clock.sleep(len(table) / CONFIG.fs_hz + 0.001)
-    elapsed = time.perf_counter() - t0
     assert sdo_raw(b.node, 0x2011, 2) == 2
-    assert elapsed < len(table) / CONFIG.fs_hz / 25  # ~60x on an idle 2-core machine
 
 
 def test_realtime_world_runs_programs_at_the_wall_clock() -> None:

@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import threading
 from pathlib import Path
+from typing import Any
 
 import can
 import canopen
 import pytest
 
+from canfftune.bus.clock import ClockQueue
 from canfftune_sim.csp import SimCspDrive
 from canfftune_sim.faults import At, FaultPlan
 from canfftune_sim.serve import NodeIdInUse, RemoteHub, serve
@@ -22,7 +24,9 @@ PROFILES = Path(__file__).resolve().parents[2] / "profiles"
 READ_1000 = bytes([0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0])
 
 
-def _read(bus: can.BusABC, node_id: int, index: int = 0x1000) -> int:
+def _read(bus: can.BusABC, node_id: int, index: int = 0x1000, clock: Any = None) -> int:
+    """An SDO read; with ``clock`` (a virtual world with adapter latencies) the answer is
+    waited for on it, as the tool does."""
     net = canopen.Network(bus)
     net.NOTIFIER_CYCLE = 0.02
     net.connect()
@@ -30,6 +34,8 @@ def _read(bus: can.BusABC, node_id: int, index: int = 0x1000) -> int:
         node = canopen.RemoteNode(node_id, canopen.ObjectDictionary())
         net.add_node(node)
         node.sdo.RESPONSE_TIMEOUT = 0.2
+        if clock is not None:
+            node.sdo.responses = ClockQueue(clock)
         return int.from_bytes(node.sdo.upload(index, 0), "little")
     finally:
         net.disconnect()
@@ -45,7 +51,7 @@ def test_the_tool_opens_the_session_bus_through_python_can() -> None:
             receive_own_messages=True,
             bitrate=1_000_000,
         )
-        assert _read(bus, 1) == 0x00020192
+        assert _read(bus, 1, clock=session.clock) == 0x00020192
         t = session.clock.now()
         session.clock.sleep(0.01)
         assert session.clock.now() >= t + 0.01

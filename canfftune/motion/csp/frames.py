@@ -141,17 +141,22 @@ class Assembler:
     units: DriveUnits
 
     def _sync_times(self, cap: Capture, log: StreamLog) -> tuple[FloatArray, bool]:
-        own = len(cap.sync_t) >= max(log.syncs - 1, 1) and len(cap.rpdo_t) > 0
+        """The SYNCs of the move (the stream runs on while the drive is disabled: those later
+        ones are not part of it) as the wire saw them, or as scheduled without own frames."""
+        own = len(cap.sync_t) >= log.syncs and len(cap.rpdo_t) > 0
         if own:
-            return np.asarray(cap.sync_t, dtype=np.float64), True
+            return np.asarray(cap.sync_t[: log.syncs], dtype=np.float64), True
         return np.asarray(log.t0 + np.arange(log.syncs) * log.period_s, dtype=np.float64), False
 
     def _counts(self, cap: Capture, n_sync: int, label: str) -> None:
+        """Every TPDO answered every SYNC on the wire (own frames: exactly; else at least the
+        move's)."""
+        total = len(cap.sync_t) or n_sync
         for i, (frames, layout) in enumerate(zip(cap.tpdo, self.mapped.tpdos, strict=True)):
-            if len(frames) != n_sync:
+            if len(frames) != total:
                 raise DriveError(
                     f"the {label}: TPDO{self.cfg.tpdos[i].number} (COB-ID 0x{layout.cob_id:03X})"
-                    f" answered {len(frames)} of the run's {n_sync} SYNCs: frames were lost on "
+                    f" answered {len(frames)} of the run's {total} SYNCs: frames were lost on "
                     "the bus or in an adapter, or another node sends SYNC; the samples cannot "
                     "be attributed without guessing, so the run is refused; check the bus load "
                     "and the adapter"
@@ -167,7 +172,7 @@ class Assembler:
         self._counts(cap, n_sync, label)
         cols: dict[str, FloatArray] = {}
         for frames, layout in zip(cap.tpdo, self.mapped.tpdos, strict=True):
-            cols.update(_decode(cfg, self.profile, layout, [f for _, f in frames]))
+            cols.update(_decode(cfg, self.profile, layout, [f for _, f in frames[:n_sync]]))
         rpdo_t = cap.rpdo_t if own else log.setpoint_t
         if log.lockstep:
             latched = np.minimum(np.arange(n_sync), targets.size - 1)
@@ -187,13 +192,16 @@ class Assembler:
             pmax,
             late,
             late_moving,
-            int(np.sum(np.abs(_grid_offsets(sync_t)) > self._sync_tolerance_s())) if own else 0,
+            self._late_syncs(sync_t) if own and not self.mapped.lockstep else 0,
             int(np.sum(~valid)),
             latency,
             source,
             own,
         )
         return rec, stats
+
+    def _late_syncs(self, sync_t: FloatArray) -> int:
+        return int(np.sum(np.abs(_grid_offsets(sync_t)) > self._sync_tolerance_s()))
 
     def _sync_tolerance_s(self) -> float:
         return MAX_SYNC_OFFSET_CYCLES / self.profile.scaling.fs_hz
@@ -208,7 +216,7 @@ class Assembler:
         miss[0] = False
         miss |= np.concatenate(([False], miss[:-1]))  # the catch-up cycle after a miss
         bad = miss.copy()
-        if own:
+        if own and not self.mapped.lockstep:  # a lockstep drive's SYNCs have no grid
             bad |= np.abs(_grid_offsets(sync_t)) > self._sync_tolerance_s()
         moving = np.concatenate(([False], np.diff(held) != 0))
         moving |= np.roll(moving, -1)

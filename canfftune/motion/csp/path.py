@@ -231,7 +231,13 @@ class CspPath:
         capture = self._capture(mapped, label)
         d.enable()
         log = self._stream(payloads, n, capture, label, ui, mapped)
-        d.disable()
+        try:
+            d.disable()  # while the SYNC still flows: a SYNC-monitoring drive never misses one
+        finally:
+            log.stop_sync()
+        wait_for_tpdos(
+            capture, len(capture.sync_t) or log.syncs, self.clock, self.cfg.tpdo_timeout_s
+        )
         self.stop()
         rec, st = Assembler(cfg, self.profile, mapped, d.units).build(capture, log, targets, label)
         ui.step(
@@ -290,12 +296,9 @@ class CspPath:
         net = self.d.node.network
         run = stream_lockstep if mapped.lockstep else stream_wall_clock
         try:
-            log = run(net, self.cfg, payloads, n, capture, self.clock, cb)
-            syncs = max(log.syncs, len(capture.sync_t))
-            wait_for_tpdos(capture, syncs, self.clock, self.cfg.tpdo_timeout_s)
+            return run(net, self.cfg, payloads, n, capture, self.clock, cb)
         finally:
             ui.end_progress()
-        return log
 
     def _state_failure(self, statusword: int, label: str) -> str | None:
         if statusword & 0x6F == 0x27:

@@ -42,6 +42,8 @@ _MAP_BASE: dict[Direction, int] = {"rpdo": 0x1600, "tpdo": 0x1A00}
 _COB_BASE: dict[Direction, int] = {"rpdo": 0x200, "tpdo": 0x180}
 #: a TPDO's COB-ID bit 30: no remote request (RTR) allowed
 NO_RTR = 0x40000000
+#: a value the drive refuses as out of range (an intermediate combination of a value pair)
+_RANGE_ABORTS = frozenset({0x06090030, 0x06090031, 0x06090032})
 #: the object cannot be mapped / the PDO length is exceeded
 _NOT_MAPPABLE = frozenset({0x06040041, 0x06040042})
 SYNC_COB = ObjectRef(0x1005, 0, "uint32")
@@ -332,9 +334,19 @@ class CspSetup:
         if cfg.period_object != "communication_cycle_period" and pv is not None:
             value, index = pv
             what = f"the interpolation time period (0x60C2) = {value}e{index} s"
-            if self._try(IPOL_VALUE, value, what):
+            try:
+                self._write(IPOL_VALUE, value, what)
                 self._write(IPOL_INDEX, index, what)
                 written.append("0x60C2")
+            except SdoAbort as err:
+                if err.code in ABSENT:
+                    pass
+                elif err.code in _RANGE_ABORTS:  # the intermediate combination: other order
+                    self._write(IPOL_INDEX, index, what)
+                    self._write(IPOL_VALUE, value, what)
+                    written.append("0x60C2")
+                else:
+                    raise
         if not written:
             raise DriveError(
                 f"node {self.d.node_id} has neither 0x60C2 nor 0x1006 to take the SYNC period "

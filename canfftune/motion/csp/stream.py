@@ -24,6 +24,7 @@ import struct
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import canopen
 
@@ -132,14 +133,22 @@ class Subscription:
 @dataclass
 class StreamLog:
     """What the stream did: the host's clock time of SYNC 0 and of each setpoint [s], the SYNC
-    period [s], how many SYNCs it produced and the setpoint latched first (lockstep: sent
-    with its SYNC)."""
+    period [s], how many SYNCs belong to the move, whether it was paced lockstep, and the
+    periodic SYNC (still running when the stream returns: the drive is disabled first, then
+    :meth:`stop_sync`, so that a SYNC-monitoring drive never misses one while it follows)."""
 
     period_s: float
     t0: float = math.nan
     setpoint_t: list[float] = field(default_factory=list)
     syncs: int = 0
     lockstep: bool = False
+    sync_task: Any = None
+
+    def stop_sync(self) -> None:
+        """Stop the periodic SYNC (idempotent)."""
+        if self.sync_task is not None:
+            self.sync_task.stop()
+            self.sync_task = None
 
 
 def _send(net: canopen.Network, payloads: Sequence[tuple[int, bytes, int]], j: int) -> None:
@@ -164,7 +173,7 @@ def stream_wall_clock(
     log = StreamLog(period)
     _send(net, payloads, 0)  # latched by SYNC 0
     log.setpoint_t.append(clock.now())
-    task = net.send_periodic(cfg.sync_cob_id, b"", period)
+    log.sync_task = net.send_periodic(cfg.sync_cob_id, b"", period)
     log.t0 = clock.now()
     slot = 0  # the SYNC after which the next setpoint goes out
     try:
@@ -179,11 +188,12 @@ def stream_wall_clock(
             slot += 1
             if j % 500 == 0:
                 progress(j, n)
-        clock.sleep_until(log.t0 + (slot + TAIL_SYNCS) * period - lead)
+        log.syncs = slot + TAIL_SYNCS
+        clock.sleep_until(log.t0 + (log.syncs - 1) * period + lead)
         capture.raise_failure()
-    finally:
-        task.stop()
-    log.syncs = math.floor((clock.now() - log.t0) / period) + 1
+    except BaseException:
+        log.stop_sync()
+        raise
     progress(n, n)
     return log
 
