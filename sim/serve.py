@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -37,6 +38,9 @@ from .options import DriveOptions
 from .world import World
 
 logger = logging.getLogger(__name__)
+
+#: the interpreter's thread switch interval while serving [s]
+SWITCH_INTERVAL_S = 2e-4
 
 #: python-can-remote's default port
 REMOTE_DEFAULT_PORT = 54701
@@ -200,6 +204,10 @@ def serve(
     """
     config = load_sim_config(profile_path)
     stop = stop or threading.Event()
+    # the world thread computes the drive's loop; the hub and gateway threads pass frames: a
+    # short GIL switch interval keeps frames from waiting behind a batch of loop ticks (a real
+    # drive has no such coupling)
+    sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
     bus, hub = open_bus(interface, channel, bitrate)
     world: World | None = None
     drive: SimCspDrive | None = None

@@ -16,7 +16,15 @@ def _free_port():
         return s.getsockname()[1]
 
 
-def test_tune_over_remote_against_sim_in_another_process(tmp_path):
+@pytest.mark.parametrize(
+    "profile,tol,cut",
+    [("profiles/paper-axis.toml", 0.005, 50), ("profiles/cia402-csp.toml", 0.04, 20)],
+    ids=["table", "cia402-csp"],
+)
+def test_tune_over_remote_against_sim_in_another_process(tmp_path, profile, tol, cut):
+    """The simulated drive serves a real-time world in its own process (its own clock, the
+    bit-timed wire behind a gateway); the tool reaches it as any remote bus, with the host's
+    real timing."""
     pytest.importorskip("can_remote")
     port = _free_port()
     sim = subprocess.Popen(
@@ -26,7 +34,7 @@ def test_tune_over_remote_against_sim_in_another_process(tmp_path):
             "canfftune",
             "sim",
             "--profile",
-            "profiles/paper-axis.toml",
+            profile,
             "--interface",
             "remote",
             "--channel",
@@ -52,7 +60,7 @@ def test_tune_over_remote_against_sim_in_another_process(tmp_path):
                 "canfftune",
                 "tune",
                 "--profile",
-                "profiles/paper-axis.toml",
+                profile,
                 "--interface",
                 "remote",
                 "--channel",
@@ -68,8 +76,8 @@ def test_tune_over_remote_against_sim_in_another_process(tmp_path):
         )
         assert p.returncode == 0, p.stderr[-2000:]
         doc = json.loads(p.stdout)
-        assert doc["parameters"]["J_kgm2"] == pytest.approx(0.001, rel=0.005)
-        assert doc["tracking"]["ratio"] >= 50
+        assert doc["parameters"]["J_kgm2"] == pytest.approx(0.001, rel=tol)
+        assert doc["tracking"]["ratio"] >= cut
     finally:
         sim.terminate()
         try:
