@@ -153,6 +153,7 @@ class Wire:
         self.stats = BusStats()
         self._flight: tuple[can.Message, Endpoint, float] | None = None
         self._log: list[tuple[float, float, int]] | None = None
+        self._frames: list[tuple[float, str, can.Message]] | None = None
 
     def add(self, ep: Endpoint) -> None:
         self.endpoints.append(ep)
@@ -172,6 +173,16 @@ class Wire:
     def take_log(self) -> list[tuple[float, float, int]]:
         log, self._log = self._log or [], None
         return log
+
+    def start_frames(self) -> None:
+        """Record every frame from now on with its sender (:meth:`take_frames`)."""
+        self._frames = []
+
+    def take_frames(self) -> list[tuple[float, str, can.Message]]:
+        """The frames since :meth:`start_frames`: (start of the frame [s], the sending
+        endpoint's name, e.g. ``host-0`` or ``drive-1``, the frame); stops recording."""
+        frames, self._frames = self._frames or [], None
+        return frames
 
     def busy(self) -> bool:
         """A frame is on the wire or waiting in a transmit queue."""
@@ -223,6 +234,8 @@ class Wire:
         st.per_id[msg.arbitration_id] += 1
         if self._log is not None:
             self._log.append((now, end, msg.arbitration_id))
+        if self._frames is not None:
+            self._frames.append((now, winner.name, msg))
 
 
 class NodePort(Endpoint, can.BusABC):

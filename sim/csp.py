@@ -122,6 +122,17 @@ class SimCspDrive(SimDrive):
         self.reset_motion()
         self.subscribe()
 
+    def communication_entries(self) -> list[tuple[int, int]]:
+        """The heartbeat objects, the SYNC objects and the PDO parameters (mapping before
+        communication, COB-ID last, so a valid PDO is loaded as it was stored)."""
+        out = [*super().communication_entries(), (0x1005, 0), (0x1007, 0), (0x1019, 0)]
+        out.append((0x1006, 0))
+        for n in range(4):
+            for com, mapping in ((0x1400 + n, 0x1600 + n), (0x1800 + n, 0x1A00 + n)):
+                out += [(mapping, s) for s in range(1, 9)] + [(mapping, 0)]
+                out += [(com, s) for s in (2, 3, 5, 6, 1)]
+        return out
+
     def reset_motion(self) -> None:
         """On enabling and on a mode change: hold where the demand is, forget old setpoints."""
         hold = float(self.axis.demand_counts)

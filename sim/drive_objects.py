@@ -25,12 +25,11 @@ if TYPE_CHECKING:
 Reader = Callable[[int], Any]
 Writer = Callable[[int, Any], None]
 
-_ABORT_STORE = 0x08000020
 _ABORT_INVALID_VALUE = 0x06090030
-_SAVE_SIGNATURE = 0x65766173
 #: the feedforward gains 0x2001:1..4 (what ``FaultPlan.gain_clamp`` / ``stale_reads`` act on)
 _FF_GAINS = {(0x2001, 1), (0x2001, 2), (0x2001, 3), (0x2001, 4)}
-#: 0x2000..0x2002 and 0x6065: (index, subindex) -> SimAxis attribute; 0x1010 "save" keeps them
+#: 0x2000..0x2002 and 0x6065: (index, subindex) -> SimAxis attribute; 0x1010 "save" (application
+#: and all) keeps them (``sim/storage.py``)
 GAIN_ATTRS: dict[tuple[int, int], str] = {
     (0x2000, 1): "kp",
     (0x2000, 2): "ki",
@@ -68,11 +67,12 @@ class ObjectServer:
 
         readers: dict[int, Reader] = {
             0x1001: lambda sub: 0x01 if d.state is State.FAULT else 0x00,
-            0x1010: lambda sub: 1 if sub == 1 else None,  # 1: saves on command (CiA 301)
+            0x1010: lambda sub: 1 if 1 <= sub <= 4 else None,  # 1: saves on command (CiA 301)
             0x1018: self._read_identity,
             0x2000: lambda sub: self._read_gain(0x2000, sub),
             0x2001: lambda sub: self._read_gain(0x2001, sub),
             0x2002: lambda sub: self._read_gain(0x2002, sub),
+            0x2FF1: d.supervision.record,
             0x603F: lambda sub: d.error_code,
             0x6040: lambda sub: d.controlword,
             0x6041: lambda sub: d.status_bits(),
@@ -89,7 +89,7 @@ class ObjectServer:
             **d.program.readers(),
         }
         writers: dict[int, Writer] = {
-            0x1010: self._write_store,
+            0x1010: d.storage.save,
             0x2000: lambda sub, v: self._write_gain(0x2000, sub, v),
             0x2001: lambda sub, v: self._write_gain(0x2001, sub, v),
             0x2002: lambda sub, v: self._write_gain(0x2002, sub, v),
@@ -202,13 +202,6 @@ class ObjectServer:
         d._apply_limits()
         if store:
             d._nv_store = self.gains()
-
-    def _write_store(self, subindex: int, value: int) -> None:
-        d = self.drive
-        if subindex != 1 or value != _SAVE_SIGNATURE:
-            raise SdoAbortedError(_ABORT_STORE)
-        d._nv_store = self.gains()
-        d._nv_objects = d.std.snapshot()
 
     def _write_gain(self, index: int, subindex: int, value: float) -> None:
         d = self.drive

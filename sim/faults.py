@@ -13,7 +13,9 @@ whether the node has gone silent) are shared by two layers:
   does wrong: an SDO abort on a chosen object (read or write, from the n-th access, once or for
   good), a reset (boot-up message) or a fault (following error 0x8611 + EMCY) at a chosen moment,
   a refused CiA 402 transition, a recorder that never finishes, gains stored differently from
-  what was written (clamped) or read back stale, a velocity actual that says the axis moves.
+  what was written (clamped) or read back stale, a velocity actual that says the axis moves, an
+  EMCY of any code and error register at a chosen moment (:class:`Emcy`: a warning, an error,
+  or with a fault).
 
 Whether a frame is lost (duplicated, delayed) is a hash of the plan's seed, the frame's bytes and
 how often that same frame was seen before, not a draw from a shared random stream: a block
@@ -81,6 +83,18 @@ class Abort:
 
 
 @dataclass(frozen=True)
+class Emcy:
+    """An EMCY the drive sends at ``at``: ``code`` (CiA 301 error code), ``register`` (0x1001
+    error register in the frame) and, with ``fault``, the drive enters Fault with that code (no
+    second EMCY)."""
+
+    at: At
+    code: int
+    register: int
+    fault: bool = False
+
+
+@dataclass(frozen=True)
 class FaultPlan:
     """What to inject. Probabilities are per frame and direction; the rest is described on the
     fields. The default plan injects nothing."""
@@ -114,6 +128,8 @@ class FaultPlan:
     stale_reads: int = 0
     #: velocity actual (0x606C) reads this [counts/s]: the axis seems to move
     velocity_counts_s: float | None = None
+    #: EMCYs to send, each once at its moment (the moment's name is "emcy N", N its position)
+    emcys: tuple[Emcy, ...] = ()
 
     @property
     def on_frames(self) -> bool:
@@ -125,7 +141,7 @@ class FaultPlan:
     @property
     def program_moments(self) -> bool:
         """True if a moment is a program cycle (the drive then checks after every cycle)."""
-        moments = (self.silent, self.reset, self.fault)
+        moments = (self.silent, self.reset, self.fault, *(e.at for e in self.emcys))
         return any(at is not None and at.program_cycle is not None for at in moments)
 
 
@@ -166,8 +182,7 @@ class FaultState:
                     self.injected["abort"] += 1
                     break
             fired = []
-            for name in ("silent", "reset", "fault"):
-                at: At | None = getattr(self.plan, name)
+            for name, at in self._moments():
                 if at is None or name in self._fired or at.index is None:
                     continue
                 if (
@@ -182,17 +197,26 @@ class FaultState:
         """A program has played ``program_cycles``: the moments that fired."""
         with self._lock:
             fired = []
-            for name in ("silent", "reset", "fault"):
-                at: At | None = getattr(self.plan, name)
+            for name, at in self._moments():
                 if at is None or name in self._fired or at.program_cycle is None:
                     continue
                 if program_cycles >= at.program_cycle:
                     fired.append(self._fire(name))
             return fired
 
+    def _moments(self) -> list[tuple[str, At | None]]:
+        """Every moment of the plan with its name."""
+        plan = self.plan
+        out: list[tuple[str, At | None]] = [
+            ("silent", plan.silent),
+            ("reset", plan.reset),
+            ("fault", plan.fault),
+        ]
+        return out + [(f"emcy {i}", e.at) for i, e in enumerate(plan.emcys)]
+
     def _fire(self, name: str) -> str:
         self._fired.add(name)
-        self.injected[name] += 1
+        self.injected["emcy" if name.startswith("emcy ") else name] += 1
         if name == "silent":
             self.silent = True
         return name

@@ -13,8 +13,9 @@ of the simulated World (``sim/world.py``).
   idle, power stage off while disabled, playing the program table (``sim/program.py``);
 - the CiA 402 state machine (``sim/cia402.py``) on 0x6040/0x6041, 0x603F + EMCY on a fault, the
   standard parameter objects of ``sim/standard.py`` (current limit, limits, heartbeat consumer);
-- 0x1010 store: a "non-volatile" copy of the gains and application parameters that survives
-  :meth:`power_cycle` (also NMT reset node);
+- 0x1010 store (``sim/storage.py``): a "non-volatile" copy of the group of parameters asked for
+  (all, communication, application, the control loop's gains) that survives :meth:`power_cycle`
+  (also NMT reset node); writing the flash takes ``store_time_s`` of world time;
 - the heartbeat producer (0x1017), the heartbeat consumer (0x1016 + 0x6007), optionally a
   communication watchdog (``watchdog_s``), all in world time;
 - optionally injected faults (``faults``, :mod:`canfftune_sim.faults`), the frame-level ones in
@@ -54,6 +55,7 @@ from .options import DriveOptions
 from .program import PROGRAM_MODE, ProgramTable
 from .sdo_block import BlockSdoServer, find_variable, install
 from .standard import StandardObjects
+from .storage import Storage
 from .supervision import COMMUNICATION_ERROR_CODE, Supervision
 from .timers import EPS_S, Timers
 
@@ -118,6 +120,7 @@ class SimDrive:
         self.node = canopen.LocalNode(config.node_id, str(eds_path))
         self.sdo: BlockSdoServer = install(self.node)
         self.supervision = Supervision(self)
+        self.storage = Storage(self)
         od = self.node.object_dictionary
         limit = find_variable(od, 0x2002, 1)  # REAL32: canopen types .max as int, a float works
         limit.max = config.current_limit_a * config.current_counts_per_a  # type: ignore[assignment]
@@ -170,13 +173,40 @@ class SimDrive:
         self.internal_limit = False
         self.program.reset()
         self.timers.clear()
+        self.sdo.forget_held()
         self.clock.restart(self.now())
         self._last_demand = self.axis.demand_counts
         self._stale: dict[tuple[int, int], tuple[float, int]] = {}
         self.reset_communication()
+        self.storage.load_communication()
 
     def reset_communication(self) -> None:
         """Hook: communication objects back to their defaults (power-on)."""
+
+    def communication_entries(self) -> list[tuple[int, int]]:
+        """The communication parameters 0x1010 sub 1/2 save, in the order they are loaded
+        again (``sim/storage.py``): the heartbeat producer and consumer."""
+        return [(0x1017, 0), (0x1016, 1)]
+
+    def read_entry(self, index: int, sub: int) -> Any:
+        """A parameter's value as the drive holds it (for the store)."""
+        reader = self._readers.get(index)
+        if reader is not None:
+            value = reader(sub)
+            if value is not None:
+                return value
+        return find_variable(self.node.object_dictionary, index, sub).decode_raw(
+            self.node.get_data(index, sub, check_readable=False)
+        )
+
+    def write_entry(self, index: int, sub: int, value: Any) -> None:
+        """Load a stored parameter (no SDO; the heartbeat producer starts at the boot-up)."""
+        writer = self._writers.get(index)
+        if writer is not None:
+            writer(sub, value)
+        else:
+            var = find_variable(self.node.object_dictionary, index, sub)
+            self.node.data_store.setdefault(index, {})[sub] = bytes(var.encode_raw(value))
 
     def _apply_limits(self) -> None:
         """The current command limit and the following-error time out into the axis."""
@@ -363,8 +393,9 @@ class SimDrive:
         self._last_demand = self.axis.demand_counts
         self.state = state
 
-    def fault(self, code: int) -> None:
-        """Enter Fault with ``code`` in 0x603F and send an EMCY."""
+    def fault(self, code: int, register: int | None = None) -> None:
+        """Enter Fault with ``code`` in 0x603F and send an EMCY (error register ``register``;
+        default generic, plus communication for 0x8130)."""
         if self.state is State.FAULT:
             return
         self.program.abort()
@@ -372,7 +403,9 @@ class SimDrive:
         self.axis.enabled = False
         self.state = State.FAULT
         logger.info("Fault 0x%04X, EMCY sent", code)
-        self.emcy(code, 0x01 | (0x10 if code == COMMUNICATION_ERROR_CODE else 0))
+        if register is None:
+            register = 0x01 | (0x10 if code == COMMUNICATION_ERROR_CODE else 0)
+        self.emcy(code, register)
 
     def emcy(self, code: int, register: int) -> None:
         if self.network is not None:
@@ -448,6 +481,13 @@ class SimDrive:
             elif name == "fault":
                 logger.info("Injected following error")
                 self.fault(FOLLOWING_ERROR_CODE)
+            elif name.startswith("emcy "):
+                e = self.faults.plan.emcys[int(name.split()[1])]
+                logger.info("Injected EMCY 0x%04X (register 0x%02X)", e.code, e.register)
+                if e.fault:
+                    self.fault(e.code, e.register)
+                else:
+                    self.emcy(e.code, e.register)
 
     def _on_request_frame(self, can_id: int, data: bytearray, timestamp: float) -> None:
         self.communication()
@@ -464,5 +504,6 @@ class SimDrive:
 
     def _reset_communication(self) -> None:
         self.reset_communication()
+        self.storage.load_communication()
         self.subscribe()
         self._boot()

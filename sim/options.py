@@ -70,6 +70,9 @@ class DriveOptions:
     #: 0x6007 abort connection option code after a heartbeat loss (0x1016): 0 none, 1 fault,
     #: 2 disable voltage, 3 quick stop; CiA 402's default is 1
     abort_connection: int = 1
+    #: writing the flash on a 0x1010 "save" takes this long [s, world time]: the drive answers
+    #: the store request only then, other SDO requests wait (``sim/storage.py``)
+    store_time_s: float = 0.8
 
     def __post_init__(self) -> None:
         _check(self.interpolation in INTERPOLATIONS, "interpolation", self.interpolation)
@@ -86,6 +89,7 @@ class DriveOptions:
         _check(self.sync_timeout_periods >= 0.0, "sync_timeout_periods", self.sync_timeout_periods)
         _check(self.mode_switch_delay_s >= 0.0, "mode_switch_delay_s", self.mode_switch_delay_s)
         _check(self.abort_connection in (0, 1, 2, 3), "abort_connection", self.abort_connection)
+        _check(0.0 <= self.store_time_s <= 60.0, "store_time_s", self.store_time_s)
         _check(
             0 < self.max_motor_speed_rpm < 2**31, "max_motor_speed_rpm", self.max_motor_speed_rpm
         )

@@ -151,10 +151,44 @@ class BlockSdoServer(SdoServer):
         self._block_start = 0
         self._block_segments = 0
         self._up_blksize = _MAX_BLKSIZE
+        # busy (writing flash): requests wait, answers are held until release()
+        self._holding = False
+        self._held_requests: list[bytes] = []
+        self._held_answers: list[bytes] = []
+
+    # ---------------------------------------------------------------- busy
+    def hold(self) -> None:
+        """The drive is busy (writing its flash): from now on answers are held and requests
+        wait, in order, until :meth:`release`."""
+        self._holding = True
+
+    def release(self) -> None:
+        """Busy no more: send the held answers, then serve the requests that waited."""
+        self._holding = False
+        answers, self._held_answers = self._held_answers, []
+        for answer in answers:
+            super().send_response(answer)
+        while self._held_requests and not self._holding:
+            self.on_request(self.rx_cobid, bytearray(self._held_requests.pop(0)), 0.0)
+
+    def forget_held(self) -> None:
+        """The drive restarted: what was held is gone."""
+        self._holding = False
+        self._held_answers, self._held_requests = [], []
+
+    def send_response(self, response: bytes | bytearray) -> None:
+        """Send an answer (held while the drive is busy)."""
+        if self._holding:
+            self._held_answers.append(bytes(response))
+        else:
+            super().send_response(response)
 
     # ---------------------------------------------------------------- dispatch
     def on_request(self, can_id: int, data: bytearray, timestamp: float) -> None:
         """Handle one frame received on the server's COB-ID (runs in the notifier thread)."""
+        if self._holding:
+            self._held_requests.append(bytes(data))
+            return
         frame = bytes(data).ljust(8, b"\x00")
         command = frame[0]
         try:

@@ -6,7 +6,8 @@
 - heartbeat consumer (0x1016:1 = node id << 16 | ms): once a heartbeat of that node has arrived,
   none for the time is a loss: EMCY 0x8130 (error register 0x11), then the CiA 402 abort
   connection option 0x6007: 1 fault 0x8130, 2 disable voltage, 3 quick stop, 0 nothing; the
-  next heartbeat arms it again;
+  next heartbeat arms it again; 0x2FF1 (a simulator extra) reads the world times of the last
+  heartbeat received and of the last loss reaction [s], and the world time now;
 - communication watchdog (``watchdog_s``, a simulator option, not a CiA object): no SDO request
   (SYNC, RPDO) for that long while the power stage is on: fault 0x8130.
 """
@@ -56,6 +57,10 @@ class Supervision:
         self.drive = drive
         self._watched: int | None = None
         self._period_s = 0.0
+        #: world times [s] of the last heartbeat of the watched node and of the last loss
+        #: reaction (0.0: none yet); 0x2FF1:1 and :2
+        self.last_heartbeat_s = 0.0
+        self.loss_s = 0.0
         node = drive.node
         nmt = NmtSlave(drive.config.node_id, self)
         node._write_callbacks.remove(node.nmt.on_write)
@@ -108,13 +113,19 @@ class Supervision:
 
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         _, time_s = self.drive.std.heartbeat_watch()
+        self.last_heartbeat_s = float(timestamp)
         if time_s > 0:
             self.drive.timers.set("heartbeat consumer", timestamp + time_s, self._lost)
+
+    def record(self, sub: int) -> float | None:
+        """0x2FF1: 1 last heartbeat received, 2 last loss reaction, 3 now [s, world time]."""
+        return {1: self.last_heartbeat_s, 2: self.loss_s, 3: self.drive.now()}.get(sub)
 
     def _lost(self) -> None:
         """The watched node's heartbeat did not come in time: EMCY 0x8130, then 0x6007."""
         d = self.drive
         action = d.std.abort_connection
+        self.loss_s = d.now()
         logger.info("Heartbeat of the master lost; abort connection option %d", action)
         d.emcy(COMMUNICATION_ERROR_CODE, 0x11)
         if action == 1:

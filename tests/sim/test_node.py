@@ -24,6 +24,7 @@ from numpy.testing import assert_allclose
 from canfftune_sim.cia402 import State, next_state
 from canfftune_sim.config import load_sim_config
 from canfftune_sim.node import EDS_PATH, SAVE_SIGNATURE, SimDrive
+from canfftune_sim.options import DriveOptions
 from canfftune_sim.world import World
 
 PROFILE = Path(__file__).resolve().parents[2] / "profiles" / "paper-axis.toml"
@@ -510,7 +511,12 @@ def test_recorder_disarm_clears(b: Bench) -> None:
 
 
 # ------------------------------------------------------------------ store, power cycle
-def test_store_survives_power_cycle(b: Bench) -> None:
+def test_store_survives_power_cycle() -> None:
+    with bench(options=DriveOptions(store_time_s=0.0)) as b:  # canopen's client waits really
+        _store_survives_power_cycle(b)
+
+
+def _store_survives_power_cycle(b: Bench) -> None:
     node = b.node
     set_raw(node, 0x2000, 1, 1.5)
     set_raw(node, 0x2001, 1, 1234.0)

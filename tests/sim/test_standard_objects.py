@@ -203,7 +203,7 @@ def test_watchdog_runs_in_world_time() -> None:
 
 
 def test_store_keeps_the_application_parameters() -> None:
-    with bench() as b:
+    with bench(options=DriveOptions(store_time_s=0.0)) as b:
         set_raw(b.node, 0x6066, 0, 7)
         set_raw(b.node, 0x6073, 0, 1200)
         set_raw(b.node, 0x1010, 1, 0x65766173)
