@@ -83,8 +83,8 @@ class SdoClient:
     """The SDO channel to one node with the exchange policy of the module docstring.
 
     ``timeout_s`` [s] is how long one request waits for its answer, ``retries`` how often a lost
-    exchange is repeated; ``guard`` is called before and after every exchange (the drive raises
-    there once the node has reset).
+    exchange is repeated; ``guard`` is called before every try and after every exchange (the drive
+    raises there once the node has reset, or one of its watches has an alarm).
     """
 
     def __init__(
@@ -122,11 +122,11 @@ class SdoClient:
         idempotent and returns None) is asked after a lost answer: True (it happened: done),
         False (it did not: send again), None (cannot tell: give up with DriveTimeout).
         """
-        if self.guard is not None:
-            self.guard()
         attempts = self.retries + 1 if (idempotent or took_effect is not None) else 1
         for attempt in range(attempts):
             last = attempt + 1 == attempts
+            if self.guard is not None:  # also between tries: a lost heartbeat stops a retry
+                self.guard()
             try:
                 out = _once(fn, cleanup)
             except SdoAbortedError as err:

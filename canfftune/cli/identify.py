@@ -1,4 +1,5 @@
-"""`canfftune identify TRACE`: identify the axis from a recorded trace, offline."""
+"""`canfftune identify TRACE` (or ``--bus-log FILE --profile P``): identify the axis from a
+recorded trace, or from the bus log of a run, offline."""
 
 from __future__ import annotations
 
@@ -12,9 +13,10 @@ from ..config.profile import Profile, load_profile
 from ..drive.units import DriveUnits
 from ..errors import TraceError
 from ..identify.fit import CURRENT_CHOICES, CurrentChoice
-from ..traces.trace import read_trace
+from ..traces.trace import Trace, read_trace
 from ..workflow.analysis import fit_settings, identify_trace
 from ..workflow.documents import outcome_json
+from ..workflow.offline import identification_trace, logged_recordings
 from .console import console
 from .options import FILE, file_option
 from .render import fit_table, gains_table, parameter_table
@@ -44,7 +46,13 @@ def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | 
 
 
 @click.command()
-@click.argument("trace", type=FILE)
+@click.argument("trace", type=FILE, required=False)
+@file_option(
+    "--bus-log",
+    "bus_log",
+    "A run's bus log (.blf/.asc/.log) instead of TRACE: the identification recording is "
+    "re-assembled from its frames (needs --profile).",
+)
 @file_option(
     "--profile", "profile_path", "Drive profile (TOML): Kt, identification settings, gain units."
 )
@@ -57,7 +65,8 @@ def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | 
 )
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
 def identify(
-    trace: Path,
+    trace: Path | None,
+    bus_log: Path | None,
     profile_path: Path | None,
     kt_nm_per_a: float | None,
     cutoff_hz: float | None,
@@ -67,9 +76,18 @@ def identify(
     """Identify J, B, Mf and Ma from TRACE (CSV or .npz) and compute the feedforward gains.
 
     Without --profile the flags suffice; gains then need the profile's scaling and are omitted.
+    With --bus-log FILE the recording comes from a run's bus log (the program-table path).
     """
+    if (trace is None) == (bus_log is None):
+        raise click.UsageError(
+            "give TRACE or --bus-log FILE, not both"
+            if trace
+            else "Missing argument 'TRACE' (or give --bus-log FILE)"
+        )
+    if bus_log is not None and profile_path is None:
+        raise click.UsageError("--bus-log needs --profile (node id, objects, recorder layout)")
     profile = load_profile(profile_path) if profile_path is not None else None
-    tr = read_trace(trace)
+    tr = _trace(trace, bus_log, profile)
     kt = _kt_from(dict(tr.metadata), profile, kt_nm_per_a)
     settings = fit_settings(profile, cutoff_hz=cutoff_hz, current=current)
     out = identify_trace(
@@ -89,3 +107,12 @@ def identify(
     else:
         console.print("gains: pass --profile to compute them in the drive's units")
     console.print(fit_table(out.ident))
+
+
+def _trace(trace: Path | None, bus_log: Path | None, profile: Profile | None) -> Trace:
+    """The trace file, or the identification recording of the bus log."""
+    if bus_log is None or profile is None:
+        if trace is None:  # checked by the caller; says so to the type checker
+            raise click.UsageError("missing TRACE")
+        return read_trace(trace)
+    return identification_trace(profile, bus_log, logged_recordings(profile, bus_log))

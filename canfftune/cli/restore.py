@@ -1,4 +1,5 @@
-"""`canfftune restore BACKUP.json`: write a backup's gains back (after the identity check)."""
+"""`canfftune restore BACKUP.json`: write a backup's gains back (after the identity check), and
+the settings the run changed for its duration (heartbeat supervision), if the backup has any."""
 
 from __future__ import annotations
 
@@ -64,3 +65,8 @@ def restore(
     console.print(
         "restored and read back: " + ", ".join(f"{k} = {v:.7g}" for k, v in values.items())
     )
+    if b.run_settings:  # what a run sets for its duration (a run that was killed left them)
+        console.print(
+            "run settings written back: "
+            + ", ".join(f"{o.name} ({o.ref}) = {o.value}" for o in b.run_settings)
+        )

@@ -13,9 +13,9 @@ from typing import Any
 import click
 
 from ..bus.clock import MONOTONIC, Clock
-from ..bus.network import BusConfig, network
+from ..bus.network import BusConfig
 from ..bus.simulated import simulated_bus
-from ..config.profile import load_profile
+from ..config.profile import Profile, load_profile
 from ..drive.drive import Drive
 from ..drive.units import DriveUnits
 from ..errors import CanfftuneError
@@ -24,6 +24,7 @@ from ..workflow import interrupts
 from ..workflow.documents import error_json, result_json
 from ..workflow.run import Run, TuneOptions, TuneResult
 from .console import console, err_console
+from .guest import GuestFlags, guest_options, open_guest
 from .options import RunFlags, ask, bus_options, check_run_options, file_option
 from .progress import RichReporter
 from .render import fit_table, gains_table, parameter_table, tracking_table
@@ -94,6 +95,7 @@ def _run_options(f: Callable[..., Any]) -> Callable[..., Any]:
 )
 @bus_options
 @_run_options
+@guest_options
 def tune(
     profile_path: Path | None,
     machine_path: Path | None,
@@ -109,6 +111,7 @@ def tune(
     """
     bus = BusConfig(interface, channel, bitrate)
     out_dir, report_dir = run.pop("out_dir"), run.pop("report_dir")
+    guest = GuestFlags.pop_from(run)
     flags = RunFlags(**run)
     check_run_options(bus, flags)
     if out_dir is not None and report_dir is not None and out_dir != report_dir:
@@ -126,12 +129,12 @@ def tune(
     if machine_path is not None:
         if flags.repeat != 1:
             raise click.UsageError("--repeat applies to one axis (--profile)")
-        tune_machine(machine_path, bus, flags, out_dir=parent)
+        tune_machine(machine_path, bus, flags, out_dir=parent, guest=guest)
         return
     if profile_path is None:  # checked above; says so to the type checker
         raise click.UsageError("missing --profile")
     try:
-        res, doc = _tune_one(profile_path, bus, flags, parent, report_dir is not None)
+        res, doc = _tune_one(profile_path, bus, flags, guest, parent, report_dir is not None)
     except (CanfftuneError, KeyboardInterrupt) as err:
         if flags.as_json:
             click.echo(json.dumps({"error": error_json(err)}))
@@ -140,51 +143,80 @@ def tune(
 
 
 def _tune_one(
-    profile_path: Path, bus: BusConfig, flags: RunFlags, parent: Path | None, with_plots: bool
+    profile_path: Path,
+    bus: BusConfig,
+    flags: RunFlags,
+    guest: GuestFlags,
+    parent: Path | None,
+    with_plots: bool,
 ) -> tuple[TuneResult, dict[str, Any]]:
     """One axis: the run in a new run folder inside ``parent``; its result and JSON document."""
     profile = load_profile(profile_path)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     out = new_run_dir(parent or Path("canfftune-runs"), profile.drive.name, stamp)
-    confirm = None if (flags.sim or flags.yes) else ask
     try:
-        with contextlib.ExitStack() as stack:
-            cfg: BusConfig = bus
-            clock: Clock = MONOTONIC
-            if flags.sim:
-                sim = stack.enter_context(
-                    simulated_bus(
-                        [(profile_path, None)],
-                        flags.seed,
-                        bitrate=bus.bitrate,
-                        realtime=flags.realtime,
-                    )
-                )
-                cfg, clock = sim.config, sim.clock
-            opts = TuneOptions(
-                out_dir=out,
-                store=flags.store,
-                dry_run=flags.dry_run,
-                repeat=flags.repeat,
-                bus=None if flags.sim else bus.kwargs(),
-                clock=clock,
-            )
-            net = stack.enter_context(network(cfg))
-            try:
-                drive = Drive(net, profile, clock=clock)
-                res = Run(drive, opts, RichReporter(), confirm).execute()
-            finally:
-                interrupts.settle()  # what is left is reporting: print it whole
+        res, bus_doc = _run_axis(profile_path, profile, bus, flags, guest, out)
     finally:
         with contextlib.suppress(OSError):
             out.rmdir()  # only if the run wrote nothing (e.g. the bus did not open)
     doc = result_json(res)
+    doc["bus"] = bus_doc
     if res.outcome is not None:
         doc["files"]["report"] = str(write_json(out / "report.json", doc))
         if with_plots:
             doc["files"]["plots"] = _plots(out, res, DriveUnits.from_profile(profile))
             write_json(out / "report.json", doc)
     return res, doc
+
+
+def _run_axis(
+    profile_path: Path,
+    profile: Profile,
+    bus: BusConfig,
+    flags: RunFlags,
+    guest: GuestFlags,
+    out: Path,
+) -> tuple[TuneResult, dict[str, Any]]:
+    """The run on the bus (or the simulated one) as a guest: its result and the bus' part of
+    the report."""
+    confirm = None if (flags.sim or flags.yes) else ask
+    with contextlib.ExitStack() as stack:
+        cfg: BusConfig = bus
+        clock: Clock = MONOTONIC
+        if flags.sim:
+            sim = stack.enter_context(
+                simulated_bus(
+                    [(profile_path, None)], flags.seed, bitrate=bus.bitrate, realtime=flags.realtime
+                )
+            )
+            cfg, clock = sim.config, sim.clock
+        net, session = stack.enter_context(
+            open_guest(
+                cfg,
+                [(profile, profile.drive.node_id)],
+                guest,
+                clock,
+                guest.log_path(out),
+                flags.sim,
+            )
+        )
+        opts = TuneOptions(
+            out_dir=out,
+            store=flags.store,
+            dry_run=flags.dry_run,
+            repeat=flags.repeat,
+            bus=None if flags.sim else bus.kwargs(),
+            clock=clock,
+            guest=session,
+            store_subindex=guest.store_subindex,
+        )
+        try:
+            ui = RichReporter()
+            session.open(ui)
+            res = Run(Drive(net, profile, clock=clock), opts, ui, confirm).execute()
+        finally:
+            interrupts.settle()  # what is left is reporting: print it whole
+        return res, session.as_dict()
 
 
 def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool) -> None:
@@ -202,6 +234,11 @@ def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool) -> None:
     console.print(fit_table(res.outcome.ident))
     if res.tracking is not None:
         console.print(tracking_table(res.tracking))
+    for note in res.notes:
+        console.print(note, highlight=False, markup=False)
+    log = doc.get("bus", {}).get("bus_log")
+    if log:
+        console.print(f"bus log {log}", highlight=False)
     console.print(
         f"trace {res.files.get('trace')}, backup {res.files.get('backup')}, report "
         f"{doc['files']['report']}; stored: {'yes' if res.stored else 'no'}; drive "

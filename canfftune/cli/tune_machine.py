@@ -17,15 +17,16 @@ from rich.markup import escape
 from rich.table import Table
 
 from ..bus.clock import MONOTONIC, Clock
-from ..bus.network import BusConfig, network
+from ..bus.network import BusConfig
 from ..bus.simulated import simulated_bus
-from ..config.machine import MachineAxis, load_machine
+from ..config.machine import Machine, MachineAxis, load_machine
 from ..traces.files import new_run_dir, write_json
 from ..workflow import interrupts
 from ..workflow.documents import machine_json
-from ..workflow.machine import AxisStatus, MachineResult, run_machine
+from ..workflow.machine import AxisOutcome, AxisStatus, MachineResult, run_machine
 from ..workflow.run import TuneOptions
 from .console import console
+from .guest import GuestFlags, open_guest
 from .options import RunFlags, ask, check_run_options
 from .progress import RichReporter
 
@@ -86,6 +87,7 @@ def tune_machine(
     flags: RunFlags | None = None,
     out_dir: Path | None = None,
     confirm: Callable[[str], bool] | None = None,
+    guest: GuestFlags | None = None,
 ) -> dict[str, Any]:
     """Tune every axis of the machine file on one bus (``bus``, or with ``flags.sim`` the
     simulated drives); print a summary (or with ``as_json`` one JSON object with an ``axes``
@@ -94,30 +96,18 @@ def tune_machine(
     new run folder ``MACHINE-TIME`` inside ``out_dir`` (default ``canfftune-runs``).
     ``confirm`` asks before an axis moves (on a real bus without ``yes``; default: click's
     prompt). Returns the document; raises MachineFailed (exit 1, or 128 + the signal after an
-    interrupt) after printing if an axis failed."""
-    bus, flags = bus or BusConfig(), flags or RunFlags()
+    interrupt) after printing if an axis failed. ``guest``: the tool on the bus (its node id,
+    ``--sync``, the store group, the bus log, by default ``bus.blf`` in RUN)."""
+    bus, flags, guest = bus or BusConfig(), flags or RunFlags(), guest or GuestFlags()
     check_run_options(bus, flags)
     machine = load_machine(machine_path)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     out = new_run_dir(out_dir or Path("canfftune-runs"), machine.name.replace(" ", "-"), stamp)
     prompt = None if (flags.sim or flags.yes) else (confirm or ask)
-    drives = [(a.profile_path, a.node_id) for a in machine.axes]
-    with contextlib.ExitStack() as stack:
-        cfg: BusConfig = bus
-        clock: Clock = MONOTONIC
-        if flags.sim:
-            sim = stack.enter_context(
-                simulated_bus(drives, flags.seed, bitrate=bus.bitrate, realtime=flags.realtime)
-            )
-            cfg, clock = sim.config, sim.clock
-        opts = TuneOptions(out_dir=out, store=flags.store, dry_run=flags.dry_run, clock=clock)
-        net = stack.enter_context(network(cfg))
-        try:
-            outcomes = run_machine(machine, net, opts, _AxisReporter, prompt)
-        finally:
-            interrupts.settle()  # what is left is reporting: print it whole
+    outcomes, bus_doc = _run(machine, bus, flags, guest, out, prompt)
     result = MachineResult(machine, outcomes)
     doc = machine_json(result)
+    doc["bus"] = bus_doc
     doc["files"]["report"] = str(out / "report.json")
     for entry in doc["axes"]:
         if entry["status"] != AxisStatus.UNTOUCHED:
@@ -132,3 +122,42 @@ def tune_machine(
     if failure is not None:
         raise failure
     return doc
+
+
+def _run(
+    machine: Machine,
+    bus: BusConfig,
+    flags: RunFlags,
+    guest: GuestFlags,
+    out: Path,
+    prompt: Callable[[str], bool] | None,
+) -> tuple[tuple[AxisOutcome, ...], dict[str, Any]]:
+    """Every axis on the bus (or the simulated one) as a guest: the outcomes and the bus' part
+    of the report."""
+    drives = [(a.profile_path, a.node_id) for a in machine.axes]
+    with contextlib.ExitStack() as stack:
+        cfg: BusConfig = bus
+        clock: Clock = MONOTONIC
+        if flags.sim:
+            sim = stack.enter_context(
+                simulated_bus(drives, flags.seed, bitrate=bus.bitrate, realtime=flags.realtime)
+            )
+            cfg, clock = sim.config, sim.clock
+        axes = [(a.profile, a.node_id) for a in machine.axes]
+        net, session = stack.enter_context(
+            open_guest(cfg, axes, guest, clock, guest.log_path(out), flags.sim)
+        )
+        opts = TuneOptions(
+            out_dir=out,
+            store=flags.store,
+            dry_run=flags.dry_run,
+            clock=clock,
+            guest=session,
+            store_subindex=guest.store_subindex,
+        )
+        try:
+            session.open(RichReporter())
+            outcomes = run_machine(machine, net, opts, _AxisReporter, prompt)
+        finally:
+            interrupts.settle()  # what is left is reporting: print it whole
+        return tuple(outcomes), session.as_dict()

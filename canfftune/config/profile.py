@@ -22,6 +22,7 @@ from ..errors import ProfileError
 from ..identify.fit import CURRENT_CHOICES, CurrentChoice
 from ..planning.design import MoveSpec, design_program
 from ..planning.scurve import MoveLimits
+from .canopen import CanopenSettings, canopen_settings
 from .objects import (
     GAIN_NAMES,
     MOTION_KINDS,
@@ -168,6 +169,8 @@ class Profile:
     recorder: RecorderFormat = field(default_factory=RecorderFormat)
     #: the raw ``[csp]`` table (validated by the CSP motion path), None if absent
     csp: Mapping[str, Any] | None = None
+    #: ``[canopen]``: the tool as a guest on the bus (:mod:`canfftune.config.canopen`)
+    canopen: CanopenSettings = field(default_factory=CanopenSettings)
 
 
 def _move(t: Table) -> MoveSpec:
@@ -359,6 +362,7 @@ def profile_from_dict(data: Mapping[str, Any], path: str = "<profile>") -> Profi
     )
     program_t = top.opt_table("program")
     recorder_t = top.opt_table("recorder")
+    canopen_t = top.opt_table("canopen")
     csp_raw = top.raw("csp", None)
     if csp_raw is not None and not isinstance(csp_raw, dict):
         raise top.fail("csp", f"= {csp_raw!r}: expected a table")
@@ -377,6 +381,7 @@ def profile_from_dict(data: Mapping[str, Any], path: str = "<profile>") -> Profi
         objects=_objects(objects_t, drive.motion),
         recorder=_recorder(recorder_t),
         csp=csp_raw,
+        canopen=canopen_settings(canopen_t),
     )
 
 

@@ -1,5 +1,6 @@
 """The drive a profile describes: its objects by name, the identity check, the CiA 402 state
-machine, standstill and fault checks, storing parameters, and traces in SI.
+machine, standstill and fault checks, and traces in SI (storing parameters:
+:mod:`canfftune.drive.store`).
 
 The only place that knows object indices (from the profile's ``[objects]``); every factor
 between drive units and SI is the drive's :class:`~canfftune.drive.units.DriveUnits`. Every SDO
@@ -23,8 +24,6 @@ from .node import DriveNode
 from .recording import Recording, to_trace
 from .units import DriveUnits
 
-#: CiA 301 0x1010 "save" signature
-SAVE_SIGNATURE = 0x65766173
 #: program status (0x2011:2 on the simulated drive): playing
 PROGRAM_RUNNING = 1
 
@@ -92,7 +91,7 @@ class Drive(DriveNode):
         """The recorder's channel bits for ``channels``."""
         return sum(1 << self.profile.recorder.bits[c] for c in channels)
 
-    # --- identity, store ----------------------------------------------------------------------
+    # --- identity ------------------------------------------------------------------------------
     def check_identity(self) -> tuple[int, int, int]:
         """The identity, refused (DriveError) if it is not the one the profile expects."""
         got = self.identity()
@@ -110,10 +109,6 @@ class Drive(DriveNode):
                     "or wrong profile; nothing was changed"
                 )
         return got
-
-    def store(self) -> None:
-        """Save the parameters to non-volatile memory (0x1010, "save")."""
-        self.write("store_parameters", SAVE_SIGNATURE)
 
     # --- CiA 402 ------------------------------------------------------------------------------
     def state(self) -> Cia402State:
@@ -148,7 +143,9 @@ class Drive(DriveNode):
 
     def disable(self, timeout_s: float | None = None) -> Cia402State:
         """Remove torque (see :meth:`StateMachine.disable`); returns the state reached."""
-        return self.cia402.disable(timeout_s, give_up=lambda: self.was_reset)
+        return self.cia402.disable(
+            timeout_s, give_up=lambda: self.was_reset or self.alarm() is not None
+        )
 
     def quick_stop(self) -> None:
         """Send the quick-stop command (no wait)."""

@@ -4,13 +4,17 @@ identity (0x1018) and the node-reset check.
 
 A boot-up message from the node after the :class:`DriveNode` was created (the node reset,
 losing its state, program and unsaved parameters) makes every later SDO fail with a DriveError
-until :meth:`DriveNode.accept_reset` (the rollback calls it).
+until :meth:`DriveNode.accept_reset` (the rollback calls it). So does an alarm of a watch added
+with :meth:`DriveNode.add_watch` (a lost heartbeat, an EMCY that stops the run, another master),
+until the watch is removed; a loop that sends no SDO (the CSP stream) calls
+:meth:`DriveNode.check_alarms` itself.
 """
 
 from __future__ import annotations
 
 import struct
 from collections.abc import Callable
+from typing import Protocol
 
 import canopen
 
@@ -22,6 +26,14 @@ from .objects import decode, encode
 
 #: CiA 301 identity object
 IDENTITY_INDEX = 0x1018
+
+
+class Watch(Protocol):
+    """Something that can stop a run: :meth:`alarm` is its one line once it must."""
+
+    def alarm(self) -> str | None:
+        """The one line that stops the run, None while all is well."""
+        ...
 
 
 class DriveNode:
@@ -48,6 +60,7 @@ class DriveNode:
         )
         self._boot_ups = 0
         self._boot_ups_accepted = 0
+        self._watches: list[Watch] = []
         self.node.nmt.add_heartbeat_callback(self._on_nmt_state)
 
     def detach(self) -> None:
@@ -81,6 +94,32 @@ class DriveNode:
                 "during the run: its state, program and unsaved parameters are "
                 "gone"
             )
+        self.check_alarms()
+
+    # --- watches ----------------------------------------------------------------------------
+    def add_watch(self, watch: Watch) -> None:
+        """From now on every exchange first asks ``watch`` (module docstring)."""
+        if watch not in self._watches:
+            self._watches.append(watch)
+
+    def remove_watch(self, watch: Watch) -> None:
+        """Stop asking ``watch`` (no-op if it was not added)."""
+        if watch in self._watches:
+            self._watches.remove(watch)
+
+    def alarm(self) -> str | None:
+        """The first watch's alarm, None if none has one."""
+        for watch in list(self._watches):
+            text = watch.alarm()
+            if text is not None:
+                return text
+        return None
+
+    def check_alarms(self) -> None:
+        """DriveError with the first watch's alarm, if one has one (cheap: no bus I/O)."""
+        text = self.alarm()
+        if text is not None:
+            raise DriveError(text)
 
     # --- objects ----------------------------------------------------------------------------
     def read_ref(self, ref: ObjectRef, name: str) -> float | int:

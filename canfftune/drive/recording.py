@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..config.profile import RecorderFormat
 from ..errors import DriveError
 from ..traces.trace import Trace, make_trace
 from .units import DriveUnits, FloatArray
@@ -24,6 +25,27 @@ class Recording:
 
     fs_hz: float
     channels: Mapping[str, FloatArray]
+
+
+def decode_recording(
+    fmt: RecorderFormat, fs_hz: float, channels: Sequence[str], data: bytes
+) -> Recording:
+    """The recorder's data bytes as a :class:`Recording` at ``fs_hz`` [Hz]: one column per
+    channel, in the order of the channels' bits (how the recorder interleaves them), samples in
+    ``fmt.sample_type``; DriveError if the bytes are not whole samples."""
+    order = sorted(channels, key=lambda c: fmt.bits[c])  # type: ignore[index]
+    if not order or len(data) % (4 * len(order)):
+        raise DriveError(
+            f"recorder data is {len(data)} bytes: not whole samples of {len(order)} channels"
+        )
+    dtype = "<f4" if fmt.sample_type == "real32" else "<i4"
+    arr = np.frombuffer(data, dtype=dtype).astype(np.float64).reshape(-1, len(order))
+    return Recording(fs_hz, {c: arr[:, k] for k, c in enumerate(order)})
+
+
+def channels_of(fmt: RecorderFormat, mask: int) -> tuple[str, ...]:
+    """The recorder channels whose bits ``mask`` sets (the recorder's channel object)."""
+    return tuple(name for name, bit in fmt.bits.items() if mask >> bit & 1)
 
 
 def to_trace(rec: Recording, units: DriveUnits, metadata: Mapping[str, str]) -> Trace:

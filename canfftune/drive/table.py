@@ -17,7 +17,7 @@ from ..config.objects import RecorderChannel
 from ..errors import DriveError, SafetyLimitError
 from ..planning.trajectory import Trajectory
 from .drive import Drive
-from .recording import Recording
+from .recording import Recording, decode_recording
 
 
 class ProgramStatus(enum.IntEnum):
@@ -141,19 +141,15 @@ class ProgramTable:
     ) -> Recording:
         """Upload the recorder's data once it is complete; columns in drive units, ordered by
         the profile's bits."""
-        rec = self.d.profile.recorder
-        order = sorted(channels, key=lambda c: rec.bits[c])
         count = self.wait_recorder()
         ref = self.d.ref("recorder_data")
-        size = count * 4 * len(order)
+        size = count * 4 * len(channels)
         data = self.d.sdo.block_upload(
             ref.index, ref.subindex, f"uploading recorder_data ({ref})", size, progress
         )
         if len(data) != size:
             raise DriveError(
                 f"recorder data is {len(data)} bytes, {count} samples of "
-                f"{len(order)} channels are {size}"
+                f"{len(channels)} channels are {size}"
             )
-        dtype = "<f4" if rec.sample_type == "real32" else "<i4"
-        arr = np.frombuffer(data, dtype=dtype).astype(np.float64).reshape(-1, len(order))
-        return Recording(self.d.units.fs_hz, {c: arr[:, k] for k, c in enumerate(order)})
+        return decode_recording(self.d.profile.recorder, self.d.units.fs_hz, channels, data)

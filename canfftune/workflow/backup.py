@@ -8,7 +8,14 @@ no profile and works from any folder::
      "bus": {"interface": "socketcan", "channel": "can0", "bitrate": 500000},   # optional hint
      "profile": "/abs/path/paper-axis.toml",                                    # reference only
      "objects": [{"name": "kaff", "index": 8193, "subindex": 1, "type": "real32",
-                  "value": 40.0}, ...]}
+                  "value": 40.0}, ...],
+     "run_settings": [{"name": "heartbeat_consumer", "index": 4118, "subindex": 1,
+                       "type": "uint32", "value": 0}, ...]}                     # optional
+
+``run_settings`` are the standard objects a run sets for its duration (the heartbeat supervision:
+0x1016:n, 0x6007, 0x1017, :mod:`canfftune.drive.supervision`), as the drive had them; the run
+writes them back on every way out, and ``restore`` writes them back too (after a run that was
+killed).
 
 Format 1 (earlier versions) keyed the objects by name and named a profile (a path relative to
 where the run started); it is still read, and needs a profile.
@@ -28,6 +35,7 @@ from ..config.objects import OBJECT_TYPES, TUNED_NAMES, ObjectRef
 from ..config.profile import Profile
 from ..drive.node import DriveNode
 from ..drive.objects import same_value
+from ..drive.supervision import SETTING_NAMES
 from ..errors import BackupError, DriveError
 from . import interrupts
 
@@ -66,6 +74,7 @@ class Backup:
     objects: tuple[BackupObject, ...]
     profile: str | None = None
     bus: Mapping[str, Any] | None = None
+    run_settings: tuple[BackupObject, ...] = ()
 
     def values(self) -> dict[str, float | int]:
         """The backed-up values by object name."""
@@ -96,12 +105,12 @@ def _value(path: str, name: str, ref: ObjectRef, v: Any) -> float | int:
     return v
 
 
-def _object(path: str, name: Any, o: Any) -> BackupObject:
-    """One entry of ``objects`` (format 1: ``name`` is its key)."""
-    if not isinstance(name, str) or name not in BACKUP_NAMES or not isinstance(o, Mapping):
+def _object(path: str, name: Any, o: Any, names: tuple[str, ...] = BACKUP_NAMES) -> BackupObject:
+    """One entry of ``objects`` (format 1: ``name`` is its key), or of ``run_settings``."""
+    if not isinstance(name, str) or name not in names or not isinstance(o, Mapping):
         raise BackupError(
             f"{path}: backup object {name!r} ({o!r}) is not a gain (expected one of "
-            f"{', '.join(BACKUP_NAMES)} with index, subindex, type and value); refusing"
+            f"{', '.join(names)} with index, subindex, type and value); refusing"
         )
     index, sub, typ = o.get("index"), o.get("subindex"), o.get("type")
     if (
@@ -151,6 +160,13 @@ def backup_from_dict(doc: Any, path: str = "<backup>") -> Backup:
     )
     profile = doc.get("profile")
     bus = doc.get("bus")
+    settings = doc.get("run_settings", [])
+    if not isinstance(settings, list):
+        raise _fail(path, f"run_settings = {settings!r}: expected a list")
+    run_settings = tuple(
+        _object(path, o.get("name") if isinstance(o, Mapping) else None, o, SETTING_NAMES)
+        for o in settings
+    )
     return Backup(
         path=path,
         version=version,
@@ -159,6 +175,7 @@ def backup_from_dict(doc: Any, path: str = "<backup>") -> Backup:
         objects=_objects(path, doc.get("objects"), version),
         profile=profile if isinstance(profile, str) and profile else None,
         bus=bus if isinstance(bus, Mapping) else None,
+        run_settings=run_settings,
     )
 
 
@@ -195,9 +212,11 @@ def backup_document(
     identity: tuple[int, int, int],
     values: Mapping[str, float | int],
     bus: Mapping[str, Any] | None = None,
+    run_settings: Sequence[Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """A self-contained backup (format 2, module docstring) of ``values`` (drive units) read
-    from the drive of ``profile`` with ``identity``; ``bus`` is kept as a hint."""
+    from the drive of ``profile`` with ``identity``; ``bus`` is kept as a hint, ``run_settings``
+    (name, index, subindex, type, value) are the objects the run sets for its duration."""
     doc: dict[str, Any] = {
         "canfftune_backup": BACKUP_VERSION,
         "created": datetime.now(UTC).isoformat(),
@@ -222,6 +241,8 @@ def backup_document(
     }
     if bus:
         doc["bus"] = dict(bus)
+    if run_settings:
+        doc["run_settings"] = [dict(o) for o in run_settings]
     return doc
 
 
@@ -238,6 +259,10 @@ def restore_backup(node: DriveNode, backup: Backup) -> dict[str, float | int]:
         )
     with interrupts.deferred():
         for o in backup.objects:
+            node.write_ref(o.ref, o.name, o.value)
+        for o in backup.run_settings:  # the consumer entry first: written back in that order
+            if o.name == "heartbeat_consumer" and o.value:
+                node.write_ref(o.ref, o.name, 0)  # CiA 301: an entry in use changes through 0
             node.write_ref(o.ref, o.name, o.value)
     back = {o.name: node.read_ref(o.ref, o.name) for o in backup.objects}
     for o in backup.objects:

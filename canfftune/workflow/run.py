@@ -13,6 +13,7 @@ on disk.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from collections.abc import Callable, Mapping
@@ -29,6 +30,7 @@ from ..drive.cia402 import disabled_text
 from ..drive.drive import Drive
 from ..drive.objects import same_value
 from ..drive.recording import Recording
+from ..drive.store import StoreRequest, check_store
 from ..errors import (
     BackupError,
     CanfftuneError,
@@ -47,7 +49,9 @@ from . import interrupts
 from .analysis import Outcome, fit_settings, identify_trace
 from .backup import backup_document
 from .checks import check_gains, check_validation_current, describe_program, plan_programs
+from .guest import GuestSession
 from .rollback import UNTOUCHED, Left, Rollback
+from .storing import save, store_request
 
 IDENT_CHANNELS: tuple[RecorderChannel, ...] = (
     "position_demand",
@@ -78,8 +82,10 @@ class TuneOptions:
     """How to run: the run folder, store after a good validation, stop before the first motion,
     how the table path polls its program, the settling standstill before each validation move
     [s] (the position loop settles with the gains in force; not counted in the tracking error),
-    the test program's repeats in one recording, the bus (kept in the backup as a hint), and the
-    clock every wait uses."""
+    the test program's repeats in one recording, the bus (kept in the backup as a hint), the
+    clock every wait uses, the guest session on the bus (:mod:`.guest`: heartbeat supervision,
+    EMCY policy, other masters; None: none) and the 0x1010 subindex ``store`` saves (None: the
+    profile's ``[canopen] store``)."""
 
     out_dir: Path
     store: bool = False
@@ -89,6 +95,8 @@ class TuneOptions:
     repeat: int = 1
     bus: Mapping[str, Any] | None = None
     clock: Clock = MONOTONIC
+    guest: GuestSession | None = None
+    store_subindex: int | None = None
 
 
 @dataclass(frozen=True)
@@ -123,7 +131,8 @@ class Tracking:
 @dataclass(frozen=True)
 class TuneResult:
     """A finished run: the identification (None after a dry run), the gains written (drive
-    units), the tracking, the files, whether stored, the final state, identity and backup."""
+    units), the tracking, the files, whether stored, the final state, identity, backup and the
+    notes of the guest session (EMCY warnings, the bus)."""
 
     outcome: Outcome | None
     written: Mapping[str, float | int]
@@ -133,6 +142,7 @@ class TuneResult:
     final_state: str
     identity: tuple[int, int, int]
     backup: Mapping[str, float | int] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
 
 
 def tracking_of(rec: Recording) -> tuple[float, float]:
@@ -164,6 +174,7 @@ class Run:
         self.backup: dict[str, float | int] | None = None
         self.touched = False
         self.step_name = Step.CONNECT
+        self.guard = opts.guest.guard(drive) if opts.guest is not None else None
 
     def _step(self, step: Step, text: str) -> None:
         self.step_name = step
@@ -205,18 +216,27 @@ class Run:
 
     def _rollback(self) -> Left:
         self.d.accept_reset()
+        if self.guard is not None:
+            self.guard.disarm()
         if not self.touched:
             return UNTOUCHED
         backup_file = self.files.get("backup", "BACKUP.json")
-        return Rollback(self.d, self.path.stop, self.path.gains, self.backup, backup_file).run()
+        left = Rollback(self.d, self.path.stop, self.path.gains, self.backup, backup_file).run()
+        if self.guard is not None:  # after the drive is safe: its supervision settings back
+            failed = self.guard.finish()
+            if failed:
+                text = f"{left.text}; {', '.join(failed)} NOT written back: run canfftune restore"
+                return dataclasses.replace(left, text=f"{text} {backup_file}")
+        return left
 
     def _execute(self) -> TuneResult:
         identity = self._connect()
         ident_prog, val_prog = self._check()
         backup = self._backup(identity)
         if self.opts.dry_run:
+            state = self.d.state().value
             return TuneResult(
-                None, {}, None, dict(self.files), False, self.d.state().value, identity, backup
+                None, {}, None, dict(self.files), False, state, identity, backup, self._notes()
             )
         rec = self._excite(ident_prog)
         self._capture(rec)
@@ -226,10 +246,13 @@ class Run:
         after = self._validate(val_prog, with_ff=True)
         self.ui.step("disabling the drive")
         final = disabled_text(self.d.disable())
+        self._release()
         self._save_trace("validation_after", after, "validation with feedforward")
         tracking = self._compare(before, after)
         stored = self._store()
-        return TuneResult(out, target, tracking, dict(self.files), stored, final, identity, backup)
+        files = dict(self.files)
+        notes = self._notes()
+        return TuneResult(out, target, tracking, files, stored, final, identity, backup, notes)
 
     # --- the steps ----------------------------------------------------------------------------
     def _connect(self) -> tuple[int, int, int]:
@@ -247,6 +270,9 @@ class Run:
         for line in describe_program(self.profile, self.opts.repeat, ident.duration_s):
             self.ui.step(line)
         self.d.check_ready()
+        req = self._store_request()
+        if req is not None:
+            check_store(self.d, req)
         travel = max(
             float(np.max(np.abs(ident.position_rad))), float(np.max(np.abs(val.position_rad)))
         )
@@ -260,7 +286,8 @@ class Run:
     def _backup(self, identity: tuple[int, int, int]) -> dict[str, float | int]:
         self._step(Step.BACKUP, "backing up the gains")
         self.backup = self.path.gains.read()
-        doc = backup_document(self.profile, identity, self.backup, self.opts.bus)
+        settings = self.guard.backup() if self.guard is not None else None
+        doc = backup_document(self.profile, identity, self.backup, self.opts.bus, settings)
         path = self.opts.out_dir / "backup.json"
         try:
             self.files["backup"] = str(write_new_json(path, doc))
@@ -276,6 +303,9 @@ class Run:
     def _excite(self, program: Trajectory) -> Recording:
         self._step(Step.EXCITE, "zeroing the feedforward gains")
         self.touched = True
+        if self.guard is not None:
+            self.ui.step("setting the heartbeat supervision for the run (0x1016, 0x1017, 0x6007)")
+            self.guard.start()
         self.path.gains.write({n: 0.0 for n in self.backup or {}})
         rec = self.path.play(Move(program, IDENT_CHANNELS, "test program"), self.ui)
         self.d.disable()  # no torque while the tool computes
@@ -348,11 +378,28 @@ class Run:
             )
         return Tracking(pb, pa, rb, ra)
 
+    def _release(self) -> None:
+        """After the last motion: the run's supervision settings written back (DriveError if
+        one cannot be: the rollback tries again and names the backup)."""
+        if self.guard is None:
+            return
+        self.ui.step("writing back the drive's heartbeat settings")
+        failed = self.guard.finish()
+        if failed:
+            raise DriveError(f"could not write back {', '.join(failed)}")
+
+    def _notes(self) -> tuple[str, ...]:
+        return tuple(self.guard.notes()) if self.guard is not None else ()
+
+    def _store_request(self) -> StoreRequest | None:
+        return store_request(self.d, self.opts.store, self.opts.store_subindex)
+
     def _store(self) -> bool:
-        if not (self.opts.store and self.d.has("store_parameters")):
+        req = self._store_request()
+        if req is None:
             return False
-        self._step(Step.STORE, "storing the parameters in non-volatile memory")
-        self.d.store()
+        self._step(Step.STORE, f"{req.what} in non-volatile memory (up to {req.timeout_s:g} s)")
+        save(self.d, req, self.opts.clock, self.ui)
         return True
 
     def _save_trace(self, key: str, rec: Recording, note: str) -> None:

@@ -183,4 +183,6 @@ def test_declining_the_confirmation_moves_nothing(tmp_path):
             "error: check failed: declined: nothing moved; drive left untouched (nothing was "
             "written or moved)"
         )
-        assert sim.state.name == "SWITCH_ON_DISABLED" and not list(tmp_path.iterdir())
+        assert sim.state.name == "SWITCH_ON_DISABLED"
+        # nothing but the bus log of what the tool saw (and sent: SDO reads only)
+        assert [p.name for p in run_dir(tmp_path).iterdir()] == ["bus.blf"]

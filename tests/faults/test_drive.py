@@ -70,7 +70,7 @@ LATER = {
     "new kaff written": AbortRule(0x2001, 1, "write", nth=2, times=1),
     "validation recorder upload": AbortRule(0x2021, 0, "read", nth=2, times=1),
     "last validation start": AbortRule(0x2011, 1, "write", nth=3, times=1),
-    "store parameters": AbortRule(0x1010, 1, "write", nth=1, times=1),
+    "store parameters": AbortRule(0x1010, 3, "write", nth=1, times=1),  # application (default)
 }
 
 

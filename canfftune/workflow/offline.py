@@ -1,0 +1,80 @@
+"""Re-identifying a run from its bus log, offline (``canfftune identify --bus-log FILE``).
+
+The table path's recording is in the log whole: the recorder's data came up as one SDO block
+upload of ``recorder_data`` (:func:`canfftune.bus.replay.sdo_transfers` reassembles it and checks
+its CRC), and the channel mask the tool wrote to ``recorder_channels`` before it says what the
+columns are. The identification recording is the first upload whose channels include a current;
+it is identified exactly as the run identified it (same bytes, same settings), so the result is
+the run's.
+
+A CSP run's recording is the drive's TPDOs, sampled at SYNC; re-identifying it needs the
+stream's cycle bookkeeping and is not done here yet (the CSP path's issue).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..bus.replay import Transfer, read_log, sdo_transfers
+from ..config.profile import Profile
+from ..drive.recording import Recording, channels_of, decode_recording, to_trace
+from ..drive.units import DriveUnits
+from ..errors import IdentificationError, TraceError
+from ..traces.trace import Trace
+
+
+@dataclass(frozen=True)
+class LoggedRecording:
+    """One recording found in a bus log: when its upload started [s, the log's time base], its
+    channels and the data in drive units."""
+
+    t_s: float
+    channels: tuple[str, ...]
+    recording: Recording
+
+
+def logged_recordings(profile: Profile, path: Path) -> list[LoggedRecording]:
+    """Every complete recording of ``profile``'s drive in the bus log at ``path``."""
+    if profile.drive.motion != "table":
+        raise IdentificationError(
+            f"{profile.path}: re-identifying from a bus log needs the program-table path; "
+            "a CSP run's TPDOs cannot be re-assembled offline yet"
+        )
+    rec, data_ref = profile.objects["recorder_channels"], profile.objects["recorder_data"]
+    transfers = sdo_transfers(read_log(path), profile.drive.node_id)
+    out: list[LoggedRecording] = []
+    mask: int | None = None
+    for t in transfers:
+        if t.kind == "download" and (t.index, t.subindex) == (rec.index, rec.subindex):
+            mask = int.from_bytes(t.data, "little")
+        elif t.kind == "upload" and (t.index, t.subindex) == (data_ref.index, data_ref.subindex):
+            out.append(_recording(profile, path, t, mask))
+    return out
+
+
+def _recording(profile: Profile, path: Path, t: Transfer, mask: int | None) -> LoggedRecording:
+    if not t.crc_ok:
+        raise TraceError(f"{path}: the recording uploaded at {t.t_s:.3f} s fails its CRC")
+    if mask is None:
+        raise TraceError(
+            f"{path}: a recording at {t.t_s:.3f} s without the channel mask written before it"
+        )
+    channels = channels_of(profile.recorder, mask)
+    fs_hz = profile.scaling.fs_hz
+    return LoggedRecording(
+        t.t_s, channels, decode_recording(profile.recorder, fs_hz, channels, t.data)
+    )
+
+
+def identification_trace(profile: Profile, path: Path, found: Sequence[LoggedRecording]) -> Trace:
+    """The SI trace of the identification recording (the first with a current channel)."""
+    for r in found:
+        if any(c.startswith("current") for c in r.channels):
+            meta = {"drive": profile.drive.name, "profile": profile.path, "bus_log": str(path)}
+            return to_trace(r.recording, DriveUnits.from_profile(profile), meta)
+    raise TraceError(
+        f"{path}: no identification recording of node {profile.drive.node_id} in the log "
+        f"({len(found)} recordings without a current channel)"
+    )
