@@ -109,7 +109,8 @@ def _object(path: str, name: Any, o: Any, names: tuple[str, ...] = BACKUP_NAMES)
     """One entry of ``objects`` (format 1: ``name`` is its key), or of ``run_settings``."""
     if not isinstance(name, str) or name not in names or not isinstance(o, Mapping):
         raise BackupError(
-            f"{path}: backup object {name!r} ({o!r}) is not a gain (expected one of "
+            f"{path}: backup object {name!r} ({o!r}) is not a "
+            f"{'gain' if names == BACKUP_NAMES else 'run setting'} (expected one of "
             f"{', '.join(names)} with index, subindex, type and value); refusing"
         )
     index, sub, typ = o.get("index"), o.get("subindex"), o.get("type")

@@ -74,6 +74,7 @@ def result_json(res: TuneResult) -> dict[str, Any]:
     out["written"] = dict(res.written)
     out["stored"] = res.stored
     out["drive_state"] = res.final_state
+    out["notes"] = list(res.notes)  # EMCY warnings, what the tool saw on the bus
     return out
 
 

@@ -86,7 +86,9 @@ def test_sigkill_mid_move_the_drive_quick_stops_within_the_heartbeat_time(tmp_pa
     port = _free_port()
     channel = f"ws://127.0.0.1:{port}/"
     sim = subprocess.Popen(
-        _cli("sim", "--profile", PROFILE, "--interface", "remote", "--channel", f"127.0.0.1:{port}"),
+        _cli(
+            "sim", "--profile", PROFILE, "--interface", "remote", "--channel", f"127.0.0.1:{port}"
+        ),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
