@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import collections
 import functools
+import math
 import queue
 import threading
 import time
@@ -462,8 +463,11 @@ class Gateway(Endpoint):
         self.world, self.bus = world, bus
         self._out: queue.SimpleQueue[can.Message | None] = queue.SimpleQueue()
         self._stop = threading.Event()
+        #: frames from the real bus with their arrival [s, time.monotonic], not yet on the wire
+        self._inbox: collections.deque[tuple[float, can.Message]] = collections.deque()
         with world.lock:
             world.wire.add(self)
+            world.inboxes.append(self)
         self._rx = threading.Thread(target=self._receive, name="sim-gateway-rx", daemon=True)
         self._tx = threading.Thread(target=self._transmit, name="sim-gateway-tx", daemon=True)
         self._rx.start()
@@ -483,10 +487,19 @@ class Gateway(Endpoint):
                 continue
             if msg is None or msg.is_error_frame:
                 continue
+            # stamped now, without waiting for the world: it enters the wire in time order
+            # with the world's events (World._step), also while the world thread runs late
+            self._inbox.append((time.monotonic(), msg))
             with self.world.lock:
-                self.world.time_for_external()
-                self.tx.append(msg)
                 self.world._kick()
+
+    def next_arrival(self) -> float:
+        """When the oldest frame not yet on the wire arrived [s], ``inf`` if none."""
+        return self._inbox[0][0] if self._inbox else math.inf
+
+    def admit(self) -> None:
+        """Queue the oldest arrived frame for the wire (the world, at its arrival time)."""
+        self.tx.append(self._inbox.popleft()[1])
 
     def _transmit(self) -> None:
         while True:
@@ -511,6 +524,8 @@ class Gateway(Endpoint):
         self._out.put(None)
         with self.world.lock:
             self.world.wire.remove(self)
+            if self in self.world.inboxes:
+                self.world.inboxes.remove(self)
         for t in (self._rx, self._tx):
             if t is not threading.current_thread():
                 t.join()

@@ -17,8 +17,10 @@ Two modes:
   simulated time passes: the host's own computation is free.
 - ``"realtime"``: a world thread runs each event when :func:`time.monotonic` reaches it, and
   ``World.now`` is in the :func:`time.monotonic` time base. Frames from other threads (the host's
-  bus, a gateway to a real bus) enter the wire when they arrive. For serving the simulated drive
-  to another process and for ``--realtime`` runs.
+  bus, a gateway to a real bus) enter the wire when they arrive; a gateway's frames are stamped
+  with their arrival and enter in time order with the world's own events, also when the world
+  thread runs late (a consumer's timeout never overtakes a frame that arrived before it). For
+  serving the simulated drive to another process and for ``--realtime`` runs.
 
 Nodes implement :class:`Node` and never block, sleep or read a wall clock: ``World.now`` is their
 only clock, and every timed action is a :meth:`Node.next_wakeup` time. All callbacks run with
@@ -40,7 +42,7 @@ from typing import TYPE_CHECKING, Literal, Protocol, cast
 if TYPE_CHECKING:
     import can
 
-    from .canbus import HostBus, NodePort, Wire
+    from .canbus import Gateway, HostBus, NodePort, Wire
     from .hosttiming import HostTiming
 
 Mode = Literal["virtual", "realtime"]
@@ -124,6 +126,8 @@ class World:
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self._closers: list[Callable[[], None]] = []
+        #: gateways whose frames wait, stamped with their arrival, to enter the wire in order
+        self.inboxes: list[Gateway] = []
         self._guard_t, self._guard_node, self._guard_n = math.nan, cast("Node | None", None), 0
         if mode == "realtime":
             self._thread = threading.Thread(
@@ -212,29 +216,42 @@ class World:
                 best_t, best = t, node
         return best_t, best
 
+    def _next_arrival(self) -> tuple[float, Gateway | None]:
+        best_t, best = math.inf, None
+        for gw in self.inboxes:
+            t = gw.next_arrival()
+            if t < best_t:
+                best_t, best = t, gw
+        return best_t, best
+
     def _next_time(self) -> float:
         while self._heap and self._heap[0].cancelled:
             heapq.heappop(self._heap)
         t_heap = self._heap[0].t if self._heap else math.inf
-        return min(self.wire.next_event_time()[0], t_heap, self._next_node()[0])
+        t_in = self._next_arrival()[0]
+        return min(self.wire.next_event_time()[0], t_heap, self._next_node()[0], t_in)
 
     def _step(self, limit: float) -> bool:
         """Process the earliest event if it is due at or before ``limit``; False if none.
-        At one instant: a frame's end (delivery), scheduled callbacks, node wake-ups, and last
-        the start of the next frame (so everything queued at that instant arbitrates)."""
+        At one instant: a frame's end (delivery), scheduled callbacks, a gateway frame's
+        arrival, node wake-ups, and last the start of the next frame (so everything queued at
+        that instant arbitrates)."""
         while self._heap and self._heap[0].cancelled:
             heapq.heappop(self._heap)
         t_wire, is_end = self.wire.next_event_time()
         t_heap = self._heap[0].t if self._heap else math.inf
         t_node, node = self._next_node()
-        t, rank = min((t_wire, 0 if is_end else 3), (t_heap, 1), (t_node, 2))
+        t_in, gw = self._next_arrival()
+        t, rank = min((t_wire, 0 if is_end else 4), (t_heap, 1), (t_in, 2), (t_node, 3))
         if t > limit or t == math.inf:
             return False
         self._now = max(self._now, t)
-        if rank in (0, 3):
+        if rank in (0, 4):
             self.wire.step()
         elif rank == 1:
             heapq.heappop(self._heap).fn()
+        elif rank == 2 and gw is not None:
+            gw.admit()
         elif node is not None:
             self._same_instant_guard(node, t)
             node.wake()

@@ -16,7 +16,7 @@ import click
 
 from ..bus.buslog import DEFAULT_LOG_NAME, check_log_name
 from ..bus.clock import Clock
-from ..bus.guest import GuestNetwork, guest_network
+from ..bus.guest import GuestNetwork, cyclic_task_ends_with_process, guest_network
 from ..bus.network import BusConfig
 from ..bus.watch import SYNC_MODES, SyncMode
 from ..config.canopen import CanopenSettings, store_subindex
@@ -137,12 +137,14 @@ def open_guest(
     :func:`time.time` (the interfaces')."""
     profiles = [p for p, _ in drives]
     check_sync(flags, profiles)
-    settings = flags.settings(profiles[0]).resolved(_bitrate(cfg))
+    settings = flags.settings(profiles[0])
     csp = any(p.drive.motion == "csp" for p in profiles)
     sync_ids = {_sync_id(p) for p in profiles}
     stamp = clock.now if simulated else time.time
     nodes = [n for _, n in drives]
     with guest_network(cfg, nodes, settings.tool_node_id, log_path, stamp, sync_ids) as net:
+        thread_timed = net.bus is not None and not cyclic_task_ends_with_process(net.bus)
+        settings = settings.resolved(_bitrate(cfg), thread_timed)
         policy = GuestPolicy(settings, flags.sync, sends_sync_and_nmt=csp)
         yield net, GuestSession(net, policy, clock)
 

@@ -4,9 +4,9 @@
   node may use it;
 - ``heartbeat_ms`` (50): the tool's heartbeat period, and the drive's (0x1017) for the run;
 - ``heartbeat_timeout_ms`` (at least twice the period; default from the bit rate, see
-  :func:`heartbeat_timeout_ms_for`: 150 ms at 500 kbit/s and 1 Mbit/s): no heartbeat for this
-  long is a loss: the drive's consumer time (0x1016) for the tool, and the tool's for the
-  drive;
+  :func:`heartbeat_timeout_ms_for`: 150 ms at 500 kbit/s and 1 Mbit/s, at least 1 s where a
+  thread sends the tool's heartbeat): no heartbeat for this long is a loss: the drive's
+  consumer time (0x1016) for the tool, and the tool's for the drive;
 - ``listen_s`` (0.5): how long the tool listens before it sends anything but SDO requests;
 - ``store`` (``"application"``): what ``--store`` saves (0x1010): ``"application"`` (sub 3),
   ``"communication"`` (2), ``"all"`` (1), or a manufacturer-specific subindex 4..127;
@@ -37,13 +37,23 @@ SUB_BLOCK_BITS = 127 * 135
 ASSUMED_BITRATE = 125_000
 
 
-def heartbeat_timeout_ms_for(period_ms: int, bitrate: int | None) -> int:
+#: the least loss time [ms] when the tool's heartbeat is sent by a thread of its process (no
+#: kernel or simulated timer): a loaded host delays it (measured: 344 ms over python-can-remote
+#: on a 2-core machine at load 4.5)
+THREAD_TIMED_TIMEOUT_MS = 1000
+
+
+def heartbeat_timeout_ms_for(
+    period_ms: int, bitrate: int | None, thread_timed: bool = False
+) -> int:
     """The default heartbeat loss time [ms] for a period [ms] at a bit rate [bit/s] (None:
     :data:`ASSUMED_BITRATE`): the period plus twice the longest hold of the bus by a sub-block
     plus 20 ms, at least three periods and 150 ms (1 Mbit/s: 150 ms; 250 kbit/s: 208 ms;
-    125 kbit/s: 345 ms at 50 ms)."""
+    125 kbit/s: 345 ms at 50 ms); at least :data:`THREAD_TIMED_TIMEOUT_MS` if
+    ``thread_timed``."""
     hold_ms = SUB_BLOCK_BITS / float(bitrate or ASSUMED_BITRATE) * 1e3
-    return max(150, 3 * period_ms, math.ceil(period_ms + 2 * hold_ms + 20))
+    ms = max(150, 3 * period_ms, math.ceil(period_ms + 2 * hold_ms + 20))
+    return max(ms, THREAD_TIMED_TIMEOUT_MS) if thread_timed else ms
 
 
 @dataclass(frozen=True)
@@ -66,11 +76,12 @@ class CanopenSettings:
         """The heartbeat period [s]."""
         return self.heartbeat_ms * 1e-3
 
-    def resolved(self, bitrate: int | None) -> CanopenSettings:
-        """The settings with the heartbeat loss time set (from ``bitrate`` [bit/s] if it is 0)."""
+    def resolved(self, bitrate: int | None, thread_timed: bool = False) -> CanopenSettings:
+        """The settings with the heartbeat loss time set, if it is 0, from ``bitrate`` [bit/s]
+        and whether a thread sends the tool's heartbeat (:func:`heartbeat_timeout_ms_for`)."""
         if self.heartbeat_timeout_ms:
             return self
-        ms = heartbeat_timeout_ms_for(self.heartbeat_ms, bitrate)
+        ms = heartbeat_timeout_ms_for(self.heartbeat_ms, bitrate, thread_timed)
         return dataclasses.replace(self, heartbeat_timeout_ms=ms)
 
     @property

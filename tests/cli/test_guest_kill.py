@@ -22,8 +22,9 @@ import pytest
 from canfftune_sim.node import EDS_PATH
 
 PROFILE = "profiles/paper-axis.toml"
-#: the tool's defaults ([canopen]): consumer time of the drive for the tool's heartbeat [s]
-HEARTBEAT_TIMEOUT_S = 0.150
+#: the tool's default loss time where a thread sends its heartbeat (python-can-remote: the
+#: hub's cyclic tasks can outlive a killed client), the drive's consumer time for it [s]
+HEARTBEAT_TIMEOUT_S = 1.0
 HEARTBEAT_S = 0.050
 #: 0x6041 state bits of Quick Stop Active (CiA 402)
 QUICK_STOP_ACTIVE = 0x07
@@ -138,7 +139,8 @@ def _check_drive(bus: can.BusABC, t_kill: float) -> None:
             time.sleep(0.05)
         last_heartbeat_s = node.sdo[0x2FF1][1].raw
         reaction_s = node.sdo[0x2FF1][2].raw
-        assert node.sdo[0x1016][1].raw == (127 << 16) | 150  # the run's setting, still there
+        consumer = node.sdo[0x1016][1].raw  # the run's setting, still there
+        assert consumer == (127 << 16) | int(1e3 * HEARTBEAT_TIMEOUT_S)
         assert node.sdo[0x6007].raw == 3
         assert node.sdo[0x2011][2].raw == 3  # the program was aborted
     finally:

@@ -1,0 +1,38 @@
+"""A realtime World's gateway stamps a frame from the real bus with its arrival: while the world
+thread is held up (a loaded host), the frame still enters the wire at the time it arrived, in
+order with the world's own events, not when the world gets round to it."""
+
+from __future__ import annotations
+
+import time
+import uuid
+
+import can
+
+from canfftune_sim.world import World
+
+
+def test_a_frame_enters_the_wire_at_its_arrival_while_the_world_is_late():
+    channel = f"gw-{uuid.uuid4().hex[:8]}"
+    real, other = (can.Bus(interface="virtual", channel=channel) for _ in range(2))
+    world = World("realtime")
+    try:
+        world.gateway(real)
+        world.wire.start_frames()
+        fired: list[float] = []
+        with world.lock:  # the world thread is held up for 0.3 s
+            t_arrival = time.monotonic()
+            other.send(can.Message(arbitration_id=0x77F, data=b"\x05", is_extended_id=False))
+            world.schedule(t_arrival + 0.1, lambda: fired.append(world.now))
+            time.sleep(0.3)
+        deadline = time.monotonic() + 2.0
+        while not fired and time.monotonic() < deadline:
+            time.sleep(0.01)
+        frames = world.wire.take_frames()
+        start, who = next((t, who) for t, who, m in frames if m.arbitration_id == 0x77F)
+        assert who == "gateway" and start - t_arrival < 0.05  # not 0.3 s late
+        assert fired and start < fired[0]  # before the event due after its arrival
+    finally:
+        world.close()
+        real.shutdown()
+        other.shutdown()
