@@ -224,6 +224,8 @@ def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool) -> None:
         click.echo(json.dumps(doc))
         return
     if res.outcome is None:
+        for note in res.notes:
+            console.print(note, highlight=False, markup=False)
         console.print(
             f"dry run: nothing moved; backup at {res.files.get('backup')}; drive {res.final_state}"
         )

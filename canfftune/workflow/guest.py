@@ -118,6 +118,9 @@ class GuestSession:
         if s is None:
             return []
         out = []
+        log = self.net.log
+        if log is not None and log.error is not None:
+            out.append(f"the bus log {log.path} stopped early ({log.error})")
         if s.heartbeats:
             out.append(f"other nodes on the bus (heartbeat): {', '.join(map(str, s.heartbeats))}")
         if s.nmt_master is not None and not self.policy.sends_sync_and_nmt:
@@ -143,6 +146,7 @@ class GuestSession:
                 "period_s": self.net.external_sync.period_s,
             },
             "bus_log": None if log is None else str(log.path),
+            "bus_log_error": None if log is None else log.error,
             "notes": self.notes(),
         }
 

@@ -10,7 +10,9 @@ import json
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
+from canfftune.cli import main
 from canfftune_sim.faults import At, FaultPlan
 from tests.helpers import run_dir
 
@@ -111,3 +113,24 @@ def test_the_loss_time_follows_the_bit_rate(tmp_path, monkeypatch):
         t = np.array([t for t, _, m in frames if m.arbitration_id == cob and m.data[0]])
         gap = np.diff(t[(t > t[0] + 1.0)]).max()  # once the run is under way
         assert 0.150 < gap < 0.345, (hex(cob), gap)
+
+
+def test_a_machines_axes_moving_together_are_each_supervised(tmp_path, monkeypatch):
+    profile = fast_profile(tmp_path)
+    machine = tmp_path / "m.toml"
+    machine.write_text(
+        '[machine]\nname = "two"\n'
+        + "".join(
+            f'[[axis]]\nname = "{n}"\nprofile = "{profile}"\nnode_id = {i}\nindependent = "g"\n'
+            for n, i in (("a", 1), ("b", 2))
+        )
+    )
+    made = patched_sessions(monkeypatch, setup=lambda s: s.world.wire.start_frames())
+    r = CliRunner().invoke(main, ["tune", "--sim", "--machine", str(machine), "--json"])
+    assert r.exit_code == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert [a["status"] for a in doc["axes"]] == ["tuned", "tuned"]
+    for drive in made[0].drives:
+        assert _writes(drive, 0x1016, 1) == [CONSUMER, 0]
+    sent = {m.arbitration_id for _, who, m in made[0].world.wire.take_frames() if who == "host-0"}
+    assert sent == {0x601, 0x602, 0x77F}

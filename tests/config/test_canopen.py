@@ -31,6 +31,7 @@ def test_defaults():
 )
 def test_the_loss_time_covers_a_sub_block(bitrate, ms):
     assert heartbeat_timeout_ms_for(50, bitrate) == ms
+    assert heartbeat_timeout_ms_for(50, bitrate, thread_timed=True) == 1000  # a host's stalls
 
 
 def test_values():
