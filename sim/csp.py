@@ -82,6 +82,9 @@ class SimCspDrive(SimDrive):
         self.tpdo_fault = tpdo_fault
         self._csp_ready = False
         self._subscribed: dict[int, Callable[..., None]] = {}
+        #: loop cycles spent following CSP targets (the whole session): a fault plan's
+        #: ``At(program_cycle=n)`` fires at the n-th, as it does in a table program
+        self.csp_cycles = 0
         super().__init__(config, seed, **kwargs)
         opts = self.options
         add_csp_objects(
@@ -121,6 +124,17 @@ class SimCspDrive(SimDrive):
         self.tpdos.reset()
         self.reset_motion()
         self.subscribe()
+
+    def communication_entries(self) -> list[tuple[int, int]]:
+        """The heartbeat objects, the SYNC objects and the PDO parameters (mapping before
+        communication, COB-ID last, so a valid PDO is loaded as it was stored)."""
+        out = [*super().communication_entries(), (0x1005, 0), (0x1007, 0), (0x1019, 0)]
+        out.append((0x1006, 0))
+        for n in range(4):
+            for com, mapping in ((0x1400 + n, 0x1600 + n), (0x1800 + n, 0x1A00 + n)):
+                out += [(mapping, s) for s in range(1, 9)] + [(mapping, 0)]
+                out += [(com, s) for s in (2, 3, 5, 6, 1)]
+        return out
 
     def reset_motion(self) -> None:
         """On enabling and on a mode change: hold where the demand is, forget old setpoints."""
@@ -230,6 +244,11 @@ class SimCspDrive(SimDrive):
     def cycle(self) -> float:
         if not self.following():
             return super().cycle()
+        self.csp_cycles += 1
+        if self.faults.plan.program_moments:
+            self.moments(self.faults.cycle(self.csp_cycles))
+            if not self.following():  # an injected fault stopped it
+                return float(self.axis.demand_counts)
         axis = self.axis
         if self.options.lockstep:
             return float(axis.demand_counts)  # the axis moves on SYNC only

@@ -35,6 +35,12 @@ class MonotonicClock:
 
     virtual = False
 
+    def stamp_offset(self) -> float:
+        """This clock minus the time base of received frames' timestamps [s]: python-can
+        stamps frames on :func:`time.time` (SocketCAN, virtual, and the vendor interfaces that
+        convert their hardware clocks to it)."""
+        return time.monotonic() - time.time()
+
     def now(self) -> float:
         """:func:`time.monotonic` [s]."""
         return time.monotonic()
@@ -48,6 +54,12 @@ class MonotonicClock:
 
 #: the default clock of every path and drive
 MONOTONIC = MonotonicClock()
+
+
+def stamp_offset(clock: Clock) -> float | None:
+    """``clock`` minus the frames' timestamp base [s], None if the clock does not know it."""
+    fn = getattr(clock, "stamp_offset", None)
+    return float(fn()) if fn is not None else None
 
 
 def is_virtual(clock: Clock) -> bool:

@@ -10,11 +10,16 @@ no profile and works from any folder::
      "objects": [{"name": "kaff", "index": 8193, "subindex": 1, "type": "real32",
                   "value": 40.0}, ...],
      "settings": [{"name": "rpdo1.cob_id", "index": 5120, "subindex": 1, "type": "uint32",
-                   "value": 513}, ...]}                                    # optional
+                   "value": 513}, ...],                                   # optional
+     "run_settings": [{"name": "heartbeat_consumer", "index": 4118, "subindex": 1,
+                       "type": "uint32", "value": 0}, ...]}                     # optional
 
 ``objects`` are the gains; ``settings`` the other drive settings the run changes for its
 duration (PDO mapping, SYNC objects, mode of operation, ...), restored first and in CiA 301's
-order (:mod:`canfftune.drive.settings`).
+order (:mod:`canfftune.drive.settings`); ``run_settings`` the heartbeat supervision the run
+sets (0x1016:n, 0x6007, 0x1017, :mod:`canfftune.drive.supervision`), as the drive had them.
+The run writes all of them back on every way out, and ``restore`` writes them back too (after
+a run that was killed).
 
 Format 1 (earlier versions) keyed the objects by name and named a profile (a path relative to
 where the run started); it is still read, and needs a profile.
@@ -35,6 +40,7 @@ from ..config.profile import Profile
 from ..drive.node import DriveNode
 from ..drive.objects import same_value
 from ..drive.settings import Setting, restore_settings
+from ..drive.supervision import SETTING_NAMES
 from ..errors import BackupError, DriveError
 from . import interrupts
 
@@ -74,6 +80,7 @@ class Backup:
     profile: str | None = None
     bus: Mapping[str, Any] | None = None
     settings: tuple[Setting, ...] = ()
+    run_settings: tuple[BackupObject, ...] = ()
 
     def values(self) -> dict[str, float | int]:
         """The backed-up values by object name."""
@@ -104,12 +111,13 @@ def _value(path: str, name: str, ref: ObjectRef, v: Any) -> float | int:
     return v
 
 
-def _object(path: str, name: Any, o: Any) -> BackupObject:
-    """One entry of ``objects`` (format 1: ``name`` is its key)."""
-    if not isinstance(name, str) or name not in BACKUP_NAMES or not isinstance(o, Mapping):
+def _object(path: str, name: Any, o: Any, names: tuple[str, ...] = BACKUP_NAMES) -> BackupObject:
+    """One entry of ``objects`` (format 1: ``name`` is its key), or of ``run_settings``."""
+    if not isinstance(name, str) or name not in names or not isinstance(o, Mapping):
         raise BackupError(
-            f"{path}: backup object {name!r} ({o!r}) is not a gain (expected one of "
-            f"{', '.join(BACKUP_NAMES)} with index, subindex, type and value); refusing"
+            f"{path}: backup object {name!r} ({o!r}) is not a "
+            f"{'gain' if names == BACKUP_NAMES else 'run setting'} (expected one of "
+            f"{', '.join(names)} with index, subindex, type and value); refusing"
         )
     return _entry(path, name, o)
 
@@ -176,7 +184,14 @@ def backup_from_dict(doc: Any, path: str = "<backup>") -> Backup:
     raw_settings = doc.get("settings", [])
     if not isinstance(raw_settings, list):
         raise _fail(path, f"settings = {raw_settings!r}: expected a list")
-    if not raw_settings and not doc.get("objects"):
+    settings = doc.get("run_settings", [])
+    if not isinstance(settings, list):
+        raise _fail(path, f"run_settings = {settings!r}: expected a list")
+    run_settings = tuple(
+        _object(path, o.get("name") if isinstance(o, Mapping) else None, o, SETTING_NAMES)
+        for o in settings
+    )
+    if not raw_settings and not run_settings and not doc.get("objects"):
         raise _fail(path, "it holds no objects")
     return Backup(
         path=path,
@@ -187,6 +202,7 @@ def backup_from_dict(doc: Any, path: str = "<backup>") -> Backup:
         profile=profile if isinstance(profile, str) and profile else None,
         bus=bus if isinstance(bus, Mapping) else None,
         settings=tuple(_setting(path, o) for o in raw_settings),
+        run_settings=run_settings,
     )
 
 
@@ -224,10 +240,12 @@ def backup_document(
     values: Mapping[str, float | int],
     bus: Mapping[str, Any] | None = None,
     settings: Sequence[Setting] = (),
+    run_settings: Sequence[Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """A self-contained backup (format 2, module docstring) of ``values`` (drive units) and
     ``settings`` read from the drive of ``profile`` with ``identity``; ``bus`` is kept as a
-    hint."""
+    hint, ``run_settings`` (name, index, subindex, type, value) are the supervision objects the
+    run sets for its duration."""
     doc: dict[str, Any] = {
         "canfftune_backup": BACKUP_VERSION,
         "created": datetime.now(UTC).isoformat(),
@@ -263,6 +281,8 @@ def backup_document(
         ]
     if bus:
         doc["bus"] = dict(bus)
+    if run_settings:
+        doc["run_settings"] = [dict(o) for o in run_settings]
     return doc
 
 
@@ -280,6 +300,10 @@ def restore_backup(node: DriveNode, backup: Backup) -> dict[str, float | int]:
     with interrupts.deferred():
         failed = restore_settings(node, backup.settings)
         for o in backup.objects:
+            node.write_ref(o.ref, o.name, o.value)
+        for o in backup.run_settings:  # the consumer entry first: written back in that order
+            if o.name == "heartbeat_consumer" and o.value:
+                node.write_ref(o.ref, o.name, 0)  # CiA 301: an entry in use changes through 0
             node.write_ref(o.ref, o.name, o.value)
     if failed:
         raise DriveError(f"settings not restored: {'; '.join(failed)}")

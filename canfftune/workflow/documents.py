@@ -78,6 +78,7 @@ def result_json(res: TuneResult) -> dict[str, Any]:
         out["stream"] = [dict(s) for s in res.stream]
     if res.budget is not None:
         out["bus_budget"] = dict(res.budget)
+    out["notes"] = list(res.notes)  # EMCY warnings, what the tool saw on the bus
     return out
 
 

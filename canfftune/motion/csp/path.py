@@ -10,8 +10,9 @@ stream at the bus' bit rate and what the drive supports (:mod:`.setup`). Per run
 2. samples the trajectory at ``csp.cycle_hz`` (cubic Hermite between the program's samples),
    switches to CSP (0x6060 = 8, confirmed by 0x6061), enables the drive from disabled and reads
    position actual p0;
-3. streams (:mod:`.stream`): the SYNC on absolute deadlines, setpoint ``p0 + round(position[j])``
-   counts (and the torque offset) right after SYNC ``j - 1``;
+3. streams (:mod:`.stream`): the SYNC on absolute deadlines (or, with ``--sync external``, the
+   SYNC of the machine's producer), setpoint ``p0 + round(position[j])`` counts (and the torque
+   offset) right after SYNC ``j - 1``, the drive's alarms checked every cycle;
 4. disables the drive and returns the recording at ``cycle_hz`` in drive units
    (:mod:`.frames`: attributed by count, invalid samples marked). A validation run (``fresh``)
    whose moving part had a late setpoint is repeated, up to ``csp.validation_attempts`` runs.
@@ -22,6 +23,7 @@ With ``feedforward = "torque_offset"`` the gains live in the tool
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 from collections.abc import Mapping, Sequence
@@ -31,7 +33,7 @@ import numpy as np
 from scipy.interpolate import CubicHermiteSpline
 
 from ...bus.budget import cycle_budget
-from ...bus.clock import MONOTONIC, Clock
+from ...bus.clock import MONOTONIC, Clock, stamp_offset
 from ...config.csp import CspConfig, csp_config
 from ...config.objects import ObjectRef
 from ...drive.cia402 import describe
@@ -40,7 +42,7 @@ from ...drive.gains import DriveGains, GainStore
 from ...drive.recording import Recording
 from ...drive.settings import Setting, restore_settings
 from ...drive.units import FloatArray
-from ...errors import DriveError, SafetyLimitError
+from ...errors import CanfftuneError, DriveError, SafetyLimitError
 from ...planning.trajectory import Trajectory
 from ..path import Move, Reporter
 from .frames import NUMPY_TYPES, Assembler, StreamStats, offset_of
@@ -48,8 +50,11 @@ from .setup import MODE_CSP, CspSetup, Mapped, settings_refs
 from .stream import (
     Capture,
     FieldCheck,
+    Pacing,
     StreamLog,
     Subscription,
+    SyncSeen,
+    stream_external,
     stream_lockstep,
     stream_wall_clock,
     wait_for_tpdos,
@@ -58,6 +63,40 @@ from .upstream import UpstreamGains, torque_offsets, upstream_names
 
 #: how long the drive may take to show CSP in 0x6061 [s]
 MODE_SWITCH_TIMEOUT_S = 0.5
+#: how far the external SYNC's measured period may be from ``1 / csp.cycle_hz`` (relative)
+EXTERNAL_PERIOD_TOLERANCE = 0.02
+#: how long to wait for the first external SYNC frame once the stream starts [s]
+EXTERNAL_FIRST_SYNC_S = 0.5
+
+
+def external_sync(drive: Drive) -> Any:
+    """The SYNC of another producer the run paces on (``--sync external``: an
+    :class:`~canfftune.bus.watch.ExternalSync`), None if the tool produces SYNC itself."""
+    return getattr(drive.node.network, "external_sync", None)
+
+
+def check_external_sync(cfg: CspConfig, ext: Any) -> None:
+    """SafetyLimitError unless the stream can pace on the external SYNC ``ext``: same COB-ID as
+    ``csp.sync_cob_id``, a period of ``1 / csp.cycle_hz``, and not the lockstep pacing."""
+    if ext is None:
+        return
+    if cfg.pacing == "lockstep":
+        raise SafetyLimitError(
+            '--sync external cannot pace a lockstep test drive (csp.pacing = "lockstep"): '
+            "use the drive's own SYNC"
+        )
+    if ext.cob_id != cfg.sync_cob_id:
+        raise SafetyLimitError(
+            f"the external SYNC is on COB-ID 0x{ext.cob_id:03X}, the profile's csp.sync_cob_id "
+            f"is 0x{cfg.sync_cob_id:03X}: set sync_cob_id = 0x{ext.cob_id:03X}"
+        )
+    want = 1.0 / cfg.cycle_hz
+    if not ext.period_s or abs(ext.period_s / want - 1.0) > EXTERNAL_PERIOD_TOLERANCE:
+        rate = f"{1.0 / ext.period_s:.4g} Hz" if ext.period_s else "an unknown rate (one frame)"
+        raise SafetyLimitError(
+            f"the external SYNC runs at {rate}, the profile's csp.cycle_hz is {cfg.cycle_hz:g} "
+            "Hz: set cycle_hz to the machine's SYNC rate (it must divide scaling.fs_hz)"
+        )
 
 
 class CspPath:
@@ -126,6 +165,9 @@ class CspPath:
                 f"at {cfg.cycle_hz:g} Hz (limit {100 * cfg.max_bus_load:.0f} %, so SDO, EMCY "
                 f"and heartbeat still get through); {hint}"
             )
+        check_external_sync(cfg, external_sync(self.d))
+        if external_sync(self.d) is not None:
+            ui.step("SYNC: the machine's producer (--sync external); the tool sends none")
         CspSetup(self.d, cfg).check()
 
     def stop(self) -> None:
@@ -228,9 +270,18 @@ class CspPath:
             f"{label}: streaming {n} setpoints at {cfg.cycle_hz:g} Hz"
             + (" with torque offsets" if offsets is not None else "")
         )
-        capture = self._capture(mapped, label)
+        ext = external_sync(d)
+        capture = self._capture(mapped, label, ext is not None)
         d.enable()
-        log = self._stream(payloads, n, capture, label, ui, mapped)
+        log = StreamLog(1.0 / cfg.cycle_hz if ext is None else ext.period_s)
+        try:
+            self._stream(payloads, n, capture, label, ui, mapped, log)
+        except BaseException:
+            # the drive holds the last target it latched; disabled while the SYNC still flows
+            with contextlib.suppress(CanfftuneError):
+                d.disable()
+            log.stop_sync()
+            raise
         try:
             d.disable()  # while the SYNC still flows: a SYNC-monitoring drive never misses one
         finally:
@@ -263,8 +314,9 @@ class CspPath:
                 )
             clock.sleep_until(clock.now() + 0.002)
 
-    def _capture(self, mapped: Mapped, label: str) -> Capture:
-        """A capture of this run's frames, subscribed to the network."""
+    def _capture(self, mapped: Mapped, label: str, external: bool) -> Capture:
+        """A capture of this run's frames, subscribed to the network (``external``: closed
+        until the stream opens it, the SYNC flows already)."""
         cfg, prof = self.cfg, self.profile
         sw = next(i for i, t in enumerate(mapped.tpdos) if "statusword" in t.objects)
         layout = mapped.tpdos[sw]
@@ -274,7 +326,7 @@ class CspPath:
             "<H",
             lambda word: self._state_failure(int(word), label),
         )
-        cap = Capture(len(mapped.tpdos), [check])
+        cap = Capture(len(mapped.tpdos), [check], closed=external)
         sub = Subscription(self.d.node.network)
         sub.add(cfg.sync_cob_id, cap.on_sync)
         sub.add(mapped.rpdos[0].cob_id, cap.on_rpdo)
@@ -291,12 +343,25 @@ class CspPath:
         label: str,
         ui: Reporter,
         mapped: Mapped,
-    ) -> StreamLog:
-        cb = ui.progress(f"run {label}", n, "cycles")
+        log: StreamLog,
+    ) -> None:
+        pace = Pacing(self.clock, ui.progress(f"run {label}", n, "cycles"), self.d.check_alarms)
         net = self.d.node.network
-        run = stream_lockstep if mapped.lockstep else stream_wall_clock
+        ext = external_sync(self.d)
         try:
-            return run(net, self.cfg, payloads, n, capture, self.clock, cb)
+            if ext is not None:
+                seen = SyncSeen(self.clock, ext.period_s, stamp_offset(self.clock))
+                sub = Subscription(net)
+                sub.add(ext.cob_id, seen.on_sync)
+                try:
+                    stream_external(
+                        net, seen, payloads, n, capture, pace, log, EXTERNAL_FIRST_SYNC_S
+                    )
+                finally:
+                    sub.close()
+            else:
+                run = stream_lockstep if mapped.lockstep else stream_wall_clock
+                run(net, self.cfg, payloads, n, capture, pace, log)
         finally:
             ui.end_progress()
 

@@ -9,7 +9,13 @@ SYNC ``j`` (CiA 301: synchronous RPDO data take effect at the next SYNC). If the
 past the next SYNC, the setpoints go on from where they were (the drive held the last target;
 skipping setpoints would be a position step) and the late cycles show in the frames' times.
 ``pacing = "lockstep"`` (only a simulated test drive that declares itself one): setpoint, SYNC,
-wait for the TPDOs, next.
+wait for the TPDOs, next. With ``--sync external`` (another node produces the SYNC) the tool
+sends no SYNC: :func:`stream_external` paces the setpoints on the SYNC frames it receives, on
+the same grid (SYNC ``j - 1`` seen, setpoint ``j`` out).
+
+Every cycle the stream calls ``alarm()`` (the drive's alarms: heartbeat lost, an EMCY, another
+master; no bus I/O) and the live checks; either ends the stream at once (the drive holds the last
+target it latched) and the path disables the drive while the SYNC still flows.
 
 :class:`Capture` collects, in the network's receive thread, the tool's own SYNC and setpoint
 frames as they went on the wire (``receive_own_messages``; without them the host's send times
@@ -39,6 +45,9 @@ SETPOINT_LEAD_S = 0.2e-3
 #: arrive after it: the next setpoint then waits a period, so a late host makes the drive hold one
 #: period, never skip a setpoint
 ARRIVAL_GUARD_S = 0.3e-3
+#: a received frame's timestamp, moved to the host's clock, further than this from the host's
+#: clock at its arrival [s]: the interface stamps frames on another time base than assumed
+STAMP_SANITY_S = 0.5
 #: SYNCs streamed after the last setpoint was latched (it is reached one period later; the rest
 #: covers the drive's own latency)
 TAIL_SYNCS = 4
@@ -70,23 +79,42 @@ class Capture:
     tpdo: list[list[tuple[float, bytes]]] = field(default_factory=list)
     failure: str | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
+    #: frame timestamps [s]: SYNCs after ``gate_s`` and setpoints after ``rpdo_gate_s`` are
+    #: kept, TPDOs after the first SYNC kept (an external SYNC flows before the stream starts);
+    #: None: all are kept, and ``closed`` drops every frame until :meth:`open_at` is called
+    gate_s: float | None = None
+    rpdo_gate_s: float | None = None
+    closed: bool = False
 
     def __post_init__(self) -> None:
         self.tpdo = [[] for _ in range(self.n_tpdos)]
 
     def on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        """An own SYNC came back from the wire."""
+        """A SYNC came back from the wire (the own one, or the external producer's)."""
         with self.lock:
+            if self.closed or (self.gate_s is not None and timestamp <= self.gate_s):
+                return
             self.sync_t.append(float(timestamp))
 
     def on_rpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         """An own setpoint came back from the wire."""
         with self.lock:
+            if self.closed or (self.rpdo_gate_s is not None and timestamp <= self.rpdo_gate_s):
+                return
             self.rpdo_t.append(float(timestamp))
+
+    def open_at(self, sync_gate_s: float, rpdo_gate_s: float) -> None:
+        """Keep the frames from these timestamps on (module docstring of :class:`Capture`)."""
+        with self.lock:
+            self.gate_s, self.rpdo_gate_s, self.closed = sync_gate_s, rpdo_gate_s, False
 
     def on_tpdo(self, i: int, data: bytes, timestamp: float) -> None:
         """A frame of TPDO ``i``: kept, and checked."""
         with self.lock:
+            if self.closed or (
+                self.gate_s is not None and (not self.sync_t or timestamp <= self.sync_t[0])
+            ):
+                return
             self.tpdo[i].append((float(timestamp), bytes(data)))
             if self.failure is not None:
                 return
@@ -156,46 +184,156 @@ def _send(net: canopen.Network, payloads: Sequence[tuple[int, bytes, int]], j: i
         net.send_message(cob, buf[j * size : (j + 1) * size])
 
 
+@dataclass(frozen=True)
+class Pacing:
+    """What every stream needs besides its frames: the clock, the progress callback
+    ``(done, total)`` and the drive's alarms (``alarm()`` raises DriveError with the one line)."""
+
+    clock: Clock
+    progress: Callable[[float, float], None]
+    alarm: Callable[[], None]
+
+
+def _cycle_check(capture: Capture, pace: Pacing) -> None:
+    capture.raise_failure()
+    pace.alarm()
+
+
+def _grid(
+    net: canopen.Network,
+    payloads: Sequence[tuple[int, bytes, int]],
+    n: int,
+    capture: Capture,
+    pace: Pacing,
+    log: StreamLog,
+    anchor: Callable[[int], float],
+) -> int:
+    """Setpoints 1..n-1, setpoint ``j`` at ``anchor(slot) + lead`` (``anchor(k)``: the host time
+    of SYNC ``k``, SYNC 0 latching setpoint 0); returns the slot after the last setpoint."""
+    period = log.period_s
+    lead = min(SETPOINT_LEAD_S, period / 4)
+    guard = min(ARRIVAL_GUARD_S, period / 4)
+    clock = pace.clock
+    slot = 0  # the SYNC after which the next setpoint goes out
+    for j in range(1, n):
+        clock.sleep_until(anchor(slot) + lead)
+        now = clock.now()
+        # the SYNC that will have passed when this setpoint arrives (missed ones: go on)
+        slot = max(slot, slot + math.floor((now + guard - anchor(slot)) / period))
+        _send(net, payloads, j)
+        log.setpoint_t.append(now)
+        _cycle_check(capture, pace)
+        slot += 1
+        if j % 500 == 0:
+            pace.progress(j, n)
+    return slot
+
+
 def stream_wall_clock(
     net: canopen.Network,
     cfg: CspConfig,
     payloads: Sequence[tuple[int, bytes, int]],
     n: int,
     capture: Capture,
-    clock: Clock,
-    progress: Callable[[float, float], None],
-) -> StreamLog:
+    pace: Pacing,
+    log: StreamLog,
+) -> None:
     """Stream ``n`` setpoints (``payloads``: per RPDO its COB-ID, all cycles' data, the frame
-    size) against the periodic SYNC (module docstring)."""
-    period = 1.0 / cfg.cycle_hz
-    lead = min(SETPOINT_LEAD_S, period / 4)
-    guard = min(ARRIVAL_GUARD_S, period / 4)
-    log = StreamLog(period)
+    size) against the periodic SYNC (module docstring), into ``log``; the SYNC is left running
+    (``log.stop_sync()`` once the drive is disabled)."""
+    period, clock = log.period_s, pace.clock
     _send(net, payloads, 0)  # latched by SYNC 0
     log.setpoint_t.append(clock.now())
     log.sync_task = net.send_periodic(cfg.sync_cob_id, b"", period)
     log.t0 = clock.now()
-    slot = 0  # the SYNC after which the next setpoint goes out
-    try:
-        for j in range(1, n):
-            clock.sleep_until(log.t0 + slot * period + lead)
-            now = clock.now()
-            # the SYNC that will have passed when this setpoint arrives (missed ones: go on)
-            slot = max(slot, math.floor((now + guard - log.t0) / period))
-            _send(net, payloads, j)
-            log.setpoint_t.append(now)
-            capture.raise_failure()
-            slot += 1
-            if j % 500 == 0:
-                progress(j, n)
-        log.syncs = slot + TAIL_SYNCS
-        clock.sleep_until(log.t0 + (log.syncs - 1) * period + lead)
-        capture.raise_failure()
-    except BaseException:
-        log.stop_sync()
-        raise
-    progress(n, n)
-    return log
+    slot = _grid(net, payloads, n, capture, pace, log, lambda k: log.t0 + k * period)
+    log.syncs = slot + TAIL_SYNCS
+    clock.sleep_until(log.t0 + (log.syncs - 1) * period + min(SETPOINT_LEAD_S, period / 4))
+    _cycle_check(capture, pace)
+    pace.progress(n, n)
+
+
+@dataclass
+class SyncSeen:
+    """The external SYNC frames as the host saw them (period ``period_s`` [s]): the latest
+    frame's timestamp and index (a frame the host missed still counts: the index follows the
+    timestamps), and the time bases' offset, so that a frame's wire time on the host's clock is
+    ``timestamp + offset``: the clock's own (:func:`~canfftune.bus.clock.stamp_offset`), else
+    the smallest host clock minus timestamp seen (which adds the least receive latency)."""
+
+    clock: Clock
+    period_s: float
+    known_offset: float | None = None
+    count: int = 0
+    index: int = -1
+    stamp: float = math.nan
+    offset: float = math.inf
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """One SYNC frame (the network's receive thread)."""
+        now, ts = self.clock.now(), float(timestamp)
+        with self.lock:
+            step = 1 if self.count == 0 else max(1, round((ts - self.stamp) / self.period_s))
+            self.index += step
+            self.count += 1
+            self.stamp = ts
+            known = self.known_offset
+            if known is not None and abs(now - ts - known) > STAMP_SANITY_S:
+                known = self.known_offset = None  # the interface stamps on another base
+            self.offset = known if known is not None else min(self.offset, now - ts)
+
+    def latest(self) -> tuple[int, float, float]:
+        """(index of the last frame, its timestamp, offset); index -1: none yet."""
+        with self.lock:
+            return self.index, self.stamp, self.offset
+
+
+def stream_external(
+    net: canopen.Network,
+    seen: SyncSeen,
+    payloads: Sequence[tuple[int, bytes, int]],
+    n: int,
+    capture: Capture,
+    pace: Pacing,
+    log: StreamLog,
+    first_sync_timeout_s: float,
+) -> None:
+    """Stream ``n`` setpoints paced on another producer's SYNC (``seen``, subscribed to its
+    COB-ID; its period is ``log.period_s``): setpoint 0 after a SYNC, latched by the next one
+    (SYNC 0, the first the capture keeps), then as :func:`stream_wall_clock`."""
+    period, clock = log.period_s, pace.clock
+    deadline = clock.now() + first_sync_timeout_s
+    while seen.latest()[0] < 0:
+        if clock.now() > deadline:
+            raise DriveError(
+                f"no SYNC from the external producer within {first_sync_timeout_s:g} s "
+                "(--sync external): is the machine's SYNC producer running?"
+            )
+        clock.sleep_until(clock.now() + min(period / 4, 1e-3))
+    first, stamp, offset = seen.latest()
+    guard = min(ARRIVAL_GUARD_S, period / 4)
+    now = clock.now()
+    # the SYNCs past ``stamp`` by the time setpoint 0 arrives: SYNC 0 is the one after them
+    passed = max(0, math.floor((now + guard - (stamp + offset)) / period))
+    prev = stamp + passed * period  # SYNC -1 (frame time base)
+    capture.open_at(prev + period / 2, prev)
+    _send(net, payloads, 0)
+    log.setpoint_t.append(now)
+    log.t0 = prev + period + offset  # SYNC 0 on the host's clock
+
+    def anchor(k: int) -> float:
+        """SYNC ``k`` on the host's clock, from the latest SYNC seen (follows the producer's
+        clock, never the host's)."""
+        i, ts, off = seen.latest()
+        k_latest = i - first - passed - 1  # the latest SYNC seen is SYNC k_latest
+        return ts + off + (k - k_latest) * period
+
+    slot = _grid(net, payloads, n, capture, pace, log, anchor)
+    log.syncs = slot + TAIL_SYNCS
+    clock.sleep_until(anchor(log.syncs - 1) + min(SETPOINT_LEAD_S, period / 4))
+    _cycle_check(capture, pace)
+    pace.progress(n, n)
 
 
 def stream_lockstep(
@@ -204,11 +342,12 @@ def stream_lockstep(
     payloads: Sequence[tuple[int, bytes, int]],
     n: int,
     capture: Capture,
-    clock: Clock,
-    progress: Callable[[float, float], None],
-) -> StreamLog:
+    pace: Pacing,
+    log: StreamLog,
+) -> None:
     """Setpoint ``j``, SYNC ``j``, wait for SYNC ``j``'s TPDOs (a lockstep test drive only)."""
-    log = StreamLog(1.0 / cfg.cycle_hz, lockstep=True)
+    clock = pace.clock
+    log.lockstep = True
     log.t0 = clock.now()
     for j in range(n + TAIL_SYNCS):
         _send(net, payloads, min(j, n - 1))
@@ -223,11 +362,10 @@ def stream_lockstep(
                     f"{cfg.tpdo_timeout_s:g} s"
                 )
             clock.sleep_until(clock.now() + 1e-4)
-        capture.raise_failure()
+        _cycle_check(capture, pace)
         if j % 500 == 0:
-            progress(j, n)
-    progress(n, n)
-    return log
+            pace.progress(j, n)
+    pace.progress(n, n)
 
 
 def wait_for_tpdos(capture: Capture, syncs: int, clock: Clock, timeout_s: float) -> None:
