@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import collections
 import functools
+import math
 import queue
 import threading
 import time
@@ -153,6 +154,7 @@ class Wire:
         self.stats = BusStats()
         self._flight: tuple[can.Message, Endpoint, float] | None = None
         self._log: list[tuple[float, float, int]] | None = None
+        self._frames: list[tuple[float, str, can.Message]] | None = None
 
     def add(self, ep: Endpoint) -> None:
         self.endpoints.append(ep)
@@ -172,6 +174,16 @@ class Wire:
     def take_log(self) -> list[tuple[float, float, int]]:
         log, self._log = self._log or [], None
         return log
+
+    def start_frames(self) -> None:
+        """Record every frame from now on with its sender (:meth:`take_frames`)."""
+        self._frames = []
+
+    def take_frames(self) -> list[tuple[float, str, can.Message]]:
+        """The frames since :meth:`start_frames`: (start of the frame [s], the sending
+        endpoint's name, e.g. ``host-0`` or ``drive-1``, the frame); stops recording."""
+        frames, self._frames = self._frames or [], None
+        return frames
 
     def busy(self) -> bool:
         """A frame is on the wire or waiting in a transmit queue."""
@@ -223,6 +235,8 @@ class Wire:
         st.per_id[msg.arbitration_id] += 1
         if self._log is not None:
             self._log.append((now, end, msg.arbitration_id))
+        if self._frames is not None:
+            self._frames.append((now, winner.name, msg))
 
 
 class NodePort(Endpoint, can.BusABC):
@@ -300,8 +314,10 @@ class HostBus(Endpoint, can.BusABC):
 
     ``send()`` stamps the frame at the world's time, adds the host timing model's send latency
     (the adapter) and, in virtual mode, runs the world until the wire is quiet. Received frames
-    carry ``timestamp`` = their delivery time plus the model's receive latency, in the world's
-    time base; the model may also drop some (adapter receive overflow).
+    (and the own ones, with ``receive_own_messages``) carry ``timestamp`` = the end of their
+    wire time, in the world's time base (an adapter's hardware timestamp), and reach the host
+    after the model's receive latency, in wire order; the model may also drop some (adapter
+    receive overflow).
     """
 
     def __init__(
@@ -379,17 +395,19 @@ class HostBus(Endpoint, can.BusABC):
 
     # ------------------------------------------------------------------ receiving
     def deliver(self, msg: can.Message) -> None:
+        """A frame at the end of its wire time: stamped with that time (as an adapter with
+        hardware timestamps does), handed to the host after the timing model's latency, in
+        the order the frames were on the wire."""
         timing = self.world.timing
         if msg.is_rx and timing.drop_received():
             return
         latency = timing.receive_latency_s() if msg.is_rx else 0.0
-        # frames reach the host in the order they were on the wire (the adapter is a FIFO)
         t = max(msg.timestamp + latency, self._last_rx_t)
         self._last_rx_t = t
         if t > msg.timestamp or self._pending_rx:
-            msg.timestamp = t
+            # off the wire, in the adapter: the wire is quiet, a host send does not wait for it
             self._pending_rx += 1
-            self.world.schedule(t, lambda: self._put_later(msg), bus=True)
+            self.world.schedule(t, lambda: self._put_later(msg))
         else:
             self._put(msg)
 
@@ -449,8 +467,11 @@ class Gateway(Endpoint):
         self.world, self.bus = world, bus
         self._out: queue.SimpleQueue[can.Message | None] = queue.SimpleQueue()
         self._stop = threading.Event()
+        #: frames from the real bus with their arrival [s, time.monotonic], not yet on the wire
+        self._inbox: collections.deque[tuple[float, can.Message]] = collections.deque()
         with world.lock:
             world.wire.add(self)
+            world.inboxes.append(self)
         self._rx = threading.Thread(target=self._receive, name="sim-gateway-rx", daemon=True)
         self._tx = threading.Thread(target=self._transmit, name="sim-gateway-tx", daemon=True)
         self._rx.start()
@@ -470,10 +491,19 @@ class Gateway(Endpoint):
                 continue
             if msg is None or msg.is_error_frame:
                 continue
+            # stamped now, without waiting for the world: it enters the wire in time order
+            # with the world's events (World._step), also while the world thread runs late
+            self._inbox.append((time.monotonic(), msg))
             with self.world.lock:
-                self.world.time_for_external()
-                self.tx.append(msg)
                 self.world._kick()
+
+    def next_arrival(self) -> float:
+        """When the oldest frame not yet on the wire arrived [s], ``inf`` if none."""
+        return self._inbox[0][0] if self._inbox else math.inf
+
+    def admit(self) -> None:
+        """Queue the oldest arrived frame for the wire (the world, at its arrival time)."""
+        self.tx.append(self._inbox.popleft()[1])
 
     def _transmit(self) -> None:
         while True:
@@ -498,6 +528,8 @@ class Gateway(Endpoint):
         self._out.put(None)
         with self.world.lock:
             self.world.wire.remove(self)
+            if self in self.world.inboxes:
+                self.world.inboxes.remove(self)
         for t in (self._rx, self._tx):
             if t is not threading.current_thread():
                 t.join()

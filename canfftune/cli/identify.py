@@ -1,4 +1,5 @@
-"""`canfftune identify TRACE`: identify the axis from a recorded trace, offline."""
+"""`canfftune identify TRACE` (or ``--bus-log FILE --profile P``): identify the axis from a
+recorded trace, or from the bus log of a run, offline."""
 
 from __future__ import annotations
 
@@ -13,9 +14,10 @@ from ..drive.units import DriveUnits
 from ..errors import IdentificationError, TraceError
 from ..identify.fit import CURRENT_CHOICES, CurrentChoice
 from ..identify.trust import failures
-from ..traces.trace import read_trace
+from ..traces.trace import Trace, read_trace
 from ..workflow.analysis import fit_settings, identify_trace
 from ..workflow.documents import outcome_json
+from ..workflow.offline import identification_trace, logged_recordings
 from .console import console, err_console
 from .options import FILE, file_option
 from .render import checks_table, fit_table, gains_table, parameter_table
@@ -45,7 +47,13 @@ def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | 
 
 
 @click.command()
-@click.argument("trace", type=FILE)
+@click.argument("trace", type=FILE, required=False)
+@file_option(
+    "--bus-log",
+    "bus_log",
+    "A run's bus log (.blf/.asc/.log) instead of TRACE: the identification recording is "
+    "re-assembled from its frames (needs --profile).",
+)
 @file_option(
     "--profile", "profile_path", "Drive profile (TOML): Kt, identification settings, gain units."
 )
@@ -63,7 +71,8 @@ def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | 
     help="Show the result of a trace that fails the checks on the identification (exit 0).",
 )
 def identify(
-    trace: Path,
+    trace: Path | None,
+    bus_log: Path | None,
     profile_path: Path | None,
     kt_nm_per_a: float | None,
     cutoff_hz: float | None,
@@ -78,8 +87,16 @@ def identify(
     sample, phases that disagree on the inertia, a capture too slow) exits 1 with the failed
     checks, unless --untrusted-ok.
     """
+    if (trace is None) == (bus_log is None):
+        raise click.UsageError(
+            "give TRACE or --bus-log FILE, not both"
+            if trace
+            else "Missing argument 'TRACE' (or give --bus-log FILE)"
+        )
+    if bus_log is not None and profile_path is None:
+        raise click.UsageError("--bus-log needs --profile (node id, objects, recorder layout)")
     profile = load_profile(profile_path) if profile_path is not None else None
-    tr = read_trace(trace)
+    tr = _trace(trace, bus_log, profile)
     kt = _kt_from(dict(tr.metadata), profile, kt_nm_per_a)
     settings = fit_settings(profile, cutoff_hz=cutoff_hz, current=current)
     out = identify_trace(
@@ -105,3 +122,12 @@ def identify(
         console.print("gains: pass --profile to compute them in the drive's units")
     console.print(fit_table(out.ident))
     console.print(checks_table(out.checks))
+
+
+def _trace(trace: Path | None, bus_log: Path | None, profile: Profile | None) -> Trace:
+    """The trace file, or the identification recording of the bus log."""
+    if bus_log is None or profile is None:
+        if trace is None:  # checked by the caller; says so to the type checker
+            raise click.UsageError("missing TRACE")
+        return read_trace(trace)
+    return identification_trace(profile, bus_log, logged_recordings(profile, bus_log))

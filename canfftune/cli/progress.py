@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     DownloadColumn,
@@ -28,14 +29,14 @@ class RichReporter:
     def step(self, text: str) -> None:
         """One line on stderr."""
         if not self.quiet:
-            err_console.print(f"[bold cyan]•[/] {text}", highlight=False)
+            err_console.print(f"[bold cyan]•[/] {escape(text)}", highlight=False)
 
     def progress(self, label: str, total: float, unit: str) -> Callable[[float, float], None]:
         """A rich progress bar (bytes for ``unit`` "B"); the callback updates it."""
         self.end_progress()
         if self.quiet:
             return lambda done, total: None
-        cols = [TextColumn(f"  {label}"), BarColumn(), TaskProgressColumn()]
+        cols = [TextColumn(f"  {escape(label)}"), BarColumn(), TaskProgressColumn()]
         cols += (
             [DownloadColumn(), TransferSpeedColumn()]
             if unit == "B"

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..config.profile import RecorderFormat
 from ..errors import DriveError
 from ..traces.trace import Trace, make_trace
 from .units import DriveUnits, FloatArray
@@ -20,10 +21,33 @@ _POSITIONS = (("position_actual", "position_rad"), ("position_demand", "position
 class Recording:
     """What a motion path recorded, in drive units: one column per recorded channel name
     (positions in counts, velocity in the recorder's unit, currents in current counts),
-    sampled at ``fs_hz`` [Hz]."""
+    sampled at ``fs_hz`` [Hz]; ``valid`` (1/0 per sample, None: all valid) marks the samples a
+    motion path could not attribute or that a host glitch touched."""
 
     fs_hz: float
     channels: Mapping[str, FloatArray]
+    valid: FloatArray | None = None
+
+
+def decode_recording(
+    fmt: RecorderFormat, fs_hz: float, channels: Sequence[str], data: bytes
+) -> Recording:
+    """The recorder's data bytes as a :class:`Recording` at ``fs_hz`` [Hz]: one column per
+    channel, in the order of the channels' bits (how the recorder interleaves them), samples in
+    ``fmt.sample_type``; DriveError if the bytes are not whole samples."""
+    order = sorted(channels, key=lambda c: fmt.bits[c])  # type: ignore[index]
+    if not order or len(data) % (4 * len(order)):
+        raise DriveError(
+            f"recorder data is {len(data)} bytes: not whole samples of {len(order)} channels"
+        )
+    dtype = "<f4" if fmt.sample_type == "real32" else "<i4"
+    arr = np.frombuffer(data, dtype=dtype).astype(np.float64).reshape(-1, len(order))
+    return Recording(fs_hz, {c: arr[:, k] for k, c in enumerate(order)})
+
+
+def channels_of(fmt: RecorderFormat, mask: int) -> tuple[str, ...]:
+    """The recorder channels whose bits ``mask`` sets (the recorder's channel object)."""
+    return tuple(name for name, bit in fmt.bits.items() if mask >> bit & 1)
 
 
 def _complete(cols: dict[str, FloatArray], ch: Mapping[str, FloatArray], fs: float, n: int) -> str:
@@ -37,9 +61,16 @@ def _complete(cols: dict[str, FloatArray], ch: Mapping[str, FloatArray], fs: flo
         velocity = "central"
     if not any(k in cols for k in ("current_a", "current_cmd_a")):
         cols["current_cmd_a"] = np.zeros(n)  # a trace needs a current column
-    if "valid" in ch:
-        cols["valid"] = (np.asarray(ch["valid"]) != 0).astype(np.float64)
     return velocity
+
+
+def _valid_column(rec: Recording) -> dict[str, FloatArray]:
+    """The trace's ``valid`` column: the motion path's marks (:attr:`Recording.valid`), else a
+    recorded ``valid`` channel, else none."""
+    valid = rec.valid if rec.valid is not None else rec.channels.get("valid")
+    if valid is None:
+        return {}
+    return {"valid": (np.asarray(valid) != 0).astype(np.float64)}
 
 
 def to_trace(rec: Recording, units: DriveUnits, metadata: Mapping[str, str]) -> Trace:
@@ -73,4 +104,4 @@ def to_trace(rec: Recording, units: DriveUnits, metadata: Mapping[str, str]) -> 
         "velocity": velocity,
         **metadata,
     }
-    return make_trace(cols, meta, "recording")
+    return make_trace({**cols, **_valid_column(rec)}, meta, "recording")

@@ -201,15 +201,15 @@ class DriveUnits:
             ff_lead=lead,
         )
 
-    def feedforward_current_a(
-        self, gains: Mapping[str, float], vel_rad_s: FloatArray, acc_rad_s2: FloatArray
-    ) -> FloatArray:
-        """The current [A] gains in the drive's units ask for along a desired motion (what the
-        drive would add to its current command)."""
-        out = (
-            gains["kaff"] * acc_rad_s2 / self.acceleration_unit_rad_s2
-            + gains["kb"] * vel_rad_s / self.velocity_unit_rad_s
-            + gains["kfff"] * np.sign(vel_rad_s)
-            + gains["kc"]
+    def feedforward_coefficients_a(self, gains: Mapping[str, float]) -> FloatArray:
+        """The current [A] that gains in the drive's units ask for per unit of each basis
+        signal: acceleration [rad/s²], velocity [rad/s], sign of velocity, 1."""
+        coef = np.array(
+            [
+                gains["kaff"] / self.acceleration_unit_rad_s2,
+                gains["kb"] / self.velocity_unit_rad_s,
+                gains["kfff"],
+                gains["kc"],
+            ]
         )
-        return np.asarray(out / self.output_per_amp, dtype=np.float64)
+        return np.asarray(coef / self.output_per_amp, dtype=np.float64)

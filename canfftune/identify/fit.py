@@ -264,7 +264,8 @@ def _condition(
     valid: NDArray[np.bool_] | None = None,
 ) -> _Conditioned:
     """Filter torque, velocity and the sign column alike, differentiate, and keep the samples
-    away from standstill and from the filter's start-up at both ends."""
+    away from standstill, from invalid samples (``ok`` False) and from the filter's start-up at
+    both ends."""
     dt = 1.0 / fs_hz
     filt = lowpass_zero_phase(np.vstack([kt_nm_per_a * i, w]), fs_hz, s.cutoff_hz, s.filter_order)
     torque, wf = filt[0], filt[1]
@@ -281,6 +282,19 @@ def _condition(
         bad = ndimage.maximum_filter1d((~valid).astype(np.uint8), size=2 * edge + 1)
         keep &= ~bad.astype(bool)
     return _Conditioned(torque, wf, sf, acc, keep, which)
+
+
+def _valid_mask(valid: FloatArray | NDArray[np.bool_] | None) -> NDArray[np.bool_] | None:
+    """The samples a ``valid`` column (0/1 or bool) keeps (None: all); IdentificationError if
+    fewer than two."""
+    if valid is None:
+        return None
+    ok = np.asarray(valid, dtype=np.float64) > 0.5
+    if ok.all():
+        return None
+    if int(ok.sum()) < 2:
+        raise IdentificationError("no sample of the trace is valid (its valid column is 0)")
+    return np.asarray(ok)
 
 
 def _check_excitation(c: _Conditioned, s: FitSettings) -> None:
@@ -372,18 +386,18 @@ def fit_axis(
     current_a: FloatArray | None = None,
     current_cmd_a: FloatArray | None = None,
     settings: FitSettings | None = None,
-    valid: NDArray[np.bool_] | None = None,
+    valid: FloatArray | NDArray[np.bool_] | None = None,
 ) -> tuple[Identification, FitData]:
     """Identify J [kg·m²], B [N·m·s/rad], Mf [N·m], Ma [N·m] from uniformly sampled velocity
     [rad/s] at ``fs_hz`` [Hz] and current [A] (measured, or the command, see
-    :func:`choose_current`) with the torque constant ``kt_nm_per_a`` [N·m/A]. Samples marked
-    not ``valid`` (lost or made up by the capture; they may be NaN) are bridged for the filter
-    and left out of the fit with the filter's reach around them.
+    :func:`choose_current`) with the torque constant ``kt_nm_per_a`` [N·m/A]. Samples whose
+    ``valid`` is 0 (a motion path could not attribute them) are bridged before the filter and
+    left out of the fit with the filter's reach either side.
 
     Raises IdentificationError, with what to change, when the data cannot identify the axis.
     """
     s = settings or FitSettings()
-    ok = None if valid is None else np.asarray(valid, dtype=bool)
+    ok = _valid_mask(valid)
     w, cur = _bridged(velocity_rad_s, (current_a, current_cmd_a), ok)
     _check_inputs(fs_hz, w, kt_nm_per_a, cur, s)
     i, which = choose_current(cur[0], cur[1], fs_hz, s)

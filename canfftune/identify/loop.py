@@ -107,34 +107,45 @@ def _stable(a: FloatArray) -> FloatArray:
     return np.real(np.poly(roots))
 
 
-def _fit_b(a: FloatArray, u: FloatArray, y: FloatArray, nb: int, d: int) -> FloatArray:
-    """Output-error numerator for fixed poles: y = z^-d B(z)/A(z) u is linear in B."""
+def _fit_b(
+    a: FloatArray, u: FloatArray, y: FloatArray, nb: int, d: int, rows: NDArray[np.bool_]
+) -> FloatArray:
+    """Output-error numerator for fixed poles: y = z^-d B(z)/A(z) u is linear in B (fitted on
+    the ``rows`` kept)."""
     uf = signal.lfilter([1.0], a, u)
     start = d + nb - 1
     x = _lagged(uf, start, range(d, d + nb))
-    b, *_ = np.linalg.lstsq(x, y[start:], rcond=None)
+    keep = rows[start:]
+    b, *_ = np.linalg.lstsq(x[keep], y[start:][keep], rcond=None)
     return np.asarray(b, dtype=np.float64)
 
 
 def _steiglitz_mcbride(
-    u: FloatArray, y: FloatArray, na: int, nb: int, d: int, iterations: int
+    u: FloatArray,
+    y: FloatArray,
+    na: int,
+    nb: int,
+    d: int,
+    iterations: int,
+    rows: NDArray[np.bool_],
 ) -> tuple[FloatArray, FloatArray]:
     """Poles and zeros by Steiglitz-McBride (equation error on data prefiltered by the last
-    1/A, which converges to the output-error fit), poles kept stable."""
+    1/A, which converges to the output-error fit) on the ``rows`` kept, poles kept stable."""
     a = np.array([1.0])
     start = max(na, d + nb - 1)
+    keep = rows[start:]
     for _ in range(iterations):
         uf, yf = signal.lfilter([1.0], a, u), signal.lfilter([1.0], a, y)
         x = np.column_stack(
             [-_lagged(yf, start, range(1, na + 1)), _lagged(uf, start, range(d, d + nb))]
         )
-        theta, *_ = np.linalg.lstsq(x, yf[start:], rcond=None)
+        theta, *_ = np.linalg.lstsq(x[keep], yf[start:][keep], rcond=None)
         a_new = _stable(np.concatenate([[1.0], theta[:na]]))
         done = a_new.size == a.size and float(np.max(np.abs(a_new - a))) < CONVERGED
         a = a_new
         if done:
             break
-    return a, _fit_b(a, u, y, nb, d)
+    return a, _fit_b(a, u, y, nb, d, rows)
 
 
 def fit_loop_response(
@@ -145,12 +156,14 @@ def fit_loop_response(
     nb: int = NB,
     max_delay: int = MAX_DELAY,
     iterations: int = ITERATIONS,
+    rows: NDArray[np.bool_] | None = None,
 ) -> LoopResponse:
     """Fit the response from ``torque_nm`` [N·m] to ``error_rad`` [rad], both sampled at
     ``fs_hz`` [Hz] from the instant the loop was enabled (at rest, zero error). The torque is
     what the axis needed (use the sign of the *actual* velocity for the friction: the loop is
-    linear in that input). Raises IdentificationError when no stable model explains the
-    error."""
+    linear in that input). ``rows`` (None: all) are the samples fitted and scored: leave out
+    those a capture glitch disturbed (the loop's answer to a late setpoint is not the torque's
+    doing). Raises IdentificationError when no stable model explains the error."""
     tau = np.asarray(torque_nm, dtype=np.float64)
     e = np.asarray(error_rad, dtype=np.float64)
     if tau.shape != e.shape or tau.ndim != 1 or tau.size < 20 * (na + nb + max_delay):
@@ -160,19 +173,25 @@ def fit_loop_response(
         )
     if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(e))):
         raise IdentificationError("torque or tracking error has NaN/inf samples")
-    energy = float(e @ e)
+    keep = np.ones(e.size, dtype=bool) if rows is None else np.asarray(rows, dtype=bool)
+    if keep.shape != e.shape or int(keep.sum()) < 20 * (na + nb + max_delay):
+        raise IdentificationError(
+            f"the loop response needs {20 * (na + nb + max_delay)} undisturbed samples, "
+            f"{int(keep.sum())} of {e.size} are"
+        )
+    energy = float(e[keep] @ e[keep])
     if energy == 0.0 or float(np.ptp(tau)) == 0.0:
         raise IdentificationError("the run without feedforward shows no tracking error to fit")
-    t_scale, e_scale = float(np.max(np.abs(tau))), float(np.sqrt(energy / e.size))
+    t_scale, e_scale = float(np.max(np.abs(tau))), float(np.sqrt(energy / keep.sum()))
     tn, en = tau / t_scale, e / e_scale
     best: LoopResponse | None = None
     for d in range(max_delay + 1):
-        a, bn = _steiglitz_mcbride(tn, en, na, nb, d, iterations)
+        a, bn = _steiglitz_mcbride(tn, en, na, nb, d, iterations, keep)
         b = bn * e_scale / t_scale
         cand = LoopResponse(
             tuple(float(v) for v in b), tuple(float(v) for v in a), d, float(fs_hz), 0.0, 0.0
         )
-        resid = e - cand.apply(tau)
+        resid = (e - cand.apply(tau))[keep]
         r2 = 1.0 - float(resid @ resid) / energy
         cand = LoopResponse(cand.b, cand.a, d, float(fs_hz), r2, float(np.sqrt(np.mean(resid**2))))
         if best is None or cand.sim_r2 > best.sim_r2:

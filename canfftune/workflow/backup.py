@@ -8,7 +8,18 @@ no profile and works from any folder::
      "bus": {"interface": "socketcan", "channel": "can0", "bitrate": 500000},   # optional hint
      "profile": "/abs/path/paper-axis.toml",                                    # reference only
      "objects": [{"name": "kaff", "index": 8193, "subindex": 1, "type": "real32",
-                  "value": 40.0}, ...]}
+                  "value": 40.0}, ...],
+     "settings": [{"name": "rpdo1.cob_id", "index": 5120, "subindex": 1, "type": "uint32",
+                   "value": 513}, ...],                                   # optional
+     "run_settings": [{"name": "heartbeat_consumer", "index": 4118, "subindex": 1,
+                       "type": "uint32", "value": 0}, ...]}                     # optional
+
+``objects`` are the gains; ``settings`` the other drive settings the run changes for its
+duration (PDO mapping, SYNC objects, mode of operation, ...), restored first and in CiA 301's
+order (:mod:`canfftune.drive.settings`); ``run_settings`` the heartbeat supervision the run
+sets (0x1016:n, 0x6007, 0x1017, :mod:`canfftune.drive.supervision`), as the drive had them.
+The run writes all of them back on every way out, and ``restore`` writes them back too (after
+a run that was killed).
 
 Format 1 (earlier versions) keyed the objects by name and named a profile (a path relative to
 where the run started); it is still read, and needs a profile.
@@ -28,6 +39,8 @@ from ..config.objects import OBJECT_TYPES, TUNED_NAMES, ObjectRef
 from ..config.profile import Profile
 from ..drive.node import DriveNode
 from ..drive.objects import same_value
+from ..drive.settings import Setting, restore_settings
+from ..drive.supervision import SETTING_NAMES
 from ..errors import BackupError, DriveError
 from . import interrupts
 
@@ -66,6 +79,8 @@ class Backup:
     objects: tuple[BackupObject, ...]
     profile: str | None = None
     bus: Mapping[str, Any] | None = None
+    settings: tuple[Setting, ...] = ()
+    run_settings: tuple[BackupObject, ...] = ()
 
     def values(self) -> dict[str, float | int]:
         """The backed-up values by object name."""
@@ -96,13 +111,28 @@ def _value(path: str, name: str, ref: ObjectRef, v: Any) -> float | int:
     return v
 
 
-def _object(path: str, name: Any, o: Any) -> BackupObject:
-    """One entry of ``objects`` (format 1: ``name`` is its key)."""
-    if not isinstance(name, str) or name not in BACKUP_NAMES or not isinstance(o, Mapping):
+def _object(path: str, name: Any, o: Any, names: tuple[str, ...] = BACKUP_NAMES) -> BackupObject:
+    """One entry of ``objects`` (format 1: ``name`` is its key), or of ``run_settings``."""
+    if not isinstance(name, str) or name not in names or not isinstance(o, Mapping):
         raise BackupError(
-            f"{path}: backup object {name!r} ({o!r}) is not a gain (expected one of "
-            f"{', '.join(BACKUP_NAMES)} with index, subindex, type and value); refusing"
+            f"{path}: backup object {name!r} ({o!r}) is not a "
+            f"{'gain' if names == BACKUP_NAMES else 'run setting'} (expected one of "
+            f"{', '.join(names)} with index, subindex, type and value); refusing"
         )
+    return _entry(path, name, o)
+
+
+def _setting(path: str, o: Any) -> Setting:
+    """One entry of ``settings``."""
+    name = o.get("name") if isinstance(o, Mapping) else None
+    if not isinstance(name, str) or not name:
+        raise BackupError(f"{path}: backup setting {o!r} has no name; refusing")
+    e = _entry(path, name, o)
+    return Setting(e.name, e.ref, e.value)
+
+
+def _entry(path: str, name: str, o: Mapping[str, Any]) -> BackupObject:
+    """Index, subindex, numeric type and value of one entry."""
     index, sub, typ = o.get("index"), o.get("subindex"), o.get("type")
     if (
         isinstance(index, bool)
@@ -127,8 +157,8 @@ def _objects(path: str, raw: Any, version: int) -> tuple[BackupObject, ...]:
         if not isinstance(raw, Mapping) or not raw:
             raise _fail(path, "it holds no objects")
         items: Sequence[tuple[Any, Any]] = list(raw.items())
-    else:
-        if not isinstance(raw, list) or not raw:
+    else:  # a drive whose gains live in the tool (torque offsets) has only settings
+        if not isinstance(raw, list):
             raise _fail(path, "it holds no objects")
         items = [(o.get("name") if isinstance(o, Mapping) else None, o) for o in raw]
     objs = tuple(_object(path, name, o) for name, o in items)
@@ -151,6 +181,18 @@ def backup_from_dict(doc: Any, path: str = "<backup>") -> Backup:
     )
     profile = doc.get("profile")
     bus = doc.get("bus")
+    raw_settings = doc.get("settings", [])
+    if not isinstance(raw_settings, list):
+        raise _fail(path, f"settings = {raw_settings!r}: expected a list")
+    settings = doc.get("run_settings", [])
+    if not isinstance(settings, list):
+        raise _fail(path, f"run_settings = {settings!r}: expected a list")
+    run_settings = tuple(
+        _object(path, o.get("name") if isinstance(o, Mapping) else None, o, SETTING_NAMES)
+        for o in settings
+    )
+    if not raw_settings and not run_settings and not doc.get("objects"):
+        raise _fail(path, "it holds no objects")
     return Backup(
         path=path,
         version=version,
@@ -159,6 +201,8 @@ def backup_from_dict(doc: Any, path: str = "<backup>") -> Backup:
         objects=_objects(path, doc.get("objects"), version),
         profile=profile if isinstance(profile, str) and profile else None,
         bus=bus if isinstance(bus, Mapping) else None,
+        settings=tuple(_setting(path, o) for o in raw_settings),
+        run_settings=run_settings,
     )
 
 
@@ -195,9 +239,13 @@ def backup_document(
     identity: tuple[int, int, int],
     values: Mapping[str, float | int],
     bus: Mapping[str, Any] | None = None,
+    settings: Sequence[Setting] = (),
+    run_settings: Sequence[Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """A self-contained backup (format 2, module docstring) of ``values`` (drive units) read
-    from the drive of ``profile`` with ``identity``; ``bus`` is kept as a hint."""
+    """A self-contained backup (format 2, module docstring) of ``values`` (drive units) and
+    ``settings`` read from the drive of ``profile`` with ``identity``; ``bus`` is kept as a
+    hint, ``run_settings`` (name, index, subindex, type, value) are the supervision objects the
+    run sets for its duration."""
     doc: dict[str, Any] = {
         "canfftune_backup": BACKUP_VERSION,
         "created": datetime.now(UTC).isoformat(),
@@ -220,8 +268,21 @@ def backup_document(
             for n, v in values.items()
         ],
     }
+    if settings:
+        doc["settings"] = [
+            {
+                "name": st.name,
+                "index": st.ref.index,
+                "subindex": st.ref.subindex,
+                "type": st.ref.type,
+                "value": st.value,
+            }
+            for st in settings
+        ]
     if bus:
         doc["bus"] = dict(bus)
+    if run_settings:
+        doc["run_settings"] = [dict(o) for o in run_settings]
     return doc
 
 
@@ -237,8 +298,15 @@ def restore_backup(node: DriveNode, backup: Backup) -> dict[str, float | int]:
             f"{tuple(hex(x) for x in backup.identity)}; refusing"
         )
     with interrupts.deferred():
+        failed = restore_settings(node, backup.settings)
         for o in backup.objects:
             node.write_ref(o.ref, o.name, o.value)
+        for o in backup.run_settings:  # the consumer entry first: written back in that order
+            if o.name == "heartbeat_consumer" and o.value:
+                node.write_ref(o.ref, o.name, 0)  # CiA 301: an entry in use changes through 0
+            node.write_ref(o.ref, o.name, o.value)
+    if failed:
+        raise DriveError(f"settings not restored: {'; '.join(failed)}")
     back = {o.name: node.read_ref(o.ref, o.name) for o in backup.objects}
     for o in backup.objects:
         if not same_value(back[o.name], o.value):

@@ -18,7 +18,7 @@ import dataclasses
 import enum
 import functools
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -32,6 +32,8 @@ from ..drive.cia402 import disabled_text
 from ..drive.drive import Drive
 from ..drive.objects import same_value
 from ..drive.recording import Recording
+from ..drive.settings import Setting, read_settings
+from ..drive.store import StoreRequest, check_store
 from ..errors import (
     BackupError,
     CanfftuneError,
@@ -40,8 +42,7 @@ from ..errors import (
     IdentificationError,
     TuneFailed,
 )
-from ..identify.current_loop import CurrentLoop
-from ..identify.trust import failures
+from ..identify.trust import MIN_CAPTURE_PER_CUTOFF, failures
 from ..motion.path import MotionPath, Move, Reporter, feedforward_basis
 from ..motion.select import make_path
 from ..motion.table import Polling
@@ -52,7 +53,9 @@ from . import interrupts
 from .analysis import Outcome, fit_settings, gains_of, identify_trace
 from .backup import backup_document
 from .checks import check_gains, check_validation_current, describe_program, plan_programs
+from .guest import GuestSession
 from .rollback import UNTOUCHED, Left, Rollback
+from .storing import save, store_request
 from .validation import Proof, Prover, Tracking, fit_loop, refusal, tracking_of
 
 IDENT_CHANNELS: tuple[RecorderChannel, ...] = (
@@ -85,8 +88,11 @@ class TuneOptions:
     how the table path polls its program, the settling standstill before each validation move
     [s] (the position loop settles with the gains in force; not counted in the tracking error),
     the test program's repeats in one recording, the bus (kept in the backup as a hint), the
-    clock every wait uses, and the most refinement iterations (None: up to three, each only
-    if the measured error says it pays; :mod:`.validation`)."""
+    clock every wait uses, the guest session on the bus (:mod:`.guest`: heartbeat supervision,
+    EMCY policy, other masters; None: none), the 0x1010 subindex ``store`` saves (None: the
+    profile's ``[canopen] store``), the bus' bit rate [bit/s] and the most refinement
+    iterations (None: up to three, each only if the measured error says it pays;
+    :mod:`.validation`)."""
 
     out_dir: Path
     store: bool = False
@@ -97,13 +103,18 @@ class TuneOptions:
     bus: Mapping[str, Any] | None = None
     clock: Clock = MONOTONIC
     refine: int | None = None
+    #: the bus' bit rate [bit/s] for the CSP bus budget (None: unknown)
+    bitrate_bit_s: int | None = None
+    guest: GuestSession | None = None
+    store_subindex: int | None = None
 
 
 @dataclass(frozen=True)
 class TuneResult:
     """A finished run: the identification (None after a dry run), the gains written (drive
-    units), the tracking, the files, whether stored, the final state, identity and backup, and
-    what the validations proved (prediction, refinement)."""
+    units), the tracking, the files, whether stored, the final state, identity, backup, the
+    notes of the guest session (EMCY warnings, the bus), what the motion path saw and what the
+    validations proved (prediction, refinement)."""
 
     outcome: Outcome | None
     written: Mapping[str, float | int]
@@ -113,6 +124,11 @@ class TuneResult:
     final_state: str
     identity: tuple[int, int, int]
     backup: Mapping[str, float | int] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+    #: what the motion path saw on the bus in each run (CSP: jitter, late setpoints, ...)
+    stream: Sequence[Mapping[str, Any]] = ()
+    #: the CSP stream's bus budget (None for the table path)
+    budget: Mapping[str, Any] | None = None
     proof: Proof | None = None
 
 
@@ -133,8 +149,10 @@ class Run:
         self.profile = drive.profile
         self.files: dict[str, str] = {}
         self.backup: dict[str, float | int] | None = None
+        self.settings: tuple[Setting, ...] = ()
         self.touched = False
         self.step_name = Step.CONNECT
+        self.guard = opts.guest.guard(drive) if opts.guest is not None else None
 
     def _step(self, step: Step, text: str) -> None:
         self.step_name = step
@@ -176,32 +194,72 @@ class Run:
 
     def _rollback(self) -> Left:
         self.d.accept_reset()
+        if self.guard is not None:
+            self.guard.disarm()
         if not self.touched:
             return UNTOUCHED
         backup_file = self.files.get("backup", "BACKUP.json")
-        return Rollback(self.d, self.path.stop, self.path.gains, self.backup, backup_file).run()
+        left = Rollback(
+            self.d,
+            self.path.stop,
+            self.path.gains,
+            self.backup,
+            backup_file,
+            lambda: self.path.restore(self.settings),
+        ).run()
+        if self.guard is not None:  # after the drive is safe: its supervision settings back
+            failed = self.guard.finish()
+            if failed:
+                text = f"{left.text}; {', '.join(failed)} NOT written back: run canfftune restore"
+                return dataclasses.replace(left, text=f"{text} {backup_file}")
+        return left
 
     def _execute(self) -> TuneResult:
         identity = self._connect()
         ident_prog, val_prog = self._check()
         backup = self._backup(identity)
         if self.opts.dry_run:
+            state = self.d.state().value
             return TuneResult(
-                None, {}, None, dict(self.files), False, self.d.state().value, identity, backup
+                None, {}, None, dict(self.files), False, state, identity, backup, self._notes()
             )
         rec = self._excite(ident_prog)
         self._capture(rec)
         out, target, prover = self._identify(rec, ident_prog, val_prog)
-        before = self._validate(val_prog, with_ff=False)
+        before = self._validate(val_prog, with_ff=False, full=prover is None)
+        if prover is None:  # the loop's response from this clean run without feedforward
+            out, prover = self._prover(before, val_prog, val_prog, out)
         after, target, proof = self._prove(prover, val_prog, out, target, before)
         self.ui.step("disabling the drive")
         final = disabled_text(self.d.disable())
+        self._release()
         self._save_trace("validation_after", after, "validation with feedforward")
         tracking = self._compare(before, after, proof)
+        self._restore_settings()
         stored = self._store()
         return TuneResult(
-            out, target, tracking, dict(self.files), stored, final, identity, backup, proof
+            out,
+            target,
+            tracking,
+            dict(self.files),
+            stored,
+            final,
+            identity,
+            backup,
+            notes=self._notes(),
+            stream=tuple(self.path.stats()),
+            budget=getattr(self.path, "budget", None),
+            proof=proof,
         )
+
+    def _restore_settings(self) -> None:
+        """The settings the run changed go back (the gains stay: they are the result)."""
+        if not self.settings:
+            return
+        self.ui.step(f"restoring the {len(self.settings)} drive settings the run changed")
+        failed = self.path.restore(self.settings)
+        if failed:
+            raise DriveError(f"settings not restored: {'; '.join(failed)}")
 
     # --- the steps ----------------------------------------------------------------------------
     def _connect(self) -> tuple[int, int, int]:
@@ -219,6 +277,10 @@ class Run:
         for line in describe_program(self.profile, self.opts.repeat, ident.duration_s):
             self.ui.step(line)
         self.d.check_ready()
+        self.path.preflight(self.opts.bitrate_bit_s, self.ui)
+        req = self._store_request()
+        if req is not None:
+            check_store(self.d, req)
         travel = max(
             float(np.max(np.abs(ident.position_rad))), float(np.max(np.abs(val.position_rad)))
         )
@@ -230,9 +292,13 @@ class Run:
         return ident, val
 
     def _backup(self, identity: tuple[int, int, int]) -> dict[str, float | int]:
-        self._step(Step.BACKUP, "backing up the gains")
+        self._step(Step.BACKUP, "backing up the gains and the settings the run changes")
         self.backup = self.path.gains.read()
-        doc = backup_document(self.profile, identity, self.backup, self.opts.bus)
+        self.settings = read_settings(self.d, self.path.settings())
+        run_settings = self.guard.backup() if self.guard is not None else None
+        doc = backup_document(
+            self.profile, identity, self.backup, self.opts.bus, self.settings, run_settings
+        )
         path = self.opts.out_dir / "backup.json"
         try:
             self.files["backup"] = str(write_new_json(path, doc))
@@ -248,6 +314,9 @@ class Run:
     def _excite(self, program: Trajectory) -> Recording:
         self._step(Step.EXCITE, "zeroing the feedforward gains")
         self.touched = True
+        if self.guard is not None:
+            self.ui.step("setting the heartbeat supervision for the run (0x1016, 0x1017, 0x6007)")
+            self.guard.start()
         self.path.gains.write({n: 0.0 for n in self.backup or {}})
         rec = self.path.play(Move(program, IDENT_CHANNELS, "test program"), self.ui)
         self.d.disable()  # no torque while the tool computes
@@ -259,14 +328,26 @@ class Run:
 
     def _identify(
         self, rec: Recording, ident_prog: Trajectory, val_prog: Trajectory
-    ) -> tuple[Outcome, dict[str, float | int], Prover]:
+    ) -> tuple[Outcome, dict[str, float | int], Prover | None]:
+        """Identify, check, compute the gains; the prover from the loop's response to this run,
+        or None where the run had samples the path marked invalid (a glitch's answer outlasts
+        any guard around it: the validation without feedforward, repeated until clean, gives
+        the response instead)."""
         self._step(Step.IDENTIFY, "identifying the axis")
         prof, d = self.profile, self.d
         lead = d.has("ff_lead")
+        settings = fit_settings(prof)
+        top = rec.fs_hz / MIN_CAPTURE_PER_CUTOFF
+        if settings.cutoff_hz > top:  # the path captures slower than the filter needs
+            self.ui.step(
+                f"filter cutoff {top:.4g} Hz instead of {settings.cutoff_hz:.4g} Hz: the "
+                f"capture runs at {rec.fs_hz:.4g} Hz"
+            )
+            settings = dataclasses.replace(settings, cutoff_hz=top)
         out = identify_trace(
             d.to_trace(rec, {}),
             prof.scaling.kt_nm_per_a,
-            fit_settings(prof),
+            settings,
             d.units,
             prof.limits,
             with_lead=lead,
@@ -283,7 +364,9 @@ class Run:
             raise IdentificationError(f"the identification is not trusted: {failures(out.checks)}")
         check_validation_current(val_prog, out.ident, prof)
         target = self._target(out.gains.values())
-        out, prover = self._prover(rec, ident_prog, val_prog, out, cl)
+        if rec.valid is not None and not bool(np.all(np.asarray(rec.valid) > 0.5)):
+            return out, target, None
+        out, prover = self._prover(rec, ident_prog, val_prog, out)
         return out, target, prover
 
     def _prover(
@@ -292,10 +375,13 @@ class Run:
         ident_prog: Trajectory,
         val_prog: Trajectory,
         out: Outcome,
-        cl: CurrentLoop,
     ) -> tuple[Outcome, Prover]:
-        """The loop's response from torque to tracking error, from the identification run
-        (without feedforward; its fit is a check too), and the prover of the validations."""
+        """The loop's response from torque to tracking error, from the run ``rec`` of the
+        program ``ident_prog`` (without feedforward, from enabling; its fit is a check too),
+        and the prover of the validations of ``val_prog``."""
+        cl = out.current_loop
+        if cl is None:  # identify_trace computes it
+            raise DriveError("no current loop was identified")
         trace = self.d.to_trace(rec, {})
         nominal = feedforward_basis(self.path, ident_prog, 0.0, cl)
         kt = self.profile.scaling.kt_nm_per_a
@@ -351,7 +437,11 @@ class Run:
             self._write(target)
         return recs[k], dict(target), prover.verdict(tracking_of(before)[0])
 
-    def _validate(self, val_prog: Trajectory, with_ff: bool, trial: int = 0) -> Recording:
+    def _validate(
+        self, val_prog: Trajectory, with_ff: bool, trial: int = 0, full: bool = False
+    ) -> Recording:
+        """One validation move; ``full``: recording what the loop's response is fitted from
+        (the identification's channels)."""
         ff = "refined feedforward" if trial else "new feedforward"
         self._step(
             Step.VALIDATE, f"validation move with{f' the {ff}' if with_ff else 'out feedforward'}"
@@ -361,7 +451,8 @@ class Run:
             + (f"refined {trial}" if trial else "with FF" if with_ff else "no FF")
             + ")"
         )
-        rec = self.path.play(Move(val_prog, VALIDATION_CHANNELS, label, fresh=True), self.ui)
+        channels = IDENT_CHANNELS if full else VALIDATION_CHANNELS
+        rec = self.path.play(Move(val_prog, channels, label, fresh=True), self.ui)
         if not with_ff:
             self.d.disable()  # the gains are written without torque
             self._save_trace("validation_before", rec, "validation without feedforward")
@@ -385,11 +476,28 @@ class Run:
             raise refusal(proof)
         return Tracking(pb, pa, rb, ra)
 
+    def _release(self) -> None:
+        """After the last motion: the run's supervision settings written back (DriveError if
+        one cannot be: the rollback tries again and names the backup)."""
+        if self.guard is None:
+            return
+        self.ui.step("writing back the drive's heartbeat settings")
+        failed = self.guard.finish()
+        if failed:
+            raise DriveError(f"could not write back {', '.join(failed)}")
+
+    def _notes(self) -> tuple[str, ...]:
+        return tuple(self.guard.notes()) if self.guard is not None else ()
+
+    def _store_request(self) -> StoreRequest | None:
+        return store_request(self.d, self.opts.store, self.opts.store_subindex)
+
     def _store(self) -> bool:
-        if not (self.opts.store and self.d.has("store_parameters")):
+        req = self._store_request()
+        if req is None:
             return False
-        self._step(Step.STORE, "storing the parameters in non-volatile memory")
-        self.d.store()
+        self._step(Step.STORE, f"{req.what} in non-volatile memory (up to {req.timeout_s:g} s)")
+        save(self.d, req, self.opts.clock, self.ui)
         return True
 
     def _save_trace(self, key: str, rec: Recording, note: str) -> None:

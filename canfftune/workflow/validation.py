@@ -83,13 +83,38 @@ class Tracking:
         }
 
 
+#: after a sample a motion path marked invalid (a host glitch), the axis' answer to it is not
+#: the feedforward's doing for this long [s]: left out of the tracking error and the loop fit
+GLITCH_SETTLE_S = 0.05
+
+
+def undisturbed(valid: NDArray[np.float64] | None, fs_hz: float) -> NDArray[np.bool_] | None:
+    """The samples at ``fs_hz`` [Hz] that neither a motion path marked invalid (``valid`` 0)
+    nor follow one by less than :data:`GLITCH_SETTLE_S` (None: all are)."""
+    if valid is None:
+        return None
+    bad = np.asarray(valid) < 0.5
+    if not bad.any():
+        return None
+    reach = max(int(round(GLITCH_SETTLE_S * fs_hz)), 1)
+    hit = np.convolve(bad.astype(np.float64), np.ones(reach + 1))[: bad.size] > 0
+    return np.asarray(~hit)
+
+
 def tracking_of(rec: Recording) -> tuple[float, float]:
     """Peak and RMS of |position demand - position actual| [counts], from the first moving
-    sample of the demand to the end (the settling standstill before it is not counted)."""
+    sample of the demand to the end (the settling standstill before it is not counted), over
+    the :func:`undisturbed` samples."""
     demand = rec.channels["position_demand"]
     moving = np.flatnonzero(demand != demand[0])
     start = max(int(moving[0]) - 1, 0) if moving.size else 0
-    e = demand[start:] - rec.channels["position_actual"][start:]
+    e = (demand - rec.channels["position_actual"])[start:]
+    ok = undisturbed(rec.valid, rec.fs_hz)
+    if ok is not None:
+        ok = ok[start:]
+        if not ok.any():
+            raise ValidationError("every sample of the validation move was hit by a host glitch")
+        e = e[ok]
     return float(np.max(np.abs(e))), float(np.sqrt(np.mean(e**2)))
 
 
@@ -138,8 +163,9 @@ def fit_loop(
         actual,
         None if current is None else kt_nm_per_a * current,
     )
-    resp = fit_loop_response(torque, e, trace.fs_hz)
-    resid = e - resp.apply(torque)
+    rows = undisturbed(trace.get("valid"), trace.fs_hz)
+    resp = fit_loop_response(torque, e, trace.fs_hz, rows=rows)
+    resid = (e - resp.apply(torque))[rows if rows is not None else slice(None)]
     return LoopModel(resp, float(np.max(np.abs(resid))), float(np.sqrt(np.mean(resid**2))))
 
 
@@ -290,9 +316,14 @@ class Prover:
             self.basis.moving(),
             max(1, int(round(GUARD_S * self.basis.fs_hz))),
         )
+        ok = undisturbed(rec.valid, rec.fs_hz)
+        if ok is not None:
+            rows = rows & ok
         if self.loop.response.fs_hz == rec.fs_hz:
             corr = correction(e_rad, self.basis, params, self.loop.response, rows)
-        tail = err[start:]
+        tail = err[start:] if ok is None else err[start:][ok[start:]]
+        if tail.size == 0:
+            raise ValidationError("every sample of the validation move was hit by a host glitch")
         trial = Trial(
             params,
             dict(gains),

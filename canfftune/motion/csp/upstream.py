@@ -61,6 +61,32 @@ def upstream_names(objects: Mapping[str, object]) -> tuple[str, ...]:
     return tuple(n for n in GAIN_NAMES if n not in objects)
 
 
+def offset_basis(traj: Trajectory, n: int, cycle_hz: float, lead_s: float) -> FloatArray:
+    """The n x 4 basis (acceleration [rad/s²], velocity [rad/s], sign of velocity, 1) of ``n``
+    torque offsets at ``cycle_hz`` [Hz]: offset ``j`` travels with setpoint ``j`` and the drive
+    holds it over the SYNC period in which its demand moves from setpoint ``j - 1`` to ``j``, so
+    each column is its mean over that period of the trajectory, ``lead_s`` [s] ahead (the
+    current loop's lag)."""
+    ts = traj.t_s
+    t = ts + lead_s
+    w = np.interp(t, ts, traj.velocity_rad_s)
+    cols = np.column_stack(
+        [np.interp(t, ts, traj.acceleration_rad_s2), w, np.sign(w), np.ones_like(w)]
+    )
+    cum = np.vstack(
+        [np.zeros(4), np.cumsum(0.5 * (cols[1:] + cols[:-1]) * np.diff(ts)[:, None], axis=0)]
+    )
+    period = 1.0 / cycle_hz
+    ends = np.minimum(np.arange(n) * period, traj.duration_s)
+    starts = np.maximum(ends - period, 0.0)
+    span = np.maximum(ends - starts, 1e-12)
+    out = np.empty((n, 4))
+    for k in range(4):
+        mean = (np.interp(ends, ts, cum[:, k]) - np.interp(starts, ts, cum[:, k])) / span
+        out[:, k] = np.where(ends > starts, mean, cols[0, k])
+    return out
+
+
 def torque_offsets(
     gains: Mapping[str, float],
     traj: Trajectory,
@@ -71,13 +97,10 @@ def torque_offsets(
     rated_torque_nm: float,
 ) -> FloatArray:
     """The torque offsets [per mille of the rated torque ``rated_torque_nm`` N·m] of ``n``
-    cycles at ``cycle_hz`` [Hz], the feedforward of ``gains`` (drive units) evaluated
-    ``lead_s`` [s] ahead of each setpoint."""
-    t = np.minimum(np.arange(n) / cycle_hz + lead_s, traj.duration_s)
-    ts = traj.t_s
-    w = np.interp(t, ts, traj.velocity_rad_s)
-    a = np.interp(t, ts, traj.acceleration_rad_s2)
-    current_a = units.feedforward_current_a(gains, w, a)
+    setpoints at ``cycle_hz`` [Hz]: the feedforward of ``gains`` (drive units) over the
+    :func:`offset_basis` of the trajectory."""
+    basis = offset_basis(traj, n, cycle_hz, lead_s)
+    current_a = basis @ units.feedforward_coefficients_a(gains)
     per_mille = np.rint(current_a * units.kt_nm_per_a / rated_torque_nm * 1000.0)
     if np.max(np.abs(per_mille)) > 32767:
         raise DriveError(
