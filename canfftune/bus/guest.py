@@ -119,6 +119,7 @@ class GuestNetwork(canopen.Network):
         with self.send_lock:
             if self.log is not None:  # before it leaves: the log keeps cause before effect
                 self.log.sent(msg)
+            self.watch.sent(msg)
             self.bus.send(msg)
         self.check()
 
@@ -131,6 +132,7 @@ class GuestNetwork(canopen.Network):
             raise BusError(f"refusing to send {why}")
         if self.log is not None:
             self.log.echoed.add(can_id)  # logged by its echo, if the interface echoes
+        self.watch.cyclic(can_id, period)
         return super().send_periodic(can_id, data, period, remote)
 
     def start_heartbeat(self, period_s: float) -> None:

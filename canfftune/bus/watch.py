@@ -15,16 +15,32 @@ What counts, by COB-ID (CiA 301 predefined connection set):
 
 :func:`watch_of` gives the watch of a network opened by :func:`canfftune.bus.guest.guest_network`
 (or one that sees nothing, for a plain ``canopen.Network``).
+
+An interface that does not mark its echoes (python-can-remote's) hands them back as received
+frames. A received frame equal to one the tool sent within :data:`ECHO_WINDOW_S` then counts as
+its echo (once), and a frame on the COB-ID of one of the adapter's cyclic frames (the CSP
+path's SYNC) as its echo while there are not more of them than the adapter sends (by the
+interface's timestamps, with :data:`CYCLIC_SLACK` for a late frame sent twice): a second
+producer shows up as the excess.
 """
 
 from __future__ import annotations
 
+import collections
+import math
 import threading
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import can
+
+#: a received frame equal to one the tool sent this recently [s] may be its echo
+ECHO_WINDOW_S = 0.5
+
+#: echoes of a cyclic frame beyond its count: this share, plus this many frames
+CYCLIC_SLACK = (0.1, 5)
 
 #: ``--sync``: the tool produces SYNC itself, or paces on the SYNC another producer sends
 SyncMode = Literal["own", "external"]
@@ -135,13 +151,53 @@ class BusWatch(can.Listener):
         #: the runs armed (:meth:`arm`), and what, seen meanwhile, stops them
         self._users = 0
         self._flags = (False, False)
+        #: the tool's recent frames (time sent, COB-ID, data), oldest first: their echoes
+        self._sent: collections.deque[tuple[float, int, bytes]] = collections.deque(maxlen=256)
+        #: the adapter's cyclic frames: COB-ID -> [period [s], timestamp of the first echo,
+        #: echoes so far]
+        self._cyclic: dict[int, list[float]] = {}
+
+    def cyclic(self, cob_id: int, period_s: float) -> None:
+        """The adapter sends ``cob_id`` every ``period_s`` [s] from now on (its echoes follow
+        that cadence)."""
+        with self._lock:
+            self._cyclic[cob_id] = [period_s, math.nan, 0.0]
+
+    def sent(self, msg: can.Message) -> None:
+        """A frame the tool sends (before it goes out): its echo is not another node's."""
+        with self._lock:
+            self._sent.append((time.monotonic(), msg.arbitration_id, bytes(msg.data)))
+
+    def _own_echo(self, msg: can.Message) -> bool:
+        """Whether ``msg`` is the echo of a frame the tool sent (module docstring); consumes
+        the match. Called with the lock held."""
+        cyc = self._cyclic.get(msg.arbitration_id)
+        if cyc is not None and msg.is_rx:
+            period, first, count = cyc
+            if math.isnan(first):
+                cyc[1] = first = msg.timestamp
+            expected = (msg.timestamp - first) / period + 1.0
+            if count + 1 > expected * (1.0 + CYCLIC_SLACK[0]) + CYCLIC_SLACK[1]:
+                return False  # more than the adapter sends: another producer
+            cyc[2] = count + 1
+            return True
+        now, key = time.monotonic(), (msg.arbitration_id, bytes(msg.data))
+        while self._sent and now - self._sent[0][0] > ECHO_WINDOW_S:
+            self._sent.popleft()
+        for i, (_, cob, data) in enumerate(self._sent):
+            if (cob, data) == key:
+                del self._sent[i]
+                return True
+        return False
 
     # --- the listener ---------------------------------------------------------------------
     def on_message_received(self, msg: can.Message) -> None:
         """Count one received frame (notifier thread)."""
-        if msg.is_error_frame or msg.is_extended_id or not msg.is_rx:
-            return  # not is_rx: the echo of the tool's own frame (receive_own_messages)
+        if msg.is_error_frame or msg.is_extended_id:
+            return
         with self._lock:
+            if self._own_echo(msg) or not msg.is_rx:
+                return  # the echo of the tool's own frame (receive_own_messages)
             for seen in (self._seen, self._run):
                 self._count(seen, msg)
 

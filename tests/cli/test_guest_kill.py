@@ -133,7 +133,7 @@ def _settle(node: canopen.RemoteNode) -> None:
     answered on the shared SDO channel, and canopen refuses that answer (another client)."""
     for _ in range(5):
         try:
-            node.sdo[0x1000].raw
+            _ = node.sdo[0x1000].raw
             return
         except canopen.SdoCommunicationError:
             time.sleep(0.2)

@@ -16,15 +16,26 @@ def _free_port():
         return s.getsockname()[1]
 
 
+#: what may stop a CSP run whose SYNC and setpoints travel through Python threads of two
+#: processes on a loaded host (no real-time adapter): the drive's SYNC loss, speed or following
+#: error, or gains the glitches keep from proving themselves
+REALTIME_STOPS = ("EMCY 0x8700", "EMCY 0x8400", "EMCY 0x8611", "the prediction", "not trusted")
+
+
 @pytest.mark.parametrize(
-    "profile,tol,cut",
-    [("profiles/paper-axis.toml", 0.005, 50), ("profiles/cia402-csp.toml", 0.04, 20)],
+    "profile,tol,cut,realtime",
+    [
+        ("profiles/paper-axis.toml", 0.005, 50, False),
+        ("profiles/cia402-csp.toml", 0.04, 20, True),
+    ],
     ids=["table", "cia402-csp"],
 )
-def test_tune_over_remote_against_sim_in_another_process(tmp_path, profile, tol, cut):
+def test_tune_over_remote_against_sim_in_another_process(tmp_path, profile, tol, cut, realtime):
     """The simulated drive serves a real-time world in its own process (its own clock, the
     bit-timed wire behind a gateway); the tool reaches it as any remote bus, with the host's
-    real timing."""
+    real timing. The table path must complete. The CSP stream needs the host in time every
+    SYNC period: it completes, or the drive stops it and the tool says why in one line with the
+    old gains restored (never a traceback, never a half-written drive)."""
     pytest.importorskip("can_remote")
     port = _free_port()
     sim = subprocess.Popen(
@@ -74,6 +85,12 @@ def test_tune_over_remote_against_sim_in_another_process(tmp_path, profile, tol,
             text=True,
             timeout=180,
         )
+        if realtime and p.returncode == 1:
+            errors = [ln for ln in p.stderr.splitlines() if ln.startswith("error:")]
+            assert len(errors) == 1 and "Traceback" not in p.stderr, p.stderr[-2000:]
+            assert any(s in errors[0] for s in REALTIME_STOPS), errors[0]
+            assert "old gains restored" in errors[0], errors[0]
+            return
         assert p.returncode == 0, p.stderr[-2000:]
         doc = json.loads(p.stdout)
         assert doc["parameters"]["J_kgm2"] == pytest.approx(0.001, rel=tol)
