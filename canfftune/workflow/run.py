@@ -15,19 +15,13 @@ on disk.
 from __future__ import annotations
 
 import dataclasses
-import enum
 import functools
 import math
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
 from datetime import UTC, datetime
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from ..bus.clock import MONOTONIC, Clock
-from ..config.objects import RecorderChannel
 from ..drive.cia402 import disabled_text
 from ..drive.drive import Drive
 from ..drive.objects import same_value
@@ -45,7 +39,6 @@ from ..errors import (
 from ..identify.trust import MIN_CAPTURE_PER_CUTOFF, failures
 from ..motion.path import MotionPath, Move, Reporter, feedforward_basis
 from ..motion.select import make_path
-from ..motion.table import Polling
 from ..planning.trajectory import Trajectory
 from ..traces.files import write_new_json
 from ..traces.trace import write_trace
@@ -53,83 +46,12 @@ from . import interrupts
 from .analysis import Outcome, fit_settings, gains_of, identify_trace
 from .backup import backup_document
 from .checks import check_gains, check_validation_current, describe_program, plan_programs
-from .guest import GuestSession
 from .rollback import UNTOUCHED, Left, Rollback
 from .storing import save, store_request
+from .tuning import IDENT_CHANNELS, VALIDATION_CHANNELS, Step, TuneOptions, TuneResult
 from .validation import Proof, Prover, Tracking, fit_loop, refusal, tracking_of
 
-IDENT_CHANNELS: tuple[RecorderChannel, ...] = (
-    "position_demand",
-    "position_actual",
-    "velocity_actual",
-    "current_command",
-    "current_actual",
-)
-VALIDATION_CHANNELS: tuple[RecorderChannel, ...] = ("position_demand", "position_actual")
-
-
-class Step(enum.StrEnum):
-    """The steps of a run, as the one error line names them."""
-
-    CONNECT = "connect"
-    CHECK = "check"
-    BACKUP = "backup"
-    EXCITE = "excite"
-    CAPTURE = "capture"
-    IDENTIFY = "identify"
-    VALIDATE = "validate"
-    WRITE = "write"
-    STORE = "store"
-
-
-@dataclass(frozen=True)
-class TuneOptions:
-    """How to run: the run folder, store after a good validation, stop before the first motion,
-    how the table path polls its program, the settling standstill before each validation move
-    [s] (the position loop settles with the gains in force; not counted in the tracking error),
-    the test program's repeats in one recording, the bus (kept in the backup as a hint), the
-    clock every wait uses, the guest session on the bus (:mod:`.guest`: heartbeat supervision,
-    EMCY policy, other masters; None: none), the 0x1010 subindex ``store`` saves (None: the
-    profile's ``[canopen] store``), the bus' bit rate [bit/s] and the most refinement
-    iterations (None: up to three, each only if the measured error says it pays;
-    :mod:`.validation`)."""
-
-    out_dir: Path
-    store: bool = False
-    dry_run: bool = False
-    polling: Polling = field(default_factory=Polling)
-    settle_s: float = 0.5
-    repeat: int = 1
-    bus: Mapping[str, Any] | None = None
-    clock: Clock = MONOTONIC
-    refine: int | None = None
-    #: the bus' bit rate [bit/s] for the CSP bus budget (None: unknown)
-    bitrate_bit_s: int | None = None
-    guest: GuestSession | None = None
-    store_subindex: int | None = None
-
-
-@dataclass(frozen=True)
-class TuneResult:
-    """A finished run: the identification (None after a dry run), the gains written (drive
-    units), the tracking, the files, whether stored, the final state, identity, backup, the
-    notes of the guest session (EMCY warnings, the bus), what the motion path saw and what the
-    validations proved (prediction, refinement)."""
-
-    outcome: Outcome | None
-    written: Mapping[str, float | int]
-    tracking: Tracking | None
-    files: Mapping[str, str]
-    stored: bool
-    final_state: str
-    identity: tuple[int, int, int]
-    backup: Mapping[str, float | int] = field(default_factory=dict)
-    notes: tuple[str, ...] = ()
-    #: what the motion path saw on the bus in each run (CSP: jitter, late setpoints, ...)
-    stream: Sequence[Mapping[str, Any]] = ()
-    #: the CSP stream's bus budget (None for the table path)
-    budget: Mapping[str, Any] | None = None
-    proof: Proof | None = None
+__all__ = ["Run", "Step", "TuneOptions", "TuneResult"]
 
 
 class Run:
