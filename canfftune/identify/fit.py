@@ -379,6 +379,20 @@ def _check_signs(sol: _Solution) -> None:
         )
 
 
+def _fit_data(c: _Conditioned, x: FloatArray, fs_hz: float) -> FitData:
+    """The conditioned signals and the model torque of the parameters ``x`` (SI)."""
+    model = c.acceleration_rad_s2 * x[0] + c.velocity_rad_s * x[1] + c.sign * x[2] + x[3]
+    return FitData(
+        t_s=np.arange(c.torque_nm.size, dtype=np.float64) * (1.0 / fs_hz),
+        torque_nm=c.torque_nm,
+        model_nm=model,
+        keep=c.keep,
+        velocity_rad_s=c.velocity_rad_s,
+        acceleration_rad_s2=c.acceleration_rad_s2,
+        sign=c.sign,
+    )
+
+
 def fit_axis(
     fs_hz: float,
     velocity_rad_s: FloatArray,
@@ -387,12 +401,14 @@ def fit_axis(
     current_cmd_a: FloatArray | None = None,
     settings: FitSettings | None = None,
     valid: FloatArray | NDArray[np.bool_] | None = None,
+    rough: bool = False,
 ) -> tuple[Identification, FitData]:
     """Identify J [kg·m²], B [N·m·s/rad], Mf [N·m], Ma [N·m] from uniformly sampled velocity
     [rad/s] at ``fs_hz`` [Hz] and current [A] (measured, or the command, see
     :func:`choose_current`) with the torque constant ``kt_nm_per_a`` [N·m/A]. Samples whose
     ``valid`` is 0 (a motion path could not attribute them) are bridged before the filter and
-    left out of the fit with the filter's reach either side.
+    left out of the fit with the filter's reach either side; ``rough`` (a probe): no excitation
+    check.
 
     Raises IdentificationError, with what to change, when the data cannot identify the axis.
     """
@@ -402,7 +418,8 @@ def fit_axis(
     _check_inputs(fs_hz, w, kt_nm_per_a, cur, s)
     i, which = choose_current(cur[0], cur[1], fs_hz, s)
     c = _condition(fs_hz, w, kt_nm_per_a, i, which, s, ok)
-    _check_excitation(c, s)
+    if not rough:
+        _check_excitation(c, s)
     keep = c.keep
     n_keep = int(keep.sum())
     a_mat = np.column_stack(
@@ -412,12 +429,12 @@ def fit_axis(
     sol = _solve(a_mat, b_vec, max(1, int(math.ceil(4.0 * fs_hz / s.cutoff_hz))))
     _check_signs(sol)
     _check_plausible(a_mat, b_vec, sol.x, sol.r2)
-    est = [Estimate(float(v), float(e)) for v, e in zip(sol.x, sol.se, strict=True)]
+    j, b, mf, ma = (Estimate(float(v), float(e)) for v, e in zip(sol.x, sol.se, strict=True))
     ident = Identification(
-        j_kgm2=est[0],
-        b_nms_per_rad=est[1],
-        mf_nm=est[2],
-        ma_nm=est[3],
+        j_kgm2=j,
+        b_nms_per_rad=b,
+        mf_nm=mf,
+        ma_nm=ma,
         r2=sol.r2,
         rms_nm=math.sqrt(sol.rss / n_keep),
         cond=sol.cond,
@@ -427,15 +444,4 @@ def fit_axis(
         cutoff_hz=s.cutoff_hz,
         fs_hz=fs_hz,
     )
-    x = sol.x
-    model = c.acceleration_rad_s2 * x[0] + c.velocity_rad_s * x[1] + c.sign * x[2] + x[3]
-    data = FitData(
-        t_s=np.arange(w.size, dtype=np.float64) * (1.0 / fs_hz),
-        torque_nm=c.torque_nm,
-        model_nm=model,
-        keep=keep,
-        velocity_rad_s=c.velocity_rad_s,
-        acceleration_rad_s2=c.acceleration_rad_s2,
-        sign=c.sign,
-    )
-    return ident, data
+    return ident, _fit_data(c, sol.x, fs_hz)
