@@ -51,7 +51,8 @@ def bus_options(f: F) -> F:
 class RunFlags:
     """The run flags of ``tune`` (one axis or a machine): simulate (with a noise seed, in real
     time), do not ask, stop before the first motion, store, repeat the test program, print
-    JSON, the most refinement iterations (None: as many as pay, up to three)."""
+    JSON, the most refinement iterations (None: as many as pay, up to three), with the dry run
+    the probe move only."""
 
     sim: bool = False
     seed: int | None = None
@@ -62,6 +63,7 @@ class RunFlags:
     repeat: int = 1
     as_json: bool = False
     refine: int | None = None
+    probe: bool = False
 
 
 def check_sim(sim: bool, bus: BusConfig) -> None:
@@ -85,6 +87,8 @@ def check_run_options(bus: BusConfig, flags: RunFlags) -> None:
         )
     if flags.dry_run and flags.store:
         raise click.UsageError("--dry-run moves and writes nothing, so there is nothing to --store")
+    if flags.probe and not flags.dry_run:
+        raise click.UsageError("--probe runs the probe move only: it needs --dry-run")
 
 
 def ask(text: str) -> bool:

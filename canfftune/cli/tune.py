@@ -75,6 +75,7 @@ def _run_options(f: Callable[..., Any]) -> Callable[..., Any]:
         click.option(
             "--dry-run", is_flag=True, help="Everything before the first motion, then stop."
         ),
+        click.option("--probe", is_flag=True, help="With --dry-run: run the probe move only."),
         click.option(
             "--store",
             is_flag=True,
@@ -223,6 +224,7 @@ def _run_axis(
             out_dir=out,
             store=flags.store,
             dry_run=flags.dry_run,
+            probe=flags.probe,
             repeat=flags.repeat,
             bus=None if flags.sim else bus.kwargs(),
             clock=clock,

@@ -1,8 +1,8 @@
 """The commissioning workflow of one axis, step by step (:class:`Step`)::
 
-    connect -> check -> backup -> excite -> capture -> identify (+ checks, loop response) ->
-    validate (no FF) -> write + verify -> validate (with FF) [-> refine: write + validate]... ->
-    keep the best (if it reaches the share of its prediction) -> store, or roll back
+    connect -> check -> backup -> probe (programs fitted to it) -> excite -> capture -> identify
+    (+ checks, loop response) -> validate (no FF) -> write + verify -> validate (with FF) [->
+    refine: write + validate]... -> keep the best (if it reaches its prediction) -> store/roll back
 
 :class:`Run` talks to the drive through :class:`~canfftune.drive.drive.Drive`, moves it
 through a :class:`~canfftune.motion.path.MotionPath` (which also says where the gains live)
@@ -46,9 +46,10 @@ from . import interrupts
 from .analysis import Outcome, fit_settings, gains_of, identify_trace
 from .backup import backup_document
 from .checks import check_gains, check_validation_current, describe_program, plan_programs
+from .probe import analyse_probe, fit_programs, play_probe
 from .rollback import UNTOUCHED, Left, Rollback
 from .storing import save, store_request
-from .tuning import IDENT_CHANNELS, VALIDATION_CHANNELS, Step, TuneOptions, TuneResult
+from .tuning import DRY_CURRENT, IDENT_CHANNELS, VALIDATION_CHANNELS, Step, TuneOptions, TuneResult
 from .validation import Proof, Prover, Tracking, fit_loop, refusal, tracking_of
 
 __all__ = ["Run", "Step", "TuneOptions", "TuneResult"]
@@ -140,11 +141,16 @@ class Run:
         identity = self._connect()
         ident_prog, val_prog = self._check()
         backup = self._backup(identity)
-        if self.opts.dry_run:
-            state = self.d.state().value
+        if self.opts.dry_run:  # the probe only (--probe), or nothing moves
+            if self.opts.probe:
+                self._probe()
+            else:
+                self.ui.step(DRY_CURRENT)
+            state = self._rollback().drive_state if self.touched else self.d.state().value
             return TuneResult(
                 None, {}, None, dict(self.files), False, state, identity, backup, self._notes()
             )
+        ident_prog, val_prog = self._probe()
         rec = self._excite(ident_prog)
         self._capture(rec)
         out, target, prover = self._identify(rec, ident_prog, val_prog)
@@ -233,13 +239,22 @@ class Run:
         self.ui.step(f"backup written to {self.files['backup']}")
         return dict(self.backup)
 
-    def _excite(self, program: Trajectory) -> Recording:
-        self._step(Step.EXCITE, "zeroing the feedforward gains")
+    def _probe(self) -> tuple[Trajectory, Trajectory]:
+        """The probe move with the gains zeroed, its trace saved; the programs fitted to it."""
+        self._step(Step.PROBE, "zeroing the feedforward gains")
         self.touched = True
         if self.guard is not None:
             self.ui.step("setting the heartbeat supervision for the run (0x1016, 0x1017, 0x6007)")
             self.guard.start()
         self.path.gains.write({n: 0.0 for n in self.backup or {}})
+        traj, rec = play_probe(self.d, self.path, self.ui)
+        self._save_trace("probe", rec, "probe move")
+        res = analyse_probe(self.d, traj, rec)
+        self.ui.step(res.describe())
+        return fit_programs(self.profile, res, self.opts.settle_s, self.opts.repeat, self.ui)
+
+    def _excite(self, program: Trajectory) -> Recording:
+        self._step(Step.EXCITE, "running the test program")
         rec = self.path.play(Move(program, IDENT_CHANNELS, "test program"), self.ui)
         self.d.disable()  # no torque while the tool computes
         return rec

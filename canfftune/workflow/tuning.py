@@ -24,6 +24,8 @@ IDENT_CHANNELS: tuple[RecorderChannel, ...] = (
     "current_command",
     "current_actual",
 )
+#: what a dry run without the probe cannot check
+DRY_CURRENT = "dry run: the current could not be checked without moving (--dry-run --probe)"
 VALIDATION_CHANNELS: tuple[RecorderChannel, ...] = ("position_demand", "position_actual")
 
 
@@ -33,6 +35,7 @@ class Step(enum.StrEnum):
     CONNECT = "connect"
     CHECK = "check"
     BACKUP = "backup"
+    PROBE = "probe"
     EXCITE = "excite"
     CAPTURE = "capture"
     IDENTIFY = "identify"
@@ -66,6 +69,8 @@ class TuneOptions:
     bitrate_bit_s: int | None = None
     guest: GuestSession | None = None
     store_subindex: int | None = None
+    #: with ``dry_run``: run the probe move only, then write everything back
+    probe: bool = False
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,5 @@
 """Safety of motion before anything moves: the peak current a move needs, from the identified
-mechanics (and from the profile's rough ones once profile.py takes them), the standstill and
-fault checks."""
+mechanics, the profile's rough ones and the probe move, the standstill and fault checks."""
 
 from __future__ import annotations
 
@@ -11,6 +10,7 @@ import pytest
 
 from canfftune.config.profile import profile_from_dict
 from canfftune.errors import SafetyLimitError
+from canfftune.traces.trace import read_trace
 from canfftune.workflow.checks import check_current, peak_current_a, plan_programs
 from tests.faults.harness import FAST, check_guarantees, run
 from tests.helpers import PAPER, model_current, paper_program
@@ -32,14 +32,20 @@ def test_check_current_names_the_move_and_the_limit():
         check_current("validation move", 30.0, profile, "x")
 
 
-def test_validation_refused_when_it_needs_more_current_than_the_limit(tmp_path):
+def test_moves_over_the_current_limit_are_scaled_from_the_probe_before_they_run(tmp_path):
     d = copy.deepcopy(FAST)
     d["limits"]["current_a"] = 8.0  # the validation move needs ~12 A on this axis
     out = run(None, tmp_path, profile=profile_from_dict(d, "low-current.toml"))
     check_guarantees(out)
-    assert not out.ok and out.step == "identify", out.line
-    assert "validation move needs about" in out.line and "limits the current to 8 A" in out.line
-    assert "old gains restored" in out.line
+    assert out.ok, out.line
+    traces = sorted(out.out_dir.glob("*.csv"))
+    assert {"probe.csv", "trace.csv", "validation_before.csv"} <= {p.name for p in traces}
+    for path in traces:  # no sample of any move drew more than the limit
+        tr = read_trace(path)
+        for col in ("current_a", "current_cmd_a"):
+            c = tr.get(col)
+            if c is not None:
+                assert float(np.max(np.abs(c))) <= 8.0, (path.name, col)
 
 
 @pytest.mark.parametrize("j,refused", [(0.01, True), (0.001, False)])

@@ -1,0 +1,248 @@
+"""Safe before it moves: the probe move, and the test program and validation move made to fit
+what it measured.
+
+:func:`play_probe` plays a small, slow out-and-back (:mod:`canfftune.planning.probe`) on the
+run's motion path; :func:`analyse_probe` fits a rough J, B, Mf, Ma with their standard errors
+from it, with the peak current and following error it measured. :func:`fit_programs` predicts
+from that fit the peak current (:mod:`canfftune.identify.predict`, +20 %) and the peak
+following error (the probe's, scaled by the torque the loop must build up) of the test program
+and of the validation move; a move over ``[limits] current_a`` or ``following_error_rad`` gets
+its acceleration (and jerk: the jerk phases keep their length) lowered first, then its speed,
+or the run is refused before the main motion with the numbers
+(:class:`~canfftune.errors.SafetyLimitError`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config.profile import Profile
+from ..drive.drive import Drive
+from ..drive.recording import Recording
+from ..errors import IdentificationError, SafetyLimitError
+from ..identify.fit import Identification, fit_axis
+from ..identify.predict import MARGIN, dynamic_torque_peak_nm, peak_current_bound_a
+from ..identify.trust import MIN_CAPTURE_PER_CUTOFF
+from ..motion.path import MotionPath, Move, Reporter
+from ..planning.design import MoveSpec
+from ..planning.probe import plan_probe, scaled_move
+from ..planning.scurve import MoveLimits
+from ..planning.trajectory import Trajectory
+from .analysis import fit_settings, trace_velocity
+from .checks import plan_programs
+from .tuning import IDENT_CHANNELS
+
+#: the lowest share of its acceleration, then of its speed, a move is scaled to
+MIN_SHARE = 0.2
+#: bisection steps of a share (1/2**10 of the range)
+SHARE_STEPS = 10
+
+
+@dataclass(frozen=True)
+class ProbeResult:
+    """What the probe move measured: the rough mechanics (SI, with standard errors), the
+    peak |current| [A] and |following error| [rad] recorded, the probe's trajectory and how
+    long it took [s]."""
+
+    ident: Identification
+    peak_current_a: float
+    peak_error_rad: float
+    traj: Trajectory
+    duration_s: float
+
+    def describe(self) -> str:
+        """One line with the probe's figures."""
+        i = self.ident
+        return (
+            f"probe: J {i.j_kgm2.value:.3g} ± {i.j_kgm2.stderr:.2g} kg·m², B "
+            f"{i.b_nms_per_rad.value:.3g} ± {i.b_nms_per_rad.stderr:.2g} N·m·s/rad, Mf "
+            f"{i.mf_nm.value:.3g} ± {i.mf_nm.stderr:.2g} N·m, Ma {i.ma_nm.value:.3g} ± "
+            f"{i.ma_nm.stderr:.2g} N·m; peak current {self.peak_current_a:.3g} A, peak "
+            f"following error {self.peak_error_rad:.3g} rad"
+        )
+
+
+def play_probe(drive: Drive, path: MotionPath, ui: Reporter) -> tuple[Trajectory, Recording]:
+    """Play the probe move on ``path`` (the feedforward gains already zeroed) and disable the
+    drive: the probe's trajectory and its recording (drive units)."""
+    lim, fs = drive.profile.limits, drive.profile.scaling.fs_hz
+    csp = drive.profile.csp or {}  # the CSP path captures at its cycle rate
+    probe = plan_probe(
+        lim.travel_rad,
+        MoveLimits(lim.velocity_rad_s, lim.acceleration_rad_s2, lim.jerk_rad_s3),
+        fs,
+        min(fs, float(csp.get("cycle_hz", fs))),
+    )
+    ui.step(probe.describe())
+    rec = path.play(Move(probe.traj, IDENT_CHANNELS, "probe move", fresh=True), ui)
+    drive.disable()
+    return probe.traj, rec
+
+
+def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording) -> ProbeResult:
+    """The probe's recording ``rec`` of ``traj`` fitted; SafetyLimitError if the probe itself
+    drew more than the current limit (the axis needs more than the limit even slowly),
+    IdentificationError if it cannot be fitted."""
+    prof = drive.profile
+    lim = prof.limits
+    trace = drive.to_trace(rec, {})
+    currents = [trace.get(c) for c in ("current_a", "current_cmd_a")]
+    peak_a = max(float(np.max(np.abs(c), initial=0.0)) for c in currents if c is not None)
+    demand, actual = trace.get("position_demand_rad"), trace.get("position_rad")
+    err = 0.0 if demand is None or actual is None else float(np.max(np.abs(demand - actual)))
+    if peak_a > lim.current_a:
+        raise SafetyLimitError(
+            f"the probe move drew {peak_a:.3g} A, above [limits] current_a {lim.current_a:g} A "
+            f"even at {float(np.max(np.abs(traj.velocity_rad_s))):.3g} rad/s and "
+            f"{float(np.max(np.abs(traj.acceleration_rad_s2))):.3g} rad/s²: the axis needs "
+            f"more current than the limit; raise it in {prof.path} if the drive and motor allow"
+        )
+    settings = fit_settings(prof)
+    top = rec.fs_hz / MIN_CAPTURE_PER_CUTOFF
+    settings = dataclasses.replace(settings, cutoff_hz=min(settings.cutoff_hz, top))
+    velocity, _ = trace_velocity(trace)
+    try:
+        ident, _ = fit_axis(
+            trace.fs_hz,
+            velocity,
+            prof.scaling.kt_nm_per_a,
+            current_a=trace.get("current_a"),
+            current_cmd_a=trace.get("current_cmd_a"),
+            settings=settings,
+            valid=trace.get("valid"),
+            rough=True,
+        )
+    except IdentificationError as e:
+        raise IdentificationError(f"the probe move cannot be fitted ({e})") from e
+    return ProbeResult(ident, peak_a, err, traj, traj.duration_s)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The peak current [A] and following error [rad] a move should reach (bounds with the
+    margin), and the limits they are held to (None: no following-error limit)."""
+
+    current_a: float
+    error_rad: float
+    current_limit_a: float
+    error_limit_rad: float | None
+
+    @property
+    def fits(self) -> bool:
+        """Both within their limits."""
+        fe_ok = self.error_limit_rad is None or self.error_rad <= self.error_limit_rad
+        return self.current_a <= self.current_limit_a and fe_ok
+
+    def text(self) -> str:
+        """The numbers, as the lines of the run say them."""
+        fe = f"{self.error_rad:.3g} rad"
+        if self.error_limit_rad is not None:
+            fe += f" (limit {self.error_limit_rad:g} rad)"
+        return f"{self.current_a:.3g} A (limit {self.current_limit_a:g} A), following error {fe}"
+
+
+def predictor(probe: ProbeResult, profile: Profile) -> Callable[[Trajectory], Prediction]:
+    """The prediction of a move from the probe: the current bound of
+    :func:`~canfftune.identify.predict.peak_current_bound_a`; the following error the probe's
+    peak times the ratio of the torques the loop builds up (without feedforward, a position
+    loop's error grows with that torque), plus the margin."""
+    kt, lim, ident = profile.scaling.kt_nm_per_a, profile.limits, probe.ident
+    base = dynamic_torque_peak_nm(probe.traj.velocity_rad_s, probe.traj.acceleration_rad_s2, ident)
+
+    def predict(traj: Trajectory) -> Prediction:
+        w, a = traj.velocity_rad_s, traj.acceleration_rad_s2
+        ratio = dynamic_torque_peak_nm(w, a, ident) / base if base > 0 else 1.0
+        return Prediction(
+            peak_current_bound_a(w, a, ident, kt),
+            probe.peak_error_rad * max(ratio, 1.0) * (1.0 + MARGIN),
+            lim.current_a,
+            lim.following_error_rad,
+        )
+
+    return predict
+
+
+def _with_shares(profile: Profile, which: str, acc: float, vel: float) -> Profile:
+    """The profile with the test program's segments (``which`` "test program") or its
+    validation move scaled by the shares of acceleration and speed."""
+    pr = profile.program
+
+    def sc(m: MoveSpec) -> MoveSpec:
+        return scaled_move(m, acc, vel)
+
+    if which == "test program":
+        pr = dataclasses.replace(pr, segments=tuple(sc(m) for m in pr.segments))
+    else:
+        pr = dataclasses.replace(pr, validation=sc(pr.validation))
+    return dataclasses.replace(profile, program=pr)
+
+
+def _largest_share(ok: Callable[[float], bool]) -> float:
+    """The largest share in [MIN_SHARE, 1] for which ``ok`` holds (bisection; ``ok`` holds
+    at MIN_SHARE)."""
+    lo, hi = MIN_SHARE, 1.0
+    for _ in range(SHARE_STEPS):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+def fit_programs(
+    profile: Profile,
+    probe: ProbeResult,
+    settle_s: float,
+    repeat: int,
+    ui: Reporter,
+) -> tuple[Trajectory, Trajectory]:
+    """The test program and the validation move of ``profile`` (as :func:`plan_programs`
+    plans them with ``settle_s`` [s] and ``repeat``), each scaled to fit what ``probe``
+    predicts (:func:`predictor`); SafetyLimitError, with the numbers, for a move that does
+    not fit even at :data:`MIN_SHARE` of its acceleration and speed."""
+    predict = predictor(probe, profile)
+    for which in ("test program", "validation move"):
+        profile = _fit_one(profile, which, predict, settle_s, repeat, ui)
+    return plan_programs(profile, settle_s, repeat)
+
+
+def _fit_one(
+    profile: Profile,
+    which: str,
+    predict: Callable[[Trajectory], Prediction],
+    settle_s: float,
+    repeat: int,
+    ui: Reporter,
+) -> Profile:
+    """``profile`` with the move ``which`` scaled to fit: acceleration first, then speed."""
+    lim = profile.limits
+
+    def pred(acc: float, vel: float) -> Prediction:
+        try:
+            ident, val = plan_programs(_with_shares(profile, which, acc, vel), settle_s, repeat)
+        except SafetyLimitError:  # slowed down, it no longer fits the recorder or a limit
+            return Prediction(float("inf"), float("inf"), lim.current_a, lim.following_error_rad)
+        return predict(ident if which == "test program" else val)
+
+    full = pred(1.0, 1.0)
+    ui.step(f"{which} predicted from the probe (+{MARGIN:.0%}): {full.text()}")
+    if full.fits:
+        return profile
+    vel = 1.0
+    if not pred(MIN_SHARE, 1.0).fits:
+        slow = pred(MIN_SHARE, MIN_SHARE)
+        if not slow.fits:
+            raise SafetyLimitError(
+                f"the {which} does not fit the axis: predicted from the probe move "
+                f"{full.text()}; even at {MIN_SHARE:.0%} of its acceleration and speed "
+                f"{slow.text()}; lower [program] or check [limits] in {profile.path}"
+            )
+        vel = _largest_share(lambda s: pred(MIN_SHARE, s).fits)
+    acc = _largest_share(lambda s: pred(s, vel).fits)
+    ui.step(
+        f"{which} scaled to {acc:.0%} of its acceleration and jerk and {vel:.0%} of its speed "
+        f"to fit: {pred(acc, vel).text()}"
+    )
+    return _with_shares(profile, which, acc, vel)
