@@ -249,8 +249,13 @@ def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool) -> None:
     if res.outcome is None:
         for note in res.notes:
             console.print(note, highlight=False, markup=False)
+        moved = (
+            "only the probe moved, gains and settings written back"
+            if "probe" in res.files
+            else "nothing moved"
+        )
         console.print(
-            f"dry run: nothing moved; backup at {res.files.get('backup')}; drive {res.final_state}",
+            f"dry run: {moved}; backup at {res.files.get('backup')}; drive {res.final_state}",
             markup=False,
         )
         return

@@ -153,6 +153,7 @@ def _run(
             out_dir=out,
             store=flags.store,
             dry_run=flags.dry_run,
+            probe=flags.probe,
             clock=clock,
             guest=session,
             store_subindex=guest.store_subindex,

@@ -3,9 +3,10 @@
 The table path's recording is in the log whole: the recorder's data came up as one SDO block
 upload of ``recorder_data`` (:func:`canfftune.bus.replay.sdo_transfers` reassembles it and checks
 its CRC), and the channel mask the tool wrote to ``recorder_channels`` before it says what the
-columns are. The identification recording is the first upload whose channels include a current;
-it is identified exactly as the run identified it (same bytes, same settings), so the result is
-the run's.
+columns are. The identification recording is the first upload whose channels include a current
+and the velocity (the probe move before it records no velocity: :mod:`.probe`); it is
+identified exactly as the run identified it (same bytes, same settings), so the result is the
+run's.
 
 A CSP run's recording is the drive's TPDOs, sampled at SYNC; re-identifying it needs the
 stream's cycle bookkeeping and is not done here yet (the CSP path's issue).
@@ -69,9 +70,10 @@ def _recording(profile: Profile, path: Path, t: Transfer, mask: int | None) -> L
 
 
 def identification_trace(profile: Profile, path: Path, found: Sequence[LoggedRecording]) -> Trace:
-    """The SI trace of the identification recording (the first with a current channel)."""
+    """The SI trace of the identification recording (the first with a current and the velocity
+    channel: the probe's has no velocity)."""
     for r in found:
-        if any(c.startswith("current") for c in r.channels):
+        if any(c.startswith("current") for c in r.channels) and "velocity_actual" in r.channels:
             meta = {"drive": profile.drive.name, "profile": profile.path, "bus_log": str(path)}
             return to_trace(r.recording, DriveUnits.from_profile(profile), meta)
     raise TraceError(

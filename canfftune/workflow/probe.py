@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..config.objects import RecorderChannel
 from ..config.profile import Profile
 from ..drive.drive import Drive
 from ..drive.recording import Recording
@@ -34,7 +35,15 @@ from ..planning.scurve import MoveLimits
 from ..planning.trajectory import Trajectory
 from .analysis import fit_settings, trace_velocity
 from .checks import plan_programs
-from .tuning import IDENT_CHANNELS
+
+#: what the probe records: the identification's channels but the velocity (the fit takes the
+#: position's central difference), which tells its recording apart in a bus log
+PROBE_CHANNELS: tuple[RecorderChannel, ...] = (
+    "position_demand",
+    "position_actual",
+    "current_command",
+    "current_actual",
+)
 
 #: the lowest share of its acceleration, then of its speed, a move is scaled to
 MIN_SHARE = 0.2
@@ -78,29 +87,23 @@ def play_probe(drive: Drive, path: MotionPath, ui: Reporter) -> tuple[Trajectory
         min(fs, float(csp.get("cycle_hz", fs))),
     )
     ui.step(probe.describe())
-    rec = path.play(Move(probe.traj, IDENT_CHANNELS, "probe move", fresh=True), ui)
+    rec = path.play(Move(probe.traj, PROBE_CHANNELS, "probe move", fresh=True), ui)
     drive.disable()
     return probe.traj, rec
 
 
 def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording) -> ProbeResult:
-    """The probe's recording ``rec`` of ``traj`` fitted; SafetyLimitError if the probe itself
-    drew more than the current limit (the axis needs more than the limit even slowly),
-    IdentificationError if it cannot be fitted."""
+    """The probe's recording ``rec`` of ``traj`` fitted; SafetyLimitError if the fit says that
+    even the probe needs more than the current limit (the bound of
+    :func:`~canfftune.identify.predict.peak_current_bound_a`: one sample's current after a
+    glitch does not refuse the run), IdentificationError if it cannot be fitted."""
     prof = drive.profile
-    lim = prof.limits
+    lim, kt = prof.limits, prof.scaling.kt_nm_per_a
     trace = drive.to_trace(rec, {})
     currents = [trace.get(c) for c in ("current_a", "current_cmd_a")]
     peak_a = max(float(np.max(np.abs(c), initial=0.0)) for c in currents if c is not None)
     demand, actual = trace.get("position_demand_rad"), trace.get("position_rad")
     err = 0.0 if demand is None or actual is None else float(np.max(np.abs(demand - actual)))
-    if peak_a > lim.current_a:
-        raise SafetyLimitError(
-            f"the probe move drew {peak_a:.3g} A, above [limits] current_a {lim.current_a:g} A "
-            f"even at {float(np.max(np.abs(traj.velocity_rad_s))):.3g} rad/s and "
-            f"{float(np.max(np.abs(traj.acceleration_rad_s2))):.3g} rad/s²: the axis needs "
-            f"more current than the limit; raise it in {prof.path} if the drive and motor allow"
-        )
     settings = fit_settings(prof)
     top = rec.fs_hz / MIN_CAPTURE_PER_CUTOFF
     settings = dataclasses.replace(settings, cutoff_hz=min(settings.cutoff_hz, top))
@@ -109,7 +112,7 @@ def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording) -> ProbeResult
         ident, _ = fit_axis(
             trace.fs_hz,
             velocity,
-            prof.scaling.kt_nm_per_a,
+            kt,
             current_a=trace.get("current_a"),
             current_cmd_a=trace.get("current_cmd_a"),
             settings=settings,
@@ -118,7 +121,15 @@ def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording) -> ProbeResult
         )
     except IdentificationError as e:
         raise IdentificationError(f"the probe move cannot be fitted ({e})") from e
-    return ProbeResult(ident, peak_a, err, traj, traj.duration_s)
+    res = ProbeResult(ident, peak_a, err, traj, traj.duration_s)
+    need_a = peak_current_bound_a(traj.velocity_rad_s, traj.acceleration_rad_s2, ident, kt)
+    if need_a > lim.current_a:
+        raise SafetyLimitError(
+            f"even the probe move needs about {need_a:.3g} A (fitted: Mf {ident.mf_nm.value:.3g} "
+            f"N·m, Ma {ident.ma_nm.value:.3g} N·m; it drew {peak_a:.3g} A), above [limits] "
+            f"current_a {lim.current_a:g} A: raise it in {prof.path} if the drive and motor allow"
+        )
+    return res
 
 
 @dataclass(frozen=True)

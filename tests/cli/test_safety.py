@@ -63,7 +63,7 @@ def test_paper_axis_at_half_an_ampere_is_refused_at_the_probe(tmp_path):
     r = tune(prof, tmp_path / "out")
     assert r.exit_code == 1
     line = next(ln for ln in r.stderr.splitlines() if ln.startswith("error:"))
-    assert line.startswith("error: probe failed: the probe move drew"), line
+    assert line.startswith("error: probe failed: even the probe move needs about"), line
     assert "current_a 0.5 A" in line and "old gains restored" in line
     files = traces(tmp_path / "out")
     assert set(files) == {"probe"}  # the test program never ran
@@ -104,7 +104,7 @@ def test_dry_run_with_the_probe_runs_the_probe_only_and_writes_everything_back(t
     assert r.exit_code == 0, r.output + r.stderr
     assert "probe move:" in r.stderr and "test program scaled to" in r.stderr
     assert set(traces(tmp_path / "out")) == {"probe"}
-    assert "nothing moved" not in r.stdout or "probe" in r.stderr
+    assert "dry run: only the probe moved, gains and settings written back" in r.stdout
 
 
 def test_probe_needs_the_dry_run(tmp_path):
@@ -119,5 +119,18 @@ def test_csp_path_probes_and_refuses_at_half_an_ampere(tmp_path, name):
     prof.write_text(re.sub(r"(?m)^current_a = .*$", "current_a = 0.5", text))
     r = tune(prof, tmp_path / "out")
     assert r.exit_code == 1
-    assert "error: probe failed: the probe move drew" in r.stderr, r.stderr
+    assert "error: probe failed: even the probe move needs about" in r.stderr, r.stderr
     assert set(traces(tmp_path / "out")) == {"probe"}
+
+
+def test_a_small_following_error_limit_scales_the_program_and_holds(tmp_path):
+    prof = fast_copy(tmp_path, "paper-axis")
+    prof.write_text(
+        re.sub(r"(?m)^following_error_rad = .*$", "following_error_rad = 2.0", prof.read_text())
+    )
+    r = tune(prof, tmp_path / "out", "--json")
+    assert r.exit_code == 0, r.output + r.stderr
+    assert "test program scaled to" in r.stderr, r.stderr
+    tr = read_trace(traces(tmp_path / "out")["trace"])
+    err = tr.get("position_demand_rad") - tr.get("position_rad")
+    assert float(np.max(np.abs(err))) <= 2.0
