@@ -54,10 +54,12 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "canfftune", *args]
 
 
-def _until_moving(bus: can.BusABC, tool: subprocess.Popen[str], polls: int) -> None:
-    """Read (only read) the bus until the tool started the program and polled it ``polls``
-    times: the axis is moving."""
-    started, seen = False, 0
+def _until_moving(
+    bus: can.BusABC, tool: subprocess.Popen[str], polls: int, starts: int = 2
+) -> None:
+    """Read (only read) the bus until the tool started its ``starts``-th program (the test
+    program: the probe move runs first) and polled it ``polls`` times: the axis is moving."""
+    started, seen = 0, 0
     deadline = time.monotonic() + 120
     while seen < polls:
         assert time.monotonic() < deadline and tool.poll() is None, "the run did not get going"
@@ -65,8 +67,8 @@ def _until_moving(bus: can.BusABC, tool: subprocess.Popen[str], polls: int) -> N
         if msg is None or msg.arbitration_id != 0x601:
             continue
         data = bytes(msg.data)
-        started = started or data == START_PROGRAM
-        seen += started and data == POLL_STATUS
+        started += data == START_PROGRAM
+        seen += started >= starts and data == POLL_STATUS
 
 
 def _stop(proc: subprocess.Popen[str]) -> None:

@@ -23,14 +23,24 @@ import pytest
 PROFILE = "profiles/paper-axis.toml"
 DISABLED = ("READY TO SWITCH ON", "SWITCH ON DISABLED")
 #: the steps in the order a run goes through them (the signal may land a step later)
-ORDER = ("connect", "check", "backup", "excite", "capture", "identify", "validate", "write")
+ORDER = (
+    "connect",
+    "check",
+    "backup",
+    "probe",
+    "excite",
+    "capture",
+    "identify",
+    "validate",
+    "write",
+)
 #: (moment, the stderr line that marks it, the step the run stops at; None: before any step)
 MOMENTS = [
     ("importing numpy", r"\|\s+numpy$", None),
     ("importing the simulated drive (bus set-up)", r"\|\s+canfftune_sim\.csp$", None),
     ("connecting", r"connecting to node 1", "connect"),
     ("backing up", r"backing up the gains", "backup"),
-    ("zeroing the gains", r"zeroing the feedforward gains", "excite"),
+    ("zeroing the gains", r"zeroing the feedforward gains", "probe"),
     ("downloading the program", r"test program: downloading", "excite"),
     ("the program runs", r"download test program .*100%", "excite"),
     ("saving the trace", r"saving the trace", "capture"),

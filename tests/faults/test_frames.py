@@ -84,7 +84,7 @@ def test_block_crc_corrupted(tmp_path, ordinals, completes):
     assert 1 <= out.injected["crc"] <= len(ordinals)
     assert out.ok is completes, out.line
     if not completes:
-        assert out.step == "excite" and "CRC" in out.line, out.line
+        assert out.step == "probe" and "CRC" in out.line, out.line  # the first transfers
 
 
 SILENT = {

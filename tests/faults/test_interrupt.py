@@ -45,7 +45,8 @@ def test_ctrl_c_in_a_status_poll_quick_stops_before_the_next_poll(tmp_path):
         None, tmp_path, patch=lambda d, r: _interrupt_on_call(r.path.table, "program_status", 2)
     )
     check_guarantees(out, "Ctrl-C during the motion (in a poll, between polls, twice)")
-    assert out.exit_code == 130 and "excite failed: interrupted" in out.line, out.line
+    # the first program polled is the probe move's
+    assert out.exit_code == 130 and "probe failed: interrupted" in out.line, out.line
     after = _after_last(out.sim.requests, "read", 0x2011, 2)  # the last poll that got through
     values = [r for r in after if r[0] == "value"]
     assert values[0][1:] == (0x6040, 0, Controlword.QUICK_STOP), (
@@ -147,7 +148,7 @@ def test_cli_one_line_exit_1_and_the_drive_left_safe(tmp_path, monkeypatch):
     assert r.exit_code == 1 and "Traceback" not in r.stderr
     errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
     assert len(errors) == 1, r.stderr
-    assert errors[0].startswith("error: excite failed: SDO abort 0x06060000")
+    assert errors[0].startswith("error: probe failed: SDO abort 0x06060000")  # its upload
     # quick stop from Operation Enabled, then disable voltage: Switch On Disabled
     assert (
         "recorder_data (0x2021:0); drive left SWITCH ON DISABLED, old gains restored" in errors[0]
@@ -170,7 +171,7 @@ def test_cli_ctrl_c_exits_130(tmp_path, monkeypatch):
     assert r.exit_code == 130, r.stderr
     errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
     assert errors == [
-        "error: excite failed: interrupted; drive left SWITCH ON DISABLED, old gains restored"
+        "error: probe failed: interrupted; drive left SWITCH ON DISABLED, old gains restored"
     ], r.stderr
     assert sim.state.name == "SWITCH_ON_DISABLED"
 
