@@ -111,8 +111,8 @@ def _check(code: int, doc: dict, lines: list[str], step: str | None, signum: int
     assert got in ORDER and ORDER.index(got) >= ORDER.index(step), (got, step)
     assert last.startswith(f"error: {got} failed: interrupted"), last
     if err["drive_state"] == "untouched":
-        # stopped before the first write (excite: before the gains were zeroed)
-        assert got in ("connect", "check", "backup", "excite") and "untouched" in last, last
+        # stopped before the first write (probe: before the gains were zeroed)
+        assert got in ("connect", "check", "backup", "probe") and "untouched" in last, last
         assert err["gains_restored"] is None
         return
     assert err["drive_state"] in DISABLED, err
