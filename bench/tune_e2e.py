@@ -1,118 +1,207 @@
-"""Wall time of a whole `tune --sim` run, and the bus time its frames would take.
+"""What a whole `tune --sim` costs on the bit-timed bus, per shipped table profile, before and
+after issue 16 (send only what is needed).
 
-Logs every frame that crosses the virtual bus with a python-can listener, then computes how long
-they would occupy a real bus at 500 kbit/s and 1 Mbit/s (11-bit frames, exact bit stuffing of
-SOF..CRC, plus delimiters, ACK, EOF and 3 bits interframe space), against the minimum for the
-same payload: the data frames alone (7 payload bytes each, same stuffing), with no protocol
-handshakes. Targets: the run under 15 s wall; transfers within 3 % of the minimum.
+    python bench/tune_e2e.py                  # this tree
+    python bench/tune_e2e.py --before e20ae3b # also that commit (git archive, a subprocess)
+    python bench/tune_e2e.py --cli 5          # also the median wall time of the command line
+
+Per profile and bit rate (500 kbit/s, 1 Mbit/s) one in-process run (virtual time, default seed)
+of the table path: frames, payload bytes and wire time as the simulated wire counts them
+(``session.bus_stats()``: every frame, boot-up excluded), the motion time (the programs the drive
+played: test program + validation move twice), the wall time of the run, and the figures the
+tool reports (identification and tracking, to the digits it prints). ``--before REV`` runs the
+same measurement on the tool *and* simulated drive of commit REV and prints both tables and the
+reported figures that differ.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import os
+import statistics
+import subprocess
 import sys
+import tarfile
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
-import can
-
-from canfftune.bus.network import network
-from canfftune.bus.simulated import simulated_bus
-from canfftune.config.profile import load_profile
-from canfftune.drive.drive import Drive
-from canfftune.motion.path import QuietReporter
-from canfftune.workflow.run import Run, TuneOptions
+ROOT = Path(__file__).resolve().parents[1]
+PROFILES = ("paper-axis", "paper-axis-designed", "paper-axis-noisy", "vertical-axis")
+RATES = (500_000, 1_000_000)
 
 
-def crc15(bits: list[int]) -> list[int]:
-    crc = 0
-    for b in bits:
-        nxt = b ^ ((crc >> 14) & 1)
-        crc = (crc << 1) & 0x7FFF
-        if nxt:
-            crc ^= 0x4599
-    return [(crc >> (14 - i)) & 1 for i in range(15)]
+def reported(doc: dict[str, Any]) -> list[str]:
+    """The figures the command line prints, formatted as it prints them (cli/render.py)."""
+    p, ci = doc["parameters"], doc["ci95"]
+    out = [f"{k} {p[k]:.6g} ±{ci[k][1] - p[k]:.2g}" for k in p]
+    out += [f"{k} {g['value']:.6g}" for k, g in doc["gains"].items()]
+    f = doc["fit"]
+    out.append(
+        f"R² {f['r2']:.6f}, rms {f['rms_nm']:.4g} N·m, cond {f['cond']:.3g}, samples "
+        f"{f['samples']}/{f['samples_excluded']}"
+    )
+    t = doc["tracking"]
+    out.append(
+        f"peak {t['peak_before_counts']:.4g} -> {t['peak_after_counts']:.4g} "
+        f"({t['ratio']:.3g}x), rms {t['rms_before_counts']:.4g} -> "
+        f"{t['rms_after_counts']:.4g}"
+    )
+    return out
 
 
-def frame_bits(msg: can.Message) -> int:
-    """Bits on the wire of one 11-bit data frame, stuffing counted exactly."""
-    bits = [0]  # SOF
-    bits += [(msg.arbitration_id >> (10 - i)) & 1 for i in range(11)]
-    bits += [0, 0, 0]  # RTR, IDE, r0
-    bits += [(msg.dlc >> (3 - i)) & 1 for i in range(4)]
-    for byte in msg.data:
-        bits += [(byte >> (7 - i)) & 1 for i in range(8)]
-    bits += crc15(bits)
-    stuffed, run, last = 0, 0, None
-    for b in bits:
-        run = run + 1 if b == last else 1
-        last = b
-        if run == 5:
-            stuffed += 1
-            last, run = 1 - b, 1  # the stuff bit starts a new run
-    return len(bits) + stuffed + 1 + 2 + 7 + 3
+def measure(root: Path, profile: str, bitrate: int) -> dict[str, Any]:
+    """One in-process run of ``root/profiles/<profile>.toml`` at ``bitrate``: bus use, motion
+    and wall time, and the result document (only APIs that the commit before issue 16 has
+    too)."""
+    from canfftune.bus.network import network
+    from canfftune.bus.simulated import simulated_bus
+    from canfftune.config.profile import load_profile
+    from canfftune.drive.drive import Drive
+    from canfftune.motion.path import QuietReporter
+    from canfftune.workflow.checks import plan_programs
+    from canfftune.workflow.documents import result_json
+    from canfftune.workflow.run import Run, TuneOptions
 
-
-def classify(frames: list[can.Message]) -> tuple[int, int]:
-    """(bits of block-transfer data segments, bits of whole block transfers incl. handshakes).
-
-    A block transfer runs from the client's initiate (0xC0..0xC6 download, 0xA0/0xA4 upload) to
-    the end response; inside it, a frame of the sending side whose first byte carries the next
-    sequence number (1..127, bit 7 = last) is a data segment.
-    """
-    seg = block = 0
-    active, sender, expect = False, 0, 1
-    for m in frames:
-        b0 = m.data[0] if m.dlc else 0
-        client = 0x600 <= m.arbitration_id < 0x680
-        bits = frame_bits(m)
-        if not active:
-            if client and (b0 & 0xF9) == 0xC0:  # block download initiate
-                active, sender, expect = True, m.arbitration_id, 1
-            elif client and (b0 & 0xE3) == 0xA0:  # block upload initiate
-                active, sender, expect = True, m.arbitration_id - 0x80, 1
-            if active:
-                block += bits
-            continue
-        block += bits
-        if m.arbitration_id == sender and (b0 & 0x7F) == expect:
-            seg += bits
-            expect = 1 if b0 & 0x80 else expect % 127 + 1
-        elif m.arbitration_id != sender:
-            expect = 1
-            if (not client and b0 == 0xA1) or (client and b0 == 0xA1):  # end response / ack
-                active = False
-    return seg, block
-
-
-def main(profile: str = "profiles/paper-axis.toml") -> None:
-    prof = load_profile(profile)
-    frames: list[can.Message] = []
+    path = root / "profiles" / f"{profile}.toml"
+    prof = load_profile(path)
+    opts_base = TuneOptions(out_dir=Path("."))
+    ident, val = plan_programs(prof, opts_base.settle_s, opts_base.repeat)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        with simulated_bus([(Path(profile), None)]) as cfg:
-            spy = can.Bus(interface="virtual", channel=cfg.channel)
-            notifier = can.Notifier(spy, [frames.append])
-            with network(cfg) as net:
-                res = Run(
-                    Drive(net, prof), TuneOptions(out_dir=Path(tmp)), QuietReporter()
-                ).execute()
-            notifier.stop()
-            spy.shutdown()
+        with simulated_bus([(path, None)], bitrate=bitrate) as sim:
+            start = sim.bus_stats()
+            with network(sim.config) as net:
+                drive = Drive(net, prof, clock=sim.clock)
+                opts = TuneOptions(out_dir=Path(tmp), clock=sim.clock)
+                res = Run(drive, opts, QuietReporter()).execute()
+            stats = sim.bus_stats()
         wall = time.perf_counter() - t0
-    total_bits = sum(frame_bits(m) for m in frames)
-    seg_bits, block_bits = classify(frames)
-    assert res.tracking is not None
-    print(f"profile {profile}: wall time {wall:.2f} s (target < 15 s)")
-    print(f"frames {len(frames)}")
-    for rate in (500_000, 1_000_000):
+    return {
+        "frames": stats["frames"] - start["frames"],
+        "payload_bytes": stats["payload_bytes"] - start["payload_bytes"],
+        "wire_time_s": stats["wire_time_s"] - start["wire_time_s"],
+        "motion_s": ident.duration_s + 2 * val.duration_s,
+        "wall_s": wall,
+        "result": result_json(res),
+    }
+
+
+def measure_all(root: Path, profiles: list[str]) -> dict[str, dict[str, Any]]:
+    """:func:`measure` of each profile at each rate."""
+    return {p: {str(r): measure(root, p, r) for r in RATES} for p in profiles}
+
+
+def cli_median(profile: str, runs: int) -> float:
+    """Median wall time [s] of ``canfftune tune --sim`` (a new process each time)."""
+    times = []
+    for _ in range(runs):
+        with tempfile.TemporaryDirectory() as tmp:
+            cmd = [
+                sys.executable,
+                "-m",
+                "canfftune",
+                "tune",
+                "--sim",
+                "--profile",
+                str(ROOT / "profiles" / f"{profile}.toml"),
+                "--out",
+                tmp,
+                "--json",
+            ]
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True)
+            times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def measure_commit(rev: str, profiles: list[str]) -> dict[str, dict[str, Any]]:
+    """:func:`measure_all` on the tool and simulated drive of commit ``rev`` (git archive into
+    a temporary folder, run there in a subprocess)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        tar = Path(tmp) / "src.tar"
+        subprocess.run(["git", "-C", str(ROOT), "archive", "-o", str(tar), rev], check=True)
+        src = Path(tmp) / "src"
+        with tarfile.open(tar) as t:
+            t.extractall(src, filter="data")
+        (src / "canfftune_sim").symlink_to(src / "sim", target_is_directory=True)
+        env = {**os.environ, "PYTHONPATH": str(src)}
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--measure", str(src), *profiles]
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env, cwd=src)
+    return dict(json.loads(out.stdout.splitlines()[-1]))
+
+
+def table(title: str, data: dict[str, dict[str, Any]]) -> None:
+    """One line per profile: bus use at both rates, motion and wall time."""
+    print(f"\n{title}")
+    print(
+        f"{'profile':22} {'frames':>7} {'payload B':>10} {'wire 500k':>10} {'wire 1M':>8} "
+        f"{'motion':>7} {'wall 500k':>9} {'wall 1M':>8}"
+    )
+    for p, by_rate in data.items():
+        lo, hi = by_rate[str(RATES[0])], by_rate[str(RATES[1])]
         print(
-            f"  at {rate // 1000} kbit/s: all frames {total_bits / rate:.2f} s; block transfers "
-            f"{block_bits / rate:.3f} s against the payload minimum {seg_bits / rate:.3f} s "
-            f"(+{100 * (block_bits / seg_bits - 1):.2f} %)"
+            f"{p:22} {lo['frames']:>7} {lo['payload_bytes']:>10} {lo['wire_time_s']:>9.2f}s "
+            f"{hi['wire_time_s']:>7.2f}s {lo['motion_s']:>6.2f}s {lo['wall_s']:>8.2f}s "
+            f"{hi['wall_s']:>7.2f}s"
         )
-    print(f"tracking ratio {res.tracking.ratio:.1f}x")
+
+
+def compare(before: dict[str, dict[str, Any]], after: dict[str, dict[str, Any]]) -> None:
+    """Wire time before -> after, and the reported figures that differ (1 Mbit/s runs)."""
+    print("\nbefore -> after")
+    for p in after:
+        if p not in before:
+            continue
+        b, a = before[p], after[p]
+        lo, hi = str(RATES[0]), str(RATES[1])
+        print(
+            f"{p:22} frames {b[lo]['frames']} -> {a[lo]['frames']}, wire at 500 kbit/s "
+            f"{b[lo]['wire_time_s']:.2f} -> {a[lo]['wire_time_s']:.2f} s "
+            f"({a[lo]['wire_time_s'] / b[lo]['wire_time_s']:.0%}), wall "
+            f"{b[hi]['wall_s']:.2f} -> {a[hi]['wall_s']:.2f} s"
+        )
+        for rate in (hi, lo):
+            for x, y in zip(reported(b[rate]["result"]), reported(a[rate]["result"]), strict=True):
+                if x != y:
+                    print(f"    at {int(rate) // 1000} kbit/s: {x}  ->  {y}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("profiles", nargs="*", default=list(PROFILES))
+    ap.add_argument("--before", metavar="REV", help="also measure commit REV")
+    ap.add_argument(
+        "--cli",
+        type=int,
+        default=0,
+        metavar="N",
+        help="median wall time of N command-line runs of the paper axis",
+    )
+    ap.add_argument("--measure", metavar="ROOT", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.measure:  # the subprocess of --before: one JSON line
+        print(json.dumps(measure_all(Path(args.measure), args.profiles)))
+        return
+    after = measure_all(ROOT, args.profiles)
+    if args.before:
+        before = measure_commit(args.before, args.profiles)
+        table(f"before ({args.before})", before)
+    table("after (this tree)", after)
+    if args.before:
+        compare(before, after)
+    for p, by_rate in after.items():
+        print(f"\n{p} (1 Mbit/s) reports:")
+        for line in reported(by_rate[str(RATES[1])]["result"]):
+            print(f"    {line}")
+    if args.cli:
+        print(
+            f"\ntune --sim paper-axis: median wall {cli_median('paper-axis', args.cli):.2f} s "
+            f"of {args.cli} runs"
+        )
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:])
+    main()

@@ -1,8 +1,10 @@
 """The CAN bus and the CANopen network: python-can / canopen set-up and teardown.
 
-Knows nothing of drives. Interface, channel and bitrate follow python-can's conventions: any left
-out (None) come from python-can's configuration file and ``CAN_INTERFACE`` / ``CAN_CHANNEL`` /
-``CAN_BITRATE`` environment variables (``can.util.load_config``).
+Knows nothing of drives. The network counts every frame it sends and receives
+(:class:`~.meter.MeteredNetwork`: ``net.meter.use(bitrate)``). Interface, channel and bitrate
+follow python-can's conventions: any left out (None) come from python-can's configuration file
+and ``CAN_INTERFACE`` / ``CAN_CHANNEL`` / ``CAN_BITRATE`` environment variables
+(``can.util.load_config``).
 """
 
 from __future__ import annotations
@@ -13,9 +15,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import can
-import canopen
 
 from ..errors import BusError
+from .clock import MONOTONIC, Clock
+from .meter import MeteredNetwork
 
 #: how long the receive thread blocks per call [s]: a disconnect (also after Ctrl-C) waits at most
 #: this long for it
@@ -41,6 +44,13 @@ class BusConfig:
             kw["bitrate"] = self.bitrate
         return kw
 
+    def resolved_bitrate(self) -> int | None:
+        """The bit rate [bit/s] given, else python-can's configured one (None if neither)."""
+        if self.bitrate is not None:
+            return self.bitrate
+        rate = can.util.load_config(config=self.kwargs()).get("bitrate")
+        return int(rate) if rate else None
+
     def describe(self) -> str:
         """``interface:channel`` as python-can resolves them."""
         cfg = can.util.load_config(config=self.kwargs())
@@ -65,10 +75,11 @@ def open_bus(cfg: BusConfig) -> can.BusABC:
 
 
 @contextmanager
-def network(cfg: BusConfig) -> Iterator[canopen.Network]:
-    """A connected canopen.Network over a new python-can bus, always disconnected on exit."""
+def network(cfg: BusConfig, clock: Clock = MONOTONIC) -> Iterator[MeteredNetwork]:
+    """A connected canopen.Network over a new python-can bus that counts its frames (periodic
+    ones timed on ``clock``), always disconnected on exit."""
     bus = open_bus(cfg)
-    net = canopen.Network(bus)
+    net = MeteredNetwork(bus, clock)
     net.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
     try:
         net.connect()  # already has a bus: starts the notifier

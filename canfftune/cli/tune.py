@@ -169,16 +169,18 @@ def _tune_one(
                 bus=None if flags.sim else bus.kwargs(),
                 clock=clock,
             )
-            net = stack.enter_context(network(cfg))
+            net = stack.enter_context(network(cfg, clock))
             try:
                 drive = Drive(net, profile, clock=clock)
                 res = Run(drive, opts, RichReporter(), confirm).execute()
+                use = net.meter.use(cfg.resolved_bitrate())
             finally:
                 interrupts.settle()  # what is left is reporting: print it whole
     finally:
         with contextlib.suppress(OSError):
             out.rmdir()  # only if the run wrote nothing (e.g. the bus did not open)
     doc = result_json(res)
+    doc["bus"] = use.as_dict()
     if res.outcome is not None:
         doc["files"]["report"] = str(write_json(out / "report.json", doc))
         if with_plots:

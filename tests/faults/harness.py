@@ -227,8 +227,8 @@ def _tool_network(
     cfg: BusConfig, wrap: Callable[[can.BusABC], can.BusABC] | None
 ) -> Iterator[canopen.Network]:
     if wrap is None:
-        with network(cfg) as net:
-            yield net
+        with network(cfg) as metered:
+            yield metered
         return
     bus = wrap(can.Bus(interface=INTERFACE, channel=cfg.channel))
     net = canopen.Network(bus)
