@@ -18,13 +18,14 @@ API (drive units: counts, current counts, counts/s)::
     axis.following_error_timeout_cycles         # int, cycles beyond the window before 0x8611
     axis.enabled                                # bool, see below
 
-    axis.start_program(table_lsb, channels, record_samples) -> None
+    axis.start_program(table_lsb, channels, record_samples, after_end=False) -> None
     axis.advance(n_cycles) -> bool              # True while the program is still running
     axis.hold(n_cycles) -> None                 # advance with no program (holds the demand)
     axis.follow(demand, ff) -> None             # one cycle, external demand + feedforward (CSP)
     axis.stop_program() -> None                 # status 3, the demand stays where it was
     axis.clear_fault() -> None                  # fault reset
     axis.recording() -> np.ndarray              # float32, shape (count, n_channels)
+    axis.samples() -> np.ndarray                # the same in float64 (what the recorder packs)
 
     # read-only
     axis.position_counts -> int                 # encoder value (floor), counts
@@ -40,7 +41,8 @@ API (drive units: counts, current counts, counts/s)::
 
 Cycle k (docs/drive-interface.md): sample ``p_act[k]`` (encoder), ``v[k] = (p_act[k] -
 p_act[k-1])*Fs`` and ``i_meas[k]``; read ``p_des[k]``; ``u[k] = PID + FF`` (saturated); record
-``(p_des, p_act, v, u, i_meas)[k]``; the plant integrates ``u[k]`` over the cycle. The
+``(p_des, p_act, v, u, i_meas, p_des - p_act)[k]``; the plant integrates ``u[k]`` over the
+cycle. The
 read-only properties give what cycle k would sample right now.
 
 Enabled / disabled: the axis has a holding brake. Disabling (or a fault) switches the power
@@ -56,13 +58,15 @@ Programs: ``table_lsb`` is int32 in ``program_lsb_per_count`` LSBs per count, re
 present demand (where the axis is held: the encoder value at enabling, or the end of the
 previous program). One entry per cycle; at the end the demand stays at the last entry and the
 status becomes 2. The recorder (``record_samples > 0``) records from the program's first cycle
-until it has ``record_samples`` samples or the program ends (count = cycles played), the
-channels of the bit mask ``channels`` in bit order: bit0 position demand [counts], bit1
-position actual [counts], bit2 velocity actual [counts/s], bit3 current command [current
-counts], bit4 current actual [current counts]. A following error (``|e| >
-following_error_counts`` while enabled) sets ``fault_code = 0x8611``, aborts the program (status
-3; the faulting cycle is recorded with command 0) and stops the axis as if disabled until
-:meth:`clear_fault`.
+until it has ``record_samples`` samples or the program ends (count = cycles played; with
+``after_end`` it goes on recording while the axis holds the last entry, until it has
+``record_samples``; a stop, a fault or disabling ends it), the channels of the bit mask
+``channels`` in bit order: bit0 position demand [counts], bit1 position actual [counts], bit2
+velocity actual [counts/s], bit3 current command [current counts], bit4 current actual [current
+counts], bit5 position error (demand - actual) [counts]. A following error (``|e| >
+following_error_counts`` while enabled) sets ``fault_code = 0x8611``, aborts the program
+(status 3; the faulting cycle is recorded with command 0) and stops the axis as if disabled
+until :meth:`clear_fault`.
 """
 
 from __future__ import annotations
@@ -83,7 +87,7 @@ PROGRAM_RUNNING = 1
 PROGRAM_DONE = 2
 PROGRAM_ABORTED = 3
 
-N_CHANNELS = 5
+N_CHANNELS = 6
 
 
 class SimAxis:
@@ -128,6 +132,8 @@ class SimAxis:
         self._rec_max = 0
         self._rec: list[float] = []
         self._rec_count = 0
+        self._rec_after_end = False  # the recording goes on after the program's end
+        self._rec_hold = False  # ... and it has ended: the hold records
 
     # ----------------------------------------------------------------- state machine
     @property
@@ -163,6 +169,7 @@ class SimAxis:
 
     def _disengage(self) -> None:
         self._power_off()
+        self._rec_hold = False
         if self._status == PROGRAM_RUNNING:
             self._end_program(PROGRAM_ABORTED)
 
@@ -239,9 +246,14 @@ class SimAxis:
 
     # ----------------------------------------------------------------- programs
     def start_program(
-        self, table_lsb: npt.ArrayLike, channels: int = 0, record_samples: int = 0
+        self,
+        table_lsb: npt.ArrayLike,
+        channels: int = 0,
+        record_samples: int = 0,
+        after_end: bool = False,
     ) -> None:
-        """Start playing ``table_lsb`` from the present demand; record if ``record_samples``.
+        """Start playing ``table_lsb`` from the present demand; record if ``record_samples``
+        (``after_end``: also while holding the last entry, until ``record_samples``).
 
         Raises :class:`RuntimeError` if not enabled or in fault, :class:`ValueError` for an
         empty or too long table, a bad channel mask or recorder length.
@@ -257,7 +269,7 @@ class SimAxis:
                 f"(={self.config.program_max_samples})"
             )
         if not 0 <= int(channels) < 1 << N_CHANNELS:
-            raise ValueError(f"recorder channels (={channels!r}) must be a 5-bit mask")
+            raise ValueError(f"recorder channels (={channels!r}) must be a 6-bit mask")
         if not 0 <= int(record_samples) <= self.config.recorder_max_samples:
             raise ValueError(
                 f"recorder length (={record_samples!r}) must be in "
@@ -273,6 +285,12 @@ class SimAxis:
         self._rec_max = int(record_samples)
         self._rec = []
         self._rec_count = 0
+        self._rec_after_end, self._rec_hold = bool(after_end), False
+
+    @property
+    def recording_after_end(self) -> bool:
+        """The program has ended and the recorder still records (``after_end``)."""
+        return self._rec_hold and self._rec_count < self._rec_max
 
     def stop_program(self) -> None:
         """Stop a running program (status 3); the demand stays at the last entry played."""
@@ -283,12 +301,17 @@ class SimAxis:
         if self._pos > 0:
             self._hold = self._demand[self._pos - 1]
         self._status = status
+        self._rec_hold = status == PROGRAM_DONE and self._rec_after_end
 
-    def recording(self) -> npt.NDArray[np.float32]:
-        """The recorded samples, shape ``(count, n_channels)``, float32, channels in bit order."""
+    def samples(self) -> npt.NDArray[np.float64]:
+        """The recorded samples, shape ``(count, n_channels)``, channels in bit order."""
         data = np.asarray(self._rec, dtype=np.float64).reshape(-1, N_CHANNELS)
         cols = [c for c in range(N_CHANNELS) if self._channels >> c & 1]
-        return np.ascontiguousarray(data[:, cols], dtype=np.float32)
+        return np.ascontiguousarray(data[:, cols])
+
+    def recording(self) -> npt.NDArray[np.float32]:
+        """:meth:`samples` in float32 (the recorder's REAL32 layout)."""
+        return self.samples().astype(np.float32)
 
     def _feedforward(self) -> list[float]:
         c = self._ctrl
@@ -343,23 +366,30 @@ class SimAxis:
         pd = self._hold
         ff = ctrl.kc
         u = self._u
+        # the recorder goes on after a program's end (after_end): these cycles are recorded
+        n_rec = min(n, self._rec_max - self._rec_count) if self._rec_hold else 0
+        rec, fs, kdt = self._rec, self.config.fs_hz, self._kdt
         for j in range(n):
             p = plant.theta_rad * cpr
             if quantise:
                 p = float(math.floor(p))
-            self._p_prev = p
+            p_prev, self._p_prev = self._p_prev, p
             e = pd - p
             if e > fe or e < -fe:
                 over += 1
                 if over > fe_cycles:
                     step(0.0)
                     self._cycle += j + 1
+                    self._rec_count += min(j, n_rec)
                     self._trip()
                     return j + 1
             else:
                 over = 0
             u = command(e, ff)
+            if j < n_rec:
+                rec.extend((pd, p, (p - p_prev) * fs, u, (plant.i_a + plant.noise_a) * kdt, e))
             step(u * inv_kdt)
+        self._rec_count += n_rec
         self._fe_over = over
         self._u = u
         self._cycle += n
@@ -399,7 +429,7 @@ class SimAxis:
                 u = 0.0
                 if j < n_rec:
                     im = (plant.i_a + plant.noise_a) * kdt
-                    rec.extend((pd, p, (p - p_prev) * fs, 0.0, im))
+                    rec.extend((pd, p, (p - p_prev) * fs, 0.0, im, e))
                 p_prev = p
                 step(0.0)
                 done = j + 1
@@ -414,7 +444,7 @@ class SimAxis:
             u = command(e, ffl[k])
             if j < n_rec:
                 im = (plant.i_a + plant.noise_a) * kdt
-                rec.extend((pd, p, (p - p_prev) * fs, u, im))
+                rec.extend((pd, p, (p - p_prev) * fs, u, im, e))
             p_prev = p
             step(u * inv_kdt)
         self._fe_over = over
@@ -466,6 +496,7 @@ class SimAxis:
     def _trip(self) -> None:
         """Following error: fault 0x8611, program aborted, axis stopped (brake)."""
         self._fault = FAULT_FOLLOWING_ERROR
+        self._rec_hold = False
         self._power_off()
         if self._status == PROGRAM_RUNNING:
             self._end_program(PROGRAM_ABORTED)

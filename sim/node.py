@@ -336,7 +336,7 @@ class SimDrive:
         axis = self.axis
         demand = axis.demand_counts
         axis.advance(1)
-        if self.program.running:
+        if self.program.active:
             self.program.after_cycle()
         return demand
 

@@ -46,6 +46,12 @@ OPTIONAL_OBJECTS = (
     "store_parameters",
     "ff_lead",
     "program_position",
+    # the table path: the program length (a table already in the drive is not sent again),
+    # the position demand (0x6062: checks that the drive plays the table as sent), the
+    # recorder's channel formats ([recorder] packing = "packed")
+    "program_length",
+    "position_demand",
+    "recorder_format",
     *GAIN_NAMES,
     # CiA 402 cyclic synchronous position
     "target_position",
@@ -59,11 +65,21 @@ OPTIONAL_OBJECTS = (
 )
 
 #: recorder channels the tool knows (drive units: position counts, counts/s or counts/sample,
-#: current counts)
+#: current counts; the position error is demand - actual in counts)
 RecorderChannel = Literal[
-    "position_demand", "position_actual", "velocity_actual", "current_command", "current_actual"
+    "position_demand",
+    "position_actual",
+    "velocity_actual",
+    "current_command",
+    "current_actual",
+    "position_error",
 ]
 RECORDER_CHANNELS: tuple[RecorderChannel, ...] = get_args(RecorderChannel)
+#: the channels every table-path recorder has (a recorder may add the position error)
+BASIC_CHANNELS: tuple[RecorderChannel, ...] = RECORDER_CHANNELS[:5]
+#: the formats a recorder may store a channel in (packed recordings, ``[recorder] formats``)
+ChannelKind = Literal["real32", "int32", "int24", "int16"]
+CHANNEL_KINDS: tuple[ChannelKind, ...] = get_args(ChannelKind)
 
 
 @dataclass(frozen=True)

@@ -23,12 +23,15 @@ from ..identify.fit import CURRENT_CHOICES, CurrentChoice
 from ..planning.design import MoveSpec, design_program
 from ..planning.scurve import MoveLimits
 from .objects import (
+    BASIC_CHANNELS,
+    CHANNEL_KINDS,
     GAIN_NAMES,
     MOTION_KINDS,
     OBJECT_TYPES,
     OPTIONAL_OBJECTS,
     RECORDER_CHANNELS,
     REQUIRED_OBJECTS,
+    ChannelKind,
     MotionKind,
     ObjectRef,
     RecorderChannel,
@@ -46,6 +49,9 @@ FfLeadUnit = Literal["cycles", "s"]
 #: how the recorder stores a sample, and in which unit it records velocity
 SampleType = Literal["real32", "int32"]
 VelocityUnit = Literal["counts/s", "counts/sample"]
+#: how the recorder lays out a sample: every channel in ``sample_type`` ("fixed"), or each
+#: channel in the format chosen for it, one after the other ("packed")
+Packing = Literal["fixed", "packed"]
 
 
 @dataclass(frozen=True)
@@ -71,15 +77,25 @@ class DriveSection:
 
 @dataclass(frozen=True)
 class RecorderFormat:
-    """How the drive's recorder lays out its data: sample type, velocity unit, channel bits,
-    size [samples]. Positions are in position counts, currents in current counts."""
+    """How the drive's recorder lays out its data: sample type, velocity unit, channel bits
+    (the position error only if the recorder has it), size [samples]; with ``packing`` =
+    "packed" the formats it can store a channel in (name -> the code its format object takes)
+    and the largest binary point of its integer formats [bits]; the trigger that records past
+    the program's end. Positions (and the position error) are in position counts, currents in
+    current counts."""
 
     sample_type: SampleType = "real32"
     velocity_unit: VelocityUnit = "counts/s"
     bits: Mapping[RecorderChannel, int] = field(
-        default_factory=lambda: {name: bit for bit, name in enumerate(RECORDER_CHANNELS)}
+        default_factory=lambda: {name: bit for bit, name in enumerate(BASIC_CHANNELS)}
     )
     max_samples: int = 200_000
+    packing: Packing = "fixed"
+    formats: Mapping[ChannelKind, int] = field(default_factory=dict)
+    max_fraction_bits: int = 0
+    #: the recorder trigger that records the armed length also after the program ends, while
+    #: the drive holds its last entry (None: the recording ends with the program)
+    full_length_trigger: int | None = None
 
 
 @dataclass(frozen=True)
@@ -322,17 +338,41 @@ def _check_objects(t: Table, out: Mapping[str, ObjectRef]) -> None:
             raise t.fail(name, 'type = "domain": a gain must be a number type')
 
 
+def _recorder_bits(t: Table, default: Mapping[RecorderChannel, int]) -> dict[RecorderChannel, int]:
+    bits_t = t.opt_table("bits")
+    if bits_t is None:
+        return dict(default)
+    bits = {
+        name: bits_t.integer(name, 0, 31)
+        for name in RECORDER_CHANNELS
+        if name in BASIC_CHANNELS or bits_t.has(name)
+    }
+    bits_t.done()
+    if len(set(bits.values())) != len(bits):
+        raise t.fail("bits", f"= {bits}: each channel needs its own bit")
+    return bits
+
+
+def _recorder_formats(t: Table) -> dict[ChannelKind, int]:
+    formats_t = t.opt_table("formats")
+    if formats_t is None:
+        return {}
+    out = {k: formats_t.integer(k, 0, 255) for k in CHANNEL_KINDS if formats_t.has(k)}
+    formats_t.done()
+    if "real32" not in out:
+        raise t.fail("formats", f"= {out}: needs real32 (the format of positions and errors)")
+    return out
+
+
 def _recorder(t: Table | None) -> RecorderFormat:
     default = RecorderFormat()
     if t is None:
         return default
-    bits_t = t.opt_table("bits")
-    bits = dict(default.bits)
-    if bits_t is not None:
-        bits = {name: bits_t.integer(name, 0, 31) for name in RECORDER_CHANNELS}
-        bits_t.done()
-        if len(set(bits.values())) != len(bits):
-            raise t.fail("bits", f"= {bits}: each channel needs its own bit")
+    bits = _recorder_bits(t, default.bits)
+    packing = t.choice("packing", get_args(Packing), default=default.packing)
+    formats = _recorder_formats(t)
+    if packing == "packed" and not formats:
+        raise t.fail("packing", '= "packed" needs [recorder.formats] (the formats it can store)')
     r = RecorderFormat(
         sample_type=t.choice("sample_type", get_args(SampleType), default=default.sample_type),
         velocity_unit=t.choice(
@@ -340,6 +380,12 @@ def _recorder(t: Table | None) -> RecorderFormat:
         ),
         bits=bits,
         max_samples=t.integer("max_samples", 1, 2**31 - 1, default=default.max_samples),
+        packing=packing,
+        formats=formats,
+        max_fraction_bits=t.integer("max_fraction_bits", 0, 24, default=0),
+        full_length_trigger=(
+            t.integer("full_length_trigger", 0, 255) if t.has("full_length_trigger") else None
+        ),
     )
     t.done()
     return r
@@ -367,6 +413,14 @@ def profile_from_dict(data: Mapping[str, Any], path: str = "<profile>") -> Profi
     scaling = _scaling(scaling_t)
     drive = _drive(drive_t)
     limits = _limits(limits_t)
+    objects = _objects(objects_t, drive.motion)
+    recorder = _recorder(recorder_t)
+    if recorder.packing == "packed" and "recorder_format" not in objects:
+        raise ProfileError(
+            path,
+            "recorder.packing",
+            '= "packed" needs objects.recorder_format (the format object of the channel at bit 0)',
+        )
     return Profile(
         path=path,
         drive=drive,
@@ -374,8 +428,8 @@ def profile_from_dict(data: Mapping[str, Any], path: str = "<profile>") -> Profi
         limits=limits,
         program=_program(program_t) if program_t is not None else _designed(path, limits, scaling),
         identify=_identify(identify_t, scaling.fs_hz),
-        objects=_objects(objects_t, drive.motion),
-        recorder=_recorder(recorder_t),
+        objects=objects,
+        recorder=recorder,
         csp=csp_raw,
     )
 

@@ -1,6 +1,11 @@
 """The vendor program table and recorder objects of a drive: download a trajectory as
 setpoints, arm the recorder, start and stop the program, wait for and upload the recording.
 
+A table the drive already holds (the same setpoints downloaded last, and its program length
+still says so) is not sent again: the validation move runs twice from one download. The
+recorder stores each recording in the layout :mod:`.layout` plans (with a packed recorder, the
+format of each channel is written first, where it changed).
+
 Starting a program is not repeated blindly: after a lost answer the recorder tells whether the
 drive started (armed -> recording/done), and the start is sent again only if it did not.
 """
@@ -13,11 +18,13 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..bus.sdo import Progress
-from ..config.objects import RecorderChannel
+from ..config.objects import ObjectRef, RecorderChannel
 from ..errors import DriveError, SafetyLimitError
 from ..planning.trajectory import Trajectory
 from .drive import Drive
+from .layout import ChannelFormat, Layout, plan_layout
 from .recording import Recording
+from .units import FloatArray
 
 
 class ProgramStatus(enum.IntEnum):
@@ -51,6 +58,9 @@ class ProgramTable:
     def __init__(self, drive: Drive) -> None:
         self.d = drive
         self._armed_samples: int | None = None
+        self._layout: Layout | None = None
+        self._loaded: bytes | None = None  # the setpoints the drive holds (sent by us)
+        self._formats: dict[RecorderChannel, ChannelFormat] = {}  # written to the drive
 
     def table_bytes(self, traj: Trajectory) -> bytes:
         """The trajectory as int32 program-table setpoints (LSBs, relative to the start)."""
@@ -62,15 +72,42 @@ class ProgramTable:
             )
         return lsb.astype("<i4").tobytes()
 
-    def load_program(self, traj: Trajectory, progress: Progress | None = None) -> None:
-        """Download the setpoints by SDO block transfer (restarted whole on a lost frame)."""
-        ref = self.d.ref("program_table")
-        data = self.table_bytes(traj)
-        what = f"downloading program_table ({len(data)} bytes, {ref})"
-        self.d.sdo.block_download(ref.index, ref.subindex, data, what, progress)
+    def relative_demand(self, traj: Trajectory) -> FloatArray:
+        """The demand the drive plays for ``traj``, relative to where it starts [counts]: its
+        setpoints in counts."""
+        lsb = np.frombuffer(self.table_bytes(traj), dtype="<i4").astype(np.float64)
+        return lsb / self.d.units.program_lsb_per_count
 
-    def arm_recorder(self, channels: Sequence[RecorderChannel], samples: int) -> None:
-        """Arm the recorder for ``samples`` samples of ``channels``, triggered by the start."""
+    def holds(self, data: bytes) -> bool:
+        """Whether the drive holds these setpoints already: they were the last we downloaded,
+        and (if the profile maps it) its program length still counts them."""
+        if data != self._loaded:
+            return False
+        return not self.d.has("program_length") or int(self.d.read("program_length")) == (
+            len(data) // 4
+        )
+
+    def load_program(self, traj: Trajectory, progress: Progress | None = None) -> bool:
+        """Download the setpoints by SDO block transfer (restarted whole on a lost frame),
+        unless the drive holds them already (module docstring); True if they were sent."""
+        data = self.table_bytes(traj)
+        if self.holds(data):
+            if progress:
+                progress(len(data), len(data))
+            return False
+        ref = self.d.ref("program_table")
+        what = f"downloading program_table ({len(data)} bytes, {ref})"
+        self._loaded = None
+        self.d.sdo.block_download(ref.index, ref.subindex, data, what, progress)
+        self._loaded = data
+        return True
+
+    def arm_recorder(
+        self, channels: Sequence[RecorderChannel], samples: int, after_end: bool = False
+    ) -> None:
+        """Arm the recorder for ``samples`` samples of ``channels``, triggered by the start
+        (``after_end``: recording also after the program ends, with the profile's
+        ``full_length_trigger``)."""
         top = self.d.profile.recorder.max_samples
         if samples > top:
             raise SafetyLimitError(
@@ -80,11 +117,29 @@ class ProgramTable:
         self._armed_samples = None
         d = self.d
         d.write("recorder_control", 0)
+        self._layout = plan_layout(d.profile, channels)
+        self._write_formats(self._layout)
         d.write("recorder_channels", d.channel_mask(tuple(channels)))
         d.write("recorder_length", samples)
-        d.write("recorder_trigger", 1)
+        trigger = d.profile.recorder.full_length_trigger if after_end else None
+        d.write("recorder_trigger", 1 if trigger is None else trigger)
         d.write("recorder_control", 1)
         self._armed_samples = samples
+
+    def _write_formats(self, layout: Layout) -> None:
+        """A packed recorder: each channel's format object, where it differs from what was
+        written last (the channel at bit b is the object after the first by b subindices)."""
+        prof = self.d.profile
+        if prof.recorder.packing != "packed":
+            return
+        base = self.d.ref("recorder_format")
+        for c, f in zip(layout.channels, layout.formats, strict=True):
+            if self._formats.get(c) == f:
+                continue
+            ref = ObjectRef(base.index, base.subindex + prof.recorder.bits[c], base.type)
+            self._formats.pop(c, None)
+            self.d.write_ref(ref, f"recorder_format of {c}", f.code(prof.recorder.formats))
+            self._formats[c] = f
 
     def set_table_mode(self) -> None:
         """Modes of operation (0x6060) = the profile's program-table mode."""
@@ -110,10 +165,13 @@ class ProgramTable:
         """The program status (see :class:`ProgramStatus`)."""
         return int(self.d.read("program_status"))
 
-    def wait_recorder(self) -> int:
-        """After the program ended: wait (``recorder_timeout_s``) for the recorder to report
-        "done" with the samples it was armed for; returns its sample count."""
+    def wait_recorder(self, due_s: float | None = None) -> int:
+        """After the program ended: wait (``recorder_timeout_s`` from ``due_s``, the time [s
+        of the clock] it should be done, slept until first) for the recorder to report "done"
+        with the samples it was armed for; returns its sample count."""
         d, clock = self.d, self.d.clock
+        if due_s is not None:
+            clock.sleep_until(due_s)
         deadline = clock.now() + d.recorder_timeout_s
         while True:
             status = int(d.read("recorder_status"))
@@ -136,24 +194,30 @@ class ProgramTable:
             )
         return count
 
+    def sample_bytes(self, channels: Sequence[RecorderChannel]) -> int:
+        """Bytes per sample of a recording of ``channels``."""
+        return plan_layout(self.d.profile, channels).sample_bytes
+
     def read_recording(
-        self, channels: Sequence[RecorderChannel], progress: Progress | None = None
+        self,
+        channels: Sequence[RecorderChannel],
+        progress: Progress | None = None,
+        due_s: float | None = None,
     ) -> Recording:
-        """Upload the recorder's data once it is complete; columns in drive units, ordered by
-        the profile's bits."""
-        rec = self.d.profile.recorder
-        order = sorted(channels, key=lambda c: rec.bits[c])
-        count = self.wait_recorder()
+        """Upload the recorder's data once it is complete (see :meth:`wait_recorder`);
+        columns in drive units (in the layout the recorder was armed with)."""
+        layout = self._layout
+        if layout is None or set(layout.channels) != set(channels):
+            layout = plan_layout(self.d.profile, channels)
+        count = self.wait_recorder(due_s)
         ref = self.d.ref("recorder_data")
-        size = count * 4 * len(order)
+        size = count * layout.sample_bytes
         data = self.d.sdo.block_upload(
             ref.index, ref.subindex, f"uploading recorder_data ({ref})", size, progress
         )
         if len(data) != size:
             raise DriveError(
                 f"recorder data is {len(data)} bytes, {count} samples of "
-                f"{len(order)} channels are {size}"
+                f"{len(layout.channels)} channels ({layout.sample_bytes} bytes each) are {size}"
             )
-        dtype = "<f4" if rec.sample_type == "real32" else "<i4"
-        arr = np.frombuffer(data, dtype=dtype).astype(np.float64).reshape(-1, len(order))
-        return Recording(self.d.units.fs_hz, {c: arr[:, k] for k, c in enumerate(order)})
+        return Recording(self.d.units.fs_hz, layout.decode(data, count))

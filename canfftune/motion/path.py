@@ -55,12 +55,18 @@ class Move:
     """One run of a motion path, built without I/O: the trajectory (relative to where the axis
     stands), the channels to record, the label messages name it by, and whether to start from a
     just-enabled position loop (``fresh``: no integrator state or stick-slip left over from the
-    previous run)."""
+    previous run). ``needed``: the channels the workflow uses, of ``channels`` (empty: all); a
+    path may leave out the others where recording them costs bus time. ``hold_lead_in``: the
+    workflow uses the recording only from the last standstill sample before the trajectory
+    first moves (the standstill before it settles the loop); a path may hold that standstill
+    instead of playing and recording it (the recording then starts at that sample)."""
 
     traj: Trajectory
     channels: tuple[RecorderChannel, ...]
     label: str
     fresh: bool = False
+    needed: tuple[RecorderChannel, ...] = ()
+    hold_lead_in: bool = False
 
 
 class MotionPath(Protocol):

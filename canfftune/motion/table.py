@@ -1,8 +1,17 @@
 """The program-table path: the drive plays the setpoints itself, one per cycle, and records.
 
-Download the program table, arm the recorder, enable, start, poll until the program is done (a
-fault, a state change or a timeout stops it), upload the recording. The poll loop waits with an
-injectable :class:`~canfftune.bus.clock.Clock`.
+Download the program table (unless the drive holds it already), arm the recorder, enable,
+start, poll until the program is done (a fault, a state change or a timeout stops it), upload
+the recording. The poll loop waits with an injectable :class:`~canfftune.bus.clock.Clock`: a
+poll every ``progress_s`` while the program runs, every ``poll_s`` from its expected end.
+
+Only what the tool does not know crosses the bus. The position demand is the program the tool
+sent, from the demand the drive held at the start (0x6062, read before the start): it is never
+recorded once the drive has shown, in the first program of the run, that it plays the table as
+sent (:class:`DemandCheck`); a position actual is recorded as the position error where the
+recorder has one (actual = demand - error); channels the workflow does not use
+(``Move.needed``) are left out. A profile that maps no position demand keeps recording what is
+asked.
 """
 
 from __future__ import annotations
@@ -11,26 +20,172 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from ..bus.clock import MONOTONIC, Clock
+from ..config.objects import RecorderChannel
 from ..drive.cia402 import Cia402State
 from ..drive.drive import Drive
 from ..drive.gains import DriveGains, GainStore
 from ..drive.recording import Recording
 from ..drive.table import ProgramStatus, ProgramTable
+from ..drive.units import FloatArray
 from ..errors import DriveError
 from ..planning.trajectory import Trajectory
 from .path import Move, Reporter
 
+#: the demand check: polls in a moving phase at which the demand is compared
+CHECK_POLLS = 3
+#: the demand check: a position demand read (INTEGER32 counts) may be this far off [counts]
+DEMAND_TOLERANCE_COUNTS = 1.0
+#: the demand check: the program position may run this much off the loop rate (the drive's
+#: crystal) [relative], and this many entries either side
+RATE_TOLERANCE = 0.01
+ENTRY_TOLERANCE = 2
+#: a held lead-in keeps this many standstill entries before the motion: what the drive's
+#: feedforward sees when it looks ahead on its table (the lead, up to 100 cycles on the simulated
+#: drive, and the central differences)
+LEAD_IN_KEEP = 128
+#: a trailing standstill left to the drive keeps this many entries after the motion: what the
+#: drive's central differences see behind them
+TAIL_KEEP = 2
+
 
 @dataclass(frozen=True)
 class Polling:
-    """How the table path waits for its program: a poll every ``poll_s`` [s]; a run may take
-    ``timeout_factor`` times its program plus ``timeout_margin_s`` [s] before it counts as
-    stuck."""
+    """How the table path waits for its program: a poll every ``progress_s`` [s] while it runs
+    and every ``poll_s`` [s] from its expected end; a run may take ``timeout_factor`` times its
+    program plus ``timeout_margin_s`` [s] before it counts as stuck."""
 
     poll_s: float = 0.02
     timeout_factor: float = 3.0
     timeout_margin_s: float = 5.0
+    progress_s: float = 0.25
+
+
+class DemandCheck:
+    """That the drive plays the table as sent: from the demand ``d0`` [counts] it held at the
+    start, one entry per loop cycle at ``fs_hz`` [Hz], the entry's setpoint ``rel`` [counts,
+    relative] as its position demand. The program started between ``t_sent`` and ``t_acked``
+    [s of the clock]; every check raises DriveError with what it saw."""
+
+    def __init__(
+        self, rel: FloatArray, d0: float, fs_hz: float, t_sent: float, t_acked: float
+    ) -> None:
+        self.rel, self.d0, self.fs_hz = rel, d0, fs_hz
+        self.t_sent, self.t_acked = t_sent, t_acked
+        self.checks = 0
+
+    def moving(self, position: int) -> bool:
+        """Whether the program moves around entry ``position`` (a check there can tell)."""
+        lo = max(position - ENTRY_TOLERANCE, 0)
+        hi = min(position + ENTRY_TOLERANCE + 1, len(self.rel))
+        return hi - lo > 1 and bool(np.ptp(self.rel[lo:hi]) > 2 * DEMAND_TOLERANCE_COUNTS)
+
+    def at_poll(self, before: tuple[float, int], demand: float, after: tuple[float, int]) -> None:
+        """One reading: (time, program position) before, the position demand [counts], (time,
+        program position) after."""
+        self.checks += 1
+        (t_a, pos_a), (t_b, pos_b) = before, after
+        early = (t_a - self.t_acked) * self.fs_hz * (1 - RATE_TOLERANCE) - ENTRY_TOLERANCE
+        late = (t_b - self.t_sent) * self.fs_hz * (1 + RATE_TOLERANCE) + ENTRY_TOLERANCE
+        if not early <= pos_a <= pos_b <= late:
+            raise DriveError(
+                f"the drive does not play the program table one entry per cycle: program "
+                f"position {pos_a}..{pos_b} after {t_a - self.t_acked:.3f} s at "
+                f"{self.fs_hz:g} Hz (expected {max(early, 0):.0f}..{late:.0f})"
+            )
+        seg = self.rel[max(pos_a - 1, 0) : min(pos_b + 1, len(self.rel))]
+        self._compare(demand, float(seg.min()), float(seg.max()), f"program position {pos_a}")
+
+    def at_end(self, demand: float) -> None:
+        """The position demand [counts] after the program ended: the last entry."""
+        last = float(self.rel[-1])
+        self._compare(demand, last, last, "the end of the program")
+
+    def _compare(self, demand: float, lo: float, hi: float, where: str) -> None:
+        tol = DEMAND_TOLERANCE_COUNTS
+        if not self.d0 + lo - tol <= demand <= self.d0 + hi + tol:
+            raise DriveError(
+                f"the drive does not play the program table as sent: its position demand is "
+                f"{demand:.0f} counts at {where}, the table gives {self.d0 + lo:.0f}.."
+                f"{self.d0 + hi:.0f} from the start demand {self.d0:.0f}; remove "
+                "objects.position_demand from the profile to record the demand instead"
+            )
+
+
+def recorded_channels(drive: Drive, move: Move) -> tuple[RecorderChannel, ...]:
+    """What the recorder records for ``move`` (module docstring)."""
+    known = drive.has("position_demand")
+    bits = drive.profile.recorder.bits
+    out: list[RecorderChannel] = []
+    for c in move.needed or move.channels:
+        if c == "position_demand" and known:
+            continue
+        out.append(
+            "position_error"
+            if c == "position_actual" and known and ("position_error" in bits)
+            else c
+        )
+    return tuple(dict.fromkeys(out))
+
+
+@dataclass(frozen=True)
+class Trim:
+    """What of a move's trajectory the drive plays: the samples ``start`` .. ``stop`` - 1; the
+    ``start`` samples before are held on the clock (``hold_s`` [s]) and the samples from
+    ``stop`` on are held by the drive after the program's end (still recorded)."""
+
+    traj: Trajectory
+    start: int
+    stop: int
+
+    @property
+    def hold_s(self) -> float:
+        """The leading standstill held on the clock [s]."""
+        return self.start / self.traj.fs_hz
+
+    @property
+    def tail(self) -> int:
+        """Samples the recorder records after the program's end."""
+        return len(self.traj) - self.stop
+
+    @property
+    def played(self) -> Trajectory:
+        """The samples the drive plays."""
+        t, a, b = self.traj, self.start, self.stop
+        if (a, b) == (0, len(t)):
+            return t
+        return Trajectory(
+            t.fs_hz, t.position_rad[a:b], t.velocity_rad_s[a:b], t.acceleration_rad_s2[a:b]
+        )
+
+
+def trim(move: Move, rel: FloatArray, after_end: bool) -> Trim:
+    """What to play of ``move`` (setpoints ``rel``): with ``move.hold_lead_in`` the leading
+    standstill but its last :data:`LEAD_IN_KEEP` samples is held instead of played (the drive
+    holds its demand between enabling and the start exactly as it would play them); where the
+    recorder records ``after_end``, the trailing standstill but :data:`TAIL_KEEP` samples is
+    left to the drive, which holds its last entry after the end (as it would play them)."""
+    n = len(move.traj)
+    moving = np.flatnonzero(np.diff(rel) != 0)
+    if not moving.size:
+        return Trim(move.traj, 0, n)
+    start = max(int(moving[0]) + 1 - LEAD_IN_KEEP, 0) if move.hold_lead_in else 0
+    stop = min(int(moving[-1]) + 2 + TAIL_KEEP, n) if after_end else n
+    return Trim(move.traj, start, stop)
+
+
+def complete(rec: Recording, move: Move, demand: FloatArray | None) -> Recording:
+    """The recording with the channels of ``move`` the tool knows: the demand [counts], and
+    the position actual from it and the position error."""
+    cols = dict(rec.channels)
+    if demand is not None:
+        if "position_demand" in move.channels:
+            cols.setdefault("position_demand", demand)
+        if "position_actual" in move.channels and "position_error" in cols:
+            cols.setdefault("position_actual", demand - cols["position_error"])
+    return Recording(rec.fs_hz, cols)
 
 
 class TablePath:
@@ -45,6 +200,7 @@ class TablePath:
         self.polling = polling or Polling()
         self.clock = clock
         self._gains = DriveGains(drive)
+        self.demand_checked = False
 
     @property
     def gains(self) -> GainStore:
@@ -60,49 +216,103 @@ class TablePath:
         self.table.stop_program()
 
     def play(self, move: Move, ui: Reporter) -> Recording:
-        """Download, arm, enable, start, wait, upload (module docstring)."""
-        d, table = self.d, self.table
-        traj, channels, label = move.traj, move.channels, move.label
-        n = traj.position_rad.size
-        ui.step(f"{label}: downloading {n} setpoints")
-        cb = ui.progress(f"download {label}", n * 4, "B")
-        try:
-            table.load_program(traj, cb)
-        finally:
-            ui.end_progress()
-        table.arm_recorder(channels, n)
+        """Download (if needed), arm, enable, start, wait, upload (module docstring)."""
+        d, table, clock = self.d, self.table, self.clock
+        after_end = d.profile.recorder.full_length_trigger is not None
+        cut = trim(move, table.relative_demand(move.traj), after_end)
+        traj, hold_s, label = cut.played, cut.hold_s, move.label
+        n = traj.position_rad.size + cut.tail
+        self._download(traj, label, ui)
+        channels = recorded_channels(d, move)
+        table.arm_recorder(channels, n, after_end=cut.tail > 0)
         table.set_table_mode()
         if move.fresh:
             d.disable()
         d.enable()
+        self._hold(hold_s, label)
+        t_sent = clock.now()
         table.start_program()
-        self._wait(traj, label, ui)
-        cb = ui.progress(f"upload {label}", n * 4 * len(channels), "B")
+        t_acked = clock.now()
+        rel = table.relative_demand(traj)
+        d0 = self._start_demand(rel) if d.has("position_demand") else None
+        check = None
+        if d0 is not None and not self.demand_checked:
+            check = DemandCheck(rel, d0, d.units.fs_hz, t_sent, t_acked)
+        self._wait(traj, label, ui, check)
+        if check is not None:
+            check.at_end(float(d.read("position_demand")))
+            self.demand_checked = True
+        cb = ui.progress(f"upload {label}", n * table.sample_bytes(channels), "B")
+        try:  # a recording past the program's end is due its samples after the start
+            rec = table.read_recording(channels, cb, t_acked + n / d.units.fs_hz)
+        finally:
+            ui.end_progress()
+        if d0 is None:
+            return complete(rec, move, None)
+        return complete(rec, move, d0 + np.concatenate([rel, np.full(cut.tail, rel[-1])]))
+
+    def _start_demand(self, rel: FloatArray) -> float:
+        """The demand the drive started the program from [counts]: its position demand read
+        just after the start, less the setpoint of the entry it plays then (read after the
+        start, so that the time between enabling and starting is what it always was)."""
+        d = self.d
+        pos = int(d.read("program_position")) if d.has("program_position") else 0
+        demand = float(d.read("position_demand"))
+        return demand - float(rel[min(pos, len(rel) - 1)])
+
+    def _hold(self, hold_s: float, label: str) -> None:
+        """The leading standstill [s]: the drive holds its demand; the statusword is read every
+        ``progress_s`` meanwhile (a fault shows, a communication watchdog is fed)."""
+        clock, d = self.clock, self.d
+        end = clock.now() + hold_s
+        while clock.now() + self.polling.progress_s < end:
+            clock.sleep_until(clock.now() + self.polling.progress_s)
+            st = d.state()
+            if st is not Cia402State.OPERATION_ENABLED:
+                raise DriveError(f"drive left Operation Enabled ({st.value}) before the {label}")
+        clock.sleep_until(end)  # the start then follows as it would follow the enable
+
+    def _download(self, traj: Trajectory, label: str, ui: Reporter) -> None:
+        n = traj.position_rad.size
+        if self.table.holds(self.table.table_bytes(traj)):
+            ui.step(f"{label}: the drive holds its {n} setpoints already")
+            return
+        ui.step(f"{label}: downloading {n} setpoints")
+        cb = ui.progress(f"download {label}", n * 4, "B")
         try:
-            return table.read_recording(channels, cb)
+            self.table.load_program(traj, cb)
         finally:
             ui.end_progress()
 
-    def _wait(self, traj: Trajectory, label: str, ui: Reporter) -> None:
+    def _wait(self, traj: Trajectory, label: str, ui: Reporter, check: DemandCheck | None) -> None:
         """Poll until the program is done; a fault, a state change or a timeout stops it."""
         clock, n = self.clock, traj.position_rad.size
         p = self.polling
         limit_s = traj.duration_s * p.timeout_factor + p.timeout_margin_s
-        deadline = clock.now() + limit_s
-        cb = ui.progress(f"run {label}", n, "cycles")
+        start = clock.now()
+        deadline, end = start + limit_s, start + traj.duration_s
+        bar = ui.progress(f"run {label}", n, "cycles")
+
+        def cb(_: float, total: float) -> None:  # one entry per cycle (the demand check)
+            bar(min((clock.now() - start) * traj.fs_hz, total), total)
+
         try:
-            while not self._poll(label, cb, n):
-                if clock.now() > deadline:
+            while not self._poll(label, cb, n, check):
+                now = clock.now()
+                if now > deadline:
                     raise DriveError(
                         f"the {label} did not finish within {limit_s:.1f} s "
                         f"(program {traj.duration_s:.2f} s)"
                     )
-                clock.sleep_until(clock.now() + p.poll_s)
-            cb(n, n)
+                wake = now + p.poll_s if now + p.poll_s >= end else min(now + p.progress_s, end)
+                clock.sleep_until(wake)
+            bar(n, n)
         finally:
             ui.end_progress()
 
-    def _poll(self, label: str, cb: Callable[[float, float], None], n: int) -> bool:
+    def _poll(
+        self, label: str, cb: Callable[[float, float], None], n: int, check: DemandCheck | None
+    ) -> bool:
         """One poll: True once the program is done; DriveError if it cannot finish."""
         d = self.d
         status = self.table.program_status()
@@ -121,6 +331,10 @@ class TablePath:
             )
         if st is not Cia402State.OPERATION_ENABLED:
             raise DriveError(f"drive left Operation Enabled ({st.value}) during the {label}")
-        if d.has("program_position"):
-            cb(float(d.read("program_position")), n)
+        cb(0.0, n)
+        if check is not None and check.checks < CHECK_POLLS and d.has("program_position"):
+            before = (self.clock.now(), int(d.read("program_position")))
+            if check.moving(before[1]):
+                demand = float(d.read("position_demand"))
+                check.at_poll(before, demand, (self.clock.now(), int(d.read("program_position"))))
         return False

@@ -57,6 +57,8 @@ IDENT_CHANNELS: tuple[RecorderChannel, ...] = (
     "current_actual",
 )
 VALIDATION_CHANNELS: tuple[RecorderChannel, ...] = ("position_demand", "position_actual")
+#: of the identification's channels, what the fit uses (a motion path may leave out the others)
+FIT_CHANNELS: tuple[RecorderChannel, ...] = IDENT_CHANNELS[2:]
 
 
 class Step(enum.StrEnum):
@@ -141,7 +143,8 @@ def tracking_of(rec: Recording) -> tuple[float, float]:
     demand = rec.channels["position_demand"]
     moving = np.flatnonzero(demand != demand[0])
     start = max(int(moving[0]) - 1, 0) if moving.size else 0
-    e = demand[start:] - rec.channels["position_actual"][start:]
+    err = rec.channels.get("position_error")  # recorded by the drive, where it can
+    e = err[start:] if err is not None else demand[start:] - rec.channels["position_actual"][start:]
     return float(np.max(np.abs(e))), float(np.sqrt(np.mean(e**2)))
 
 
@@ -277,7 +280,8 @@ class Run:
         self._step(Step.EXCITE, "zeroing the feedforward gains")
         self.touched = True
         self.path.gains.write({n: 0.0 for n in self.backup or {}})
-        rec = self.path.play(Move(program, IDENT_CHANNELS, "test program"), self.ui)
+        move = Move(program, IDENT_CHANNELS, "test program", needed=FIT_CHANNELS)
+        rec = self.path.play(move, self.ui)
         self.d.disable()  # no torque while the tool computes
         return rec
 
@@ -321,7 +325,8 @@ class Run:
             else "validation move without feedforward",
         )
         label = "validation move (with FF)" if with_ff else "validation move (no FF)"
-        rec = self.path.play(Move(val_prog, VALIDATION_CHANNELS, label, fresh=True), self.ui)
+        move = Move(val_prog, VALIDATION_CHANNELS, label, fresh=True, hold_lead_in=True)
+        rec = self.path.play(move, self.ui)
         if not with_ff:
             self.d.disable()  # the gains are written without torque
             self._save_trace("validation_before", rec, "validation without feedforward")

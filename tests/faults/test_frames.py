@@ -52,13 +52,14 @@ def test_frames_delayed_within_the_timeout(tmp_path):
 
 
 # block transfers in a run: 1 program download, 2 recorder upload (test program),
-# 3 + 4 (validation without FF), 5 + 6 (with FF); a retry is the next ordinal
+# 3 + 4 (validation without FF), 5 (with FF: the drive holds the move already); a retry is
+# the next ordinal
 @pytest.mark.parametrize(
     "ordinals,completes",
     [
         ((1,), True),
         ((2,), True),
-        ((6,), True),
+        ((5,), True),
         ((1, 3, 5), True),
         ((1, 2, 3), False),
         ((2, 3, 4), False),

@@ -149,7 +149,7 @@ def test_start_needs_enable_and_checks_arguments() -> None:
     with pytest.raises(ValueError):
         axis.start_program(np.zeros(PAPER.program_max_samples + 1, np.int32), ALL, 10)
     with pytest.raises(ValueError):
-        axis.start_program(table, 0b100000, 10)
+        axis.start_program(table, 0b1000000, 10)
     with pytest.raises(ValueError):
         axis.start_program(table, ALL, PAPER.recorder_max_samples + 1)
 
