@@ -1,5 +1,8 @@
-"""The manufacturer program table (0x2010, 0x2011) and recorder (0x2020..0x2022) of the
+"""The manufacturer program table (0x2010..0x2012) and recorder (0x2020..0x2022) of the
 simulated drive: the vendor path, ``docs/drive-interface.md``.
+
+A write of the table (0x2010) replaces it from the entry the table offset (0x2012) names on
+(0, the default: the whole table), so a long table can be written in pieces.
 
 The recorder stores each sample's selected channels in bit order, each in its format
 (0x2022:1..6, one per channel bit: REAL32 by default, or a two's-complement integer of 32, 24
@@ -89,6 +92,7 @@ class ProgramTable:
     def reset(self) -> None:
         """Power-on state."""
         self.table = np.zeros(0, dtype="<i4")
+        self.offset = 0  # 0x2012: the entry a table write starts at
         self.status = ProgramStatus.IDLE
         self.recorder_channels = 0x1F
         self.recorder_length = self.drive.config.recorder_max_samples
@@ -188,6 +192,7 @@ class ProgramTable:
     def readers(self) -> dict[int, Callable[[int], Any]]:
         return {
             0x2010: lambda sub: self.table.tobytes(),
+            0x2012: lambda sub: self.offset,
             0x2011: self._read_program,
             0x2020: self._read_recorder,
             0x2021: lambda sub: self._recorder_data(),
@@ -197,6 +202,7 @@ class ProgramTable:
     def writers(self) -> dict[int, Callable[[int, Any], None]]:
         return {
             0x2010: self._write_table,
+            0x2012: self._write_offset,
             0x2011: self._write_program,
             0x2020: self._write_recorder,
             0x2022: self._write_format,
@@ -205,7 +211,7 @@ class ProgramTable:
     def check_download(self, index: int, size: int | None) -> None:
         """At the initiate request: a table that cannot fit is refused before its data."""
         if index == 0x2010 and size is not None:
-            if size > 4 * self.drive.config.program_max_samples:
+            if 4 * self.offset + size > 4 * self.drive.config.program_max_samples:
                 raise SdoAbortedError(_ABORT_OUT_OF_MEMORY)
 
     def _read_program(self, sub: int) -> int | None:
@@ -245,11 +251,19 @@ class ProgramTable:
     def _write_table(self, sub: int, data: bytes) -> None:
         if len(data) % 4:
             raise SdoAbortedError(_ABORT_LENGTH)
-        if len(data) > 4 * self.drive.config.program_max_samples:
+        if 4 * self.offset + len(data) > 4 * self.drive.config.program_max_samples:
             raise SdoAbortedError(_ABORT_OUT_OF_MEMORY)
         if self.running:
             raise SdoAbortedError(_ABORT_DEVICE_STATE)
-        self.table = np.frombuffer(bytes(data), dtype="<i4").copy()
+        part = np.frombuffer(bytes(data), dtype="<i4")
+        self.table = np.concatenate([self.table[: self.offset], part])
+
+    def _write_offset(self, sub: int, value: int) -> None:
+        if value > len(self.table):  # the pieces before it must be there
+            raise SdoAbortedError(_ABORT_INVALID_VALUE)
+        if self.running:
+            raise SdoAbortedError(_ABORT_DEVICE_STATE)
+        self.offset = value
 
     def _write_program(self, sub: int, value: int) -> None:
         if sub != 1:

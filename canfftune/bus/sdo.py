@@ -8,9 +8,11 @@ is not safe twice):
   answer must name the object asked for (a late or duplicated answer to an earlier request is
   skipped, which canopen's client does not do for writes), and a lost request or answer is sent
   again: reading twice and writing the same value twice are harmless;
-- a block transfer (program table, recorder data) that loses frames, fails its CRC or is aborted
-  for a transport reason (toggle, sequence, block size, CRC, protocol timeout) is restarted whole,
-  after an abort frame so that the server drops the half transfer;
+- a block transfer (program table, recorder data) recovers lost segments and acknowledgements
+  itself (:mod:`.block`); one that fails anyway (a lost end frame, a CRC mismatch, an abort for
+  a transport reason: toggle, sequence, block size, CRC, protocol timeout) is restarted whole,
+  after an abort frame so that the server drops the half transfer; when every attempt fails,
+  the node's DOMAINs go by segmented transfer (canopen's client) from then on;
 - a frame the CAN adapter could not send is sent again;
 - an exchange that is not safe twice (``idempotent=False``) is sent once; with ``took_effect`` it
   is sent again after a lost answer only if ``took_effect()`` says it did not happen;
@@ -28,7 +30,6 @@ One read with the policy::
 
 from __future__ import annotations
 
-import io
 import queue
 import struct
 from collections.abc import Callable
@@ -50,6 +51,7 @@ from canopen.sdo.constants import (
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from ..errors import BusError, DriveTimeout, SdoAbort
+from .block import BlockClient
 from .clock import MONOTONIC, Clock, ClockQueue
 
 T = TypeVar("T")
@@ -61,6 +63,10 @@ TRANSPORT_ABORTS = frozenset(
 )
 #: the block size of a transfer's progress reports [bytes]
 BLOCK_CHUNK = 7 * 127
+#: a block transfer is started this often before the node's DOMAINs go segmented: a download
+#: whose sub-block acknowledgement is lost cannot go on (about one attempt in two of a 60 kB
+#: download at 1 % frame loss fails), a restart can
+TRANSFER_ATTEMPTS = 10
 #: pause before a frame the adapter could not send is sent again [s]
 RESEND_PAUSE_S = 0.01
 
@@ -100,6 +106,11 @@ class SdoClient:
         self.retries = retries
         self.guard = guard
         self.clock = clock
+        #: block transfers to this node kept failing: DOMAINs go segmented from now on
+        self.block_failing = False
+        self._unsent_abort: bytes | None = None  # see abort_transfer
+        #: how often a block transfer is started before the node's DOMAINs go segmented
+        self.transfer_attempts = max(TRANSFER_ATTEMPTS, retries + 1)
         node.sdo.RESPONSE_TIMEOUT = timeout_s
         node.sdo.MAX_RETRIES = 1  # one try inside canopen: run() repeats
         # every answer (also to canopen's own segmented and block transfers) is waited for on
@@ -115,19 +126,23 @@ class SdoClient:
         idempotent: bool = True,
         cleanup: Callable[[], None] | None = None,
         took_effect: Callable[[], bool | None] | None = None,
+        attempts: int | None = None,
     ) -> T:
         """Run one exchange ``fn`` under the policy; ``what`` names it in errors.
 
         ``cleanup`` runs after every failed try. ``took_effect`` (for an exchange that is not
         idempotent and returns None) is asked after a lost answer: True (it happened: done),
         False (it did not: send again), None (cannot tell: give up with DriveTimeout).
+        ``attempts``: how often an idempotent exchange is tried (default ``retries + 1``).
         """
         if self.guard is not None:
             self.guard()
-        attempts = self.retries + 1 if (idempotent or took_effect is not None) else 1
+        tries = self.retries + 1 if attempts is None else attempts
+        attempts = tries if (idempotent or took_effect is not None) else 1
         for attempt in range(attempts):
             last = attempt + 1 == attempts
             try:
+                self._send_abort()
                 out = _once(fn, cleanup)
             except SdoAbortedError as err:
                 if int(err.code) in TRANSPORT_ABORTS and idempotent and not last:
@@ -263,9 +278,46 @@ class SdoClient:
         """Tell the server to drop a block transfer that failed here (canopen's own abort may
         have been lost, and a server left in a sub-block reads every request as a segment)."""
         frame = SDO_STRUCT.pack(REQUEST_ABORTED, index, subindex) + struct.pack("<L", 0x05040000)
+        self._unsent_abort = frame
+        self._send_abort()
+
+    def _send_abort(self) -> None:
+        """The abort of a failed transfer, if the adapter has not sent it yet (it is sent
+        again before the next exchange)."""
+        frame = self._unsent_abort
+        if frame is None:
+            return
         try:
             self.node.sdo.send_request(frame)
         except can.CanError:
+            return
+        self._unsent_abort = None
+
+    def _transfer(
+        self,
+        what: str,
+        block: Callable[[], T],
+        segmented: Callable[[], T],
+        cleanup: Callable[[], None],
+    ) -> T:
+        """A DOMAIN transfer: by block transfer, restarted whole after a transport failure;
+        when it keeps failing (every attempt), by segmented transfer from then on for this
+        node. A refusal is not retried."""
+        if not self.block_failing:
+            try:
+                return self.run(what, block, cleanup=cleanup, attempts=self.transfer_attempts)
+            except (DriveTimeout, SdoAbort) as err:
+                if isinstance(err, SdoAbort) and err.code not in TRANSPORT_ABORTS:
+                    raise
+                self.block_failing = True
+        return self.run(f"{what}, segmented", segmented, cleanup=cleanup)
+
+    def _drain(self) -> None:
+        """Drop answers left in the queue (canopen's own client would replace the queue)."""
+        try:
+            while True:
+                self.node.sdo.responses.get_nowait()
+        except queue.Empty:
             pass
 
     def block_download(
@@ -275,34 +327,33 @@ class SdoClient:
         data: bytes,
         what: str,
         progress: Progress | None = None,
+        attempts: int | None = None,
     ) -> None:
-        """Write a DOMAIN by SDO block transfer (CRC checked by the server); restarted whole
-        on a lost frame or a transport abort."""
+        """Write a DOMAIN by SDO block transfer (:class:`~.block.BlockClient`: lost frames
+        recovered where the protocol can, CRC checked by the server); restarted whole on a
+        failure it cannot recover, segmented when that keeps failing. ``attempts``: only that
+        many block transfers, no segmented one (the caller has another way)."""
 
-        def go() -> None:
+        def block() -> None:
+            BlockClient(self.node.sdo, self.timeout_s).download(index, subindex, data, progress)
+
+        def segmented() -> None:
+            self._drain()
             raw = self.node.sdo.open(
-                index, subindex, "wb", buffering=0, size=len(data), block_transfer=True
+                index, subindex, "wb", buffering=0, size=len(data), block_transfer=False
             )
-            view = memoryview(data)
-            done = False
-            try:
-                for pos in range(0, len(data), 7):
-                    try:
-                        raw.write(view[pos : pos + 7])
-                    except RuntimeError as err:  # canopen cannot resend a lost final segment
-                        raise SdoCommunicationError(f"lost frames not recovered ({err})") from err
-                    if progress and (pos + 7) % BLOCK_CHUNK == 0:
-                        progress(pos + 7, len(data))
-                done = True
-            finally:
-                if done:
-                    raw.close()  # the end request, with the CRC; the server checks it
-                else:  # given up (lost frames, Ctrl-C): no end request, cleanup aborts
-                    io.RawIOBase.close(raw)
-            if progress:
-                progress(len(data), len(data))
+            view, pos = memoryview(data), 0
+            with raw:
+                while pos < len(data):  # a raw segmented stream takes up to 7 bytes a call
+                    pos += raw.write(view[pos : pos + 7]) or 0
+                    if progress and (pos % BLOCK_CHUNK < 7 or pos == len(data)):
+                        progress(pos, len(data))
 
-        self.run(what, go, cleanup=lambda: self.abort_transfer(index, subindex))
+        cleanup = lambda: self.abort_transfer(index, subindex)  # noqa: E731
+        if attempts is not None:
+            self.run(what, block, cleanup=cleanup, attempts=attempts)
+            return
+        self._transfer(what, block, segmented, cleanup)
 
     def block_upload(
         self,
@@ -312,22 +363,22 @@ class SdoClient:
         size_hint: int,
         progress: Progress | None = None,
     ) -> bytes:
-        """Read a DOMAIN by SDO block transfer (CRC checked here); restarted whole on a lost
-        frame, a CRC mismatch or a transport abort. ``size_hint`` [bytes] scales ``progress``."""
+        """Read a DOMAIN by SDO block transfer (:class:`~.block.BlockClient`: lost frames
+        recovered where the protocol can, CRC checked here); restarted whole on a failure it
+        cannot recover, segmented when that keeps failing. ``size_hint`` [bytes] scales
+        ``progress``."""
 
-        def go() -> bytes:
+        def block() -> bytes:
+            return BlockClient(self.node.sdo, self.timeout_s).upload(index, subindex, progress)
+
+        def segmented() -> bytes:
+            self._drain()
             out = bytearray()
-            try:
-                with self.node.sdo.open(index, subindex, "rb", block_transfer=True) as f:
-                    while True:
-                        b = f.read(BLOCK_CHUNK)
-                        if not b:
-                            break
-                        out += b
-                        if progress:
-                            progress(len(out), max(size_hint, len(out)))
-            except AttributeError as err:  # canopen 2.4: a lost end frame calls a missing abort()
-                raise SdoCommunicationError(f"lost frames not recovered ({err})") from err
+            with self.node.sdo.open(index, subindex, "rb", block_transfer=False) as f:
+                while chunk := f.read(BLOCK_CHUNK):
+                    out += chunk
+                    if progress:
+                        progress(len(out), max(size_hint, len(out)))
             return bytes(out)
 
-        return self.run(what, go, cleanup=lambda: self.abort_transfer(index, subindex))
+        return self._transfer(what, block, segmented, lambda: self.abort_transfer(index, subindex))

@@ -47,9 +47,11 @@ OPTIONAL_OBJECTS = (
     "ff_lead",
     "program_position",
     # the table path: the program length (a table already in the drive is not sent again),
-    # the position demand (0x6062: checks that the drive plays the table as sent), the
-    # recorder's channel formats ([recorder] packing = "packed")
+    # the table offset (a table written in pieces on a lossy bus), the position demand
+    # (0x6062: checks that the drive plays the table as sent), the recorder's channel formats
+    # ([recorder] packing = "packed")
     "program_length",
+    "program_offset",
     "position_demand",
     "recorder_format",
     *GAIN_NAMES,

@@ -17,14 +17,18 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..bus.sdo import Progress
+from ..bus.sdo import TRANSPORT_ABORTS, Progress
 from ..config.objects import ObjectRef, RecorderChannel
-from ..errors import DriveError, SafetyLimitError
+from ..errors import BusError, DriveError, SafetyLimitError, SdoAbort
 from ..planning.trajectory import Trajectory
 from .drive import Drive
 from .layout import ChannelFormat, Layout, plan_layout
 from .recording import Recording
 from .units import FloatArray
+
+#: a table written in pieces: about two sub-blocks of a block download each, whole entries
+#: [bytes] (at 5 % frame loss one in two pieces goes through at the first attempt)
+PIECE_BYTES = 1776
 
 
 class ProgramStatus(enum.IntEnum):
@@ -88,19 +92,51 @@ class ProgramTable:
         )
 
     def load_program(self, traj: Trajectory, progress: Progress | None = None) -> bool:
-        """Download the setpoints by SDO block transfer (restarted whole on a lost frame),
-        unless the drive holds them already (module docstring); True if they were sent."""
+        """Download the setpoints by SDO block transfer, unless the drive holds them already
+        (module docstring); True if they were sent. A drive with a table offset gets them in
+        pieces of :data:`PIECE_BYTES` when the whole transfer fails on a transport error (on a
+        lossy bus a long download rarely survives: a lost acknowledgement ends it), each piece
+        under the SDO policy."""
         data = self.table_bytes(traj)
         if self.holds(data):
             if progress:
                 progress(len(data), len(data))
             return False
-        ref = self.d.ref("program_table")
-        what = f"downloading program_table ({len(data)} bytes, {ref})"
         self._loaded = None
-        self.d.sdo.block_download(ref.index, ref.subindex, data, what, progress)
+        if not self.d.has("program_offset"):
+            self._write_piece(0, data, progress, None)
+        else:
+            try:
+                self._write_piece(0, data, progress, 1)
+            except BusError as err:  # lost frames, a transport abort, a frame not sent
+                if isinstance(err, SdoAbort) and err.code not in TRANSPORT_ABORTS:
+                    raise
+                for pos in range(0, len(data), PIECE_BYTES):
+                    self._write_piece(pos, data[pos : pos + PIECE_BYTES], progress, None, len(data))
         self._loaded = data
         return True
+
+    def _write_piece(
+        self,
+        pos: int,
+        piece: bytes,
+        progress: Progress | None,
+        attempts: int | None,
+        total: int | None = None,
+    ) -> None:
+        """Setpoints from byte ``pos`` of the table on (the table offset set first, if the
+        drive has one); ``attempts`` as :meth:`SdoClient.block_download`."""
+        d, ref = self.d, self.d.ref("program_table")
+        if d.has("program_offset"):
+            d.write("program_offset", pos // 4)
+        end = total or len(piece)
+
+        def cb(done: int, _: int) -> None:
+            if progress:
+                progress(pos + done, end)
+
+        what = f"downloading program_table ({len(piece)} bytes from entry {pos // 4}, {ref})"
+        d.sdo.block_download(ref.index, ref.subindex, piece, what, cb, attempts=attempts)
 
     def arm_recorder(
         self, channels: Sequence[RecorderChannel], samples: int, after_end: bool = False

@@ -64,17 +64,31 @@ class Polling:
 
 
 class DemandCheck:
-    """That the drive plays the table as sent: from the demand ``d0`` [counts] it held at the
-    start, one entry per loop cycle at ``fs_hz`` [Hz], the entry's setpoint ``rel`` [counts,
-    relative] as its position demand. The program started between ``t_sent`` and ``t_acked``
-    [s of the clock]; every check raises DriveError with what it saw."""
+    """That the drive plays the table as sent: one entry per loop cycle at ``fs_hz`` [Hz], the
+    entry's setpoint ``rel`` [counts, relative] as its position demand, from the demand it
+    held at the start: the position it stood at, ``start_actual`` [counts] (None: not known).
+    The program started between ``t_sent`` and ``t_acked`` [s of the clock]. The start demand
+    itself is the demand after the end less the last setpoint, so the readings during the run
+    are compared at the end (:meth:`finish`); every check raises DriveError with what it
+    saw."""
 
     def __init__(
-        self, rel: FloatArray, d0: float, fs_hz: float, t_sent: float, t_acked: float
+        self,
+        rel: FloatArray,
+        fs_hz: float,
+        t_sent: float,
+        t_acked: float,
+        start_actual: float | None,
     ) -> None:
-        self.rel, self.d0, self.fs_hz = rel, d0, fs_hz
+        self.rel, self.fs_hz = rel, fs_hz
         self.t_sent, self.t_acked = t_sent, t_acked
-        self.checks = 0
+        self.start_actual = start_actual
+        self.readings: list[tuple[int, float, int]] = []
+
+    @property
+    def checks(self) -> int:
+        """Readings taken during the run."""
+        return len(self.readings)
 
     def moving(self, position: int) -> bool:
         """Whether the program moves around entry ``position`` (a check there can tell)."""
@@ -83,9 +97,9 @@ class DemandCheck:
         return hi - lo > 1 and bool(np.ptp(self.rel[lo:hi]) > 2 * DEMAND_TOLERANCE_COUNTS)
 
     def at_poll(self, before: tuple[float, int], demand: float, after: tuple[float, int]) -> None:
-        """One reading: (time, program position) before, the position demand [counts], (time,
-        program position) after."""
-        self.checks += 1
+        """One reading: (time before it, program position), the position demand [counts],
+        (time after it, program position); the program position is checked against the time
+        now."""
         (t_a, pos_a), (t_b, pos_b) = before, after
         early = (t_a - self.t_acked) * self.fs_hz * (1 - RATE_TOLERANCE) - ENTRY_TOLERANCE
         late = (t_b - self.t_sent) * self.fs_hz * (1 + RATE_TOLERANCE) + ENTRY_TOLERANCE
@@ -95,23 +109,31 @@ class DemandCheck:
                 f"position {pos_a}..{pos_b} after {t_a - self.t_acked:.3f} s at "
                 f"{self.fs_hz:g} Hz (expected {max(early, 0):.0f}..{late:.0f})"
             )
-        seg = self.rel[max(pos_a - 1, 0) : min(pos_b + 1, len(self.rel))]
-        self._compare(demand, float(seg.min()), float(seg.max()), f"program position {pos_a}")
+        self.readings.append((pos_a, demand, pos_b))
 
-    def at_end(self, demand: float) -> None:
-        """The position demand [counts] after the program ended: the last entry."""
-        last = float(self.rel[-1])
-        self._compare(demand, last, last, "the end of the program")
-
-    def _compare(self, demand: float, lo: float, hi: float, where: str) -> None:
+    def finish(self, end_demand: float) -> float:
+        """The position demand [counts] after the end: the start demand [counts], checked
+        against where the axis stood and against every reading."""
+        d0 = end_demand - float(self.rel[-1])
         tol = DEMAND_TOLERANCE_COUNTS
-        if not self.d0 + lo - tol <= demand <= self.d0 + hi + tol:
+        if self.start_actual is not None and abs(d0 - self.start_actual) > tol + 1:
             raise DriveError(
-                f"the drive does not play the program table as sent: its position demand is "
-                f"{demand:.0f} counts at {where}, the table gives {self.d0 + lo:.0f}.."
-                f"{self.d0 + hi:.0f} from the start demand {self.d0:.0f}; remove "
+                f"the drive does not play the program table from where the axis stands: its "
+                f"demand ends at {end_demand:.0f} counts, {d0:.0f} before the table's last "
+                f"setpoint, the axis stood at {self.start_actual:.0f}; remove "
                 "objects.position_demand from the profile to record the demand instead"
             )
+        for pos_a, demand, pos_b in self.readings:
+            seg = self.rel[max(pos_a - 1, 0) : min(pos_b + 1, len(self.rel))]
+            if not d0 + float(seg.min()) - tol <= demand <= d0 + float(seg.max()) + tol:
+                raise DriveError(
+                    f"the drive does not play the program table as sent: its position demand "
+                    f"is {demand:.0f} counts at program position {pos_a}, the table gives "
+                    f"{d0 + float(seg.min()):.0f}..{d0 + float(seg.max()):.0f} from the start "
+                    f"demand {d0:.0f}; remove objects.position_demand from the profile to "
+                    "record the demand instead"
+                )
+        return d0
 
 
 def recorded_channels(drive: Drive, move: Move) -> tuple[RecorderChannel, ...]:
@@ -228,19 +250,22 @@ class TablePath:
         table.set_table_mode()
         if move.fresh:
             d.disable()
+        check = not self.demand_checked and d.has("position_demand")
+        start_actual = (
+            float(d.read("position_actual")) if check and d.has("position_actual") else None
+        )
         d.enable()
         self._hold(hold_s, label)
         t_sent = clock.now()
         table.start_program()
         t_acked = clock.now()
         rel = table.relative_demand(traj)
-        d0 = self._start_demand(rel) if d.has("position_demand") else None
-        check = None
-        if d0 is not None and not self.demand_checked:
-            check = DemandCheck(rel, d0, d.units.fs_hz, t_sent, t_acked)
-        self._wait(traj, label, ui, check)
-        if check is not None:
-            check.at_end(float(d.read("position_demand")))
+        demand_check = DemandCheck(rel, d.units.fs_hz, t_sent, t_acked, start_actual)
+        self._wait(traj, label, ui, demand_check if check else None)
+        d0 = None
+        if d.has("position_demand"):  # the drive holds the last setpoint now
+            end = float(d.read("position_demand"))
+            d0 = demand_check.finish(end) if check else end - float(rel[-1])
             self.demand_checked = True
         cb = ui.progress(f"upload {label}", n * table.sample_bytes(channels), "B")
         try:  # a recording past the program's end is due its samples after the start
@@ -250,15 +275,6 @@ class TablePath:
         if d0 is None:
             return complete(rec, move, None)
         return complete(rec, move, d0 + np.concatenate([rel, np.full(cut.tail, rel[-1])]))
-
-    def _start_demand(self, rel: FloatArray) -> float:
-        """The demand the drive started the program from [counts]: its position demand read
-        just after the start, less the setpoint of the entry it plays then (read after the
-        start, so that the time between enabling and starting is what it always was)."""
-        d = self.d
-        pos = int(d.read("program_position")) if d.has("program_position") else 0
-        demand = float(d.read("position_demand"))
-        return demand - float(rel[min(pos, len(rel) - 1)])
 
     def _hold(self, hold_s: float, label: str) -> None:
         """The leading standstill [s]: the drive holds its demand; the statusword is read every
@@ -336,5 +352,6 @@ class TablePath:
             before = (self.clock.now(), int(d.read("program_position")))
             if check.moving(before[1]):
                 demand = float(d.read("position_demand"))
-                check.at_poll(before, demand, (self.clock.now(), int(d.read("program_position"))))
+                pos_b = int(d.read("program_position"))
+                check.at_poll(before, demand, (self.clock.now(), pos_b))
         return False

@@ -53,7 +53,7 @@ def test_frames_delayed_within_the_timeout(tmp_path):
 
 # block transfers in a run: 1 program download, 2 recorder upload (test program),
 # 3 + 4 (validation without FF), 5 (with FF: the drive holds the move already); a retry is
-# the next ordinal
+# the next ordinal (a table download that failed goes on in pieces: one transfer each)
 @pytest.mark.parametrize(
     "ordinals,completes",
     [
@@ -61,8 +61,8 @@ def test_frames_delayed_within_the_timeout(tmp_path):
         ((2,), True),
         ((5,), True),
         ((1, 3, 5), True),
-        ((1, 2, 3), False),
-        ((2, 3, 4), False),
+        ((1, 2, 3), True),
+        ((2, 3, 4), True),
     ],
     ids=[
         "download-once",
@@ -78,14 +78,12 @@ def test_block_crc_corrupted(tmp_path, ordinals, completes):
     check_guarantees(
         out,
         "block transfer CRC corrupted once (restarted whole)"
-        if completes
-        else "block transfer CRC corrupted on every attempt",
+        if len(ordinals) == 1 or ordinals == (1, 3, 5)
+        else "block transfer CRC corrupted 3 times in a row (restarted; a table in pieces)",
     )
     # (a slow machine may time a transfer out and shift the ordinals: at least one was hit)
     assert 1 <= out.injected["crc"] <= len(ordinals)
     assert out.ok is completes, out.line
-    if not completes:
-        assert out.step == "excite" and "CRC" in out.line, out.line
 
 
 SILENT = {
