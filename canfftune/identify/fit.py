@@ -145,19 +145,23 @@ def choose_current(
     return current_loop_model(cmd, fs_hz, settings.current_loop_tau_s), "command-model"
 
 
-def _batch_cov(a: FloatArray, resid: FloatArray, r_inv: FloatArray, block: int) -> FloatArray:
-    """Covariance of the LS solution with correlated residuals: (AᵀA)⁻¹ Ω (AᵀA)⁻¹, Ω from sums
-    of the scores a_t*e_t over blocks of ``block`` rows (batch means)."""
-    g = a * resid[:, None]
-    n, p = g.shape
+def _batch_omega(a: FloatArray, resid: FloatArray, block: int) -> FloatArray:
+    """Ω of the LS covariance with correlated residuals, (AᵀA)⁻¹ Ω (AᵀA)⁻¹: from sums of the
+    scores a_t*e_t over blocks of ``block`` rows (batch means)."""
+    n, p = a.shape
     nb = n // block
     if nb >= 8:
-        sums = g[: nb * block].reshape(nb, block, p).sum(axis=1)
-        omega = sums.T @ sums * (n / (nb * block))
-    else:
-        omega = g.T @ g * block
-    ata_inv = r_inv @ r_inv.T
-    return np.asarray(ata_inv @ omega @ ata_inv)
+        m = nb * block
+        e = resid[:m].reshape(nb, block)
+        sums = np.column_stack(
+            [
+                np.einsum("kb,kb->k", np.ascontiguousarray(a[:m, j]).reshape(nb, block), e)
+                for j in range(p)
+            ]
+        )
+        return np.asarray(sums.T @ sums * (n / m))
+    g = a * resid[:, None]
+    return np.asarray(g.T @ g * block)
 
 
 def _check_plausible(a_mat: FloatArray, torque_nm: FloatArray, x: FloatArray, r2: float) -> None:
@@ -170,9 +174,10 @@ def _check_plausible(a_mat: FloatArray, torque_nm: FloatArray, x: FloatArray, r2
             "and velocity do not fit together; check units (rad/s, A), Kt, the current column "
             "and the time alignment"
         )
-    t_peak = float(np.max(np.abs(torque_nm)))
-    for name, col, value in zip(("J*a", "B*w", "Mf", "Ma"), a_mat.T, x, strict=True):
-        term = abs(float(value)) * float(np.max(np.abs(col)))
+    t_peak = max(float(torque_nm.max()), -float(torque_nm.min()))
+    peaks = np.maximum(a_mat.max(axis=0), -a_mat.min(axis=0))
+    for name, peak, value in zip(("J*a", "B*w", "Mf", "Ma"), peaks, x, strict=True):
+        term = abs(float(value)) * float(peak)
         if not term <= MAX_TERM_RATIO * t_peak:
             raise IdentificationError(
                 f"implausible fit: the {name} term reaches {term:.4g} N·m, more than "
@@ -283,31 +288,41 @@ class _Solution:
 
 
 def _solve(a_mat: FloatArray, b_vec: FloatArray, block: int) -> _Solution:
-    """QR least squares on column-scaled regressors (never the normal equations), with the
-    batch-means covariance over blocks of ``block`` rows."""
-    scale = np.sqrt(np.mean(a_mat**2, axis=0))
+    """QR least squares (never the normal equations): one Householder QR of [A | b] gives R
+    and Qᵀb without forming Q; the condition number is that of the column-scaled regressors
+    (R times the inverse column scales: scaling commutes with QR); with the batch-means
+    covariance over blocks of ``block`` rows."""
+    n = b_vec.size
+    scale = np.sqrt(np.einsum("ij,ij->j", a_mat, a_mat) / n)
     if np.any(scale == 0):
         raise IdentificationError(
             "a regressor is identically zero; the program does not excite "
             "the axis (no acceleration or no motion)"
         )
-    a_s = a_mat / scale
-    q, r = linalg.qr(a_s, mode="economic", check_finite=False)
-    diag = np.abs(np.diag(r))
-    cond = float(np.linalg.cond(r)) if diag.min() > 0 else math.inf
+    aug = np.empty((n, 5), order="F")
+    aug[:, :4] = a_mat
+    aug[:, 4] = b_vec
+    (geqrf,) = linalg.get_lapack_funcs(("geqrf",), (aug,))
+    packed = geqrf(aug, overwrite_a=True)[0]
+    r_aug = np.triu(packed[:5, :5])
+    r, qtb = r_aug[:4, :4], r_aug[:4, 4]
+    r_s = r / scale  # R of the scaled columns
+    diag = np.abs(np.diag(r_s))
+    cond = float(np.linalg.cond(r_s)) if diag.min() > 0 else math.inf
     if not cond < MAX_CONDITION:
         raise IdentificationError(
             f"ill-conditioned fit (condition number {cond:.3g} > {MAX_CONDITION:g}): the program "
             "does not separate inertia, viscous and Coulomb friction; vary speed and acceleration "
             "across segments"
         )
-    x_s = linalg.solve_triangular(r, q.T @ b_vec, check_finite=False)
-    x = x_s / scale
+    x = linalg.solve_triangular(r, qtb, check_finite=False)
     resid = b_vec - a_mat @ x
-    r_inv = linalg.solve_triangular(r, np.eye(4), check_finite=False)
-    cov_s = _batch_cov(a_s, resid, r_inv, block)
+    r_inv = linalg.solve_triangular(r_s, np.eye(4), check_finite=False)
+    ata_inv = r_inv @ r_inv.T  # of the scaled columns
+    omega = _batch_omega(a_mat, resid, block) / np.outer(scale, scale)  # scaled scores
+    cov_s = ata_inv @ omega @ ata_inv
     se = np.sqrt(np.maximum(np.diag(cov_s), 0.0)) / scale
-    ss_tot = float(np.sum((b_vec - b_vec.mean()) ** 2))
+    ss_tot = float(np.var(b_vec) * n)
     rss = float(resid @ resid)
     r2 = 1.0 - rss / ss_tot if ss_tot > 0 else 0.0
     return _Solution(x, se, r2, rss, cond)
@@ -350,9 +365,10 @@ def fit_axis(
     _check_excitation(c, s)
     keep = c.keep
     n_keep = int(keep.sum())
-    a_mat = np.column_stack(
-        [c.acceleration_rad_s2[keep], c.velocity_rad_s[keep], c.sign[keep], np.ones(n_keep)]
-    )
+    a_mat = np.empty((n_keep, 4), order="F")  # the regressors, one column each
+    for j, col in enumerate((c.acceleration_rad_s2, c.velocity_rad_s, c.sign)):
+        np.compress(keep, col, out=a_mat[:, j])
+    a_mat[:, 3] = 1.0
     b_vec = c.torque_nm[keep]
     sol = _solve(a_mat, b_vec, max(1, int(math.ceil(4.0 * fs_hz / s.cutoff_hz))))
     _check_signs(sol)
