@@ -23,6 +23,7 @@ from __future__ import annotations
 import collections
 import functools
 import queue
+import re
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -40,32 +41,43 @@ _TAIL_BITS = 13
 _CRC15_POLY = 0x4599
 
 
-def _crc15(bits: Sequence[int]) -> int:
+def _crc15_table() -> tuple[int, ...]:
+    """CRC-15 of every byte value fed into a zero register (MSB first)."""
+    table = []
+    for byte in range(256):
+        crc = byte << 7
+        for _ in range(8):
+            crc = ((crc << 1) ^ _CRC15_POLY) if crc & 0x4000 else (crc << 1)
+        table.append(crc & 0x7FFF)
+    return tuple(table)
+
+
+_CRC15 = _crc15_table()
+#: runs of four or more equal bits: only they can take a stuff bit
+_LONG_RUN = re.compile(r"0{4,}|1{4,}")
+
+
+def _crc15(value: int, nbits: int) -> int:
+    """CRC-15 of the ``nbits`` bits of ``value`` (MSB first), a byte at a time (leading zero
+    bits leave a zero register at zero, so the bits are padded to whole bytes in front)."""
     crc = 0
-    for b in bits:
-        nxt = b ^ ((crc >> 14) & 1)
-        crc = (crc << 1) & 0x7FFF
-        if nxt:
-            crc ^= _CRC15_POLY
+    for byte in value.to_bytes((nbits + 7) // 8, "big"):
+        crc = ((crc << 8) & 0x7FFF) ^ _CRC15[((crc >> 7) ^ byte) & 0xFF]
     return crc
 
 
-def _field(value: int, width: int) -> list[int]:
-    return [(value >> (width - 1 - i)) & 1 for i in range(width)]
-
-
-def _stuff_bits(bits: Sequence[int]) -> int:
-    """Stuff bits a transmitter inserts: one after every 5 equal bits (the stuff bit counts
-    towards the next run)."""
-    count, run, last = 0, 0, -1
-    for b in bits:
-        if b == last:
-            run += 1
-        else:
-            last, run = b, 1
-        if run == 5:
-            count += 1
-            last, run = 1 - b, 1  # the inserted complement starts a new run
+def _stuff_bits(bits: str) -> int:
+    """Stuff bits a transmitter inserts into ``bits`` ("0"/"1"): one after every 5 equal bits,
+    and the stuff bit counts towards the next run. A run of L equal bits that a stuff bit of its
+    value precedes (carry 1) takes (L + carry) // 5 of them, and hands a carry on when the last
+    one falls on its end; a run shorter than 4 can do neither."""
+    count, carry, end = 0, 0, -1
+    for m in _LONG_RUN.finditer(bits):
+        start, stop = m.span()
+        total = stop - start + (carry if start == end else 0)
+        count += total // 5
+        carry = 1 if total % 5 == 0 else 0
+        end = stop
     return count
 
 
@@ -86,17 +98,21 @@ def frame_bits(msg: can.Message) -> int:
 
 @functools.lru_cache(maxsize=65536)
 def _bits(arbitration_id: int, extended: bool, remote: bool, dlc: int, data: bytes) -> int:
-    """:func:`frame_bits` of one frame (cached: a stream repeats its frames)."""
+    """:func:`frame_bits` of one frame (cached: a stream repeats its frames). The bits from SOF
+    through the DLC and the data are one integer (SOF, IDE and r0 are the zero bits among
+    them)."""
     rtr = 1 if remote else 0
-    payload = [b for byte in data for b in _field(byte, 8)]
     if extended:
         ident = arbitration_id & 0x1FFFFFFF
-        head = [0, *_field(ident >> 18, 11), 1, 1, *_field(ident & 0x3FFFF, 18), rtr, 0, 0]
+        # SOF, base id, SRR = 1, IDE = 1, extension, RTR, r1, r0
+        head = (((((ident >> 18) << 2) | 0b11) << 18 | (ident & 0x3FFFF)) << 3) | (rtr << 2)
+        nbits = 39 + 8 * len(data)
     else:
-        head = [0, *_field(arbitration_id & 0x7FF, 11), rtr, 0, 0]
-    bits = head + _field(dlc, 4) + payload
-    bits += _field(_crc15(bits), 15)
-    return len(bits) + _stuff_bits(bits) + _TAIL_BITS
+        head = ((arbitration_id & 0x7FF) << 3) | (rtr << 2)  # SOF, id, RTR, IDE, r0
+        nbits = 19 + 8 * len(data)
+    value = (((head << 4) | dlc) << (8 * len(data))) | int.from_bytes(data, "big")
+    value = (value << 15) | _crc15(value, nbits)
+    return nbits + 15 + _stuff_bits(format(value, f"0{nbits + 15}b")) + _TAIL_BITS
 
 
 def _priority(msg: can.Message) -> tuple[int, int, int]:

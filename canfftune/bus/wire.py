@@ -18,7 +18,7 @@ from __future__ import annotations
 import functools
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,8 +33,7 @@ STUFF_RUN = 5
 BitMatrix = NDArray[np.uint8]
 
 
-@dataclass(frozen=True)
-class Frame:
+class Frame(NamedTuple):
     """One classical CAN frame as the wire sees it: identifier, 29-bit format, remote, the DLC
     and the data bytes (none for a remote frame)."""
 
