@@ -33,7 +33,7 @@ from canfftune.identify.gains import feedforward_gains
 from canfftune.planning.trajectory import Trajectory, concatenate
 from canfftune.workflow.analysis import fit_settings, identify_trace
 from canfftune.workflow.checks import plan_programs
-from canfftune.workflow.run import tracking_of
+from canfftune.workflow.tracking import tracking_of
 from canfftune_sim.axis import SimAxis
 from canfftune_sim.config import SimConfig, load_sim_config
 

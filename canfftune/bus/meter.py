@@ -4,8 +4,11 @@ time they take at the bus' bit rate (:mod:`.wire`), on any python-can bus.
 :class:`MeteredNetwork` is the canopen network every command opens (:func:`.network.network`):
 it counts each frame it sends (SDO requests, NMT, PDOs, SYNC) and each frame the bus delivers
 to it (a python-can listener on its notifier, :class:`BusMeter`); a periodic frame the adapter
-sends by itself (``send_periodic``) is counted once per period it ran. The frames are kept
-compactly and measured in batches::
+sends by itself (``send_periodic``) is counted once per period it ran. This is the one count of
+the tool's frames: the guest network (:class:`~.guest.GuestNetwork`) is a metered network too,
+and its bus log (:mod:`.buslog`) only writes the frames (through :meth:`MeteredNetwork.sending`
+and its own listener), it does not count them. The frames are kept compactly and measured in
+batches::
 
     with network(cfg) as net:
         ...
@@ -77,8 +80,10 @@ class BusMeter(can.Listener):
         self._periodic: list[_Periodic] = []
 
     def on_message_received(self, msg: can.Message) -> None:
-        """A frame the bus delivered."""
-        self.count(msg)
+        """A frame the bus delivered; not the echo of the tool's own frame (``is_rx`` False,
+        with ``receive_own_messages``): that was counted when it was sent."""
+        if msg.is_rx and not msg.is_error_frame:
+            self.count(msg)
 
     def count(self, msg: can.Message) -> None:
         """One frame on the wire (sent or received)."""
@@ -138,16 +143,24 @@ class MeteredNetwork(canopen.Network):
         cast(list[can.Listener], self.listeners).append(self.meter)  # the notifier's
 
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
-        """Send one frame (canopen's) and count it."""
-        super().send_message(can_id, data, remote)
-        self.meter.count(
-            can.Message(
-                arbitration_id=can_id,
-                is_extended_id=can_id > 0x7FF,
-                data=data,
-                is_remote_frame=remote,
-            )
+        """Send one frame (as canopen's network does) and count it."""
+        if not self.bus:
+            raise RuntimeError("Not connected to CAN bus")
+        msg = can.Message(
+            is_extended_id=can_id > 0x7FF,
+            arbitration_id=can_id,
+            data=bytes(data),
+            is_remote_frame=remote,
         )
+        with self.send_lock:
+            self.sending(msg)
+            self.bus.send(msg)
+        self.meter.count(msg)
+        self.check()
+
+    def sending(self, msg: can.Message) -> None:
+        """Called with every frame just before it goes to the adapter (under the send lock):
+        a subclass' bus log writes it here."""
 
     def send_periodic(
         self, can_id: int, data: bytes, period: float, remote: bool = False

@@ -89,8 +89,8 @@ class SdoClient:
     """The SDO channel to one node with the exchange policy of the module docstring.
 
     ``timeout_s`` [s] is how long one request waits for its answer, ``retries`` how often a lost
-    exchange is repeated; ``guard`` is called before and after every exchange (the drive raises
-    there once the node has reset).
+    exchange is repeated; ``guard`` is called before every try and after every exchange (the drive
+    raises there once the node has reset, or one of its watches has an alarm).
     """
 
     def __init__(
@@ -135,12 +135,12 @@ class SdoClient:
         False (it did not: send again), None (cannot tell: give up with DriveTimeout).
         ``attempts``: how often an idempotent exchange is tried (default ``retries + 1``).
         """
-        if self.guard is not None:
-            self.guard()
         tries = self.retries + 1 if attempts is None else attempts
         attempts = tries if (idempotent or took_effect is not None) else 1
         for attempt in range(attempts):
             last = attempt + 1 == attempts
+            if self.guard is not None:  # also between tries: a lost heartbeat stops a retry
+                self.guard()
             try:
                 self._send_abort()
                 out = _once(fn, cleanup)

@@ -6,7 +6,7 @@ from rich.table import Table
 
 from ..drive.units import Gains
 from ..identify.fit import PARAMETER_UNITS, Identification
-from ..workflow.run import Tracking
+from ..workflow.tracking import Tracking
 
 _LABELS = ("J  inertia", "B  viscous friction", "Mf Coulomb friction", "Ma constant torque")
 

@@ -50,7 +50,9 @@ def sim(
 
     def ready(description: str) -> None:
         """The sim says it is up."""
-        err_console.print(f"{description} (from {profile_path}); Ctrl-C stops it", highlight=False)
+        err_console.print(
+            f"{description} (from {profile_path}); Ctrl-C stops it", highlight=False, markup=False
+        )
 
     try:
         serve(

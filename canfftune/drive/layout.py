@@ -111,6 +111,28 @@ class Layout:
         return out
 
 
+def logged_layout(
+    profile: Profile, channels: Sequence[RecorderChannel], codes: Mapping[RecorderChannel, int]
+) -> Layout:
+    """The layout of a recording of ``channels`` from the format codes written to the
+    recorder's format objects (``codes``, e.g. read back from a bus log; a channel without a
+    code has the format :func:`plan_layout` chooses). DriveError for a code the profile's
+    recorder does not have."""
+    planned = plan_layout(profile, channels)
+    kinds = {code: kind for kind, code in profile.recorder.formats.items()}
+    formats = []
+    for c, f in zip(planned.channels, planned.formats, strict=True):
+        code = codes.get(c)
+        if code is None:
+            formats.append(f)
+            continue
+        if code & 0xFF not in kinds:
+            known = dict(profile.recorder.formats)
+            raise DriveError(f"format code 0x{code:X} of {c}: not one of the recorder's {known}")
+        formats.append(ChannelFormat(kinds[code & 0xFF], code >> 8))
+    return Layout(planned.channels, tuple(formats))
+
+
 def channel_range(profile: Profile, channel: RecorderChannel) -> float | None:
     """The range (±, drive units) an integer format of ``channel`` must hold: the profile's
     velocity or current limit times :data:`RANGE_MARGIN`; None for positions and the error."""

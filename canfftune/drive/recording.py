@@ -7,8 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..config.profile import RecorderFormat
 from ..errors import DriveError
 from ..traces.trace import Trace, make_trace
+from .layout import Layout
 from .units import DriveUnits, FloatArray
 
 #: recorded channel -> trace column, for the currents and positions
@@ -20,10 +22,30 @@ _POSITIONS = (("position_actual", "position_rad"), ("position_demand", "position
 class Recording:
     """What a motion path recorded, in drive units: one column per recorded channel name
     (positions in counts, velocity in the recorder's unit, currents in current counts),
-    sampled at ``fs_hz`` [Hz]."""
+    sampled at ``fs_hz`` [Hz]; ``valid`` (1/0 per sample, None: all valid) marks the samples a
+    motion path could not attribute or that a host glitch touched."""
 
     fs_hz: float
     channels: Mapping[str, FloatArray]
+    valid: FloatArray | None = None
+
+
+def decode_recording(layout: Layout, fs_hz: float, data: bytes) -> Recording:
+    """The recorder's data bytes in ``layout`` (:mod:`.layout`: the channels in bit order, how
+    the recorder interleaves them, each in its format) as a :class:`Recording` at ``fs_hz``
+    [Hz]; DriveError if the bytes are not whole samples or a sample was clipped."""
+    n = layout.sample_bytes
+    if not layout.channels or len(data) % n:
+        raise DriveError(
+            f"recorder data is {len(data)} bytes: not whole samples of "
+            f"{len(layout.channels)} channels ({n} bytes each)"
+        )
+    return Recording(fs_hz, layout.decode(data, len(data) // n))
+
+
+def channels_of(fmt: RecorderFormat, mask: int) -> tuple[str, ...]:
+    """The recorder channels whose bits ``mask`` sets (the recorder's channel object)."""
+    return tuple(name for name, bit in fmt.bits.items() if mask >> bit & 1)
 
 
 def to_trace(rec: Recording, units: DriveUnits, metadata: Mapping[str, str]) -> Trace:
@@ -54,4 +76,11 @@ def to_trace(rec: Recording, units: DriveUnits, metadata: Mapping[str, str]) -> 
     if not any(k in cols for k in ("current_a", "current_cmd_a")):
         cols["current_cmd_a"] = np.zeros(n)  # a trace needs a current column
     meta = {"kt_nm_per_a": repr(units.kt_nm_per_a), "fs_hz": repr(fs), **metadata}
-    return make_trace(cols, meta, "recording")
+    return make_trace({**cols, **_valid_column(rec)}, meta, "recording")
+
+
+def _valid_column(rec: Recording) -> dict[str, FloatArray]:
+    """The trace's ``valid`` column, if the recording marks samples."""
+    if rec.valid is None:
+        return {}
+    return {"valid": np.asarray(rec.valid, dtype=np.float64)}

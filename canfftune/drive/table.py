@@ -23,7 +23,7 @@ from ..errors import BusError, DriveError, SafetyLimitError, SdoAbort
 from ..planning.trajectory import Trajectory
 from .drive import Drive
 from .layout import ChannelFormat, Layout, plan_layout
-from .recording import Recording
+from .recording import Recording, decode_recording
 from .units import FloatArray
 
 #: a table written in pieces: about two sub-blocks of a block download each, whole entries
@@ -256,4 +256,4 @@ class ProgramTable:
                 f"recorder data is {len(data)} bytes, {count} samples of "
                 f"{len(layout.channels)} channels ({layout.sample_bytes} bytes each) are {size}"
             )
-        return Recording(self.d.units.fs_hz, layout.decode(data, count))
+        return decode_recording(layout, self.d.units.fs_hz, data)
