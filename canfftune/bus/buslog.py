@@ -47,13 +47,13 @@ def check_log_name(path: Path) -> None:
 
 class BusLog(can.Listener):
     """A log file of every frame (module docstring); thread-safe (the notifier writes what is
-    received, the tool's threads what they send). Counts the frames written."""
+    received, the tool's threads what they send). It writes, it does not count: the network's
+    meter (:mod:`.meter`) is the one count of the tool's frames."""
 
     def __init__(self, path: Path, stamp: Callable[[], float] = time.time) -> None:
         check_log_name(path)
         self.path = path
         self.stamp = stamp
-        self.frames = 0
         #: the COB-IDs whose echo is logged (module docstring)
         self.echoed: set[int] = set()
         #: why the log stopped early (None: it did not)
@@ -81,7 +81,6 @@ class BusLog(can.Listener):
                 return
             try:
                 self._writer.on_message_received(msg)
-                self.frames += 1
             except Exception as err:  # noqa: BLE001 - a log must never stop the run
                 self.error = f"{type(err).__name__}: {err}"
                 writer, self._writer = self._writer, None

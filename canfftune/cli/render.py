@@ -10,7 +10,8 @@ from rich.table import Table
 from ..drive.units import Gains
 from ..identify.fit import PARAMETER_UNITS, Identification
 from ..identify.trust import Check
-from ..workflow.validation import MIN_SHARE, Proof, Tracking
+from ..workflow.tracking import Tracking
+from ..workflow.validation import MIN_SHARE, Proof
 
 _LABELS = ("J  inertia", "B  viscous friction", "Mf Coulomb friction", "Ma constant torque")
 

@@ -195,7 +195,7 @@ def _run_axis(
     out: Path,
 ) -> tuple[TuneResult, dict[str, Any]]:
     """The run on the bus (or the simulated one) as a guest: its result and the bus' part of
-    the report."""
+    the report (the guest session and the run's bus use: frames, payload, wire time)."""
     confirm = None if (flags.sim or flags.yes) else ask
     with contextlib.ExitStack() as stack:
         own = profile.drive.motion == "csp"  # the CSP path times its frames by their echo
@@ -209,6 +209,7 @@ def _run_axis(
             )
             cfg, clock = sim.config, sim.clock
         cfg = dataclasses.replace(cfg, receive_own_messages=own)
+        bitrate = cfg.resolved_bitrate()
         net, session = stack.enter_context(
             open_guest(
                 cfg,
@@ -228,16 +229,17 @@ def _run_axis(
             clock=clock,
             guest=session,
             store_subindex=guest.store_subindex,
-            bitrate_bit_s=cfg.resolved_bitrate(),
+            bitrate_bit_s=bitrate,
             refine=flags.refine,
         )
         try:
             ui = RichReporter()
             session.open(ui)
             res = Run(Drive(net, profile, clock=clock), opts, ui, confirm).execute()
+            use = net.meter.use(bitrate)  # every frame of the run, at its bit rate
         finally:
             interrupts.settle()  # what is left is reporting: print it whole
-        return res, session.as_dict()
+        return res, session.as_dict() | use.as_dict()
 
 
 def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool) -> None:

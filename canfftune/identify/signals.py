@@ -10,6 +10,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage, signal
 
+from ..errors import IdentificationError
+
 FloatArray = NDArray[np.float64]
 
 
@@ -67,3 +69,26 @@ def keep_mask(
             slow.astype(np.uint8), size=2 * guard_samples + 1, mode="constant", cval=0
         ).astype(bool)
     return np.asarray(~slow)
+
+
+def bridge_invalid(x: FloatArray, valid: NDArray[np.bool_] | None) -> FloatArray:
+    """``x`` with its invalid samples (``valid`` False) replaced by the straight line between
+    the valid ones around them (the filter then sees no step; the fit leaves them out)."""
+    x = np.asarray(x, dtype=np.float64)
+    if valid is None or bool(np.all(valid)) or not np.any(valid):
+        return x
+    k = np.arange(x.size, dtype=np.float64)
+    return np.asarray(np.interp(k, k[valid], x[valid]), dtype=np.float64)
+
+
+def valid_mask(valid: FloatArray | NDArray[np.bool_] | None) -> NDArray[np.bool_] | None:
+    """The samples a ``valid`` column (0/1 or bool) keeps (None: all); IdentificationError if
+    fewer than two."""
+    if valid is None:
+        return None
+    ok = np.asarray(valid, dtype=np.float64) > 0.5
+    if ok.all():
+        return None
+    if int(ok.sum()) < 2:
+        raise IdentificationError("no sample of the trace is valid (its valid column is 0)")
+    return np.asarray(ok)

@@ -48,8 +48,9 @@ from .backup import backup_document
 from .checks import check_gains, check_validation_current, describe_program, plan_programs
 from .rollback import UNTOUCHED, Left, Rollback
 from .storing import save, store_request
-from .tuning import IDENT_CHANNELS, VALIDATION_CHANNELS, Step, TuneOptions, TuneResult
-from .validation import Proof, Prover, Tracking, fit_loop, refusal, tracking_of
+from .tracking import Tracking, tracking_of
+from .tuning import FIT_CHANNELS, IDENT_CHANNELS, VALIDATION_CHANNELS, Step, TuneOptions, TuneResult
+from .validation import Proof, Prover, fit_loop, refusal
 
 __all__ = ["Run", "Step", "TuneOptions", "TuneResult"]
 
@@ -240,7 +241,8 @@ class Run:
             self.ui.step("setting the heartbeat supervision for the run (0x1016, 0x1017, 0x6007)")
             self.guard.start()
         self.path.gains.write({n: 0.0 for n in self.backup or {}})
-        rec = self.path.play(Move(program, IDENT_CHANNELS, "test program"), self.ui)
+        move = Move(program, IDENT_CHANNELS, "test program", needed=FIT_CHANNELS)
+        rec = self.path.play(move, self.ui)
         self.d.disable()  # no torque while the tool computes
         return rec
 

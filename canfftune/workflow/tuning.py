@@ -15,7 +15,8 @@ from ..config.objects import RecorderChannel
 from ..motion.table import Polling
 from .analysis import Outcome
 from .guest import GuestSession
-from .validation import Proof, Tracking
+from .tracking import Tracking
+from .validation import Proof
 
 IDENT_CHANNELS: tuple[RecorderChannel, ...] = (
     "position_demand",
@@ -25,6 +26,9 @@ IDENT_CHANNELS: tuple[RecorderChannel, ...] = (
     "current_actual",
 )
 VALIDATION_CHANNELS: tuple[RecorderChannel, ...] = ("position_demand", "position_actual")
+#: of the identification's channels, what the fit and the loop response use (a motion path may
+#: leave out the others, e.g. the demand it knows)
+FIT_CHANNELS: tuple[RecorderChannel, ...] = IDENT_CHANNELS[1:]
 
 
 class Step(enum.StrEnum):
