@@ -37,7 +37,7 @@ from ..identify.signals import current_loop_model
 from ..identify.trust import Check
 from ..traces.trace import Trace
 from .analysis import Outcome
-from .tracking import undisturbed
+from .tracking import tracking_of, undisturbed
 
 #: a validation must cut the peak error at least this share as much as predicted
 MIN_SHARE = 0.5
@@ -242,10 +242,8 @@ class Prover:
 
     def add(self, rec: Recording, params: Params, gains: dict[str, float | int]) -> Trial:
         """Assess one validation with feedforward (``rec``, drive units) and keep it."""
-        demand = rec.channels["position_demand"]
-        err = demand - rec.channels["position_actual"]
+        err = rec.channels["position_demand"] - rec.channels["position_actual"]
         self.basis = self.basis.at(rec.fs_hz, err.size)
-        start = self._window(demand != demand[0])
         e_rad = self.units.position_rad(err)
         corr = None
         rows = linear_rows(
@@ -258,17 +256,8 @@ class Prover:
             rows = rows & ok
         if self.loop.response.fs_hz == rec.fs_hz:
             corr = correction(e_rad, self.basis, params, self.loop.response, rows)
-        tail = err[start:] if ok is None else err[start:][ok[start:]]
-        if tail.size == 0:
-            raise ValidationError("every sample of the validation move was hit by a host glitch")
-        trial = Trial(
-            params,
-            dict(gains),
-            float(np.max(np.abs(tail))),
-            float(np.sqrt(np.mean(tail**2))),
-            self.predicted_peak_counts(params),
-            corr,
-        )
+        peak, rms = tracking_of(rec)
+        trial = Trial(params, dict(gains), peak, rms, self.predicted_peak_counts(params), corr)
         self.trials.append(trial)
         return trial
 

@@ -97,6 +97,19 @@ def plc(session: SimSession) -> can.BusABC:
     return session.world.host_bus()
 
 
+def plc_sync(period_s: float) -> Callable[[SimSession], None]:
+    """A session set-up: the PLC sends SYNC (0x080) every ``period_s`` [s], and the wire keeps
+    its frames."""
+
+    def setup(session: SimSession) -> None:
+        plc(session).send_periodic(
+            can.Message(arbitration_id=0x80, data=b"", is_extended_id=False), period_s
+        )
+        session.world.wire.start_frames()
+
+    return setup
+
+
 def tune(*args: Any) -> Result:
     """``canfftune tune --sim ARGS --json`` in this process."""
     return CliRunner().invoke(main, ["tune", "--sim", *map(str, args), "--json"])

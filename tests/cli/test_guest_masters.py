@@ -13,7 +13,7 @@ from pathlib import Path
 import can
 import pytest
 
-from .guest_helpers import error_line, fast_profile, patched_sessions, plc, tune
+from .guest_helpers import error_line, fast_profile, patched_sessions, plc, plc_sync, tune
 
 CSP = "profiles/paper-axis-csp.toml"
 
@@ -79,18 +79,8 @@ def test_csp_nmt_goes_to_the_drive_only(tmp_path, monkeypatch):
     assert not [r for r in made[0].drives[1].requests if r[0] in ("read", "write")]
 
 
-def _plc_sync(period_s: float):
-    def setup(session):
-        plc(session).send_periodic(
-            can.Message(arbitration_id=0x80, data=b"", is_extended_id=False), period_s
-        )
-        session.world.wire.start_frames()
-
-    return setup
-
-
 def test_another_sync_producer_is_refused_before_anything_is_sent(tmp_path, monkeypatch):
-    made = patched_sessions(monkeypatch, setup=_plc_sync(0.004))
+    made = patched_sessions(monkeypatch, setup=plc_sync(0.004))
     r = tune("--profile", CSP, "--dry-run", "--out", tmp_path)
     assert r.exit_code == 1
     assert error_line(r.stderr) == (
@@ -101,7 +91,7 @@ def test_another_sync_producer_is_refused_before_anything_is_sent(tmp_path, monk
 
 
 def test_sync_external_uses_the_sync_that_is_there(tmp_path, monkeypatch):
-    patched_sessions(monkeypatch, setup=_plc_sync(0.002))  # the profile's csp.cycle_hz
+    patched_sessions(monkeypatch, setup=plc_sync(0.002))  # the profile's csp.cycle_hz
     r = tune("--profile", CSP, "--dry-run", "--sync", "external", "--out", tmp_path)
     assert r.exit_code == 0, r.stderr
     bus = json.loads(r.stdout)["bus"]

@@ -6,28 +6,17 @@ from __future__ import annotations
 
 import json
 
-import can
 import pytest
 
 from canfftune_sim.faults import At, Emcy, FaultPlan
 
-from ..cli.guest_helpers import error_line, patched_sessions, plc, tune
+from ..cli.guest_helpers import error_line, patched_sessions, plc_sync, tune
 
 CSP = "profiles/paper-axis-csp.toml"
 
 
-def _plc_sync(period_s: float):
-    def setup(session):
-        plc(session).send_periodic(
-            can.Message(arbitration_id=0x80, data=b"", is_extended_id=False), period_s
-        )
-        session.world.wire.start_frames()
-
-    return setup
-
-
 def test_sync_external_paces_the_stream_on_the_machine_sync(tmp_path, monkeypatch):
-    made = patched_sessions(monkeypatch, setup=_plc_sync(0.002))
+    made = patched_sessions(monkeypatch, setup=plc_sync(0.002))
     r = tune("--profile", CSP, "--sync", "external", "--out", tmp_path)
     assert r.exit_code == 0, r.stderr
     doc = json.loads(r.stdout)
@@ -41,7 +30,7 @@ def test_sync_external_paces_the_stream_on_the_machine_sync(tmp_path, monkeypatc
 
 
 def test_sync_external_at_another_rate_is_refused_before_motion(tmp_path, monkeypatch):
-    made = patched_sessions(monkeypatch, setup=_plc_sync(0.004))
+    made = patched_sessions(monkeypatch, setup=plc_sync(0.004))
     r = tune("--profile", CSP, "--sync", "external", "--out", tmp_path)
     assert r.exit_code == 1
     assert error_line(r.stderr).startswith(

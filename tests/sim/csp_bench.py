@@ -52,6 +52,11 @@ class Listener:
     def frames(self, can_id: int) -> list[can.Message]:
         return [m for m in self.got if m.arbitration_id == can_id]
 
+    def take(self) -> list[can.Message]:
+        """The frames seen since the last call."""
+        out, self.got = self.got, []
+        return out
+
 
 @dataclasses.dataclass
 class Tick:

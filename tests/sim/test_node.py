@@ -27,31 +27,12 @@ from canfftune_sim.node import EDS_PATH, SAVE_SIGNATURE, SimDrive
 from canfftune_sim.options import DriveOptions
 from canfftune_sim.world import World
 
+from .csp_bench import Listener
+
 PROFILE = Path(__file__).resolve().parents[2] / "profiles" / "paper-axis.toml"
 CONFIG = load_sim_config(PROFILE)
 NODE_ID = CONFIG.node_id
 LSB = CONFIG.program_lsb_per_count
-
-
-class Listener:
-    """A passive node on the World that keeps every frame it sees."""
-
-    def __init__(self, world: World) -> None:
-        self.got: list[can.Message] = []
-        world.attach(self, "listener")
-
-    def next_wakeup(self) -> float:
-        return float("inf")
-
-    def wake(self) -> None:
-        pass
-
-    def on_frame(self, msg: can.Message) -> None:
-        self.got.append(msg)
-
-    def take(self) -> list[can.Message]:
-        out, self.got = self.got, []
-        return out
 
 
 @dataclasses.dataclass
