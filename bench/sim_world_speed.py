@@ -14,9 +14,11 @@ Prints wall time, factor faster than real time and loop cycles per second. Best 
 
 from __future__ import annotations
 
+import contextlib
 import struct
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import canopen
@@ -50,76 +52,73 @@ def _map(sdo: canopen.sdo.SdoClient, com: int, mapping: int, cob: int, entries: 
     _dl(sdo, com, 1, "I", cob)
 
 
+@contextlib.contextmanager
+def _client(s: SimSession) -> Iterator[tuple[canopen.Network, canopen.RemoteNode]]:
+    """A canopen client of node 1 on the session's host bus, disconnected on exit."""
+    net = canopen.Network(s.world.host_bus())
+    net.NOTIFIER_CYCLE = 0.05
+    net.connect()
+    try:
+        node = canopen.RemoteNode(1, s.drive.node.object_dictionary)
+        net.add_node(node)
+        node.sdo.RESPONSE_TIMEOUT = 2.0
+        yield net, node
+    finally:
+        net.disconnect()
+
+
 def csp_run(targets: np.ndarray, timing: str) -> tuple[float, int, int, float]:
     """Wall time, loop ticks, TPDOs received, bus load of one streamed run."""
-    with SimSession.from_profile(CSP, timing=timing) as s:
-        net = canopen.Network(s.world.host_bus())
-        net.NOTIFIER_CYCLE = 0.05
-        net.connect()
-        try:
-            node = canopen.RemoteNode(1, s.drive.node.object_dictionary)
-            net.add_node(node)
-            node.sdo.RESPONSE_TIMEOUT = 2.0
-            sdo = node.sdo
-            _map(sdo, 0x1400, 0x1600, 0x201, [0x607A0020])
-            _map(sdo, 0x1800, 0x1A00, 0x181, [0x60640020, 0x60770010])
-            _map(sdo, 0x1801, 0x1A01, 0x281, [0x60410010])
-            _dl(sdo, 0x60C2, 1, "B", 2)
-            _dl(sdo, 0x60C2, 2, "b", -3)
-            _dl(sdo, 0x6060, 0, "b", 8)
-            node.nmt.state = "OPERATIONAL"
-            s.clock.sleep(0.01)
-            for cw in (0x06, 0x07, 0x0F):
-                _dl(sdo, 0x6040, 0, "H", cw)
-            p0 = struct.unpack("<i", sdo.upload(0x6064, 0))[0]
-            got: list[bytes] = []
-            net.subscribe(0x181, lambda cob, data, ts: got.append(bytes(data)))
-            ticks0 = s.drive.clock.index
-            t0 = s.clock.now() + 0.01
-            wall0 = time.perf_counter()
-            for k, target in enumerate(targets):
-                s.clock.sleep_until(t0 + k * P - 3e-4)
-                net.send_message(0x201, struct.pack("<i", p0 + int(target)))
-                s.clock.sleep_until(t0 + k * P)
-                net.send_message(0x80, b"")
-            s.clock.sleep(0.01)
-            wall = time.perf_counter() - wall0
-            return wall, s.drive.clock.index - ticks0, len(got), s.bus_stats()["load"]
-        finally:
-            net.disconnect()
+    with SimSession.from_profile(CSP, timing=timing) as s, _client(s) as (net, node):
+        sdo = node.sdo
+        _map(sdo, 0x1400, 0x1600, 0x201, [0x607A0020])
+        _map(sdo, 0x1800, 0x1A00, 0x181, [0x60640020, 0x60770010])
+        _map(sdo, 0x1801, 0x1A01, 0x281, [0x60410010])
+        _dl(sdo, 0x60C2, 1, "B", 2)
+        _dl(sdo, 0x60C2, 2, "b", -3)
+        _dl(sdo, 0x6060, 0, "b", 8)
+        node.nmt.state = "OPERATIONAL"
+        s.clock.sleep(0.01)
+        for cw in (0x06, 0x07, 0x0F):
+            _dl(sdo, 0x6040, 0, "H", cw)
+        p0 = struct.unpack("<i", sdo.upload(0x6064, 0))[0]
+        got: list[bytes] = []
+        net.subscribe(0x181, lambda cob, data, ts: got.append(bytes(data)))
+        ticks0 = s.drive.clock.index
+        t0 = s.clock.now() + 0.01
+        wall0 = time.perf_counter()
+        for k, target in enumerate(targets):
+            s.clock.sleep_until(t0 + k * P - 3e-4)
+            net.send_message(0x201, struct.pack("<i", p0 + int(target)))
+            s.clock.sleep_until(t0 + k * P)
+            net.send_message(0x80, b"")
+        s.clock.sleep(0.01)
+        wall = time.perf_counter() - wall0
+        return wall, s.drive.clock.index - ticks0, len(got), s.bus_stats()["load"]
 
 
 def table_run(table: np.ndarray) -> tuple[tuple[float, float, float, float], bytes]:
     """Wall times of the download, the play, the upload; world time of the transfers; and the
     recording."""
-    with SimSession.from_profile(TABLE) as s:
-        net = canopen.Network(s.world.host_bus())
-        net.NOTIFIER_CYCLE = 0.05
-        net.connect()
-        try:
-            node = canopen.RemoteNode(1, s.drive.node.object_dictionary)
-            net.add_node(node)
-            node.sdo.RESPONSE_TIMEOUT = 2.0
-            wall0, world0 = time.perf_counter(), s.clock.now()
-            data = table.astype("<i4").tobytes()
-            with node.sdo.open(0x2010, 0, "wb", block_transfer=True, size=len(data)) as f:
-                f.write(data)
-            wall1, world1 = time.perf_counter(), s.clock.now()
-            for sub, fmt, value in ((1, "B", 0x1F), (2, "I", len(table)), (3, "B", 1), (4, "B", 1)):
-                _dl(node.sdo, 0x2020, sub, fmt, value)
-            for cw in (0x06, 0x07, 0x0F):
-                _dl(node.sdo, 0x6040, 0, "H", cw)
-            s.clock.sleep(0.002)
-            _dl(node.sdo, 0x2011, 1, "B", 1)
-            s.clock.sleep(len(table) / 2500.0 + 0.01)
-            wall2, world2 = time.perf_counter(), s.clock.now()
-            with node.sdo.open(0x2021, 0, "rb", block_transfer=True) as f:
-                rec = f.read()
-            wall3, world3 = time.perf_counter(), s.clock.now()
-            walls = (wall1 - wall0, wall2 - wall1, wall3 - wall2)
-            return (*walls, (world1 - world0) + (world3 - world2)), rec
-        finally:
-            net.disconnect()
+    with SimSession.from_profile(TABLE) as s, _client(s) as (_, node):
+        wall0, world0 = time.perf_counter(), s.clock.now()
+        data = table.astype("<i4").tobytes()
+        with node.sdo.open(0x2010, 0, "wb", block_transfer=True, size=len(data)) as f:
+            f.write(data)
+        wall1, world1 = time.perf_counter(), s.clock.now()
+        for sub, fmt, value in ((1, "B", 0x1F), (2, "I", len(table)), (3, "B", 1), (4, "B", 1)):
+            _dl(node.sdo, 0x2020, sub, fmt, value)
+        for cw in (0x06, 0x07, 0x0F):
+            _dl(node.sdo, 0x6040, 0, "H", cw)
+        s.clock.sleep(0.002)
+        _dl(node.sdo, 0x2011, 1, "B", 1)
+        s.clock.sleep(len(table) / 2500.0 + 0.01)
+        wall2, world2 = time.perf_counter(), s.clock.now()
+        with node.sdo.open(0x2021, 0, "rb", block_transfer=True) as f:
+            rec = f.read()
+        wall3, world3 = time.perf_counter(), s.clock.now()
+        walls = (wall1 - wall0, wall2 - wall1, wall3 - wall2)
+        return (*walls, (world1 - world0) + (world3 - world2)), rec
 
 
 def main() -> None:
