@@ -354,13 +354,18 @@ class HostClock:
     """The host's clock on a :class:`World`: what the tool paces with.
 
     ``now()`` [s] is the world's time. ``sleep_until(t)``: virtual mode runs the world to ``t``
-    plus the host timing model's wake-up lateness, then waits until every host bus' receive
-    thread has dispatched the frames delivered so far; realtime mode sleeps (busy-waiting the
-    last :attr:`SPIN_S`).
+    plus the host timing model's wake-up lateness in steps of at most :attr:`STEP_S`, after
+    each waiting until every host bus' receive thread has dispatched the frames delivered so
+    far (another host thread that reads ``now()`` during a long sleep, e.g. one axis of a
+    machine while another waits for its move, never sees the time more than a step ahead of
+    the frames it was given: a drive's heartbeat does not look lost); realtime mode sleeps
+    (busy-waiting the last :attr:`SPIN_S`).
     """
 
     #: realtime: the last part of a sleep is a busy-wait [s]
     SPIN_S = 0.001
+    #: virtual: a sleep runs the world in steps of at most this much [s] (class docstring)
+    STEP_S = 0.01
 
     def __init__(self, world: World) -> None:
         self.world = world
@@ -397,9 +402,12 @@ class HostClock:
                 if left <= 0:
                     return
                 time.sleep(left - self.SPIN_S if left > self.SPIN_S else 0)
-        late = w.timing.wake_lateness_s(w.now)
-        w.run_until(max(t, w.now) + late)
-        self.drain()
+        end = max(t, w.now) + w.timing.wake_lateness_s(w.now)
+        while True:
+            w.run_until(min(end, w.now + self.STEP_S))
+            self.drain()
+            if w.now >= end:
+                return
 
     def sleep(self, dt_s: float) -> None:
         """``sleep_until(now() + dt_s)``."""

@@ -11,12 +11,14 @@ before anything reaches the bus, a frame addressed to a node that is not one of 
   to a drive; an SDO answer (0x580 + id) or an EMCY (0x080 + id) is never sent;
 - a heartbeat (0x700 + id, a data frame) only with the tool's own node id.
 
-SYNC, TIME and PDO frames name no node and pass. Every frame sent is also written to the bus
-log (:mod:`.buslog`), and every frame received goes to the log and the watch through the
-notifier. The tool's heartbeat (:meth:`GuestNetwork.start_heartbeat`) is a cyclic task of the
-adapter (``bus.send_periodic``: the kernel's on SocketCAN, the World's on the simulated bus), so
-it goes on if the tool's process stalls and stops with it; where the adapter's task could
-outlive the process (python-can-remote: the hub sends it) it is a thread of the tool instead.
+SYNC, TIME and PDO frames name no node and pass. It is a metered network
+(:class:`~.meter.MeteredNetwork`: ``net.meter`` counts every frame sent and received, the one
+count of the run's bus use); every frame sent is also written to the bus log (:mod:`.buslog`),
+and every frame received goes to the log and the watch through the notifier. The tool's
+heartbeat (:meth:`GuestNetwork.start_heartbeat`) is a cyclic task of the adapter
+(``bus.send_periodic``: the kernel's on SocketCAN, the World's on the simulated bus), so it
+goes on if the tool's process stalls and stops with it; where the adapter's task could outlive
+the process (python-can-remote: the hub sends it) it is a thread of the tool instead.
 """
 
 from __future__ import annotations
@@ -34,6 +36,9 @@ from canopen.network import MessageListener
 
 from ..errors import BusError
 from .buslog import BusLog
+from .clock import MONOTONIC, Clock
+from .echo import EchoMarker, echoes_unmarked
+from .meter import MeteredNetwork
 from .network import NOTIFIER_CYCLE_S, BusConfig, open_bus
 from .watch import BusWatch
 
@@ -81,9 +86,11 @@ def cyclic_task_ends_with_process(bus: can.BusABC) -> bool:
     return module.startswith(_PROCESS_BOUND_CYCLIC)
 
 
-class GuestNetwork(canopen.Network):
-    """A canopen.Network that addresses only ``drives`` (module docstring); ``tool_id`` is the
-    tool's node id, ``log`` the bus log (None: none), ``watch`` who else talks."""
+class GuestNetwork(MeteredNetwork):
+    """A metered canopen network that addresses only ``drives`` (module docstring);
+    ``tool_id`` is the tool's node id, ``log`` the bus log (None: none), ``watch`` who else
+    talks, ``clock`` times the meter's periodic frames; ``echoes``: the bus hands the tool's
+    frames back (``receive_own_messages``)."""
 
     def __init__(
         self,
@@ -92,8 +99,10 @@ class GuestNetwork(canopen.Network):
         tool_id: int,
         watch: BusWatch,
         log: BusLog | None = None,
+        clock: Clock = MONOTONIC,
+        echoes: bool = False,
     ) -> None:
-        super().__init__(bus)
+        super().__init__(bus, clock)
         self.drives = frozenset(drives)
         self.tool_id = tool_id
         self.watch = watch
@@ -102,26 +111,25 @@ class GuestNetwork(canopen.Network):
         #: set by the run's guest session after listening: the SYNC to pace on (``--sync
         #: external``), None: the tool produces SYNC itself
         self.external_sync: Any = None
-        listeners: list[can.Listener] = [MessageListener(self), watch]
+        #: marks the echoes an interface leaves unmarked (:mod:`.echo`), None where it marks them
+        self.echo = EchoMarker() if echoes and echoes_unmarked(bus) else None
+        first: list[can.Listener] = [] if self.echo is None else [self.echo]
+        listeners: list[can.Listener] = [*first, MessageListener(self), self.meter, watch]
         self.listeners = listeners + ([log] if log is not None else [])  # type: ignore[assignment]
 
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
-        """Send one frame (refused with a BusError if it addresses another node)."""
-        raw = bytes(data)
-        why = refusal(can_id, raw, remote, self.drives, self.tool_id)
+        """Send one frame (refused with a BusError if it addresses another node) and count it."""
+        why = refusal(can_id, bytes(data), remote, self.drives, self.tool_id)
         if why is not None:
             raise BusError(f"refusing to send {why}")
-        if not self.bus:
-            raise RuntimeError("Not connected to CAN bus")
-        msg = can.Message(
-            is_extended_id=can_id > 0x7FF, arbitration_id=can_id, data=raw, is_remote_frame=remote
-        )
-        with self.send_lock:
-            if self.log is not None:  # before it leaves: the log keeps cause before effect
-                self.log.sent(msg)
-            self.watch.sent(msg)
-            self.bus.send(msg)
-        self.check()
+        super().send_message(can_id, data, remote)
+
+    def sending(self, msg: can.Message) -> None:
+        """Log a frame before it leaves: the log keeps cause before effect."""
+        if self.echo is not None:
+            self.echo.sent(msg)
+        if self.log is not None:
+            self.log.sent(msg)
 
     def send_periodic(
         self, can_id: int, data: bytes, period: float, remote: bool = False
@@ -132,7 +140,8 @@ class GuestNetwork(canopen.Network):
             raise BusError(f"refusing to send {why}")
         if self.log is not None:
             self.log.echoed.add(can_id)  # logged by its echo, if the interface echoes
-        self.watch.cyclic(can_id, period)
+        if self.echo is not None:
+            self.echo.cyclic.add(can_id)
         return super().send_periodic(can_id, data, period, remote)
 
     def start_heartbeat(self, period_s: float) -> None:
@@ -149,7 +158,16 @@ class GuestNetwork(canopen.Network):
             self.heartbeat = self.send_periodic(cob, data, period_s)
             return
         msg = can.Message(arbitration_id=cob, data=data, is_extended_id=False)
+        if self.echo is not None:
+            self.echo.cyclic.add(cob)
         self.heartbeat = ThreadBasedCyclicSendTask(self.bus, self.send_lock, msg, period_s)
+        stop, stopped = self.heartbeat.stop, self.meter.periodic(msg, period_s)
+
+        def stop_and_count() -> None:
+            stop()
+            stopped()
+
+        self.heartbeat.stop = stop_and_count
 
     def stop_heartbeat(self) -> None:
         """Stop the tool's heartbeat (idempotent)."""
@@ -169,10 +187,11 @@ def guest_network(
     log_path: Path | None = None,
     stamp: Callable[[], float] = time.time,
     sync_ids: Iterable[int] = (),
+    clock: Clock = MONOTONIC,
 ) -> Iterator[GuestNetwork]:
     """A connected :class:`GuestNetwork` over a new python-can bus for ``drives``, logging to
-    ``log_path`` (None: no log) with sent frames stamped by ``stamp``; always disconnected
-    (heartbeat stopped, log closed) on exit."""
+    ``log_path`` (None: no log) with sent frames stamped by ``stamp``, its periodic frames
+    counted on ``clock``; always disconnected (heartbeat stopped, log closed) on exit."""
     ids = frozenset(drives)
     if tool_id in ids:
         raise BusError(
@@ -185,7 +204,8 @@ def guest_network(
     except BaseException:
         bus.shutdown()
         raise
-    net = GuestNetwork(bus, ids, tool_id, BusWatch(ids, tool_id, sync_ids), log)
+    watch = BusWatch(ids, tool_id, sync_ids)
+    net = GuestNetwork(bus, ids, tool_id, watch, log, clock, cfg.receive_own_messages)
     net.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
     try:
         net.connect()

@@ -142,7 +142,7 @@ def open_guest(
     sync_ids = {_sync_id(p) for p in profiles}
     stamp = clock.now if simulated else time.time
     nodes = [n for _, n in drives]
-    with guest_network(cfg, nodes, settings.tool_node_id, log_path, stamp, sync_ids) as net:
+    with guest_network(cfg, nodes, settings.tool_node_id, log_path, stamp, sync_ids, clock) as net:
         thread_timed = net.bus is not None and not cyclic_task_ends_with_process(net.bus)
         settings = settings.resolved(_bitrate(cfg), thread_timed)
         policy = GuestPolicy(settings, flags.sync, sends_sync_and_nmt=csp)

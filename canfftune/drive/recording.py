@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -10,6 +10,7 @@ import numpy as np
 from ..config.profile import RecorderFormat
 from ..errors import DriveError
 from ..traces.trace import Trace, make_trace
+from .layout import Layout
 from .units import DriveUnits, FloatArray
 
 #: recorded channel -> trace column, for the currents and positions
@@ -29,20 +30,17 @@ class Recording:
     valid: FloatArray | None = None
 
 
-def decode_recording(
-    fmt: RecorderFormat, fs_hz: float, channels: Sequence[str], data: bytes
-) -> Recording:
-    """The recorder's data bytes as a :class:`Recording` at ``fs_hz`` [Hz]: one column per
-    channel, in the order of the channels' bits (how the recorder interleaves them), samples in
-    ``fmt.sample_type``; DriveError if the bytes are not whole samples."""
-    order = sorted(channels, key=lambda c: fmt.bits[c])  # type: ignore[index]
-    if not order or len(data) % (4 * len(order)):
+def decode_recording(layout: Layout, fs_hz: float, data: bytes) -> Recording:
+    """The recorder's data bytes in ``layout`` (:mod:`.layout`: the channels in bit order, how
+    the recorder interleaves them, each in its format) as a :class:`Recording` at ``fs_hz``
+    [Hz]; DriveError if the bytes are not whole samples or a sample was clipped."""
+    n = layout.sample_bytes
+    if not layout.channels or len(data) % n:
         raise DriveError(
-            f"recorder data is {len(data)} bytes: not whole samples of {len(order)} channels"
+            f"recorder data is {len(data)} bytes: not whole samples of "
+            f"{len(layout.channels)} channels ({n} bytes each)"
         )
-    dtype = "<f4" if fmt.sample_type == "real32" else "<i4"
-    arr = np.frombuffer(data, dtype=dtype).astype(np.float64).reshape(-1, len(order))
-    return Recording(fs_hz, {c: arr[:, k] for k, c in enumerate(order)})
+    return Recording(fs_hz, layout.decode(data, len(data) // n))
 
 
 def channels_of(fmt: RecorderFormat, mask: int) -> tuple[str, ...]:

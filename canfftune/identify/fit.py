@@ -20,12 +20,20 @@ from numpy.typing import NDArray
 from scipy import linalg, ndimage
 
 from ..errors import IdentificationError
-from .signals import FloatArray, current_loop_model, derivative, keep_mask, lowpass_zero_phase
+from .signals import (
+    FloatArray,
+    bridge_invalid,
+    current_loop_model,
+    derivative,
+    keep_mask,
+    lowpass_zero_phase,
+    valid_mask,
+)
 
 #: which current to fit: measured if the trace has it ("auto"), only measured, or the command
 CurrentChoice = Literal["auto", "measured", "command"]
 CURRENT_CHOICES: tuple[CurrentChoice, ...] = ("auto", "measured", "command")
-#: the current that was fitted: measured, or the command through the current-loop model
+#: the current fitted: measured, or the command through the current-loop model
 FittedCurrent = Literal["measured", "command-model"]
 
 PARAMETER_NAMES = ("J_kgm2", "B_nms_per_rad", "Mf_nm", "Ma_nm")
@@ -44,8 +52,8 @@ MAX_TERM_RATIO = 20.0
 @dataclass(frozen=True)
 class FitSettings:
     """How to condition the data: filter (order, cutoff [Hz]), exclusion (speed [rad/s], guard
-    [s]), and which current to use ("auto": measured if present, else command through the
-    current-loop model with time constant ``current_loop_tau_s`` [s])."""
+    [s]), the current ("auto": measured if present, else the command through the current-loop
+    model, time constant ``current_loop_tau_s`` [s]); ``rough``: no excitation check (probe)."""
 
     cutoff_hz: float = 88.0
     filter_order: int = 2
@@ -54,6 +62,7 @@ class FitSettings:
     current: CurrentChoice = "auto"
     current_loop_tau_s: float = 0.0
     filter_sign: bool = True
+    rough: bool = False
 
 
 @dataclass(frozen=True)
@@ -150,19 +159,23 @@ def choose_current(
     return current_loop_model(cmd, fs_hz, settings.current_loop_tau_s), "command-model"
 
 
-def _batch_cov(a: FloatArray, resid: FloatArray, r_inv: FloatArray, block: int) -> FloatArray:
-    """Covariance of the LS solution with correlated residuals: (AᵀA)⁻¹ Ω (AᵀA)⁻¹, Ω from sums
-    of the scores a_t*e_t over blocks of ``block`` rows (batch means)."""
-    g = a * resid[:, None]
-    n, p = g.shape
+def _batch_omega(a: FloatArray, resid: FloatArray, block: int) -> FloatArray:
+    """Ω of the LS covariance with correlated residuals, (AᵀA)⁻¹ Ω (AᵀA)⁻¹: from sums of the
+    scores a_t*e_t over blocks of ``block`` rows (batch means)."""
+    n, p = a.shape
     nb = n // block
     if nb >= 8:
-        sums = g[: nb * block].reshape(nb, block, p).sum(axis=1)
-        omega = sums.T @ sums * (n / (nb * block))
-    else:
-        omega = g.T @ g * block
-    ata_inv = r_inv @ r_inv.T
-    return np.asarray(ata_inv @ omega @ ata_inv)
+        m = nb * block
+        e = resid[:m].reshape(nb, block)
+        sums = np.column_stack(
+            [
+                np.einsum("kb,kb->k", np.ascontiguousarray(a[:m, j]).reshape(nb, block), e)
+                for j in range(p)
+            ]
+        )
+        return np.asarray(sums.T @ sums * (n / m))
+    g = a * resid[:, None]
+    return np.asarray(g.T @ g * block)
 
 
 def _check_plausible(a_mat: FloatArray, torque_nm: FloatArray, x: FloatArray, r2: float) -> None:
@@ -175,9 +188,10 @@ def _check_plausible(a_mat: FloatArray, torque_nm: FloatArray, x: FloatArray, r2
             "and velocity do not fit together; check units (rad/s, A), Kt, the current column "
             "and the time alignment"
         )
-    t_peak = float(np.max(np.abs(torque_nm)))
-    for name, col, value in zip(("J*a", "B*w", "Mf", "Ma"), a_mat.T, x, strict=True):
-        term = abs(float(value)) * float(np.max(np.abs(col)))
+    t_peak = max(float(torque_nm.max()), -float(torque_nm.min()))
+    peaks = np.maximum(a_mat.max(axis=0), -a_mat.min(axis=0))
+    for name, peak, value in zip(("J*a", "B*w", "Mf", "Ma"), peaks, x, strict=True):
+        term = abs(float(value)) * float(peak)
         if not term <= MAX_TERM_RATIO * t_peak:
             raise IdentificationError(
                 f"implausible fit: the {name} term reaches {term:.4g} N·m, more than "
@@ -196,16 +210,6 @@ class _Conditioned:
     acceleration_rad_s2: FloatArray
     keep: NDArray[np.bool_]
     current: FittedCurrent
-
-
-def bridge_invalid(x: FloatArray, valid: NDArray[np.bool_] | None) -> FloatArray:
-    """``x`` with its invalid samples (``valid`` False) replaced by the straight line between
-    the valid ones around them (the filter then sees no step; the fit leaves them out)."""
-    x = np.asarray(x, dtype=np.float64)
-    if valid is None or bool(np.all(valid)) or not np.any(valid):
-        return x
-    k = np.arange(x.size, dtype=np.float64)
-    return np.asarray(np.interp(k, k[valid], x[valid]), dtype=np.float64)
 
 
 def _bridged(
@@ -284,19 +288,6 @@ def _condition(
     return _Conditioned(torque, wf, sf, acc, keep, which)
 
 
-def _valid_mask(valid: FloatArray | NDArray[np.bool_] | None) -> NDArray[np.bool_] | None:
-    """The samples a ``valid`` column (0/1 or bool) keeps (None: all); IdentificationError if
-    fewer than two."""
-    if valid is None:
-        return None
-    ok = np.asarray(valid, dtype=np.float64) > 0.5
-    if ok.all():
-        return None
-    if int(ok.sum()) < 2:
-        raise IdentificationError("no sample of the trace is valid (its valid column is 0)")
-    return np.asarray(ok)
-
-
 def _check_excitation(c: _Conditioned, s: FitSettings) -> None:
     """Enough fast samples, motion both ways, and a constant-velocity phase."""
     keep, wf = c.keep, c.velocity_rad_s
@@ -334,31 +325,41 @@ class _Solution:
 
 
 def _solve(a_mat: FloatArray, b_vec: FloatArray, block: int) -> _Solution:
-    """QR least squares on column-scaled regressors (never the normal equations), with the
-    batch-means covariance over blocks of ``block`` rows."""
-    scale = np.sqrt(np.mean(a_mat**2, axis=0))
+    """QR least squares (never the normal equations): one Householder QR of [A | b] gives R
+    and Qᵀb without forming Q; the condition number is that of the column-scaled regressors
+    (R times the inverse column scales: scaling commutes with QR); with the batch-means
+    covariance over blocks of ``block`` rows."""
+    n = b_vec.size
+    scale = np.sqrt(np.einsum("ij,ij->j", a_mat, a_mat) / n)
     if np.any(scale == 0):
         raise IdentificationError(
             "a regressor is identically zero; the program does not excite "
             "the axis (no acceleration or no motion)"
         )
-    a_s = a_mat / scale
-    q, r = linalg.qr(a_s, mode="economic", check_finite=False)
-    diag = np.abs(np.diag(r))
-    cond = float(np.linalg.cond(r)) if diag.min() > 0 else math.inf
+    aug = np.empty((n, 5), order="F")
+    aug[:, :4] = a_mat
+    aug[:, 4] = b_vec
+    (geqrf,) = linalg.get_lapack_funcs(("geqrf",), (aug,))
+    packed = geqrf(aug, overwrite_a=True)[0]
+    r_aug = np.triu(packed[:5, :5])
+    r, qtb = r_aug[:4, :4], r_aug[:4, 4]
+    r_s = r / scale  # R of the scaled columns
+    diag = np.abs(np.diag(r_s))
+    cond = float(np.linalg.cond(r_s)) if diag.min() > 0 else math.inf
     if not cond < MAX_CONDITION:
         raise IdentificationError(
             f"ill-conditioned fit (condition number {cond:.3g} > {MAX_CONDITION:g}): the program "
             "does not separate inertia, viscous and Coulomb friction; vary speed and acceleration "
             "across segments"
         )
-    x_s = linalg.solve_triangular(r, q.T @ b_vec, check_finite=False)
-    x = x_s / scale
+    x = linalg.solve_triangular(r, qtb, check_finite=False)
     resid = b_vec - a_mat @ x
-    r_inv = linalg.solve_triangular(r, np.eye(4), check_finite=False)
-    cov_s = _batch_cov(a_s, resid, r_inv, block)
+    r_inv = linalg.solve_triangular(r_s, np.eye(4), check_finite=False)
+    ata_inv = r_inv @ r_inv.T  # of the scaled columns
+    omega = _batch_omega(a_mat, resid, block) / np.outer(scale, scale)  # scaled scores
+    cov_s = ata_inv @ omega @ ata_inv
     se = np.sqrt(np.maximum(np.diag(cov_s), 0.0)) / scale
-    ss_tot = float(np.sum((b_vec - b_vec.mean()) ** 2))
+    ss_tot = float(np.var(b_vec) * n)
     rss = float(resid @ resid)
     r2 = 1.0 - rss / ss_tot if ss_tot > 0 else 0.0
     return _Solution(x, se, r2, rss, cond)
@@ -379,18 +380,15 @@ def _check_signs(sol: _Solution) -> None:
         )
 
 
-def _fit_data(c: _Conditioned, x: FloatArray, fs_hz: float) -> FitData:
-    """The conditioned signals and the model torque of the parameters ``x`` (SI)."""
-    model = c.acceleration_rad_s2 * x[0] + c.velocity_rad_s * x[1] + c.sign * x[2] + x[3]
-    return FitData(
-        t_s=np.arange(c.torque_nm.size, dtype=np.float64) * (1.0 / fs_hz),
-        torque_nm=c.torque_nm,
-        model_nm=model,
-        keep=c.keep,
-        velocity_rad_s=c.velocity_rad_s,
-        acceleration_rad_s2=c.acceleration_rad_s2,
-        sign=c.sign,
-    )
+def _regressors(c: _Conditioned) -> tuple[FloatArray, FloatArray]:
+    """The kept rows of the regressors (one Fortran column each: acceleration, velocity, sign,
+    1) and of the torque."""
+    keep = c.keep
+    a_mat = np.empty((int(keep.sum()), 4), order="F")
+    for j, col in enumerate((c.acceleration_rad_s2, c.velocity_rad_s, c.sign)):
+        np.compress(keep, col, out=a_mat[:, j])
+    a_mat[:, 3] = 1.0
+    return a_mat, c.torque_nm[keep]
 
 
 def fit_axis(
@@ -401,40 +399,34 @@ def fit_axis(
     current_cmd_a: FloatArray | None = None,
     settings: FitSettings | None = None,
     valid: FloatArray | NDArray[np.bool_] | None = None,
-    rough: bool = False,
 ) -> tuple[Identification, FitData]:
     """Identify J [kg·m²], B [N·m·s/rad], Mf [N·m], Ma [N·m] from uniformly sampled velocity
     [rad/s] at ``fs_hz`` [Hz] and current [A] (measured, or the command, see
     :func:`choose_current`) with the torque constant ``kt_nm_per_a`` [N·m/A]. Samples whose
     ``valid`` is 0 (a motion path could not attribute them) are bridged before the filter and
-    left out of the fit with the filter's reach either side; ``rough`` (a probe): no excitation
-    check.
+    left out of the fit with the filter's reach either side.
 
     Raises IdentificationError, with what to change, when the data cannot identify the axis.
     """
     s = settings or FitSettings()
-    ok = _valid_mask(valid)
+    ok = valid_mask(valid)
     w, cur = _bridged(velocity_rad_s, (current_a, current_cmd_a), ok)
     _check_inputs(fs_hz, w, kt_nm_per_a, cur, s)
     i, which = choose_current(cur[0], cur[1], fs_hz, s)
     c = _condition(fs_hz, w, kt_nm_per_a, i, which, s, ok)
-    if not rough:
+    if not s.rough:
         _check_excitation(c, s)
-    keep = c.keep
-    n_keep = int(keep.sum())
-    a_mat = np.column_stack(
-        [c.acceleration_rad_s2[keep], c.velocity_rad_s[keep], c.sign[keep], np.ones(n_keep)]
-    )
-    b_vec = c.torque_nm[keep]
+    n_keep = int(c.keep.sum())
+    a_mat, b_vec = _regressors(c)
     sol = _solve(a_mat, b_vec, max(1, int(math.ceil(4.0 * fs_hz / s.cutoff_hz))))
     _check_signs(sol)
     _check_plausible(a_mat, b_vec, sol.x, sol.r2)
-    j, b, mf, ma = (Estimate(float(v), float(e)) for v, e in zip(sol.x, sol.se, strict=True))
+    est = [Estimate(float(v), float(e)) for v, e in zip(sol.x, sol.se, strict=True)]
     ident = Identification(
-        j_kgm2=j,
-        b_nms_per_rad=b,
-        mf_nm=mf,
-        ma_nm=ma,
+        j_kgm2=est[0],
+        b_nms_per_rad=est[1],
+        mf_nm=est[2],
+        ma_nm=est[3],
         r2=sol.r2,
         rms_nm=math.sqrt(sol.rss / n_keep),
         cond=sol.cond,
@@ -444,4 +436,15 @@ def fit_axis(
         cutoff_hz=s.cutoff_hz,
         fs_hz=fs_hz,
     )
-    return ident, _fit_data(c, sol.x, fs_hz)
+    x = sol.x
+    model = c.acceleration_rad_s2 * x[0] + c.velocity_rad_s * x[1] + c.sign * x[2] + x[3]
+    data = FitData(
+        t_s=np.arange(w.size, dtype=np.float64) * (1.0 / fs_hz),
+        torque_nm=c.torque_nm,
+        model_nm=model,
+        keep=c.keep,
+        velocity_rad_s=c.velocity_rad_s,
+        acceleration_rad_s2=c.acceleration_rad_s2,
+        sign=c.sign,
+    )
+    return ident, data

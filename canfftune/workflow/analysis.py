@@ -21,11 +21,10 @@ from ..identify.fit import (
     FitData,
     FitSettings,
     Identification,
-    bridge_invalid,
     fit_axis,
 )
 from ..identify.gains import feedforward_gains
-from ..identify.signals import FloatArray
+from ..identify.signals import FloatArray, bridge_invalid
 from ..identify.trust import (
     Check,
     acceleration_check,

@@ -106,7 +106,7 @@ def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording) -> ProbeResult
     err = 0.0 if demand is None or actual is None else float(np.max(np.abs(demand - actual)))
     settings = fit_settings(prof)
     top = rec.fs_hz / MIN_CAPTURE_PER_CUTOFF
-    settings = dataclasses.replace(settings, cutoff_hz=min(settings.cutoff_hz, top))
+    settings = dataclasses.replace(settings, cutoff_hz=min(settings.cutoff_hz, top), rough=True)
     velocity, _ = trace_velocity(trace)
     try:
         ident, _ = fit_axis(
@@ -117,7 +117,6 @@ def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording) -> ProbeResult
             current_cmd_a=trace.get("current_cmd_a"),
             settings=settings,
             valid=trace.get("valid"),
-            rough=True,
         )
     except IdentificationError as e:
         raise IdentificationError(f"the probe move cannot be fitted ({e})") from e

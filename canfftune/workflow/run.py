@@ -42,15 +42,16 @@ from ..motion.select import make_path
 from ..planning.trajectory import Trajectory
 from ..traces.files import write_new_json
 from ..traces.trace import write_trace
-from . import interrupts
+from . import interrupts, tuning
 from .analysis import Outcome, fit_settings, gains_of, identify_trace
 from .backup import backup_document
 from .checks import check_gains, check_validation_current, describe_program, plan_programs
 from .probe import analyse_probe, fit_programs, play_probe
 from .rollback import UNTOUCHED, Left, Rollback
 from .storing import save, store_request
-from .tuning import DRY_CURRENT, IDENT_CHANNELS, VALIDATION_CHANNELS, Step, TuneOptions, TuneResult
-from .validation import Proof, Prover, Tracking, fit_loop, refusal, tracking_of
+from .tracking import Tracking, tracking_of
+from .tuning import FIT_CHANNELS, IDENT_CHANNELS, VALIDATION_CHANNELS, Step, TuneOptions, TuneResult
+from .validation import Proof, Prover, fit_loop, refusal
 
 __all__ = ["Run", "Step", "TuneOptions", "TuneResult"]
 
@@ -88,11 +89,7 @@ class Run:
         except BaseException as err:
             left = self._make_safe()
             cause: BaseException = err
-            if (
-                self.d.boot_ups
-                and isinstance(err, CanfftuneError)
-                and "boot-up message" not in str(err)
-            ):
+            if self.d.boot_ups and isinstance(err, CanfftuneError) and "boot-up" not in str(err):
                 # the node reset: that explains what the tool saw first (an aborted program...)
                 cause = DriveError(
                     f"node {self.profile.drive.node_id} reset itself (boot-up "
@@ -145,7 +142,7 @@ class Run:
             if self.opts.probe:
                 self._probe()
             else:
-                self.ui.step(DRY_CURRENT)
+                self.ui.step(tuning.DRY_CURRENT)
             state = self._rollback().drive_state if self.touched else self.d.state().value
             return TuneResult(
                 None, {}, None, dict(self.files), False, state, identity, backup, self._notes()
@@ -255,7 +252,8 @@ class Run:
 
     def _excite(self, program: Trajectory) -> Recording:
         self._step(Step.EXCITE, "running the test program")
-        rec = self.path.play(Move(program, IDENT_CHANNELS, "test program"), self.ui)
+        move = Move(program, IDENT_CHANNELS, "test program", needed=FIT_CHANNELS)
+        rec = self.path.play(move, self.ui)
         self.d.disable()  # no torque while the tool computes
         return rec
 

@@ -37,6 +37,7 @@ from ..identify.signals import current_loop_model
 from ..identify.trust import Check
 from ..traces.trace import Trace
 from .analysis import Outcome
+from .tracking import tracking_of, undisturbed
 
 #: a validation must cut the peak error at least this share as much as predicted
 MIN_SHARE = 0.5
@@ -52,70 +53,6 @@ MAX_STEP = 0.5
 GUARD_S = 0.004
 #: the loop response must explain this share of the identification run's tracking error
 MIN_LOOP_R2 = 0.99
-
-
-@dataclass(frozen=True)
-class Tracking:
-    """Tracking error of the validation move, position counts."""
-
-    peak_before_counts: float
-    peak_after_counts: float
-    rms_before_counts: float
-    rms_after_counts: float
-
-    @property
-    def ratio(self) -> float:
-        """Peak without / with feedforward (inf for a zero error with it)."""
-        return (
-            self.peak_before_counts / self.peak_after_counts
-            if self.peak_after_counts > 0
-            else math.inf
-        )
-
-    def as_dict(self) -> dict[str, float]:
-        """The fields and the ratio, for JSON."""
-        return {
-            "peak_before_counts": self.peak_before_counts,
-            "peak_after_counts": self.peak_after_counts,
-            "ratio": self.ratio,
-            "rms_before_counts": self.rms_before_counts,
-            "rms_after_counts": self.rms_after_counts,
-        }
-
-
-#: after a sample a motion path marked invalid (a host glitch), the axis' answer to it is not
-#: the feedforward's doing for this long [s]: left out of the tracking error and the loop fit
-GLITCH_SETTLE_S = 0.05
-
-
-def undisturbed(valid: NDArray[np.float64] | None, fs_hz: float) -> NDArray[np.bool_] | None:
-    """The samples at ``fs_hz`` [Hz] that neither a motion path marked invalid (``valid`` 0)
-    nor follow one by less than :data:`GLITCH_SETTLE_S` (None: all are)."""
-    if valid is None:
-        return None
-    bad = np.asarray(valid) < 0.5
-    if not bad.any():
-        return None
-    reach = max(int(round(GLITCH_SETTLE_S * fs_hz)), 1)
-    hit = np.convolve(bad.astype(np.float64), np.ones(reach + 1))[: bad.size] > 0
-    return np.asarray(~hit)
-
-
-def tracking_of(rec: Recording) -> tuple[float, float]:
-    """Peak and RMS of |position demand - position actual| [counts], from the first moving
-    sample of the demand to the end (the settling standstill before it is not counted), over
-    the :func:`undisturbed` samples."""
-    demand = rec.channels["position_demand"]
-    moving = np.flatnonzero(demand != demand[0])
-    start = max(int(moving[0]) - 1, 0) if moving.size else 0
-    e = (demand - rec.channels["position_actual"])[start:]
-    ok = undisturbed(rec.valid, rec.fs_hz)
-    if ok is not None:
-        ok = ok[start:]
-        if not ok.any():
-            raise ValidationError("every sample of the validation move was hit by a host glitch")
-        e = e[ok]
-    return float(np.max(np.abs(e))), float(np.sqrt(np.mean(e**2)))
 
 
 @dataclass(frozen=True)
@@ -305,10 +242,8 @@ class Prover:
 
     def add(self, rec: Recording, params: Params, gains: dict[str, float | int]) -> Trial:
         """Assess one validation with feedforward (``rec``, drive units) and keep it."""
-        demand = rec.channels["position_demand"]
-        err = demand - rec.channels["position_actual"]
+        err = rec.channels["position_demand"] - rec.channels["position_actual"]
         self.basis = self.basis.at(rec.fs_hz, err.size)
-        start = self._window(demand != demand[0])
         e_rad = self.units.position_rad(err)
         corr = None
         rows = linear_rows(
@@ -321,17 +256,8 @@ class Prover:
             rows = rows & ok
         if self.loop.response.fs_hz == rec.fs_hz:
             corr = correction(e_rad, self.basis, params, self.loop.response, rows)
-        tail = err[start:] if ok is None else err[start:][ok[start:]]
-        if tail.size == 0:
-            raise ValidationError("every sample of the validation move was hit by a host glitch")
-        trial = Trial(
-            params,
-            dict(gains),
-            float(np.max(np.abs(tail))),
-            float(np.sqrt(np.mean(tail**2))),
-            self.predicted_peak_counts(params),
-            corr,
-        )
+        peak, rms = tracking_of(rec)
+        trial = Trial(params, dict(gains), peak, rms, self.predicted_peak_counts(params), corr)
         self.trials.append(trial)
         return trial
 

@@ -12,10 +12,23 @@ import pytest
 from click.testing import CliRunner
 
 from canfftune.cli import main
+from canfftune_sim.canbus import frame_bits
 from canfftune_sim.faults import FaultPlan
 from tests.helpers import run_dir
 
 from .guest_helpers import error_line, fast_profile, patched_sessions, tune
+
+
+def same_fit(again, run):
+    """The same recording, the same fit, to the digits the tool prints and beyond: the run
+    takes the velocity from the position actual it rebuilds from the table it sent and the
+    drive's position error; offline the log's table download is not decoded (yet), so the
+    drive's velocity column is used and the figures agree to ~2e-8, not bit for bit."""
+    for key in ("parameters",):
+        for name, value in run[key].items():
+            assert again[key][name] == pytest.approx(value, rel=1e-6), name
+    for name, gain in run["gains"].items():
+        assert again["gains"][name]["value"] == pytest.approx(gain["value"], rel=1e-6), name
 
 
 def identify_log(log, profile):
@@ -36,12 +49,30 @@ def test_the_run_is_re_identified_from_its_bus_log(tmp_path, name):
     log = run_dir(tmp_path / "runs") / "bus.blf" if name is None else tmp_path / name
     assert run["bus"]["bus_log"] == str(log) and log.stat().st_size > 0
     again = identify_log(log, profile)
-    assert again["parameters"] == run["parameters"]  # the same bytes, the same fit
-    assert again["gains"] == run["gains"]
+    same_fit(again, run)
     frames = list(can.LogReader(str(log)))
     sent = {m.arbitration_id for m in frames if not m.is_rx}
     received = {m.arbitration_id for m in frames if m.is_rx}
     assert sent == {0x601} and {0x581, 0x701} <= received  # the heartbeat 0x77F: see README
+
+
+def test_the_run_s_bus_use_is_every_frame_on_the_wire_and_the_log_writes_them(
+    tmp_path, monkeypatch
+):
+    """One count of the tool's frames (the network's meter): it equals what the simulated wire
+    carried since the tool's bus opened (frames, data bytes, bits by the sim's own frame
+    length); the bus log holds the same frames but the tool's own heartbeat (the adapter's)."""
+    made = patched_sessions(monkeypatch, setup=lambda s: s.world.wire.start_frames())
+    r = tune("--profile", fast_profile(tmp_path), "--out", tmp_path)
+    assert r.exit_code == 0, r.stderr
+    bus = json.loads(r.stdout)["bus"]
+    wire = [m for _, _, m in made[0].world.wire.take_frames()]
+    assert bus["bitrate_bit_s"] == 1_000_000 and bus["frames"] == len(wire) > 1000
+    assert bus["payload_bytes"] == sum(len(m.data) for m in wire)
+    assert bus["wire_time_s"] == pytest.approx(sum(map(frame_bits, wire)) / 1e6, rel=1e-12)
+    heartbeats = sum(1 for m in wire if m.arbitration_id == 0x700 + bus["tool_node_id"])
+    logged = list(can.LogReader(str(run_dir(tmp_path) / "bus.blf")))
+    assert heartbeats > 0 and len(logged) == len(wire) - heartbeats
 
 
 def test_lost_frames_and_repeated_transfers_are_reassembled_as_the_tool_did(tmp_path, monkeypatch):
@@ -52,11 +83,17 @@ def test_lost_frames_and_repeated_transfers_are_reassembled_as_the_tool_did(tmp_
     assert made[0].drive.faults.injected["drop"] > 0
     log = run_dir(tmp_path) / "bus.blf"
     requests = [bytes(m.data) for m in can.LogReader(str(log)) if m.arbitration_id == 0x601]
-    uploads = sum(1 for d in requests if d[0] & 0xE3 == 0xA0)
-    short_acks = sum(1 for d in requests if d[0] == 0xA2 and d[1] < 127)
-    assert uploads > 3 and short_acks > uploads  # restarted uploads, re-sent sub-blocks
+    uploads, short_acks, blksize = 0, 0, 127
+    for d in requests:  # the tool's block size shrinks with the losses (bus/block.py)
+        if d[0] & 0xE3 == 0xA0:  # an upload (re)started, with its block size
+            uploads, blksize = uploads + 1, d[4]
+        elif d[0] == 0xA2:  # a sub-block acknowledged: ackseq, the next block size
+            short_acks += d[1] < blksize
+            blksize = d[2]
+    # each upload's last sub-block may be short; more short ones are segments sent again
+    assert uploads >= 3 and short_acks > uploads
     again = identify_log(log, profile)
-    assert again["parameters"] == json.loads(r.stdout)["parameters"]
+    same_fit(again, json.loads(r.stdout))
 
 
 def test_no_bus_log(tmp_path):

@@ -135,7 +135,7 @@ def _settle(node: canopen.RemoteNode) -> None:
     answered on the shared SDO channel, and canopen refuses that answer (another client)."""
     for _ in range(5):
         try:
-            _ = node.sdo[0x1000].raw
+            node.sdo.upload(0x1000, 0)
             return
         except canopen.SdoCommunicationError:
             time.sleep(0.2)

@@ -102,9 +102,11 @@ def test_a_drive_without_a_free_consumer_entry_is_refused_before_anything_is_wri
 def test_the_loss_time_follows_the_bit_rate(tmp_path, monkeypatch):
     """At 125 kbit/s a sub-block of an SDO block transfer holds the bus for 137 ms, and the
     heartbeats wait behind it: the loss time is 345 ms there (150 ms at 1 Mbit/s), so the run
-    is not stopped by a heartbeat that was only late."""
+    is not stopped by a heartbeat that was only late. The recorder in today's 4-byte layout: the
+    packed one's shorter uploads leave fewer sub-blocks for a heartbeat to wait behind."""
     made = patched_sessions(monkeypatch, setup=lambda s: s.world.wire.start_frames())
-    r = tune("--profile", fast_profile(tmp_path), "--bitrate", 125_000, "--out", tmp_path)
+    profile = fast_profile(tmp_path, recorder={"packing": "fixed"})
+    r = tune("--profile", profile, "--bitrate", 125_000, "--out", tmp_path)
     assert r.exit_code == 0, r.stderr
     assert json.loads(r.stdout)["bus"]["heartbeat_timeout_ms"] == 345
     assert made[0].drive.std.consumer_heartbeat == 0  # written back
