@@ -56,11 +56,13 @@ from .stream import (
     StreamLog,
     Subscription,
     SyncSeen,
+    send_setpoint,
     stream_external,
     stream_lockstep,
     stream_wall_clock,
     wait_for_tpdos,
 )
+from .sync import OwnSync, start_own_sync
 from .upstream import UpstreamGains, offset_basis, torque_offsets, upstream_names
 
 #: how long the drive may take to show CSP in 0x6061 [s]
@@ -121,6 +123,8 @@ class CspPath:
         )
         self._gains: GainStore = self.upstream if self.upstream is not None else store
         self._subscription: Subscription | None = None
+        self._own: OwnSync | None = None
+        self._echo = True  # until the own SYNC's echo failed to come back
 
     @property
     def gains(self) -> GainStore:
@@ -179,11 +183,22 @@ class CspPath:
             self._subscription = None
 
     def restore(self, settings: Sequence[Setting]) -> list[str]:
-        """Write ``settings`` (taken before the run) back; the drive is left in NMT
-        Pre-Operational (its state after power-on: the PDO mapping is restored there); what
-        could not be written, as text."""
+        """Stop the run's SYNC and write ``settings`` (taken before the run) back; the drive is
+        left in NMT Pre-Operational (its state after power-on: the PDO mapping is restored
+        there); what could not be written, as text."""
         self.stop()
+        if self._own is not None:
+            self._own.stop()
+            self._own = None
         return restore_settings(self.d, settings)
+
+    def _own_sync(self) -> None:
+        """Start the run's SYNC once, before its first move (:mod:`.sync`)."""
+        if self._own is None and self._echo:
+            cfg = self.cfg
+            net = self.d.node.network
+            self._own = start_own_sync(net, cfg.sync_cob_id, 1.0 / cfg.cycle_hz, self.clock)
+            self._echo = self._own is not None
 
     def _setup(self, ui: Reporter) -> Mapped:
         if self._mapped is None:
@@ -305,7 +320,12 @@ class CspPath:
             + (" with torque offsets" if offsets is not None else "")
         )
         ext = external_sync(d)
-        capture = self._capture(mapped, label, ext is not None)
+        net = d.node.network
+        if ext is None and not mapped.lockstep:
+            send_setpoint(net, payloads, 0)  # what every SYNC latches until the move starts
+            self._own_sync()
+        gated = ext is not None or self._own is not None
+        capture = self._capture(mapped, label, gated)
         d.enable()
         log = StreamLog(1.0 / cfg.cycle_hz if ext is None else ext.period_s)
         try:
@@ -316,13 +336,14 @@ class CspPath:
                 d.disable()
             log.stop_sync()
             raise
+        if gated:
+            capture.end_after(log.syncs)
         try:
             d.disable()  # while the SYNC still flows: a SYNC-monitoring drive never misses one
         finally:
             log.stop_sync()
-        wait_for_tpdos(
-            capture, len(capture.sync_t) or log.syncs, self.clock, self.cfg.tpdo_timeout_s
-        )
+        syncs = log.syncs if gated else len(capture.sync_t) or log.syncs
+        wait_for_tpdos(capture, syncs, self.clock, self.cfg.tpdo_timeout_s)
         self.stop()
         rec, st = Assembler(cfg, self.profile, mapped, d.units).build(capture, log, targets, label)
         ui.step(
@@ -393,6 +414,10 @@ class CspPath:
                     )
                 finally:
                     sub.close()
+            elif self._own is not None:
+                stream_external(
+                    net, self._own.seen, payloads, n, capture, pace, log, EXTERNAL_FIRST_SYNC_S
+                )
             else:
                 run = stream_lockstep if mapped.lockstep else stream_wall_clock
                 run(net, self.cfg, payloads, n, capture, pace, log)

@@ -85,6 +85,10 @@ class Capture:
     gate_s: float | None = None
     rpdo_gate_s: float | None = None
     closed: bool = False
+    #: the move's SYNCs (:meth:`end_after`): later SYNCs, and TPDOs from the first of them on,
+    #: are dropped (the SYNC flows on after the move)
+    max_syncs: int | None = None
+    end_s: float | None = None
 
     def __post_init__(self) -> None:
         self.tpdo = [[] for _ in range(self.n_tpdos)]
@@ -93,6 +97,9 @@ class Capture:
         """A SYNC came back from the wire (the own one, or the external producer's)."""
         with self.lock:
             if self.closed or (self.gate_s is not None and timestamp <= self.gate_s):
+                return
+            if self.max_syncs is not None and len(self.sync_t) >= self.max_syncs:
+                self.end_s = float(timestamp) if self.end_s is None else self.end_s
                 return
             self.sync_t.append(float(timestamp))
 
@@ -115,6 +122,8 @@ class Capture:
                 self.gate_s is not None and (not self.sync_t or timestamp <= self.sync_t[0])
             ):
                 return
+            if self.end_s is not None and timestamp >= self.end_s:
+                return
             self.tpdo[i].append((float(timestamp), bytes(data)))
             if self.failure is not None:
                 return
@@ -124,6 +133,17 @@ class Capture:
                     if msg is not None:
                         self.failure = msg
                         return
+
+    def end_after(self, syncs: int) -> None:
+        """Keep the first ``syncs`` SYNCs and the TPDOs before the next one (a SYNC that flows
+        on after the move: its own, or another producer's)."""
+        with self.lock:
+            self.max_syncs = syncs
+            if len(self.sync_t) > syncs:
+                self.end_s = self.sync_t[syncs]
+                del self.sync_t[syncs:]
+                end = self.end_s
+                self.tpdo = [[f for f in frames if f[0] < end] for frames in self.tpdo]
 
     def count(self, i: int) -> int:
         """Frames of TPDO ``i`` so far."""
@@ -179,7 +199,8 @@ class StreamLog:
             self.sync_task = None
 
 
-def _send(net: canopen.Network, payloads: Sequence[tuple[int, bytes, int]], j: int) -> None:
+def send_setpoint(net: canopen.Network, payloads: Sequence[tuple[int, bytes, int]], j: int) -> None:
+    """Setpoint ``j`` of every RPDO (``payloads``: per RPDO its COB-ID, all data, frame size)."""
     for cob, buf, size in payloads:
         net.send_message(cob, buf[j * size : (j + 1) * size])
 
@@ -220,7 +241,7 @@ def _grid(
         now = clock.now()
         # the SYNC that will have passed when this setpoint arrives (missed ones: go on)
         slot = max(slot, slot + math.floor((now + guard - anchor(slot)) / period))
-        _send(net, payloads, j)
+        send_setpoint(net, payloads, j)
         log.setpoint_t.append(now)
         _cycle_check(capture, pace)
         slot += 1
@@ -242,7 +263,7 @@ def stream_wall_clock(
     size) against the periodic SYNC (module docstring), into ``log``; the SYNC is left running
     (``log.stop_sync()`` once the drive is disabled)."""
     period, clock = log.period_s, pace.clock
-    _send(net, payloads, 0)  # latched by SYNC 0
+    send_setpoint(net, payloads, 0)  # latched by SYNC 0
     log.setpoint_t.append(clock.now())
     log.sync_task = net.send_periodic(cfg.sync_cob_id, b"", period)
     log.t0 = clock.now()
@@ -318,7 +339,7 @@ def stream_external(
     passed = max(0, math.floor((now + guard - (stamp + offset)) / period))
     prev = stamp + passed * period  # SYNC -1 (frame time base)
     capture.open_at(prev + period / 2, prev)
-    _send(net, payloads, 0)
+    send_setpoint(net, payloads, 0)
     log.setpoint_t.append(now)
     log.t0 = prev + period + offset  # SYNC 0 on the host's clock
 
@@ -350,7 +371,7 @@ def stream_lockstep(
     log.lockstep = True
     log.t0 = clock.now()
     for j in range(n + TAIL_SYNCS):
-        _send(net, payloads, min(j, n - 1))
+        send_setpoint(net, payloads, min(j, n - 1))
         log.setpoint_t.append(clock.now())
         net.send_message(cfg.sync_cob_id, b"")
         log.syncs += 1

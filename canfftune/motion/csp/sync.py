@@ -1,0 +1,64 @@
+"""The tool's own SYNC for a whole run: one producer, one grid, every move paced on its echoes.
+
+A drive locks its loop clock to the SYNC with a PLL whose bandwidth is a fraction of a hertz.
+A periodic SYNC started afresh for every move starts at a new phase; a drive whose lock
+survives the short gap between two moves (a few periods without SYNC) then sees a phase step of
+up to half a period and pulls it in over seconds, its interpolation segments sliding against
+the instants it samples the TPDOs at for the whole move. In the simulated drive (PLL 0.2 Hz) a
+probe move followed 19 ms later by the test program gave a 0.93 ms step, still 0.1 ms off 0.8 s
+later, and the test program's J, fitted over 100-sample windows, wandered between -2.6 % and
++5 % with it (``j_segments`` refused the run). So the path starts its SYNC once, before the
+first move, and keeps it until the run's settings are restored (:meth:`OwnSync.stop`); every
+move paces on the SYNC frames coming back from the wire (``receive_own_messages``) exactly as
+on another producer's SYNC (:func:`~.stream.stream_external`). An interface that does not loop
+the tool's frames back gives no echo to pace on: :func:`start_own_sync` then returns None and
+each move starts its own periodic SYNC (:func:`~.stream.stream_wall_clock`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import canopen
+
+from ...bus.clock import Clock, stamp_offset
+from .stream import Subscription, SyncSeen
+
+#: how long to wait for the first echo of the own SYNC before pacing without it [SYNC periods]
+ECHO_WAIT_PERIODS = 20
+
+
+@dataclass
+class OwnSync:
+    """The run's periodic SYNC (``task``) and what the host saw of it (``seen``)."""
+
+    seen: SyncSeen
+    task: Any
+    subscription: Subscription
+
+    def stop(self) -> None:
+        """Stop sending SYNC and forget the echoes (idempotent)."""
+        if self.task is not None:
+            self.task.stop()
+            self.task = None
+        self.subscription.close()
+
+
+def start_own_sync(
+    net: canopen.Network, cob_id: int, period_s: float, clock: Clock
+) -> OwnSync | None:
+    """Start the periodic SYNC on ``cob_id`` every ``period_s`` [s] and wait for its first echo
+    (:data:`ECHO_WAIT_PERIODS`); None (the SYNC stopped again) if none comes back."""
+    seen = SyncSeen(clock, period_s, stamp_offset(clock))
+    sub = Subscription(net)
+    sub.add(cob_id, seen.on_sync)
+    task = net.send_periodic(cob_id, b"", period_s)
+    deadline = clock.now() + ECHO_WAIT_PERIODS * period_s
+    while seen.latest()[0] < 0 and clock.now() < deadline:
+        clock.sleep_until(clock.now() + period_s / 4)
+    own = OwnSync(seen, task, sub)
+    if seen.latest()[0] < 0:
+        own.stop()
+        return None
+    return own
