@@ -132,6 +132,10 @@ class FaultPlan:
     velocity_counts_s: float | None = None
     #: EMCYs to send, each once at its moment (the moment's name is "emcy N", N its position)
     emcys: tuple[Emcy, ...] = ()
+    #: at this moment a load torque of ``load_step_nm`` [N·m] starts acting on the axis and
+    #: stays (a tool collision, a clamped slide): the moment is named "load step"
+    load_step: At | None = None
+    load_step_nm: float = 0.0
 
     @property
     def on_frames(self) -> bool:
@@ -143,7 +147,7 @@ class FaultPlan:
     @property
     def program_moments(self) -> bool:
         """True if a moment is a program cycle (the drive then checks after every cycle)."""
-        moments = (self.silent, self.reset, self.fault, *(e.at for e in self.emcys))
+        moments = (self.silent, self.reset, self.fault, self.load_step, *(e.at for e in self.emcys))
         return any(at is not None and at.program_cycle is not None for at in moments)
 
 
@@ -156,7 +160,8 @@ class FaultState:
         self.node_id = node_id
         self.silent = plan.silent is not None and plan.silent.immediate
         #: what was injected, how often: "drop", "duplicate", "delay", "crc", "abort",
-        #: "silent", "reset", "fault", "refuse", "stall", "clamp", "stale", "velocity"
+        #: "silent", "reset", "fault", "load step", "refuse", "stall", "clamp", "stale",
+        #: "velocity"
         self.injected: Counter[str] = Counter()
         if self.silent:
             self.injected["silent"] += 1
@@ -213,6 +218,7 @@ class FaultState:
             ("silent", plan.silent),
             ("reset", plan.reset),
             ("fault", plan.fault),
+            ("load step", plan.load_step),
         ]
         return out + [(f"emcy {i}", e.at) for i, e in enumerate(plan.emcys)]
 

@@ -481,6 +481,10 @@ class SimDrive:
             elif name == "fault":
                 logger.info("Injected following error")
                 self.fault(FOLLOWING_ERROR_CODE)
+            elif name == "load step":
+                torque = self.faults.plan.load_step_nm
+                logger.info("Injected load step of %g N·m", torque)
+                self.axis.plant.add_load(torque)
             elif name.startswith("emcy "):
                 e = self.faults.plan.emcys[int(name.split()[1])]
                 logger.info("Injected EMCY 0x%04X (register 0x%02X)", e.code, e.register)

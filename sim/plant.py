@@ -193,6 +193,13 @@ class Plant:
         self._n = 0.0
         self._next_noise()
 
+    def add_load(self, torque_nm: float) -> None:
+        """A constant load torque [N·m] acts on the axis from now on (with Ma, against the
+        motor's torque)."""
+        self._ma += torque_nm
+        self._cj_pos = (self._ma + self._mf_pos) / self._j
+        self._cj_neg = (self._ma - self._mf_neg) / self._j
+
     # ------------------------------------------------------------------ sensors
     @property
     def noise_a(self) -> float:

@@ -49,6 +49,9 @@ class Drive(DriveNode):
         super().__init__(net, profile.drive.node_id, sdo_timeout_s, retries, clock)
         self.profile = profile
         self.units = DriveUnits.from_profile(profile)
+        #: the most current the drive may produce [A] where known (its max current before a
+        #: run's guards, then the run's limit); the recorder's integer formats hold it
+        self.current_clamp_a: float | None = None
         self.clock = clock
         self.state_timeout_s = state_timeout_s
         self.recorder_timeout_s = recorder_timeout_s

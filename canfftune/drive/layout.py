@@ -133,16 +133,19 @@ def logged_layout(
     return Layout(planned.channels, tuple(formats))
 
 
-def channel_range(profile: Profile, channel: RecorderChannel) -> float | None:
+def channel_range(
+    profile: Profile, channel: RecorderChannel, current_a: float | None = None
+) -> float | None:
     """The range (±, drive units) an integer format of ``channel`` must hold: the profile's
-    velocity or current limit times :data:`RANGE_MARGIN`; None for positions and the error."""
+    velocity limit, or the current the drive may produce (``current_a`` [A], else the
+    profile's limit), times :data:`RANGE_MARGIN`; None for positions and the error."""
     units, lim = DriveUnits.from_profile(profile), profile.limits
     if channel == "velocity_actual":
         counts_s = lim.velocity_rad_s * units.counts_per_rad
         per = 1.0 / units.fs_hz if units.recorder_velocity_unit == "counts/sample" else 1.0
         return RANGE_MARGIN * counts_s * per
     if channel in ("current_command", "current_actual"):
-        return RANGE_MARGIN * lim.current_a * units.current_counts_per_a
+        return RANGE_MARGIN * (current_a or lim.current_a) * units.current_counts_per_a
     return None
 
 
@@ -159,8 +162,11 @@ def integer_format(
     return None
 
 
-def plan_layout(profile: Profile, channels: Sequence[RecorderChannel]) -> Layout:
-    """The layout of a recording of ``channels`` (module docstring), in bit order."""
+def plan_layout(
+    profile: Profile, channels: Sequence[RecorderChannel], current_a: float | None = None
+) -> Layout:
+    """The layout of a recording of ``channels`` (module docstring), in bit order; currents up
+    to ``current_a`` [A] (None: the profile's limit)."""
     rec = profile.recorder
     order = tuple(sorted(channels, key=lambda c: rec.bits[c]))
     if rec.packing == "fixed":
@@ -168,7 +174,7 @@ def plan_layout(profile: Profile, channels: Sequence[RecorderChannel]) -> Layout
         return Layout(order, tuple(fixed for _ in order))
     formats = []
     for c in order:
-        r = channel_range(profile, c)
+        r = channel_range(profile, c, current_a)
         f = None if r is None else integer_format(r, tuple(rec.formats), rec.max_fraction_bits)
         formats.append(REAL32 if f is None else f)
     return Layout(order, tuple(formats))

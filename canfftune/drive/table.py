@@ -153,7 +153,7 @@ class ProgramTable:
         self._armed_samples = None
         d = self.d
         d.write("recorder_control", 0)
-        self._layout = plan_layout(d.profile, channels)
+        self._layout = plan_layout(d.profile, channels, d.current_clamp_a)
         self._write_formats(self._layout)
         d.write("recorder_channels", d.channel_mask(tuple(channels)))
         d.write("recorder_length", samples)
@@ -232,7 +232,7 @@ class ProgramTable:
 
     def sample_bytes(self, channels: Sequence[RecorderChannel]) -> int:
         """Bytes per sample of a recording of ``channels``."""
-        return plan_layout(self.d.profile, channels).sample_bytes
+        return plan_layout(self.d.profile, channels, self.d.current_clamp_a).sample_bytes
 
     def read_recording(
         self,
@@ -244,7 +244,7 @@ class ProgramTable:
         columns in drive units (in the layout the recorder was armed with)."""
         layout = self._layout
         if layout is None or set(layout.channels) != set(channels):
-            layout = plan_layout(self.d.profile, channels)
+            layout = plan_layout(self.d.profile, channels, self.d.current_clamp_a)
         count = self.wait_recorder(due_s)
         ref = self.d.ref("recorder_data")
         size = count * layout.sample_bytes

@@ -57,6 +57,16 @@ class QuietReporter:
 
 
 @dataclass(frozen=True)
+class Guard:
+    """The tool's own live limits of a move, on top of the drive's: the |current| [A] and the
+    |following error| [rad] at which a path that sees them as they arrive stops the move (None:
+    not watched)."""
+
+    current_a: float | None = None
+    following_error_rad: float | None = None
+
+
+@dataclass(frozen=True)
 class Move:
     """One run of a motion path, built without I/O: the trajectory (relative to where the axis
     stands), the channels to record, the label messages name it by, and whether to start from a
@@ -65,7 +75,8 @@ class Move:
     path may leave out the others where recording them costs bus time. ``hold_lead_in``: the
     workflow uses the recording only from the last standstill sample before the trajectory
     first moves (the standstill before it settles the loop); a path may hold that standstill
-    instead of playing and recording it (the recording then starts at that sample)."""
+    instead of playing and recording it (the recording then starts at that sample).
+    ``guard``: the live limits (:class:`Guard`)."""
 
     traj: Trajectory
     channels: tuple[RecorderChannel, ...]
@@ -73,6 +84,7 @@ class Move:
     fresh: bool = False
     needed: tuple[RecorderChannel, ...] = ()
     hold_lead_in: bool = False
+    guard: Guard = Guard()
 
 
 class MotionPath(Protocol):

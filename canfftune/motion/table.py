@@ -31,12 +31,12 @@ from ..drive.recording import Recording
 from ..drive.settings import Setting, restore_settings
 from ..drive.table import ProgramStatus, ProgramTable
 from ..drive.units import DriveUnits
-from ..errors import DriveError
+from ..errors import DriveError, SafetyLimitError
 from ..identify.current_loop import CurrentLoop
 from ..identify.refine import FeedforwardBasis
 from ..identify.signals import FloatArray
 from ..planning.trajectory import Trajectory
-from .path import Move, Reporter, demand_basis
+from .path import Guard, Move, Reporter, demand_basis
 
 #: the demand check: polls in a moving phase at which the demand is compared
 CHECK_POLLS = 3
@@ -243,6 +243,7 @@ class TablePath:
         self.clock = clock
         self._gains = DriveGains(drive)
         self.demand_checked = False
+        self._guard = Guard()  # the live limits of the move playing
 
     @property
     def gains(self) -> GainStore:
@@ -284,6 +285,7 @@ class TablePath:
         after_end = d.profile.recorder.full_length_trigger is not None
         cut = trim(move, table.relative_demand(move.traj), after_end)
         traj, hold_s, label = cut.played, cut.hold_s, move.label
+        self._guard = move.guard
         n = traj.position_rad.size + cut.tail
         self._download(traj, label, ui)
         channels = recorded_channels(d, move)
@@ -367,6 +369,18 @@ class TablePath:
         finally:
             ui.end_progress()
 
+    def _watch(self, label: str) -> None:
+        """The move's live following-error limit, read every poll (0x60F4 where mapped)."""
+        window, d = self._guard.following_error_rad, self.d
+        if window is None or not d.has("following_error_actual"):
+            return
+        rad = abs(float(d.read("following_error_actual"))) / d.units.counts_per_rad
+        if rad > window:
+            raise SafetyLimitError(
+                f"the following error reached {rad:.3g} rad during the {label}, above the run's "
+                f"limit {window:.3g} rad ([limits] following_error_rad, 0x6065): stopped"
+            )
+
     def _poll(
         self, label: str, cb: Callable[[float, float], None], n: int, check: DemandCheck | None
     ) -> bool:
@@ -388,6 +402,7 @@ class TablePath:
             )
         if st is not Cia402State.OPERATION_ENABLED:
             raise DriveError(f"drive left Operation Enabled ({st.value}) during the {label}")
+        self._watch(label)
         cb(0.0, n)
         if check is not None and check.checks < CHECK_POLLS and d.has("program_position"):
             before = (self.clock.now(), int(d.read("program_position")))

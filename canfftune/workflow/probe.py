@@ -21,14 +21,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config.objects import RecorderChannel
-from ..config.profile import Profile
+from ..config.profile import Limits, Profile
 from ..drive.drive import Drive
 from ..drive.recording import Recording
 from ..errors import IdentificationError, SafetyLimitError
 from ..identify.fit import Identification, fit_axis
 from ..identify.predict import MARGIN, dynamic_torque_peak_nm, peak_current_bound_a
 from ..identify.trust import MIN_CAPTURE_PER_CUTOFF
-from ..motion.path import MotionPath, Move, Reporter
+from ..motion.path import Guard, MotionPath, Move, Reporter
 from ..planning.design import MoveSpec
 from ..planning.probe import plan_probe, scaled_move
 from ..planning.scurve import MoveLimits
@@ -75,10 +75,12 @@ class ProbeResult:
         )
 
 
-def play_probe(drive: Drive, path: MotionPath, ui: Reporter) -> tuple[Trajectory, Recording]:
-    """Play the probe move on ``path`` (the feedforward gains already zeroed) and disable the
-    drive: the probe's trajectory and its recording (drive units)."""
-    lim, fs = drive.profile.limits, drive.profile.scaling.fs_hz
+def play_probe(
+    drive: Drive, path: MotionPath, ui: Reporter, lim: Limits
+) -> tuple[Trajectory, Recording]:
+    """Play the probe move within ``lim`` on ``path`` (the feedforward gains already zeroed)
+    and disable the drive: the probe's trajectory and its recording (drive units)."""
+    fs = drive.profile.scaling.fs_hz
     csp = drive.profile.csp or {}  # the CSP path captures at its cycle rate
     probe = plan_probe(
         lim.travel_rad,
@@ -87,18 +89,19 @@ def play_probe(drive: Drive, path: MotionPath, ui: Reporter) -> tuple[Trajectory
         min(fs, float(csp.get("cycle_hz", fs))),
     )
     ui.step(probe.describe())
-    rec = path.play(Move(probe.traj, PROBE_CHANNELS, "probe move", fresh=True), ui)
+    guard = Guard(lim.current_a, lim.following_error_rad)
+    rec = path.play(Move(probe.traj, PROBE_CHANNELS, "probe move", fresh=True, guard=guard), ui)
     drive.disable()
     return probe.traj, rec
 
 
-def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording) -> ProbeResult:
+def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording, lim: Limits) -> ProbeResult:
     """The probe's recording ``rec`` of ``traj`` fitted; SafetyLimitError if the fit says that
     even the probe needs more than the current limit (the bound of
     :func:`~canfftune.identify.predict.peak_current_bound_a`: one sample's current after a
     glitch does not refuse the run), IdentificationError if it cannot be fitted."""
     prof = drive.profile
-    lim, kt = prof.limits, prof.scaling.kt_nm_per_a
+    kt = prof.scaling.kt_nm_per_a
     trace = drive.to_trace(rec, {})
     currents = [trace.get(c) for c in ("current_a", "current_cmd_a")]
     peak_a = max(float(np.max(np.abs(c), initial=0.0)) for c in currents if c is not None)
@@ -126,7 +129,8 @@ def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording) -> ProbeResult
         raise SafetyLimitError(
             f"even the probe move needs about {need_a:.3g} A (fitted: Mf {ident.mf_nm.value:.3g} "
             f"N·m, Ma {ident.ma_nm.value:.3g} N·m; it drew {peak_a:.3g} A), above [limits] "
-            f"current_a {lim.current_a:g} A: raise it in {prof.path} if the drive and motor allow"
+            f"current_a {lim.current_a:g} A (the run's): raise it in {prof.path} if the drive and "
+            "motor allow"
         )
     return res
 

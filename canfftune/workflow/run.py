@@ -37,7 +37,7 @@ from ..errors import (
     TuneFailed,
 )
 from ..identify.trust import MIN_CAPTURE_PER_CUTOFF, failures
-from ..motion.path import MotionPath, Move, Reporter, feedforward_basis
+from ..motion.path import Guard, MotionPath, Move, Reporter, feedforward_basis
 from ..motion.select import make_path
 from ..planning.trajectory import Trajectory
 from ..traces.files import write_new_json
@@ -46,7 +46,7 @@ from . import interrupts, tuning
 from .analysis import Outcome, fit_settings, gains_of, identify_trace
 from .backup import backup_document
 from .checks import check_gains, check_validation_current, describe_program, plan_programs
-from .probe import analyse_probe, fit_programs, play_probe
+from .limits import Prepared, guard_refs, mark_clipped, prepare_motion
 from .rollback import UNTOUCHED, Left, Rollback
 from .storing import save, store_request
 from .tracking import Tracking, tracking_of
@@ -74,6 +74,7 @@ class Run:
         self.files: dict[str, str] = {}
         self.backup: dict[str, float | int] | None = None
         self.settings: tuple[Setting, ...] = ()
+        self.watch = Guard()  # the live limits, once the run's guards are set
         self.touched = False
         self.step_name = Step.CONNECT
         self.guard = opts.guest.guard(drive) if opts.guest is not None else None
@@ -147,8 +148,10 @@ class Run:
             return TuneResult(
                 None, {}, None, dict(self.files), False, state, identity, backup, self._notes()
             )
-        ident_prog, val_prog = self._probe()
-        rec = self._excite(ident_prog)
+        prep = self._probe()
+        ident_prog, val_prog = prep.ident_prog, prep.val_prog
+        self.watch = Guard(prep.limits.current_a, prep.limits.following_error_rad)
+        rec = self._excite(ident_prog, prep.limits.current_a)
         self._capture(rec)
         out, target, prover = self._identify(rec, ident_prog, val_prog)
         before = self._validate(val_prog, with_ff=False, full=prover is None)
@@ -219,7 +222,7 @@ class Run:
     def _backup(self, identity: tuple[int, int, int]) -> dict[str, float | int]:
         self._step(Step.BACKUP, "backing up the gains and the settings the run changes")
         self.backup = self.path.gains.read()
-        self.settings = read_settings(self.d, self.path.settings())
+        self.settings = read_settings(self.d, [*self.path.settings(), *guard_refs(self.d)])
         run_settings = self.guard.backup() if self.guard is not None else None
         doc = backup_document(
             self.profile, identity, self.backup, self.opts.bus, self.settings, run_settings
@@ -236,26 +239,24 @@ class Run:
         self.ui.step(f"backup written to {self.files['backup']}")
         return dict(self.backup)
 
-    def _probe(self) -> tuple[Trajectory, Trajectory]:
-        """The probe move with the gains zeroed, its trace saved; the programs fitted to it."""
+    def _probe(self) -> Prepared:
+        """With the gains zeroed: the holding current, the drive's guards, the probe move (its
+        trace saved) and the programs fitted to it (:func:`~.limits.prepare_motion`)."""
         self._step(Step.PROBE, "zeroing the feedforward gains")
         self.touched = True
         if self.guard is not None:
             self.ui.step("setting the heartbeat supervision for the run (0x1016, 0x1017, 0x6007)")
             self.guard.start()
         self.path.gains.write({n: 0.0 for n in self.backup or {}})
-        traj, rec = play_probe(self.d, self.path, self.ui)
-        self._save_trace("probe", rec, "probe move")
-        res = analyse_probe(self.d, traj, rec)
-        self.ui.step(res.describe())
-        return fit_programs(self.profile, res, self.opts.settle_s, self.opts.repeat, self.ui)
+        plan, save = (self.opts.settle_s, self.opts.repeat), self._save_trace
+        return prepare_motion(self.d, self.path, self.settings, self.ui, save, plan)
 
-    def _excite(self, program: Trajectory) -> Recording:
+    def _excite(self, program: Trajectory, current_limit_a: float) -> Recording:
         self._step(Step.EXCITE, "running the test program")
-        move = Move(program, IDENT_CHANNELS, "test program", needed=FIT_CHANNELS)
+        move = Move(program, IDENT_CHANNELS, "test program", needed=FIT_CHANNELS, guard=self.watch)
         rec = self.path.play(move, self.ui)
         self.d.disable()  # no torque while the tool computes
-        return rec
+        return mark_clipped(rec, current_limit_a, self.d.units)
 
     def _capture(self, rec: Recording) -> None:
         self._step(Step.CAPTURE, "saving the trace")
@@ -387,7 +388,7 @@ class Run:
             + ")"
         )
         channels = IDENT_CHANNELS if full else VALIDATION_CHANNELS
-        rec = self.path.play(Move(val_prog, channels, label, fresh=True), self.ui)
+        rec = self.path.play(Move(val_prog, channels, label, fresh=True, guard=self.watch), self.ui)
         if not with_ff:
             self.d.disable()  # the gains are written without torque
             self._save_trace("validation_before", rec, "validation without feedforward")

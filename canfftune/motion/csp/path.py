@@ -46,8 +46,9 @@ from ...errors import CanfftuneError, DriveError, SafetyLimitError
 from ...identify.current_loop import CurrentLoop, applied_current
 from ...identify.refine import FeedforwardBasis
 from ...planning.trajectory import Trajectory
-from ..path import Move, Reporter, demand_basis
+from ..path import Guard, Move, Reporter, demand_basis
 from .frames import NUMPY_TYPES, Assembler, StreamStats, offset_of
+from .live import live_checks
 from .setup import MODE_CSP, CspSetup, Mapped, settings_refs
 from .stream import (
     Capture,
@@ -325,7 +326,7 @@ class CspPath:
             send_setpoint(net, payloads, 0)  # what every SYNC latches until the move starts
             self._own_sync()
         gated = ext is not None or self._own is not None
-        capture = self._capture(mapped, label, gated)
+        capture = self._capture(mapped, label, gated, move.guard)
         d.enable()
         log = StreamLog(1.0 / cfg.cycle_hz if ext is None else ext.period_s)
         try:
@@ -369,9 +370,10 @@ class CspPath:
                 )
             clock.sleep_until(clock.now() + 0.002)
 
-    def _capture(self, mapped: Mapped, label: str, external: bool) -> Capture:
-        """A capture of this run's frames, subscribed to the network (``external``: closed
-        until the stream opens it, the SYNC flows already)."""
+    def _capture(self, mapped: Mapped, label: str, external: bool, guard: Guard) -> Capture:
+        """A capture of this run's frames with the live checks (the state, ``guard``: :mod:`.live`),
+        subscribed to the network (``external``: closed until the stream opens it, the SYNC
+        flows already)."""
         cfg, prof = self.cfg, self.profile
         sw = next(i for i, t in enumerate(mapped.tpdos) if "statusword" in t.objects)
         layout = mapped.tpdos[sw]
@@ -381,7 +383,8 @@ class CspPath:
             "<H",
             lambda word: self._state_failure(int(word), label),
         )
-        cap = Capture(len(mapped.tpdos), [check], closed=external)
+        checks = [check, *live_checks(cfg, prof, mapped, guard, label)]
+        cap = Capture(len(mapped.tpdos), checks, closed=external)
         sub = Subscription(self.d.node.network)
         sub.add(cfg.sync_cob_id, cap.on_sync)
         sub.add(mapped.rpdos[0].cob_id, cap.on_rpdo)

@@ -1,0 +1,180 @@
+"""The limits of motion around a run's moves: the holding current first, then the drive's own
+guards, then samples clipped at the current limit.
+
+- :func:`hold_current` enables the axis at standstill (gains zeroed) for :data:`HOLD_S` and
+  measures the current it needs to hold; :func:`check_hold` refuses a ``[limits] current_a``
+  below that plus :data:`HOLD_MARGIN` before anything moves.
+- :func:`set_guards` writes the drive's own limits for the run (:mod:`canfftune.drive.guards`;
+  backed up with the run's settings, restored after it) and returns the limits the run's moves
+  must fit: the profile's, tightened to what the drive had (its max current, its following
+  error window) and to the position limits around the start.
+- :func:`mark_clipped` marks the samples whose current reached the limit invalid: the drive
+  clipped its command there, so the current no longer answers the motion.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config.objects import ObjectRef
+from ..config.profile import Limits
+from ..drive.drive import Drive
+from ..drive.guards import (
+    GUARD_NAMES,
+    GuardInputs,
+    before_values,
+    effective_limits,
+    guard_values,
+    position_window,
+)
+from ..drive.recording import Recording
+from ..drive.settings import Setting
+from ..drive.units import DriveUnits
+from ..errors import SafetyLimitError, SdoAbort
+from ..motion.path import MotionPath, Move, Reporter
+from ..planning.trajectory import Trajectory
+from .probe import PROBE_CHANNELS, ProbeResult, analyse_probe, fit_programs, play_probe
+
+#: how long the axis is held at standstill to measure its holding current [s]; the second half
+#: is averaged (the first lets the position loop settle after the enable)
+HOLD_S = 0.3
+#: ``current_a`` must exceed the holding current by this share
+HOLD_MARGIN = 0.2
+#: a sample whose |current| reaches this share of the current limit was clipped by the drive
+CLIPPED_SHARE = 0.98
+
+
+def guard_refs(drive: Drive) -> list[tuple[str, ObjectRef]]:
+    """The drive-side guards the profile maps, as ``(name, ref)`` for the run's settings."""
+    return [(n, drive.ref(n)) for n in GUARD_NAMES if drive.has(n)]
+
+
+def hold_current(drive: Drive, path: MotionPath, ui: Reporter) -> float:
+    """The |current| [A] the axis needs at standstill in its position loop (module docstring);
+    the drive is disabled afterwards."""
+    fs = drive.profile.scaling.fs_hz
+    n = max(int(round(HOLD_S * fs)), 4)
+    zeros = np.zeros(n)
+    ui.step(f"holding the axis at standstill for {HOLD_S:g} s to measure its holding current")
+    traj = Trajectory(fs, zeros, zeros, zeros)
+    rec = path.play(Move(traj, PROBE_CHANNELS, "holding current", fresh=True), ui)
+    drive.disable()
+    trace = drive.to_trace(rec, {})
+    current = trace.get("current_a")
+    if current is None:
+        current = trace.get("current_cmd_a")
+    if current is None or current.size < 2:
+        return 0.0
+    return abs(float(np.mean(current[current.size // 2 :])))
+
+
+def check_hold(limits: Limits, hold_a: float, profile_path: str) -> None:
+    """SafetyLimitError if ``limits.current_a`` [A] is below the holding current ``hold_a`` [A]
+    plus :data:`HOLD_MARGIN`."""
+    need = hold_a * (1.0 + HOLD_MARGIN)
+    if limits.current_a < need:
+        raise SafetyLimitError(
+            f"the axis needs {hold_a:.2f} A to hold at standstill; [limits] current_a "
+            f"{limits.current_a:g} A is below that plus {HOLD_MARGIN:.0%} ({need:.2f} A): "
+            f"raise it in {profile_path} if the drive and motor allow, or balance the axis"
+        )
+
+
+def _rated_current_ma(drive: Drive) -> float | None:
+    if not drive.has("motor_rated_current"):
+        return None
+    try:
+        value = float(drive.read("motor_rated_current"))
+    except SdoAbort:
+        return None
+    return value if value > 0 else None
+
+
+def set_guards(
+    drive: Drive, settings: tuple[Setting, ...], rated: float | None, ui: Reporter
+) -> Limits:
+    """Write the drive's guards for the run (module docstring; ``rated``: 0x6075 [mA] if
+    known); the limits its moves must fit."""
+    prof, units = drive.profile, drive.units
+    before = before_values(settings)
+    start = int(drive.read("position_actual")) if drive.has("position_actual") else 0
+    g = GuardInputs(prof.limits, units.counts_per_rad, start, rated, before)
+    lo, hi = position_window(g)
+    room = min(start - lo, hi - start) / units.counts_per_rad
+    if room <= 0:
+        raise SafetyLimitError(
+            f"the axis stands at {start} (position units), outside the drive's software "
+            f"position limits {before.get('position_limit_min')}..."
+            f"{before.get('position_limit_max')} (0x607D): move it inside before tuning"
+        )
+    values = guard_values(g)
+    for name, value in values.items():
+        drive.write(name, value)
+    if values:
+        ui.step(
+            "drive limits for the run: "
+            + ", ".join(f"{n} {v} (was {before[n]})" for n, v in values.items())
+        )
+    eff = effective_limits(prof.limits, before, units.counts_per_rad, rated)
+    return dataclasses.replace(eff, travel_rad=min(eff.travel_rad, room))
+
+
+def mark_clipped(rec: Recording, current_limit_a: float, units: DriveUnits) -> Recording:
+    """``rec`` with the samples whose measured or commanded |current| reached
+    :data:`CLIPPED_SHARE` of ``current_limit_a`` [A] marked invalid."""
+    top = CLIPPED_SHARE * current_limit_a * units.current_counts_per_a
+    cols = [rec.channels[n] for n in ("current_actual", "current_command") if n in rec.channels]
+    if not cols:
+        return rec
+    hit = np.any([np.abs(c) >= top for c in cols], axis=0)
+    if not hit.any():
+        return rec
+    valid = np.ones(hit.size) if rec.valid is None else np.asarray(rec.valid, dtype=np.float64)
+    return dataclasses.replace(rec, valid=np.where(hit, 0.0, valid))
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """What the run moves within and what it plays: the limits (:func:`set_guards`), the
+    holding current [A], the probe, and the test program and validation move fitted to it."""
+
+    limits: Limits
+    hold_a: float
+    probe: ProbeResult
+    ident_prog: Trajectory
+    val_prog: Trajectory
+
+
+def prepare_motion(
+    drive: Drive,
+    path: MotionPath,
+    settings: tuple[Setting, ...],
+    ui: Reporter,
+    save: Callable[[str, Recording, str], None],
+    plan: tuple[float, int],
+) -> Prepared:
+    """Hold, guard, probe and fit (module docstring; the gains are zeroed already): the probe's
+    recording goes to ``save(name, recording, what)``; ``plan`` = (settle [s], repeat) of
+    :func:`~.checks.plan_programs`."""
+    prof = drive.profile
+    before, rated = before_values(settings), _rated_current_ma(drive)
+    if rated and "max_current" in before:  # what the drive may draw until its guard is set
+        drive.current_clamp_a = float(before["max_current"]) * rated * 1e-6
+    hold = hold_current(drive, path, ui)
+    check_hold(prof.limits, hold, prof.path)
+    ui.step(f"holding current {hold:.2f} A (limit {prof.limits.current_a:g} A)")
+    lim = set_guards(drive, settings, rated, ui)
+    if "max_current" in before and rated:
+        drive.current_clamp_a = lim.current_a
+    traj, rec = play_probe(drive, path, ui, lim)
+    rec = mark_clipped(rec, lim.current_a, drive.units)
+    save("probe", rec, "probe move")
+    res = analyse_probe(drive, traj, rec, lim)
+    ui.step(res.describe())
+    fitted = dataclasses.replace(prof, limits=lim)
+    ident, val = fit_programs(fitted, res, plan[0], plan[1], ui)
+    return Prepared(lim, hold, res, ident, val)
