@@ -52,6 +52,22 @@ CODE_TEXTS = {
 }
 
 
+#: what a fault code says about the run's limits (the drive's guards it set, :mod:`.guards`)
+LIMIT_HINTS = {
+    0x2310: "the current went beyond the drive's limit",
+    0x8400: "the speed went beyond the drive's max motor speed (0x6080) or max profile velocity "
+    "(0x607F)",
+    0x8611: "the following error went beyond the drive's window (0x6065)",
+    0x8612: "the position went beyond the drive's software position limits (0x607D)",
+}
+
+
+def fault_text(code: int) -> str:
+    """``0x8611 following error: the following error went beyond ...`` (what to check)."""
+    hint = LIMIT_HINTS.get(code, "check the drive's error code and the program")
+    return f"0x{code:04X} {CODE_TEXTS.get(code, 'fault')}: {hint}"
+
+
 class EmcyClass(enum.StrEnum):
     """What an EMCY means for the run."""
 

@@ -26,6 +26,7 @@ from ..bus.clock import MONOTONIC, Clock
 from ..config.objects import ObjectRef, RecorderChannel
 from ..drive.cia402 import Cia402State
 from ..drive.drive import Drive
+from ..drive.emcy import fault_text
 from ..drive.gains import DriveGains, GainStore
 from ..drive.recording import Recording
 from ..drive.settings import Setting, restore_settings
@@ -393,8 +394,7 @@ class TablePath:
         if status == ProgramStatus.ABORTED or st.faulted:
             raise DriveError(
                 f"drive faulted during the {label} (state {st.value}, error code "
-                f"0x{d.error_code():04X}); check the following-error window "
-                "and the program"
+                f"{fault_text(d.error_code())})"
             )
         if status != ProgramStatus.RUNNING:
             raise DriveError(

@@ -29,6 +29,9 @@ CRUISE_S = 0.04
 MIN_CRUISE_SAMPLES = 100
 #: standstill before, between and after the probe's two moves [s]
 PROBE_REST_S = 0.03
+#: the probe moves at most the following-error window over this: a position loop that lags
+#: behind its demand falls back at most the distance moved, so the probe cannot reach the window
+LAG_MARGIN = 1.5
 
 
 @dataclass(frozen=True)
@@ -50,20 +53,26 @@ class Probe:
 
 
 def plan_probe(
-    travel_rad: float, limits: MoveLimits, fs_hz: float, capture_hz: float | None = None
+    travel_rad: float,
+    limits: MoveLimits,
+    fs_hz: float,
+    capture_hz: float | None = None,
+    window_rad: float | None = None,
 ) -> Probe:
     """The probe for an axis with a travel limit ``travel_rad`` [rad] and the motion
     ``limits``, sampled at ``fs_hz`` [Hz]: speed and acceleration at :data:`MOTION_SHARE` of
     the limits, jerk phases of :data:`JERK_PHASE_S` (or the jerk limit's share), at speed for
     :data:`CRUISE_S` or :data:`MIN_CRUISE_SAMPLES` at the capture rate ``capture_hz`` [Hz]
     (None: ``fs_hz``) if that is longer, never further than :data:`TRAVEL_SHARE` of the
-    travel."""
+    travel, nor than the following-error window ``window_rad`` [rad] over :data:`LAG_MARGIN`."""
     v = MOTION_SHARE * limits.velocity_rad_s
     a = MOTION_SHARE * limits.acceleration_rad_s2
     j = min(MOTION_SHARE * limits.jerk_rad_s3, a / JERK_PHASE_S)
     ramp_s = v / a + a / j if v / a >= a / j else 2.0 * math.sqrt(v / j)
     cruise_s = max(CRUISE_S, MIN_CRUISE_SAMPLES / (capture_hz or fs_hz))
     distance = min(v * (ramp_s + cruise_s), TRAVEL_SHARE * travel_rad)
+    if window_rad is not None:
+        distance = min(distance, window_rad / LAG_MARGIN)
     spec = MoveSpec(distance, v, a, j)
     seg = Segment(distance, MoveLimits(v, a, j))
     return Probe(spec, build_program([seg], fs_hz, PROBE_REST_S, PROBE_REST_S))

@@ -53,9 +53,9 @@ def guard_refs(drive: Drive) -> list[tuple[str, ObjectRef]]:
     return [(n, drive.ref(n)) for n in GUARD_NAMES if drive.has(n)]
 
 
-def hold_current(drive: Drive, path: MotionPath, ui: Reporter) -> float:
-    """The |current| [A] the axis needs at standstill in its position loop (module docstring);
-    the drive is disabled afterwards."""
+def hold_current(drive: Drive, path: MotionPath, ui: Reporter) -> tuple[float, Recording]:
+    """The |current| [A] the axis needs at standstill in its position loop (module docstring),
+    and the recording; the drive is disabled afterwards."""
     fs = drive.profile.scaling.fs_hz
     n = max(int(round(HOLD_S * fs)), 4)
     zeros = np.zeros(n)
@@ -68,8 +68,8 @@ def hold_current(drive: Drive, path: MotionPath, ui: Reporter) -> float:
     if current is None:
         current = trace.get("current_cmd_a")
     if current is None or current.size < 2:
-        return 0.0
-    return abs(float(np.mean(current[current.size // 2 :])))
+        return 0.0, rec
+    return abs(float(np.mean(current[current.size // 2 :]))), rec
 
 
 def check_hold(limits: Limits, hold_a: float, profile_path: str) -> None:
@@ -111,14 +111,19 @@ def set_guards(
             f"position limits {before.get('position_limit_min')}..."
             f"{before.get('position_limit_max')} (0x607D): move it inside before tuning"
         )
-    values = guard_values(g)
-    for name, value in values.items():
-        drive.write(name, value)
-    if values:
-        ui.step(
-            "drive limits for the run: "
-            + ", ".join(f"{n} {v} (was {before[n]})" for n, v in values.items())
-        )
+    done, refused = [], []
+    for name, value in guard_values(g).items():
+        try:
+            drive.write(name, value)
+            done.append(f"{name} {value} (was {before[name]})")
+            if name == "max_current" and rated:  # the drive clamps its current there now
+                drive.current_clamp_a = value * rated * 1e-6
+        except SdoAbort as err:  # read-only, or a value the drive does not take: as it was
+            refused.append(f"{name} (abort 0x{err.code:08X})")
+    if done:
+        ui.step("drive limits for the run: " + ", ".join(done))
+    if refused:
+        ui.step("drive limits left as they were (the drive refused them): " + ", ".join(refused))
     eff = effective_limits(prof.limits, before, units.counts_per_rad, rated)
     return dataclasses.replace(eff, travel_rad=min(eff.travel_rad, room))
 
@@ -164,12 +169,11 @@ def prepare_motion(
     before, rated = before_values(settings), _rated_current_ma(drive)
     if rated and "max_current" in before:  # what the drive may draw until its guard is set
         drive.current_clamp_a = float(before["max_current"]) * rated * 1e-6
-    hold = hold_current(drive, path, ui)
+    hold, hold_rec = hold_current(drive, path, ui)
+    save("hold", hold_rec, "holding current")
     check_hold(prof.limits, hold, prof.path)
     ui.step(f"holding current {hold:.2f} A (limit {prof.limits.current_a:g} A)")
     lim = set_guards(drive, settings, rated, ui)
-    if "max_current" in before and rated:
-        drive.current_clamp_a = lim.current_a
     traj, rec = play_probe(drive, path, ui, lim)
     rec = mark_clipped(rec, lim.current_a, drive.units)
     save("probe", rec, "probe move")

@@ -15,6 +15,7 @@ or the run is refused before the main motion with the numbers
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -26,15 +27,19 @@ from ..drive.drive import Drive
 from ..drive.recording import Recording
 from ..errors import IdentificationError, SafetyLimitError
 from ..identify.fit import Identification, fit_axis
+from ..identify.loop import LoopResponse, fit_loop_response, needed_torque
 from ..identify.predict import MARGIN, dynamic_torque_peak_nm, peak_current_bound_a
+from ..identify.signals import FloatArray
 from ..identify.trust import MIN_CAPTURE_PER_CUTOFF
 from ..motion.path import Guard, MotionPath, Move, Reporter
 from ..planning.design import MoveSpec
 from ..planning.probe import plan_probe, scaled_move
 from ..planning.scurve import MoveLimits
 from ..planning.trajectory import Trajectory
+from ..traces.trace import Trace
 from .analysis import fit_settings, trace_velocity
 from .checks import plan_programs
+from .tracking import undisturbed
 
 #: what the probe records: the identification's channels but the velocity (the fit takes the
 #: position's central difference), which tells its recording apart in a bus log
@@ -49,6 +54,8 @@ PROBE_CHANNELS: tuple[RecorderChannel, ...] = (
 MIN_SHARE = 0.2
 #: bisection steps of a share (1/2**10 of the range)
 SHARE_STEPS = 10
+#: a scaled test program keeps at least this long a cruise in each move [s]
+MIN_CRUISE_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -62,6 +69,9 @@ class ProbeResult:
     peak_error_rad: float
     traj: Trajectory
     duration_s: float
+    #: the loop's response from torque to following error fitted on the probe (None: no stable
+    #: model explains it; the following error is then predicted from the probe's peak)
+    loop: LoopResponse | None = None
 
     def describe(self) -> str:
         """One line with the probe's figures."""
@@ -87,6 +97,7 @@ def play_probe(
         MoveLimits(lim.velocity_rad_s, lim.acceleration_rad_s2, lim.jerk_rad_s3),
         fs,
         min(fs, float(csp.get("cycle_hz", fs))),
+        lim.following_error_rad,
     )
     ui.step(probe.describe())
     guard = Guard(lim.current_a, lim.following_error_rad)
@@ -123,7 +134,9 @@ def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording, lim: Limits) -
         )
     except IdentificationError as e:
         raise IdentificationError(f"the probe move cannot be fitted ({e})") from e
-    res = ProbeResult(ident, peak_a, err, traj, traj.duration_s)
+    res = ProbeResult(
+        ident, peak_a, err, traj, traj.duration_s, _probe_loop(trace, traj, ident, kt)
+    )
     need_a = peak_current_bound_a(traj.velocity_rad_s, traj.acceleration_rad_s2, ident, kt)
     if need_a > lim.current_a:
         raise SafetyLimitError(
@@ -133,6 +146,51 @@ def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording, lim: Limits) -
             "motor allow"
         )
     return res
+
+
+def _resampled(traj: Trajectory, fs_hz: float, n: int, lag: int = 0) -> tuple[FloatArray, ...]:
+    """Position [rad], velocity [rad/s] and acceleration [rad/s²] of ``traj`` at ``n`` samples
+    of ``fs_hz`` [Hz], ``lag`` samples late."""
+    t = (np.arange(n) - lag) / fs_hz
+    return tuple(
+        np.interp(t, traj.t_s, x)
+        for x in (traj.position_rad, traj.velocity_rad_s, traj.acceleration_rad_s2)
+    )
+
+
+def _probe_loop(
+    trace: Trace, traj: Trajectory, ident: Identification, kt: float
+) -> LoopResponse | None:
+    """The loop response (torque -> following error, :mod:`~canfftune.identify.loop`) of the
+    probe's recording, the trajectory aligned to the drive's demand (0-3 samples late); None
+    if the recording has no demand or no stable model explains it."""
+    demand, actual = trace.get("position_demand_rad"), trace.get("position_rad")
+    if demand is None or actual is None:
+        return None
+    n, fs = demand.size, trace.fs_hz
+    lag = min(
+        range(4),
+        key=lambda k: float(np.max(np.abs(demand - demand[0] - _resampled(traj, fs, n, k)[0]))),
+    )
+    _, vel, acc = _resampled(traj, fs, n, lag)
+    current = trace.get("current_a")
+    params = tuple(e.value for e in ident.estimates)
+    torque = needed_torque(params, acc, vel, actual, None if current is None else kt * current)  # type: ignore[arg-type]
+    try:
+        return fit_loop_response(
+            torque, demand - actual, fs, rows=undisturbed(trace.get("valid"), fs)
+        )
+    except IdentificationError:
+        return None
+
+
+def predicted_error_rad(loop: LoopResponse, traj: Trajectory, ident: Identification) -> float:
+    """The peak following error [rad] ``loop`` answers the torque of ``traj`` with (the
+    mechanics ``ident``, from rest), without margin."""
+    n = int(math.floor(traj.duration_s * loop.fs_hz)) + 1
+    _, vel, acc = _resampled(traj, loop.fs_hz, n)
+    j, b, mf, ma = (e.value for e in ident.estimates)
+    return float(np.max(np.abs(loop.apply(j * acc + b * vel + mf * np.sign(vel) + ma))))
 
 
 @dataclass(frozen=True)
@@ -162,17 +220,21 @@ class Prediction:
 def predictor(probe: ProbeResult, profile: Profile) -> Callable[[Trajectory], Prediction]:
     """The prediction of a move from the probe: the current bound of
     :func:`~canfftune.identify.predict.peak_current_bound_a`; the following error the probe's
-    peak times the ratio of the torques the loop builds up (without feedforward, a position
-    loop's error grows with that torque), plus the margin."""
+    loop response answers the move's torque with (:func:`predicted_error_rad`; without one,
+    the probe's peak times the ratio of the torques the loop builds up), plus the margin."""
     kt, lim, ident = profile.scaling.kt_nm_per_a, profile.limits, probe.ident
     base = dynamic_torque_peak_nm(probe.traj.velocity_rad_s, probe.traj.acceleration_rad_s2, ident)
 
     def predict(traj: Trajectory) -> Prediction:
         w, a = traj.velocity_rad_s, traj.acceleration_rad_s2
-        ratio = dynamic_torque_peak_nm(w, a, ident) / base if base > 0 else 1.0
+        if probe.loop is not None:
+            error = predicted_error_rad(probe.loop, traj, ident)
+        else:
+            ratio = dynamic_torque_peak_nm(w, a, ident) / base if base > 0 else 1.0
+            error = probe.peak_error_rad * max(ratio, 1.0)
         return Prediction(
             peak_current_bound_a(w, a, ident, kt),
-            probe.peak_error_rad * max(ratio, 1.0) * (1.0 + MARGIN),
+            error * (1.0 + MARGIN),
             lim.current_a,
             lim.following_error_rad,
         )
@@ -193,6 +255,16 @@ def _with_shares(profile: Profile, which: str, acc: float, vel: float) -> Profil
     else:
         pr = dataclasses.replace(pr, validation=sc(pr.validation))
     return dataclasses.replace(profile, program=pr)
+
+
+#: no move (a scaled program that cannot be planned)
+EMPTY = Trajectory(1.0, np.zeros(1), np.zeros(1), np.zeros(1))
+
+
+def _cruises(program: Trajectory) -> bool:
+    """Every move of ``program`` keeps a constant-speed phase of :data:`MIN_CRUISE_S` (viscous
+    friction is identified there)."""
+    return all(p.t_vel_s >= MIN_CRUISE_S for p in program.plans)
 
 
 def _largest_share(ok: Callable[[float], bool]) -> float:
@@ -237,8 +309,11 @@ def _fit_one(
         try:
             ident, val = plan_programs(_with_shares(profile, which, acc, vel), settle_s, repeat)
         except SafetyLimitError:  # slowed down, it no longer fits the recorder or a limit
+            ident = val = EMPTY
+        move = ident if which == "test program" else val
+        if move is EMPTY or (move is ident and not _cruises(ident)):  # the fit needs a cruise
             return Prediction(float("inf"), float("inf"), lim.current_a, lim.following_error_rad)
-        return predict(ident if which == "test program" else val)
+        return predict(move)
 
     full = pred(1.0, 1.0)
     ui.step(f"{which} predicted from the probe (+{MARGIN:.0%}): {full.text()}")

@@ -58,15 +58,14 @@ def peak_measured_a(path: Path) -> float:
     )
 
 
-def test_paper_axis_at_half_an_ampere_is_refused_at_the_probe(tmp_path):
+def test_paper_axis_at_half_an_ampere_is_refused_at_enable(tmp_path):
     prof = fast_copy(tmp_path, "paper-axis", current_a=0.5)
     r = tune(prof, tmp_path / "out")
     assert r.exit_code == 1
     line = next(ln for ln in r.stderr.splitlines() if ln.startswith("error:"))
-    assert line.startswith("error: probe failed: even the probe move needs about"), line
+    assert re.match(r"error: probe failed: the axis needs [0-9.]+ A to hold at standstill", line)
     assert "current_a 0.5 A" in line and "old gains restored" in line
-    files = traces(tmp_path / "out")
-    assert set(files) == {"probe"}  # the test program never ran
+    assert set(traces(tmp_path / "out")) == {"hold"}  # nothing moved: the hold is kept
 
 
 def test_paper_axis_at_8_amperes_is_scaled_and_no_sample_exceeds_it(tmp_path):
@@ -75,7 +74,7 @@ def test_paper_axis_at_8_amperes_is_scaled_and_no_sample_exceeds_it(tmp_path):
     assert r.exit_code == 0, r.output + r.stderr
     assert "validation move scaled to" in r.stderr or "test program scaled to" in r.stderr
     files = traces(tmp_path / "out")
-    assert {"probe", "trace", "validation_before", "validation_after"} <= set(files)
+    assert {"hold", "probe", "trace", "validation_before", "validation_after"} <= set(files)
     for name, path in files.items():
         assert peak_measured_a(path) <= 8.0, name
     doc = json.loads(r.stdout)
@@ -103,7 +102,7 @@ def test_dry_run_with_the_probe_runs_the_probe_only_and_writes_everything_back(t
     r = tune(fast_copy(tmp_path, "heavy-axis"), tmp_path / "out", "--dry-run", "--probe")
     assert r.exit_code == 0, r.output + r.stderr
     assert "probe move:" in r.stderr and "test program scaled to" in r.stderr
-    assert set(traces(tmp_path / "out")) == {"probe"}
+    assert set(traces(tmp_path / "out")) == {"hold", "probe"}
     assert "dry run: only the probe moved, gains and settings written back" in r.stdout
 
 
@@ -113,14 +112,39 @@ def test_probe_needs_the_dry_run(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["cia402-csp"])
-def test_csp_path_probes_and_refuses_at_half_an_ampere(tmp_path, name):
+def test_csp_path_refuses_half_an_ampere_before_the_probe(tmp_path, name):
     prof = tmp_path / f"{name}.toml"
     text = (ROOT / "profiles" / f"{name}.toml").read_text()
     prof.write_text(re.sub(r"(?m)^current_a = .*$", "current_a = 0.5", text))
     r = tune(prof, tmp_path / "out")
     assert r.exit_code == 1
-    assert "error: probe failed: even the probe move needs about" in r.stderr, r.stderr
-    assert set(traces(tmp_path / "out")) == {"probe"}
+    assert "A to hold at standstill" in r.stderr, r.stderr
+    assert set(traces(tmp_path / "out")) == {"hold"}
+
+
+def test_a_drive_window_of_2000_counts_fits_the_program_before_it_moves(tmp_path):
+    """The drive's own following-error window (0x6065) is smaller than the error without
+    feedforward: the programs are scaled to fit it (or the run refused) before the main
+    motion, and no sample of any recording comes near it."""
+    prof = fast_copy(tmp_path, "paper-axis")
+    prof.write_text(
+        re.sub(
+            r"(?m)^following_error_counts = .*$", "following_error_counts = 2000", prof.read_text()
+        )
+    )
+    r = tune(prof, tmp_path / "out", "--json")
+    assert "0x8611" not in r.stderr, r.stderr  # never a fault mid-program
+    files = traces(tmp_path / "out")
+    if r.exit_code == 0:
+        assert "scaled to" in r.stderr, r.stderr
+    else:
+        assert "does not fit the axis" in r.stderr and "trace" not in files, r.stderr
+    for name, path in files.items():
+        tr = read_trace(path)
+        demand, actual = tr.get("position_demand_rad"), tr.get("position_rad")
+        if demand is not None and actual is not None:
+            err_counts = np.max(np.abs(demand - actual)) * 10000 / (2 * np.pi)
+            assert err_counts < 2000, name
 
 
 def test_a_small_following_error_limit_scales_the_program_and_holds(tmp_path):

@@ -431,8 +431,8 @@ class CspPath:
         if statusword & 0x6F == 0x27:
             return None
         return (
-            f"drive left Operation Enabled ({describe(statusword)}) during the {label}; check "
-            "its error code, the following-error window and the setpoints"
+            f"drive left Operation Enabled ({describe(statusword)}) during the {label}: see "
+            "its error code"
         )
 
 
