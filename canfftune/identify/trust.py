@@ -188,17 +188,24 @@ def acceleration_check(
     fit: FitData,
     ident: Identification,
     peak_torque_nm: float,
+    valid: NDArray[np.bool_] | None = None,
 ) -> Check:
     """``acceleration``: the largest raw acceleration [rad/s²] (central difference of the
-    velocity the fit used) against what the largest torque in the trace can do to the
+    velocity the fit used; where ``valid`` is given, at valid samples between valid ones, as the
+    torque is taken there) against what the largest torque in the trace can do to the
     identified inertia, with :data:`PHYSICAL_MARGIN`, plus :data:`SCATTER_SIGMAS` robust
     standard deviations of the raw acceleration about the filtered one."""
     raw = np.gradient(np.asarray(velocity_rad_s, dtype=np.float64), 1.0 / fs_hz)
+    filt = fit.acceleration_rad_s2
+    if valid is not None and valid.shape == raw.shape and not valid.all():
+        inner = valid & np.roll(valid, 1) & np.roll(valid, -1)
+        if inner.any():
+            raw = raw[inner]
+            filt = None if filt is None else filt[inner]
     j = abs(ident.j_kgm2.value)
     loss = abs(ident.mf_nm.value) + abs(ident.ma_nm.value)
     loss += abs(ident.b_nms_per_rad.value) * float(np.max(np.abs(velocity_rad_s)))
     physical = (peak_torque_nm + loss) / j if j > 0 else math.inf
-    filt = fit.acceleration_rad_s2
     scatter = _robust_sigma(raw - filt) if filt is not None else 0.0
     limit = physical * (1.0 + PHYSICAL_MARGIN) + SCATTER_SIGMAS * scatter
     return _check("acceleration", float(np.max(np.abs(raw))), limit, "rad/s²")

@@ -190,7 +190,7 @@ def trust_checks(
     top_a = max(float(np.max(c, initial=0.0)) for c in currents)
     block = max(1, int(math.ceil(4.0 * fs / ident.cutoff_hz)))
     out = j_phase_checks(fit, ident, block)
-    out.append(acceleration_check(velocity_rad_s, fs, fit, ident, abs(kt_nm_per_a) * top_a))
+    out.append(acceleration_check(velocity_rad_s, fs, fit, ident, abs(kt_nm_per_a) * top_a, valid))
     measured, command = trace.get("current_a"), trace.get("current_cmd_a")
     if measured is not None:
         out.append(

@@ -43,9 +43,15 @@ def test_a_standard_drive_through_the_command_line(tmp_path, path):
     assert doc["bus_budget"]["load"] < 0.3 and doc["bus_budget"]["fits"]
     streams = doc["stream"]
     labels = [s["label"] for s in streams]
-    assert labels[:3] == ["test program", "validation move (no FF)", "validation move (with FF)"]
+    assert labels[:5] == [
+        "holding current",
+        "probe move",
+        "test program",
+        "validation move (no FF)",
+        "validation move (with FF)",
+    ]
     # refinement iterations only where the measured error said they pay (at most three)
-    refined = labels[3:]
+    refined = labels[5:]
     assert refined == [f"validation move (refined {k})" for k in range(1, len(refined) + 1)]
     assert len(refined) == doc["validation"]["refine"]["iterations"] <= 3
     assert all(s["own_frames"] and s["sync_jitter_max_s"] < 1e-3 for s in streams)
@@ -54,6 +60,7 @@ def test_a_standard_drive_through_the_command_line(tmp_path, path):
     backup = read_backup(run_dir(tmp_path) / "backup.json")
     names = {s.name for s in backup.settings}
     assert {"rpdo1.cob_id", "tpdo1.entry1", "sync_cob_id", "modes_of_operation"} <= names
+    assert {"max_current", "following_error_window", "position_limit_min"} <= names  # guards
 
 
 def test_ten_runs_in_a_row_at_500_hz_keep_gains_or_stop_before_keeping_any():
@@ -106,5 +113,5 @@ def test_torque_offsets_at_500_hz(tmp_path):
     assert res.outcome.ident.fs_hz == 500.0
     assert res.tracking.ratio >= 30
     assert res.backup == {}  # nothing in the drive to back up
-    streams = [s for s in ui.steps if "streaming" in s]  # test program, validation twice
-    assert ["with torque offsets" in s for s in streams] == [False, False, True]
+    streams = [s for s in ui.steps if "streaming" in s]  # hold, probe, test, validation twice
+    assert ["with torque offsets" in s for s in streams] == [False] * 4 + [True]
