@@ -32,6 +32,10 @@ PROBE_REST_S = 0.03
 #: the probe moves at most the following-error window over this: a position loop that lags
 #: behind its demand falls back at most the distance moved, so the probe cannot reach the window
 LAG_MARGIN = 1.5
+#: a probe shorter than this [s] goes out and back again (at most MAX_REPEAT times): the fit
+#: needs samples
+MIN_PROBE_S = 0.6
+MAX_REPEAT = 4
 
 
 @dataclass(frozen=True)
@@ -64,18 +68,30 @@ def plan_probe(
     the limits, jerk phases of :data:`JERK_PHASE_S` (or the jerk limit's share), at speed for
     :data:`CRUISE_S` or :data:`MIN_CRUISE_SAMPLES` at the capture rate ``capture_hz`` [Hz]
     (None: ``fs_hz``) if that is longer, never further than :data:`TRAVEL_SHARE` of the
-    travel, nor than the following-error window ``window_rad`` [rad] over :data:`LAG_MARGIN`."""
+    travel, nor than the following-error window ``window_rad`` [rad] over :data:`LAG_MARGIN`;
+    out and back again while it lasts less than :data:`MIN_PROBE_S`."""
     v = MOTION_SHARE * limits.velocity_rad_s
     a = MOTION_SHARE * limits.acceleration_rad_s2
     j = min(MOTION_SHARE * limits.jerk_rad_s3, a / JERK_PHASE_S)
-    ramp_s = v / a + a / j if v / a >= a / j else 2.0 * math.sqrt(v / j)
     cruise_s = max(CRUISE_S, MIN_CRUISE_SAMPLES / (capture_hz or fs_hz))
-    distance = min(v * (ramp_s + cruise_s), TRAVEL_SHARE * travel_rad)
+    cap = TRAVEL_SHARE * travel_rad
     if window_rad is not None:
-        distance = min(distance, window_rad / LAG_MARGIN)
+        cap = min(cap, window_rad / LAG_MARGIN)
+    distance = min(_reach(v, a, j, cruise_s), cap)
     spec = MoveSpec(distance, v, a, j)
     seg = Segment(distance, MoveLimits(v, a, j))
-    return Probe(spec, build_program([seg], fs_hz, PROBE_REST_S, PROBE_REST_S))
+    traj = build_program([seg], fs_hz, PROBE_REST_S, PROBE_REST_S)
+    repeat = min(MAX_REPEAT, math.ceil(MIN_PROBE_S / traj.duration_s))
+    if repeat > 1:  # a short probe (a small window) goes out and back again, for the fit
+        traj = build_program([seg] * repeat, fs_hz, PROBE_REST_S, PROBE_REST_S)
+    return Probe(spec, traj)
+
+
+def _reach(v: float, a: float, j: float, cruise_s: float) -> float:
+    """Distance [rad] of a rest-to-rest move to speed ``v`` with ``a``, ``j`` that cruises for
+    ``cruise_s`` [s]."""
+    ramp_s = v / a + a / j if v / a >= a / j else 2.0 * math.sqrt(v / j)
+    return v * (ramp_s + cruise_s)
 
 
 def scaled_move(m: MoveSpec, accel_share: float, velocity_share: float) -> MoveSpec:

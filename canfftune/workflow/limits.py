@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config.objects import ObjectRef
-from ..config.profile import Limits
+from ..config.profile import Limits, Profile
 from ..drive.drive import Drive
 from ..drive.guards import (
     GUARD_NAMES,
@@ -35,9 +35,18 @@ from ..drive.recording import Recording
 from ..drive.settings import Setting
 from ..drive.units import DriveUnits
 from ..errors import SafetyLimitError, SdoAbort
+from ..identify.predict import MARGIN
 from ..motion.path import MotionPath, Move, Reporter
 from ..planning.trajectory import Trajectory
-from .probe import PROBE_CHANNELS, ProbeResult, analyse_probe, fit_programs, play_probe
+from .probe import (
+    PROBE_CHANNELS,
+    ProbeResult,
+    analyse_probe,
+    fit_programs,
+    late_hold_s,
+    play_probe,
+)
+from .validation import Prover
 
 #: how long the axis is held at standstill to measure its holding current [s]; the second half
 #: is averaged (the first lets the position loop settle after the enable)
@@ -182,3 +191,23 @@ def prepare_motion(
     fitted = dataclasses.replace(prof, limits=lim)
     ident, val = fit_programs(fitted, res, plan[0], plan[1], ui)
     return Prepared(lim, hold, res, ident, val)
+
+
+def check_validation_error(
+    prover: Prover | None, val_prog: Trajectory, lim: Limits, profile: Profile
+) -> None:
+    """Before the validation without feedforward: its peak following error as the loop model
+    of the test program predicts it (richer than the probe's), plus a late setpoint's hold on
+    the CSP path, plus the margin; SafetyLimitError, with the numbers, above the run's window
+    (None: no check; nor without a loop model)."""
+    if prover is None or lim.following_error_rad is None:
+        return
+    peak = prover.predicted_peak_counts((0.0, 0.0, 0.0, 0.0)) / prover.units.counts_per_rad
+    peak += late_hold_s(profile) * float(np.max(np.abs(val_prog.velocity_rad_s), initial=0.0))
+    if peak * (1.0 + MARGIN) > lim.following_error_rad:
+        raise SafetyLimitError(
+            f"the validation move would reach a following error of {peak:.3g} rad without "
+            f"feedforward (+{MARGIN:.0%}: {peak * (1.0 + MARGIN):.3g} rad), predicted from the "
+            f"test program; the run's window is {lim.following_error_rad:.3g} rad: lower "
+            f"[program.validation] in {profile.path}, or widen the window if the machine allows"
+        )

@@ -46,7 +46,7 @@ from . import interrupts, tuning
 from .analysis import Outcome, fit_settings, gains_of, identify_trace
 from .backup import backup_document
 from .checks import check_gains, check_validation_current, describe_program, plan_programs
-from .limits import Prepared, guard_refs, mark_clipped, prepare_motion
+from .limits import Prepared, check_validation_error, guard_refs, mark_clipped, prepare_motion
 from .rollback import UNTOUCHED, Left, Rollback
 from .storing import save, store_request
 from .tracking import Tracking, tracking_of
@@ -154,6 +154,7 @@ class Run:
         rec = self._excite(ident_prog, prep.limits.current_a)
         self._capture(rec)
         out, target, prover = self._identify(rec, ident_prog, val_prog)
+        check_validation_error(prover, val_prog, prep.limits, self.profile)
         before = self._validate(val_prog, with_ff=False, full=prover is None)
         if prover is None:  # the loop's response from this clean run without feedforward
             out, prover = self._prover(before, val_prog, val_prog, out)
