@@ -20,7 +20,6 @@ from ..config.profile import Profile
 from ..errors import BusError, DriveError, ProfileError
 from ..traces.trace import Trace
 from .cia402 import Cia402State, Controlword, StateMachine
-from .emcy import fault_text
 from .node import DriveNode
 from .recording import Recording, to_trace
 from .units import DriveUnits
@@ -127,7 +126,7 @@ class Drive(DriveNode):
         """The drive's error code (0x603F) and the EMCYs it sent, for a message."""
         parts = []
         try:
-            parts.append(f"error code {fault_text(self.error_code())}")
+            parts.append(f"error code 0x{self.error_code():04X}")
         except (BusError, DriveError):
             parts.append("error code unreadable")
         emcy = [f"0x{c:04X}" for c in self.emcy_codes()]

@@ -101,7 +101,7 @@ def test_node_reset_mid_run(tmp_path, moment):
 
 
 FAULTS = {
-    "early in the test program": At(program_cycle=300),
+    "early in the test program": At(program_cycle=1000),  # after the hold and the probe
     "late in the test program": At(program_cycle=2000),
     "at a validation start": At(0x2011, 1, "write", 2),
 }
