@@ -8,6 +8,7 @@ as one line and exits with its ``exit_code`` (``--debug`` shows the traceback)::
      ├─ TraceError(ValueError)           a trace file that cannot be read as a trace
      ├─ BackupError(ValueError)          a backup file that cannot be used or does not match
      ├─ BusError                         wraps can.CanError / canopen errors
+     │   ├─ BusSetupError                no usable interface or channel given (exit 2)
      │   ├─ DriveTimeout(TimeoutError)   no answer from the node
      │   └─ SdoAbort                     .code and its CiA 301 text (canopen's table)
      ├─ DriveError                       identity mismatch, fault (0x603F), refused state
@@ -60,6 +61,13 @@ class BackupError(CanfftuneError, ValueError):
 
 class BusError(CanfftuneError):
     """The CAN bus or the CANopen stack failed (wraps can.CanError and canopen errors)."""
+
+
+class BusSetupError(BusError):
+    """No CAN interface given (flag, ``CAN_INTERFACE``, python-can's configuration), or one
+    without the channel it needs: a usage error, exit 2."""
+
+    exit_code = 2
 
 
 class DriveTimeout(BusError, TimeoutError):
@@ -173,7 +181,9 @@ class TuneFailed(CanfftuneError):
             self.what = interrupt_text(signum_of(cause))
         else:
             self.what = str(cause)
-        super().__init__(f"{step} failed: {self.what}; drive left {left}")
+        # declining is no failure of the step it was asked in
+        failed = "" if isinstance(cause, Declined) else f"{step} failed: "
+        super().__init__(f"{failed}{self.what}; drive left {left}")
 
     def as_json(self) -> dict[str, Any]:
         """The ``error`` object of ``--json``: step, cause, drive state, gains restored."""

@@ -9,16 +9,19 @@ and ``CAN_INTERFACE`` / ``CAN_CHANNEL`` / ``CAN_BITRATE`` environment variables
 
 from __future__ import annotations
 
+import errno
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import can
-
-from ..errors import BusError
+from ..errors import BusError, BusSetupError
 from .clock import MONOTONIC, Clock
-from .meter import MeteredNetwork
+
+if TYPE_CHECKING:  # python-can and canopen load when a bus opens, not for --help
+    import can
+
+    from .meter import MeteredNetwork
 
 #: how long the receive thread blocks per call [s]: a disconnect (also after Ctrl-C) waits at most
 #: this long for it
@@ -53,6 +56,8 @@ class BusConfig:
         """The bit rate [bit/s]: given, or python-can's configuration's; None if neither."""
         if self.bitrate is not None:
             return self.bitrate
+        import can
+
         try:
             rate = can.util.load_config(config=self.kwargs()).get("bitrate")
         except (can.CanError, ValueError, TypeError):
@@ -61,31 +66,102 @@ class BusConfig:
 
     def describe(self) -> str:
         """``interface:channel`` as python-can resolves them."""
-        cfg = can.util.load_config(config=self.kwargs())
+        cfg = resolve(self)
         return f"{cfg.get('interface')}:{cfg.get('channel')}"
 
 
+#: how to give an interface, for the error that says none was given
+_HOW = (
+    "pass --interface (e.g. socketcan, pcan, remote, virtual), set CAN_INTERFACE, or "
+    "name one in python-can's configuration file (~/.canrc)"
+)
+#: interfaces that cannot open without a channel, and an example of one
+_CHANNEL_EXAMPLES = {
+    "remote": "127.0.0.1:54701",
+    "socketcan": "can0 or vcan0",
+    "socketcand": "can0",
+    "slcan": "/dev/ttyACM0",
+    "serial": "/dev/ttyUSB0",
+}
+
+
+def resolve(cfg: BusConfig) -> dict[str, Any]:
+    """python-can's configuration (file, ``CAN_*`` environment) under the flags ``cfg`` gives;
+    BusSetupError (a usage error: exit 2) when it names no interface or an interface without
+    the channel it needs, BusError when python-can does not know the interface."""
+    import can
+
+    try:
+        conf: dict[str, Any] = dict(can.util.load_config(config=cfg.kwargs()))
+    except can.CanInterfaceNotImplementedError as err:
+        if cfg.interface is None and "None" in str(err):
+            raise BusSetupError(f"no CAN interface given: {_HOW}") from err
+        raise BusError(
+            f"CAN interface {cfg.interface or '(configured)'!r} is not available ({err}); "
+            "install its driver/python package or choose another --interface"
+        ) from err
+    except (ValueError, TypeError) as err:
+        raise BusSetupError(f"python-can's configuration cannot be used ({err})") from err
+    interface, channel = conf.get("interface"), conf.get("channel")
+    example = _CHANNEL_EXAMPLES.get(str(interface))
+    if example is not None and channel is None:
+        raise BusSetupError(
+            f"CAN interface {interface} needs a channel: pass --channel (e.g. {example}) or "
+            "set CAN_CHANNEL"
+        )
+    if interface == "remote" and (not isinstance(channel, str) or ":" not in channel):
+        raise BusSetupError(
+            f"CAN interface remote needs --channel HOST:PORT (e.g. 127.0.0.1:54701), "
+            f"not {channel!r}"
+        )
+    return conf
+
+
+def _open_failure(conf: dict[str, Any], err: Exception) -> BusError:
+    """What to say when an interface's constructor failed (it raises what it likes)."""
+    where = f"{conf.get('interface')}:{conf.get('channel')}"
+    no = getattr(err, "errno", None)
+    if conf.get("interface") == "socketcan" and no == errno.EAFNOSUPPORT:
+        return BusError(
+            f"cannot open CAN bus {where}: the kernel has no SocketCAN here ({err}); load it "
+            "(modprobe can_raw vcan) and make sure the channel exists (for a virtual one: "
+            "ip link add dev vcan0 type vcan && ip link set up vcan0)"
+        )
+    if conf.get("interface") == "socketcan" and no == errno.ENODEV:
+        return BusError(
+            f"cannot open CAN bus {where}: no such network device ({err}); for a virtual one: "
+            f"ip link add dev {conf.get('channel')} type vcan && ip link set up "
+            f"{conf.get('channel')}"
+        )
+    return BusError(
+        f"cannot open CAN bus {where} ({type(err).__name__}: {err}); check "
+        "--interface/--channel/--bitrate"
+    )
+
+
 def open_bus(cfg: BusConfig) -> can.BusABC:
-    """Open a python-can bus; every failure becomes one BusError naming interface and channel."""
+    """Open a python-can bus; every failure becomes one BusError naming interface and channel
+    (BusSetupError, a usage error, when no usable interface or channel is given)."""
+    import can
+
+    conf = resolve(cfg)
     try:
         return can.Bus(**cfg.kwargs())
     except can.CanInterfaceNotImplementedError as err:
         raise BusError(
-            f"CAN interface {cfg.interface!r} is not available ({err}); install its "
+            f"CAN interface {conf.get('interface')!r} is not available ({err}); install its "
             "driver/python package or choose another --interface"
         ) from err
     except Exception as err:  # an interface's constructor raises what it likes
-        raise BusError(
-            f"cannot open CAN bus {cfg.interface or '(configured)'}:"
-            f"{cfg.channel or '(configured)'} ({type(err).__name__}: {err}); check "
-            "--interface/--channel/--bitrate"
-        ) from err
+        raise _open_failure(conf, err) from err
 
 
 @contextmanager
 def network(cfg: BusConfig, clock: Clock = MONOTONIC) -> Iterator[MeteredNetwork]:
     """A connected canopen.Network over a new python-can bus that counts its frames (periodic
     ones timed on ``clock``), always disconnected on exit."""
+    from .meter import MeteredNetwork
+
     bus = open_bus(cfg)
     net = MeteredNetwork(bus, clock)
     net.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S

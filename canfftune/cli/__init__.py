@@ -78,7 +78,9 @@ class _Group(click.Group):
         except CanfftuneError as err:
             if debug:
                 raise
-            _say(f"error: {err}")
+            # exit 2 is a usage error (e.g. no CAN interface given): with the command's help
+            hint = f" (see '{ctx.command_path} {ctx.invoked_subcommand} --help')"
+            _say(f"error: {err}{hint if err.exit_code == 2 else ''}")
             ctx.exit(err.exit_code)
         except KeyboardInterrupt as err:
             if debug:

@@ -93,3 +93,25 @@ def ask(text: str) -> bool:
         return click.confirm(text, default=False, err=True)
     except click.Abort:
         return False
+
+
+def has_terminal() -> bool:
+    """Whether stdin is a terminal someone can answer the confirmation on."""
+    return click.get_text_stream("stdin").isatty()
+
+
+def confirmation(
+    flags: RunFlags, confirm: Callable[[str], bool] | None = None
+) -> Callable[[str], bool] | None:
+    """How a run asks before the first motion: not at all with ``--sim`` or ``--yes`` (nor in a
+    ``--dry-run`` without a terminal: nothing moves), else ``confirm`` (default :func:`ask`); a
+    usage error when nobody can answer (no terminal), before anything is opened."""
+    if flags.sim or flags.yes:
+        return None
+    if confirm is not None:
+        return confirm
+    if not has_terminal():
+        if flags.dry_run:
+            return None
+        raise click.UsageError("no terminal to confirm: pass --yes")
+    return ask

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import click
 
-from ..errors import BusError, SimulationError
+from ..bus.network import BusConfig, resolve
+from ..errors import SimulationError
 from .console import err_console
 from .options import bus_options, file_option
 
@@ -34,18 +35,9 @@ def sim(
     from canfftune_sim.serve import serve
 
     if interface is None or channel is None:  # python-can's config file / CAN_* environment
-        try:
-            cfg = can.util.load_config(config={"interface": interface, "channel": channel})
-        except can.CanInterfaceNotImplementedError as err:
-            if interface is not None:
-                raise BusError(
-                    f"CAN interface {interface!r} is not available ({err}); "
-                    "install its driver/python package or choose another "
-                    "--interface"
-                ) from err
-            raise BusError(f"no usable CAN interface configured ({err}); pass --interface") from err
-        interface, channel = cfg.get("interface"), cfg.get("channel")
-    if interface is None:
+        conf = resolve(BusConfig(interface, channel, bitrate))
+        interface, channel = conf.get("interface"), conf.get("channel")
+    if interface is None:  # resolve() names an interface or raises; says so to the type checker
         raise click.UsageError("no CAN interface: pass --interface (e.g. remote)")
 
     def ready(description: str) -> None:

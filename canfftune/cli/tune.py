@@ -27,7 +27,7 @@ from ..workflow.run import Run, TuneOptions, TuneResult
 from ..workflow.validation import MAX_REFINE
 from .console import console, err_console
 from .guest import GuestFlags, guest_options, open_guest
-from .options import RunFlags, ask, bus_options, check_run_options, file_option
+from .options import RunFlags, bus_options, check_run_options, confirmation, file_option
 from .progress import RichReporter
 from .render import (
     checks_table,
@@ -131,6 +131,7 @@ def tune(
     guest = GuestFlags.pop_from(run)
     flags = RunFlags(**run)
     check_run_options(bus, flags)
+    confirmation(flags)  # nobody to confirm (no terminal, no --yes): refused before anything opens
     if out_dir is not None and report_dir is not None and out_dir != report_dir:
         raise click.UsageError(
             "--report writes the trace and backup into its folder too: give "
@@ -196,7 +197,7 @@ def _run_axis(
 ) -> tuple[TuneResult, dict[str, Any]]:
     """The run on the bus (or the simulated one) as a guest: its result and the bus' part of
     the report (the guest session and the run's bus use: frames, payload, wire time)."""
-    confirm = None if (flags.sim or flags.yes) else ask
+    confirm = confirmation(flags)
     with contextlib.ExitStack() as stack:
         own = profile.drive.motion == "csp"  # the CSP path times its frames by their echo
         cfg: BusConfig = bus

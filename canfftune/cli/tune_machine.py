@@ -27,7 +27,7 @@ from ..workflow.machine import AxisOutcome, AxisStatus, MachineResult, run_machi
 from ..workflow.run import TuneOptions
 from .console import console
 from .guest import GuestFlags, open_guest
-from .options import RunFlags, ask, check_run_options
+from .options import RunFlags, check_run_options, confirmation
 from .progress import RichReporter
 
 
@@ -100,10 +100,10 @@ def tune_machine(
     ``--sync``, the store group, the bus log, by default ``bus.blf`` in RUN)."""
     bus, flags, guest = bus or BusConfig(), flags or RunFlags(), guest or GuestFlags()
     check_run_options(bus, flags)
+    prompt = confirmation(flags, confirm)
     machine = load_machine(machine_path)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     out = new_run_dir(out_dir or Path("canfftune-runs"), machine.name.replace(" ", "-"), stamp)
-    prompt = None if (flags.sim or flags.yes) else (confirm or ask)
     outcomes, bus_doc = _run(machine, bus, flags, guest, out, prompt)
     result = MachineResult(machine, outcomes)
     doc = machine_json(result)

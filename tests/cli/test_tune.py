@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from canfftune.cli import main
+from canfftune.cli import main, options
 from tests.helpers import drive_on_bus, run_dir, sim_truth
 
 
@@ -172,7 +172,8 @@ def test_gain_limit_refused_and_rolled_back(tmp_path):
     assert (run / "trace.csv").exists() and (run / "backup.json").exists()
 
 
-def test_declining_the_confirmation_moves_nothing(tmp_path):
+def test_declining_the_confirmation_moves_nothing(tmp_path, monkeypatch):
+    monkeypatch.setattr(options, "has_terminal", lambda: True)  # CliRunner's stdin is none
     earlier = {"kaff": 40.0, "kb": 2.0, "kfff": 100.0, "kc": 500.0}
     with drive_on_bus(Path("profiles/paper-axis.toml"), earlier) as (sim, channel):
         args = ["tune", "--profile", "profiles/paper-axis.toml", "--interface", "virtual"]
@@ -180,8 +181,7 @@ def test_declining_the_confirmation_moves_nothing(tmp_path):
         r = CliRunner().invoke(main, args, input="n\n")
         assert r.exit_code == 1, r.stderr
         assert error_line(r.stderr) == (
-            "error: check failed: declined: nothing moved; drive left untouched (nothing was "
-            "written or moved)"
+            "error: declined: nothing moved; drive left untouched (nothing was written or moved)"
         )
         assert sim.state.name == "SWITCH_ON_DISABLED"
         # nothing but the bus log of what the tool saw (and sent: SDO reads only)

@@ -1,0 +1,111 @@
+"""What a newcomer trips over (issue 15, items 5-12), through the real command line: errors
+that point the right way, output that keeps its units. Each check is a usage error or a tiny
+offline job, so a subprocess costs only the tool's start."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from canfftune.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+PROFILE = str(ROOT / "profiles" / "paper-axis.toml")
+
+#: a backup as a run writes it (format 2: needs no profile)
+BACKUP = {
+    "canfftune_backup": 2,
+    "drive": "paper-axis",
+    "identity": {"product_code": 0x00FEED01, "revision": 0x00010000, "vendor_id": 0x0CAF},
+    "node_id": 1,
+    "objects": [{"index": 0x2001, "name": "kaff", "subindex": 1, "type": "real32", "value": 0.0}],
+}
+
+
+def cli(*args: str, cwd: Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """``canfftune ARGS`` in a subprocess without a terminal, in ``cwd``, with no python-can
+    configuration (HOME is ``cwd``, no ``CAN_*`` variables) unless ``env`` adds some."""
+    base = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    base |= {"HOME": str(cwd), **(env or {})}
+    return subprocess.run(
+        [sys.executable, "-m", "canfftune", *args],
+        cwd=cwd,
+        env=base,
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+def error_lines(stderr: str) -> list[str]:
+    return [ln for ln in stderr.splitlines() if ln.startswith("error:")]
+
+
+# --- item 5: no interface given is a usage error that says how to give one ------------------
+NO_BUS_CONFIG = {"CAN_INTERFACE": None, "CAN_CHANNEL": None, "CAN_BITRATE": None}
+
+
+def test_no_interface_given_is_a_usage_error_that_says_how(tmp_path):
+    p = cli("tune", "--profile", PROFILE, "--channel", "vcan0", "--yes", cwd=tmp_path)
+    assert p.returncode == 2, p.stderr
+    assert error_lines(p.stderr) == [
+        "error: no CAN interface given: pass --interface (e.g. socketcan, pcan, remote, "
+        "virtual), set CAN_INTERFACE, or name one in python-can's configuration file (~/.canrc) "
+        "(see 'canfftune tune --help')"
+    ]
+
+
+@pytest.mark.parametrize(
+    "args,env,says",
+    [
+        (["--channel", "54701"], {}, "no CAN interface given: pass --interface"),
+        ([], {"CAN_INTERFACE": "remote"}, "CAN interface remote needs a channel: pass --channel"),
+        (["--interface", "remote", "--channel", "54701"], {}, "needs --channel HOST:PORT"),
+    ],
+)
+def test_no_usable_interface_is_a_usage_error(tmp_path, args, env, says):
+    env = NO_BUS_CONFIG | {"HOME": str(tmp_path)} | env
+    r = CliRunner().invoke(main, ["tune", "--profile", PROFILE, *args, "--yes"], env=env)
+    assert r.exit_code == 2, r.stderr
+    (line,) = error_lines(r.stderr)
+    assert says in line and line.endswith("(see 'canfftune tune --help')"), line
+    assert "TypeError" not in r.stderr and "None" not in line
+
+
+def test_restore_and_scan_word_it_like_tune(tmp_path):
+    backup = tmp_path / "backup.json"
+    backup.write_text(json.dumps(BACKUP))
+    for cmd in (["restore", str(backup)], ["scan"]):
+        env = NO_BUS_CONFIG | {"HOME": str(tmp_path)}
+        r = CliRunner().invoke(main, [*cmd, "--channel", "vcan0"], env=env)
+        assert r.exit_code == 2, r.stderr
+        assert error_lines(r.stderr)[0].startswith("error: no CAN interface given: pass --inter")
+
+
+def test_socketcan_without_the_kernel_says_how_to_make_vcan0(tmp_path):
+    if Path("/sys/class/net/vcan0").exists():
+        pytest.skip("this machine has vcan0")
+    r = CliRunner().invoke(
+        main, ["scan", "--interface", "socketcan", "--channel", "vcan0", "--wait-s", "0.05"]
+    )
+    assert r.exit_code == 1, r.stderr
+    assert "ip link add dev vcan0 type vcan" in error_lines(r.stderr)[0]
+
+
+# --- item 6: nobody to confirm ---------------------------------------------------------------
+def test_no_terminal_and_no_yes_is_a_usage_error_before_the_bus_opens(tmp_path):
+    p = cli("tune", "--profile", PROFILE, "--interface", "virtual", cwd=tmp_path)
+    assert p.returncode == 2, p.stderr
+    assert error_lines(p.stderr) == [
+        "error: no terminal to confirm: pass --yes (see 'canfftune tune --help')"
+    ]
+    assert not (tmp_path / "canfftune-runs").exists() or not any(
+        (tmp_path / "canfftune-runs").iterdir()
+    )
