@@ -48,7 +48,9 @@ class ProfileError(CanfftuneError, ValueError):
     def __init__(self, path: str, key: str, message: str) -> None:
         self.path = path
         self.key = key
-        super().__init__(f"{path}: {key}: {message}" if key else f"{path}: {message}")
+        # "KEY = VALUE: expected ..." when the message starts with the value
+        sep = " " if message.startswith("= ") else ": "
+        super().__init__(f"{path}: {key}{sep}{message}" if key else f"{path}: {message}")
 
 
 class TraceError(CanfftuneError, ValueError):

@@ -38,6 +38,12 @@ def _range_text(lo: float | None, hi: float | None, lo_open: bool) -> str:
     return " and ".join(parts)
 
 
+def _short(value: Any, limit: int = 60) -> str:
+    """``repr(value)``, cut to ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 class Table:
     """One TOML table being read: its file, its dotted key and which keys were read.
 
@@ -68,9 +74,23 @@ class Table:
         self.used.add(key)
         if key not in self.data:
             if default is MISSING:
-                raise self.fail(key, f"missing; add it (see {self.hint})")
+                raise self._missing(key)
             return default
         return self.data[key]
+
+    def _missing(self, key: str) -> ProfileError:
+        """A required key that is absent: a misspelling of it if the table has one."""
+        unread = [k for k in self.data if k not in self.used]
+        close = difflib.get_close_matches(key, unread, n=1)
+        if close:
+            return self.fail(close[0], f"unknown {self._kind(close[0])} (did you mean {key!r}?)")
+        return self.fail(key, f"missing; add it (see {self.hint})")
+
+    def _kind(self, key: str) -> str:
+        """ "table" or "key", as the file has ``key``."""
+        value = self.data[key]
+        tables = isinstance(value, list) and value and all(isinstance(v, dict) for v in value)
+        return "table" if isinstance(value, dict) or tables else "key"
 
     def table(self, key: str) -> Table:
         """A required sub-table."""
@@ -179,16 +199,12 @@ class Table:
         if not unknown:
             return
         key = unknown[0]
-        value = self.data[key]
-        what = (
-            "table"
-            if isinstance(value, dict)
-            or (isinstance(value, list) and value and all(isinstance(v, dict) for v in value))
-            else "key"
-        )
+        what = self._kind(key)
         close = difflib.get_close_matches(key, sorted(self.used | set(known)), n=1)
         hint = f"did you mean {close[0]!r}? (see {self.hint})" if close else f"see {self.hint}"
-        raise self.fail(key, f"unknown {what} (value {value!r}); {hint}")
+        # a table's contents say nothing the name does not: only a key's value is shown
+        value = "" if what == "table" else f" (value {_short(self.data[key])})"
+        raise self.fail(key, f"unknown {what}{value}; {hint}")
 
 
 def read_toml(path: str | Path, what: str = "profile") -> dict[str, Any]:

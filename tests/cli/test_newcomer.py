@@ -109,3 +109,42 @@ def test_no_terminal_and_no_yes_is_a_usage_error_before_the_bus_opens(tmp_path):
     assert not (tmp_path / "canfftune-runs").exists() or not any(
         (tmp_path / "canfftune-runs").iterdir()
     )
+
+
+# --- item 7: profile errors that name the mistake ---------------------------------------------
+def _profile_with(tmp_path: Path, old: str, new: str) -> str:
+    text = Path(PROFILE).read_text()
+    assert old in text
+    f = tmp_path / "p.toml"
+    f.write_text(text.replace(old, new, 1))
+    return str(f)
+
+
+@pytest.mark.parametrize(
+    "old,new,says",
+    [
+        (
+            "velocity_rad_s = 250.0",
+            "velocty_rad_s = 250.0",
+            "limits.velocty_rad_s: unknown key (did you mean 'velocity_rad_s'?)",
+        ),
+        ("[limits]\n", "[limit]\n", "limit: unknown table; did you mean 'limits'?"),
+        ("node_id = 1", 'node_id = "one"', "drive.node_id = 'one': expected an integer 1..127"),
+    ],
+)
+def test_profile_mistakes_are_named(tmp_path, old, new, says):
+    path = _profile_with(tmp_path, old, new)
+    r = CliRunner().invoke(main, ["tune", "--sim", "--profile", path])
+    assert r.exit_code == 1, r.stderr
+    (line,) = error_lines(r.stderr)
+    assert line.startswith(f"error: {path}: {says}"), line
+    assert "{" not in line  # no table dumped
+
+
+def test_a_machine_file_given_as_profile_says_use_machine(tmp_path):
+    machine = str(ROOT / "profiles" / "sim-machine.toml")
+    r = CliRunner().invoke(main, ["tune", "--sim", "--profile", machine])
+    assert r.exit_code == 1
+    assert error_lines(r.stderr) == [
+        f"error: {machine}: this is a machine file ([[axis]] tables): use --machine"
+    ]

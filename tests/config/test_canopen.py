@@ -54,8 +54,8 @@ def test_values():
 @pytest.mark.parametrize(
     "table,words",
     [
-        ({"store": "everything"}, "canopen.store: = 'everything': expected application"),
-        ({"tool_node_id": 0}, "canopen.tool_node_id: = 0: expected an integer 1..127"),
+        ({"store": "everything"}, "canopen.store = 'everything': expected application"),
+        ({"tool_node_id": 0}, "canopen.tool_node_id = 0: expected an integer 1..127"),
         ({"heartbeat_ms": 50, "heartbeat_timeout_ms": 80}, "expected an integer 100..65535"),
         ({"emcy_warning_mask": 0x09}, "bit 0 (generic error) is set"),
         ({"heartbeat": 5}, "unknown key"),

@@ -199,13 +199,13 @@ def test_bad_values_name_file_key_value(csp, objects, key, text):
         _config(objects=objects, **csp)
     assert err.value.path == "axis.toml" and err.value.key == key, str(err.value)
     assert text in str(err.value)
-    assert str(err.value).startswith(f"axis.toml: {key}: ")
+    assert str(err.value).startswith((f"axis.toml: {key}: ", f"axis.toml: {key} = "))
 
 
 def test_counts_per_second_velocity_required():
     doc = document()
     doc["recorder"] = {"velocity_unit": "counts/sample"}
-    with pytest.raises(ProfileError, match=r"recorder.velocity_unit: = 'counts/sample'"):
+    with pytest.raises(ProfileError, match=r"recorder.velocity_unit = 'counts/sample'"):
         csp_config(profile_from_dict(doc, "axis.toml"))
 
 

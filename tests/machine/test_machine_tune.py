@@ -175,5 +175,5 @@ def test_a_bad_machine_file_is_one_error_line(tmp_path):
     r = CliRunner().invoke(cli, ["tune", "--sim", "--machine", str(m), "--json"])
     assert r.exit_code == 1 and r.stdout == ""
     assert _error_line(r.stderr) == (
-        f"error: {m}: axis[1].node_id: = 1: axis 'x' is on the same node; one bus, one node per id"
+        f"error: {m}: axis[1].node_id = 1: axis 'x' is on the same node; one bus, one node per id"
     )
