@@ -11,7 +11,7 @@ import click
 
 from ..config.profile import Profile, load_profile
 from ..drive.units import DriveUnits
-from ..errors import IdentificationError, TraceError
+from ..errors import CanfftuneError, IdentificationError, TraceError
 from ..identify.fit import CURRENT_CHOICES, CurrentChoice
 from ..identify.trust import failures
 from ..traces.trace import Trace, read_trace
@@ -58,7 +58,11 @@ def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | 
     "--profile", "profile_path", "Drive profile (TOML): Kt, identification settings, gain units."
 )
 @click.option("--kt-nm-per-a", type=float, help="Torque constant [N·m/A] (overrides the profile).")
-@click.option("--cutoff-hz", type=float, help="Filter cutoff [Hz] (overrides the profile).")
+@click.option(
+    "--cutoff-hz",
+    type=click.FloatRange(0.0, min_open=True),
+    help="Filter cutoff [Hz], > 0 and below half the sampling rate (overrides the profile).",
+)
 @click.option(
     "--current",
     type=click.Choice(CURRENT_CHOICES),
@@ -95,8 +99,34 @@ def identify(
         )
     if bus_log is not None and profile_path is None:
         raise click.UsageError("--bus-log needs --profile (node id, objects, recorder layout)")
+    try:
+        _identify(
+            trace, bus_log, profile_path, kt_nm_per_a, cutoff_hz, current, as_json, untrusted_ok
+        )
+    except CanfftuneError as err:
+        if as_json:  # a script gets one JSON object whatever happened
+            click.echo(json.dumps({"error": {"cause": str(err), "exit_code": err.exit_code}}))
+        raise
+
+
+def _identify(
+    trace: Path | None,
+    bus_log: Path | None,
+    profile_path: Path | None,
+    kt_nm_per_a: float | None,
+    cutoff_hz: float | None,
+    current: CurrentChoice | None,
+    as_json: bool,
+    untrusted_ok: bool,
+) -> None:
+    """The command's work once the usage is right."""
     profile = load_profile(profile_path) if profile_path is not None else None
     tr = _trace(trace, bus_log, profile)
+    if cutoff_hz is not None and cutoff_hz >= tr.fs_hz / 2:
+        raise click.BadParameter(
+            f"{cutoff_hz:g} Hz: must be below half the trace's sampling rate ({tr.fs_hz / 2:g} Hz)",
+            param_hint="'--cutoff-hz'",
+        )
     kt = _kt_from(dict(tr.metadata), profile, kt_nm_per_a)
     settings = fit_settings(profile, cutoff_hz=cutoff_hz, current=current)
     out = identify_trace(

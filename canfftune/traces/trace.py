@@ -27,7 +27,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import warnings
 import zipfile
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
@@ -154,10 +153,11 @@ def make_trace(
     return Trace(cols, meta)
 
 
-def _header(f: IO[str], source: str) -> tuple[dict[str, str], list[str]]:
-    """The ``# key: value`` metadata lines and the header row, checked."""
+def _header(f: IO[str], source: str) -> tuple[dict[str, str], list[str], int]:
+    """The ``# key: value`` metadata lines and the header row, checked; and the header's line
+    number in the file (1 is the first)."""
     meta: dict[str, str] = {}
-    for line in f:
+    for number, line in enumerate(f, start=1):
         s = line.strip()
         if not s:
             continue
@@ -170,34 +170,79 @@ def _header(f: IO[str], source: str) -> tuple[dict[str, str], list[str]]:
         if len(set(header)) != len(header):
             raise TraceError(f"{source}: a column name appears twice in the header {header}")
         _check_columns(header, source)  # before any row is parsed
-        return meta, header
+        return meta, header, number
     raise TraceError(
         f"{source}: no header row; the first non-comment line must name the "
         f"columns ({', '.join(COLUMNS)})"
     )
 
 
+def _bad_row(rows: list[str], numbers: list[int], width: int, source: str) -> TraceError:
+    """The error for the first row that is not ``width`` comma-separated numbers, by its line
+    number in the file."""
+    for row, number in zip(rows, numbers, strict=True):
+        cells = row.split(",")
+        try:
+            ok = len(cells) == width and all(isinstance(float(c), float) for c in cells)
+        except ValueError:
+            ok = False
+        if not ok:
+            short = number == numbers[-1] and len(cells) < width
+            cut = " (the file may be cut short)" if short else ""
+            return TraceError(
+                f"{source}: line {number}: {_quote(row)} is not {width} comma-separated "
+                f"numbers{cut}"
+            )
+    return TraceError(f"{source}: a row is not {width} comma-separated numbers")
+
+
+def _quote(row: str, limit: int = 40) -> str:
+    return repr(row if len(row) <= limit else row[: limit - 3] + "...")
+
+
+def _check_finite(cols: Mapping[str, FloatArray], source: str, where: Any) -> None:
+    """Refuse a NaN or inf in a sample the trace does not mark invalid, naming the column and
+    ``where(sample)`` (a CSV's line, an .npz's sample)."""
+    valid = cols.get("valid")
+    for name, col in cols.items():
+        bad = ~np.isfinite(col)
+        if valid is not None and valid.size == col.size:
+            bad &= valid != 0.0
+        if bad.any():
+            k, more = int(np.argmax(bad)), int(bad.sum()) - 1
+            also = f" (and {more} more in the column)" if more else ""
+            raise TraceError(
+                f"{source}: {where(k)}: {name} = {float(col[k])!r}{also}; repair the trace, or "
+                "mark such samples valid = 0"
+            )
+
+
 def _parse_csv(f: IO[str], source: str) -> Trace:
-    meta, header = _header(f, source)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
-            data = np.loadtxt(f, delimiter=",", dtype=np.float64, ndmin=2, max_rows=MAX_ROWS + 1)
-    except ValueError as err:
-        raise TraceError(
-            f"{source}: a row is not {len(header)} comma-separated numbers ({err})"
-        ) from err
-    if data.shape[0] > MAX_ROWS:
-        raise TraceError(
-            f"{source}: more than {MAX_ROWS} rows; split the recording or record at a lower rate"
-        )
-    if data.size and data.shape[1] != len(header):
-        raise TraceError(
-            f"{source}: rows have {data.shape[1]} values, the header names {len(header)} columns"
-        )
-    if data.size == 0:
+    meta, header, at = _header(f, source)
+    rows: list[str] = []
+    numbers: list[int] = []  # each row's line number in the file
+    for number, line in enumerate(f, start=at + 1):
+        s = line.strip()
+        if s and not s.startswith("#"):
+            rows.append(s)
+            numbers.append(number)
+            if len(rows) > MAX_ROWS:
+                raise TraceError(
+                    f"{source}: more than {MAX_ROWS} rows; split the recording or record at a "
+                    "lower rate"
+                )
+    if not rows:
         data = np.zeros((0, len(header)))
-    return make_trace({h: data[:, i] for i, h in enumerate(header)}, meta, source)
+    else:
+        try:
+            data = np.loadtxt(rows, delimiter=",", dtype=np.float64, ndmin=2)
+        except ValueError as err:
+            raise _bad_row(rows, numbers, len(header), source) from err
+    if data.shape[1] != len(header):
+        raise _bad_row(rows, numbers, len(header), source)
+    cols = {h: data[:, i] for i, h in enumerate(header)}
+    _check_finite(cols, source, lambda k: f"line {numbers[k]}")
+    return make_trace(cols, meta, source)
 
 
 def _too_big(source: str, what: str) -> TraceError:
@@ -255,7 +300,9 @@ def read_trace(path: str | Path) -> Trace:
                 meta = json.loads(str(z["metadata"])) if "metadata" in z.files else {}
             if not isinstance(meta, dict):
                 raise TraceError(f"{src}: the metadata is not a JSON object")
-            return make_trace(cols, {str(k): str(v) for k, v in meta.items()}, src)
+            tr = make_trace(cols, {str(k): str(v) for k, v in meta.items()}, src)
+            _check_finite(tr.columns, src, lambda k: f"sample {k} (t_s row {k + 1})")
+            return tr
         with p.open("r", encoding="utf-8") as f:
             return _parse_csv(f, src)
     except OSError as err:

@@ -90,7 +90,9 @@ def test_error_paths(tmp_path, trace_file):
         "t_s,velocity_rad_s,current_a\n"
         + "".join(f"{k / FS},{'nan' if k == 5 else 1.0},1.0\n" for k in range(500))
     )
-    _one_line_error(run("identify", nan, "--kt-nm-per-a", 0.5), "NaN")
+    _one_line_error(
+        run("identify", nan, "--kt-nm-per-a", 0.5), f"{nan}: line 7: velocity_rad_s = nan"
+    )
 
 
 def test_usage_error_without_kt(trace_file, tmp_path):

@@ -148,3 +148,54 @@ def test_a_machine_file_given_as_profile_says_use_machine(tmp_path):
     assert error_lines(r.stderr) == [
         f"error: {machine}: this is a machine file ([[axis]] tables): use --machine"
     ]
+
+
+# --- item 8: trace errors name the file, the line and the flag; --json always answers --------
+def _trace_csv(tmp_path: Path, rows: int = 400) -> Path:
+    f = tmp_path / "trace.csv"
+    lines = ["# kt_nm_per_a: 0.5", "t_s,velocity_rad_s,current_a"]
+    lines += [f"{k / 2500},{k % 7 - 3},{0.25 * (k % 5)}" for k in range(rows)]
+    f.write_text("\n".join(lines) + "\n")
+    return f
+
+
+def test_a_truncated_trace_names_its_last_line(tmp_path):
+    f = _trace_csv(tmp_path)
+    f.write_bytes(f.read_bytes()[:-5])  # cut inside the last row
+    p = cli("identify", str(f), "--json", cwd=tmp_path)
+    assert p.returncode == 1, p.stderr
+    (line,) = error_lines(p.stderr)
+    assert line.startswith(f"error: {f}: line 402: '0.1596,") and "cut short" in line, line
+    assert "usecols" not in p.stderr
+    assert json.loads(p.stdout)["error"]["cause"] == line.removeprefix("error: ")
+
+
+def test_a_nan_names_file_line_and_column(tmp_path):
+    f = _trace_csv(tmp_path)
+    text = f.read_text().splitlines()
+    text[9] = "0.0032,nan,0.5"  # line 10 of the file
+    f.write_text("\n".join(text) + "\n")
+    r = CliRunner().invoke(main, ["identify", str(f)])
+    assert r.exit_code == 1
+    assert error_lines(r.stderr) == [
+        f"error: {f}: line 10: velocity_rad_s = nan; repair the trace, or mark such samples "
+        "valid = 0"
+    ]
+
+
+def test_a_bad_cutoff_is_a_usage_error_naming_the_flag_before_anything_loads(tmp_path):
+    r = CliRunner().invoke(main, ["identify", str(tmp_path / "none.csv"), "--cutoff-hz", "-5"])
+    assert r.exit_code == 2
+    assert "'--cutoff-hz': -5.0 is not in the range" in error_lines(r.stderr)[0]
+    r = CliRunner().invoke(main, ["identify", str(_trace_csv(tmp_path)), "--cutoff-hz", "2000"])
+    assert r.exit_code == 2
+    assert "'--cutoff-hz': 2000 Hz: must be below half" in error_lines(r.stderr)[0]
+
+
+def test_tune_json_prints_the_error_object_when_the_run_fails(tmp_path):
+    path = _profile_with(tmp_path, "node_id = 1", 'node_id = "one"')
+    r = CliRunner().invoke(main, ["tune", "--sim", "--profile", path, "--json"])
+    assert r.exit_code == 1
+    err = json.loads(r.stdout)["error"]
+    assert set(err) == {"step", "cause", "drive_state", "gains_restored", "exit_code"}
+    assert err["drive_state"] == "untouched" and "drive.node_id = 'one'" in err["cause"]
