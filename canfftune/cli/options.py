@@ -3,6 +3,7 @@ rules, and the confirmation prompt."""
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -97,7 +98,7 @@ def ask(text: str) -> bool:
 
 def has_terminal() -> bool:
     """Whether stdin is a terminal someone can answer the confirmation on."""
-    return click.get_text_stream("stdin").isatty()
+    return sys.stdin is not None and sys.stdin.isatty()
 
 
 def confirmation(
