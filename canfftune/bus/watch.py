@@ -22,13 +22,10 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import can
 
-#: ``--sync``: the tool produces SYNC itself, or paces on the SYNC another producer sends
-SyncMode = Literal["own", "external"]
-SYNC_MODES: tuple[SyncMode, ...] = ("own", "external")
 #: the predefined SYNC COB-ID (CiA 301)
 SYNC_COB_ID = 0x080
 NMT_COB_ID = 0x000

@@ -51,6 +51,9 @@ class _Group(click.Group):
     handlers of :mod:`canfftune.workflow.interrupts` while a command runs."""
 
     def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        if not args and self.no_args_is_help and not ctx.resilient_parsing:
+            click.echo(ctx.get_help(), color=ctx.color)  # help asked for by giving nothing
+            ctx.exit(0)
         try:
             return super().parse_args(ctx, args)
         except click.UsageError as err:

@@ -9,19 +9,18 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import can
 import click
 
-from ..bus.buslog import DEFAULT_LOG_NAME, check_log_name
-from ..bus.clock import Clock
-from ..bus.guest import GuestNetwork, cyclic_task_ends_with_process, guest_network
 from ..bus.network import BusConfig
-from ..bus.watch import SYNC_MODES, SyncMode
-from ..config.canopen import CanopenSettings, store_subindex
-from ..config.profile import Profile
-from ..workflow.guest import GuestPolicy, GuestSession
+from ..config.canopen import SYNC_MODES, CanopenSettings, SyncMode, store_subindex
+
+if TYPE_CHECKING:  # python-can and the workflow load when the run opens its bus
+    from ..bus.clock import Clock
+    from ..bus.guest import GuestNetwork
+    from ..config.profile import Profile
+    from ..workflow.guest import GuestSession
 
 F = Callable[..., Any]
 #: the option names this module adds (popped before the run flags are read)
@@ -54,6 +53,8 @@ class GuestFlags:
         if raw.get("bus_log") is not None and raw.get("no_bus_log"):
             raise click.UsageError("give --bus-log FILE or --no-bus-log, not both")
         if raw.get("bus_log") is not None:
+            from ..bus.buslog import check_log_name
+
             try:
                 check_log_name(raw["bus_log"])
             except ValueError as err:
@@ -70,6 +71,8 @@ class GuestFlags:
 
     def log_path(self, run_dir: Path) -> Path | None:
         """Where the bus log goes (None: no log)."""
+        from ..bus.buslog import DEFAULT_LOG_NAME
+
         if self.no_bus_log:
             return None
         return self.bus_log if self.bus_log is not None else run_dir / DEFAULT_LOG_NAME
@@ -135,6 +138,9 @@ def open_guest(
     opened: :meth:`GuestSession.open`); the settings are the first profile's ``[canopen]``; sent
     frames are stamped on ``clock`` on a simulated bus (its time base), else with
     :func:`time.time` (the interfaces')."""
+    from ..bus.guest import cyclic_task_ends_with_process, guest_network
+    from ..workflow.guest import GuestPolicy, GuestSession
+
     profiles = [p for p, _ in drives]
     check_sync(flags, profiles)
     settings = flags.settings(profiles[0])
@@ -144,7 +150,7 @@ def open_guest(
     nodes = [n for _, n in drives]
     with guest_network(cfg, nodes, settings.tool_node_id, log_path, stamp, sync_ids, clock) as net:
         thread_timed = net.bus is not None and not cyclic_task_ends_with_process(net.bus)
-        settings = settings.resolved(_bitrate(cfg), thread_timed)
+        settings = settings.resolved(cfg.resolved_bitrate(), thread_timed)
         policy = GuestPolicy(settings, flags.sync, sends_sync_and_nmt=csp)
         yield net, GuestSession(net, policy, clock)
 
@@ -153,14 +159,3 @@ def _sync_id(profile: Profile) -> int:
     """The SYNC COB-ID a CSP profile configures (0x080 if none)."""
     raw = (profile.csp or {}).get("sync_cob_id", 0x80)
     return raw if isinstance(raw, int) and 0 < raw <= 0x7FF else 0x80
-
-
-def _bitrate(cfg: BusConfig) -> int | None:
-    """The bus' bit rate [bit/s] if given or configured (python-can's config), else None."""
-    if cfg.bitrate is not None:
-        return cfg.bitrate
-    try:
-        raw = can.util.load_config(config=cfg.kwargs()).get("bitrate")
-    except (can.CanInterfaceNotImplementedError, ValueError):
-        return None
-    return int(raw) if isinstance(raw, int | str) and str(raw).isdigit() else None

@@ -6,21 +6,18 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
-from ..config.profile import Profile, load_profile
-from ..drive.units import DriveUnits
 from ..errors import CanfftuneError, IdentificationError, TraceError
-from ..identify.fit import CURRENT_CHOICES, CurrentChoice
-from ..identify.trust import failures
-from ..traces.trace import Trace, read_trace
-from ..workflow.analysis import fit_settings, identify_trace
-from ..workflow.documents import outcome_json
-from ..workflow.offline import identification_trace, logged_recordings
+from ..identify.settings import CURRENT_CHOICES, CurrentChoice
 from .console import console, err_console
 from .options import FILE, file_option
-from .render import checks_table, fit_table, gains_table, parameter_table
+
+if TYPE_CHECKING:  # the numerics load when a trace is identified, not for --help
+    from ..config.profile import Profile
+    from ..traces.trace import Trace
 
 
 def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | None) -> float:
@@ -120,6 +117,13 @@ def _identify(
     untrusted_ok: bool,
 ) -> None:
     """The command's work once the usage is right."""
+    from ..config.profile import load_profile
+    from ..drive.units import DriveUnits
+    from ..identify.trust import failures
+    from ..workflow.analysis import fit_settings, identify_trace
+    from ..workflow.documents import outcome_json
+    from .render import checks_table, fit_table, gains_table, parameter_table
+
     profile = load_profile(profile_path) if profile_path is not None else None
     tr = _trace(trace, bus_log, profile)
     if cutoff_hz is not None and cutoff_hz >= tr.fs_hz / 2:
@@ -156,6 +160,9 @@ def _identify(
 
 def _trace(trace: Path | None, bus_log: Path | None, profile: Profile | None) -> Trace:
     """The trace file, or the identification recording of the bus log."""
+    from ..traces.trace import read_trace
+    from ..workflow.offline import identification_trace, logged_recordings
+
     if bus_log is None or profile is None:
         if trace is None:  # checked by the caller; says so to the type checker
             raise click.UsageError("missing TRACE")

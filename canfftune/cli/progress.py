@@ -16,7 +16,7 @@ from rich.progress import (
     TransferSpeedColumn,
 )
 
-from .console import err_console
+from .console import err_console, rich_console
 
 
 class RichReporter:
@@ -42,7 +42,7 @@ class RichReporter:
             if unit == "B"
             else [MofNCompleteColumn(), TimeElapsedColumn()]
         )
-        prog = Progress(*cols, console=err_console, transient=False)
+        prog = Progress(*cols, console=rich_console(stderr=True), transient=False)
         prog.start()
         task = prog.add_task(label, total=total)
         self._progress = prog

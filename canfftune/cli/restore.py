@@ -8,13 +8,8 @@ from pathlib import Path
 
 import click
 
-from ..bus.clock import MONOTONIC, Clock
 from ..bus.network import BusConfig, network
-from ..bus.simulated import simulated_bus
-from ..config.profile import load_profile
-from ..drive.node import DriveNode
 from ..errors import BackupError
-from ..workflow.backup import check_against, read_backup, restore_backup
 from .console import console
 from .options import FILE, bus_options, check_sim, file_option
 
@@ -43,6 +38,12 @@ def restore(
     sim: bool,
 ) -> None:
     """Write the gains saved in BACKUP back into the drive it was taken from."""
+    from ..bus.clock import MONOTONIC, Clock
+    from ..bus.simulated import simulated_bus
+    from ..config.profile import load_profile
+    from ..drive.node import DriveNode
+    from ..workflow.backup import check_against, read_backup, restore_backup
+
     check_sim(sim, BusConfig(interface, channel, bitrate))
     b = read_backup(backup)
     if profile_path is None and b.version == 1:

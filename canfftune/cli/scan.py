@@ -5,18 +5,19 @@ from __future__ import annotations
 import contextlib
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
-from rich.table import Table
 
-from ..bus.clock import MONOTONIC, Clock
 from ..bus.network import BusConfig, network
-from ..bus.simulated import simulated_bus
-from ..config.machine import load_machine
-from ..config.profile import Profile
-from ..workflow.scan import NodeInfo, fitting_profiles, load_profiles, scan_bus
+from ..errors import BusError
 from .console import console, err_console
+
+if TYPE_CHECKING:  # rich, python-can and canopen load when the bus is scanned
+    from rich.table import Table
+
+    from ..config.profile import Profile
+    from ..workflow.scan import NodeInfo
 from .options import bus_options, check_sim, file_option
 
 
@@ -64,6 +65,11 @@ def scan(
         raise click.UsageError(
             "--sim and --machine go together (the machine file says which drives to simulate)"
         )
+    from ..bus.clock import MONOTONIC, Clock
+    from ..bus.simulated import simulated_bus
+    from ..config.machine import load_machine
+    from ..workflow.scan import fitting_profiles, load_profiles, scan_bus
+
     paths = list(profile_paths) or ([Path("profiles")] if Path("profiles").is_dir() else [])
     profiles, problems = load_profiles(paths)
     for text in problems:
@@ -80,9 +86,12 @@ def scan(
     rows = [_row(n, fitting_profiles(n, profiles)) for n in nodes]
     if as_json:
         click.echo(json.dumps({"nodes": rows}))
-        return
-    if not rows:
-        console.print("no node answered")
+    if not rows:  # like grep: nothing found is exit 1
+        raise BusError(
+            f"no node answered on {cfg.describe()} within {wait_s:g} s; check power, wiring "
+            "and bit rate, or wait longer (--wait-s)"
+        )
+    if as_json:
         return
     console.print(_table(nodes, rows))
     for n in nodes:
@@ -116,6 +125,8 @@ def _row(n: NodeInfo, fits: list[Profile]) -> dict[str, Any]:
 
 def _table(nodes: list[NodeInfo], rows: list[dict[str, Any]]) -> Table:
     """The nodes as a table (a warning column if any node has one)."""
+    from rich.table import Table
+
     t = Table(title="Nodes on the bus", title_justify="left")
     warned = any(n.warning for n in nodes)
     cols = ("node", "vendor", "product", "revision", "name", "fitting profiles")

@@ -12,7 +12,7 @@ from .console import err_console
 from .options import bus_options, file_option
 
 
-@click.command()
+@click.command(short_help="Serve the simulated drive of a profile on a CAN bus until Ctrl-C.")
 @file_option(
     "--profile",
     "profile_path",
@@ -32,8 +32,6 @@ def sim(
     --interface socketcan --channel vcan0 on Linux with vcan) until Ctrl-C."""
     import can
 
-    from canfftune_sim.serve import serve
-
     if interface is None or channel is None:  # python-can's config file / CAN_* environment
         conf = resolve(BusConfig(interface, channel, bitrate))
         interface, channel = conf.get("interface"), conf.get("channel")
@@ -45,6 +43,8 @@ def sim(
         err_console.print(
             f"{description} (from {profile_path}); Ctrl-C stops it", highlight=False, markup=False
         )
+
+    from canfftune_sim.serve import serve
 
     try:
         serve(

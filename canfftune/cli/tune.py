@@ -9,36 +9,22 @@ import json
 from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
-from ..bus.clock import MONOTONIC, Clock
 from ..bus.network import BusConfig
-from ..bus.simulated import simulated_bus
-from ..config.profile import Profile, load_profile
-from ..drive.drive import Drive
-from ..drive.units import DriveUnits
 from ..errors import CanfftuneError
-from ..traces.files import new_run_dir, write_json
 from ..workflow import interrupts
-from ..workflow.documents import error_json, result_json
-from ..workflow.run import Run, TuneOptions, TuneResult
-from ..workflow.validation import MAX_REFINE
+from ..workflow.defaults import MAX_REFINE
 from .console import console, err_console
 from .guest import GuestFlags, guest_options, open_guest
 from .options import RunFlags, bus_options, check_run_options, confirmation, file_option
-from .progress import RichReporter
-from .render import (
-    checks_table,
-    fit_table,
-    gains_table,
-    parameter_table,
-    refinement_table,
-    tracking_table,
-    trials_table,
-)
-from .tune_machine import tune_machine
+
+if TYPE_CHECKING:  # the run (numpy, scipy, canopen, rich) loads when it starts, not for --help
+    from ..config.profile import Profile
+    from ..drive.units import DriveUnits
+    from ..workflow.run import TuneResult
 
 Decorator = Callable[[Callable[..., Any]], Callable[..., Any]]
 
@@ -147,6 +133,8 @@ def tune(
     if machine_path is not None:
         if flags.repeat != 1:
             raise click.UsageError("--repeat applies to one axis (--profile)")
+        from .tune_machine import tune_machine
+
         tune_machine(machine_path, bus, flags, out_dir=parent, guest=guest)
         return
     if profile_path is None:  # checked above; says so to the type checker
@@ -155,6 +143,8 @@ def tune(
         res, doc = _tune_one(profile_path, bus, flags, guest, parent, report_dir is not None)
     except (CanfftuneError, KeyboardInterrupt) as err:
         if flags.as_json:
+            from ..workflow.documents import error_json
+
             click.echo(json.dumps({"error": error_json(err)}))
         raise
     _print_result(res, doc, flags.as_json)
@@ -169,6 +159,11 @@ def _tune_one(
     with_plots: bool,
 ) -> tuple[TuneResult, dict[str, Any]]:
     """One axis: the run in a new run folder inside ``parent``; its result and JSON document."""
+    from ..config.profile import load_profile
+    from ..drive.units import DriveUnits
+    from ..traces.files import new_run_dir, write_json
+    from ..workflow.documents import result_json
+
     profile = load_profile(profile_path)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     out = new_run_dir(parent or Path("canfftune-runs"), profile.drive.name, stamp)
@@ -197,6 +192,12 @@ def _run_axis(
 ) -> tuple[TuneResult, dict[str, Any]]:
     """The run on the bus (or the simulated one) as a guest: its result and the bus' part of
     the report (the guest session and the run's bus use: frames, payload, wire time)."""
+    from ..bus.clock import MONOTONIC, Clock
+    from ..bus.simulated import simulated_bus
+    from ..drive.drive import Drive
+    from ..workflow.run import Run, TuneOptions
+    from .progress import RichReporter
+
     confirm = confirmation(flags)
     with contextlib.ExitStack() as stack:
         own = profile.drive.motion == "csp"  # the CSP path times its frames by their echo
@@ -244,6 +245,8 @@ def _run_axis(
 
 
 def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool) -> None:
+    from . import render
+
     if as_json:
         click.echo(json.dumps(doc))
         return
@@ -255,16 +258,16 @@ def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool) -> None:
             markup=False,
         )
         return
-    console.print(parameter_table(res.outcome.ident))
+    console.print(render.parameter_table(res.outcome.ident))
     if res.outcome.gains is not None:
-        console.print(gains_table(res.outcome.gains))
-    console.print(fit_table(res.outcome.ident))
-    console.print(checks_table(res.outcome.checks))
+        console.print(render.gains_table(res.outcome.gains))
+    console.print(render.fit_table(res.outcome.ident))
+    console.print(render.checks_table(res.outcome.checks))
     if res.tracking is not None:
-        console.print(tracking_table(res.tracking))
+        console.print(render.tracking_table(res.tracking))
     if res.proof is not None:
-        console.print(trials_table(res.proof))
-        console.print(refinement_table(res.proof))
+        console.print(render.trials_table(res.proof))
+        console.print(render.refinement_table(res.proof))
     for note in res.notes:
         console.print(note, highlight=False, markup=False)
     log = doc.get("bus", {}).get("bus_log")

@@ -24,6 +24,10 @@ from typing import Literal
 
 from .tables import Table
 
+#: ``--sync``: the tool produces SYNC itself, or paces on the SYNC another producer sends
+SyncMode = Literal["own", "external"]
+SYNC_MODES: tuple[SyncMode, ...] = ("own", "external")
+
 #: what 0x1010 saves, by name (CiA 301); a manufacturer group is its subindex 4..127
 StoreName = Literal["all", "communication", "application"]
 STORE_SUBINDEX: dict[StoreName, int] = {"all": 1, "communication": 2, "application": 3}

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args
 
 from ..errors import ProfileError
-from ..identify.fit import CURRENT_CHOICES, CurrentChoice
+from ..identify.settings import CURRENT_CHOICES, CurrentChoice
 from ..planning.design import MoveSpec, design_program
 from ..planning.scurve import MoveLimits
 from .canopen import CanopenSettings, canopen_settings

@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from scipy import linalg, ndimage
 
 from ..errors import IdentificationError
+from .settings import FitSettings
 from .signals import (
     FloatArray,
     bridge_invalid,
@@ -30,9 +31,6 @@ from .signals import (
     valid_mask,
 )
 
-#: which current to fit: measured if the trace has it ("auto"), only measured, or the command
-CurrentChoice = Literal["auto", "measured", "command"]
-CURRENT_CHOICES: tuple[CurrentChoice, ...] = ("auto", "measured", "command")
 #: the current that was fitted: measured, or the command through the current-loop model
 FittedCurrent = Literal["measured", "command-model"]
 
@@ -47,21 +45,6 @@ MAX_CONDITION = 1e4
 MIN_R2 = 0.5
 #: no model term may reach more than this many times the largest measured torque
 MAX_TERM_RATIO = 20.0
-
-
-@dataclass(frozen=True)
-class FitSettings:
-    """How to condition the data: filter (order, cutoff [Hz]), exclusion (speed [rad/s], guard
-    [s]), and which current to use ("auto": measured if present, else command through the
-    current-loop model with time constant ``current_loop_tau_s`` [s])."""
-
-    cutoff_hz: float = 88.0
-    filter_order: int = 2
-    min_speed_rad_s: float = 3.0
-    guard_s: float = 0.01
-    current: CurrentChoice = "auto"
-    current_loop_tau_s: float = 0.0
-    filter_sign: bool = True
 
 
 @dataclass(frozen=True)

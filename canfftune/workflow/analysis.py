@@ -17,13 +17,13 @@ from ..drive.units import DriveUnits, Gains
 from ..errors import IdentificationError
 from ..identify.current_loop import CurrentLoop, from_profile, identify_current_loop
 from ..identify.fit import (
-    CurrentChoice,
     FitData,
     FitSettings,
     Identification,
     fit_axis,
 )
 from ..identify.gains import feedforward_gains
+from ..identify.settings import CurrentChoice
 from ..identify.signals import FloatArray, bridge_invalid
 from ..identify.trust import (
     Check,

@@ -29,8 +29,8 @@ from typing import Any
 
 from ..bus.clock import Clock
 from ..bus.guest import GuestNetwork
-from ..bus.watch import ExternalSync, Survey, SyncMode
-from ..config.canopen import CanopenSettings
+from ..bus.watch import ExternalSync, Survey
+from ..config.canopen import CanopenSettings, SyncMode
 from ..drive.drive import Drive
 from ..drive.emcy import EmcyWatch
 from ..drive.supervision import SETTING_NAMES, Supervision, SupervisionPlan, plan_supervision

@@ -37,14 +37,13 @@ from ..identify.signals import current_loop_model
 from ..identify.trust import Check
 from ..traces.trace import Trace
 from .analysis import Outcome
+from .defaults import MAX_REFINE
 from .tracking import tracking_of, undisturbed
 
 #: a validation must cut the peak error at least this share as much as predicted
 MIN_SHARE = 0.5
 #: refinement stops when an iteration improves (or would improve) the peak by less than this
 MIN_IMPROVEMENT = 0.1
-#: at most this many refinement iterations (also the default, each only if it pays)
-MAX_REFINE = 3
 #: a correction is applied only if one of its parameters moves by this many standard errors
 Z_REFINE = 4.0
 #: ... and none moves by more than this share of its value (a model that far off is wrong)

@@ -199,3 +199,19 @@ def test_tune_json_prints_the_error_object_when_the_run_fails(tmp_path):
     err = json.loads(r.stdout)["error"]
     assert set(err) == {"step", "cause", "drive_state", "gains_restored", "exit_code"}
     assert err["drive_state"] == "untouched" and "drive.node_id = 'one'" in err["cause"]
+
+
+# --- item 12: a start that waits for nothing it does not need ---------------------------------
+def test_the_command_line_loads_no_numerics_bus_or_rich_until_a_command_runs(tmp_path):
+    heavy = ("numpy", "scipy", "can", "canopen", "rich", "canfftune_sim")
+    code = f"import sys, canfftune.cli\nprint(','.join(m for m in {heavy!r} if m in sys.modules))"
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert p.stdout.strip() == ""
+
+
+def test_bare_canfftune_prints_help_without_error(tmp_path):
+    p = cli(cwd=tmp_path)
+    assert p.returncode == 0 and p.stderr == ""
+    assert p.stdout.startswith("Usage: canfftune") and "error:" not in p.stdout
+    # each command's summary is a whole phrase (the sim's was cut at "(e.g.")
+    assert "sim       Serve the simulated drive of a profile on a CAN bus until Ctrl-C." in p.stdout

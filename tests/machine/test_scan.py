@@ -90,7 +90,8 @@ def test_an_empty_bus_and_usage_errors():
             "0.05",
         ],
     )
-    assert r.exit_code == 0 and json.loads(r.stdout) == {"nodes": []}
+    assert r.exit_code == 1 and json.loads(r.stdout) == {"nodes": []}  # nothing found: 1
+    assert r.stderr.startswith("error: no node answered on virtual:nobody-here within 0.05 s")
     r = CliRunner().invoke(cli, ["scan", "--sim"])
     assert r.exit_code == 2
     assert [ln for ln in r.stderr.splitlines() if ln.startswith("error:")] == [
