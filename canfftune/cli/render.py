@@ -1,105 +1,106 @@
 """Rich tables shared by the commands: parameters, gains, fit diagnostics, the checks on the
-identification, the validations and the refined parameters."""
+identification, the validations and the refined parameters. Every cell, header and caption is
+plain text (a unit like ``[counts]`` is no rich markup), and every number says its unit."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
+from rich.console import Group
 from rich.table import Table
+from rich.text import Text
 
 from ..drive.units import Gains
 from ..identify.fit import PARAMETER_UNITS, Identification
 from ..identify.trust import Check
-from ..workflow.tracking import Tracking
+from ..workflow.tracking import Tracking, ratio_text
 from ..workflow.validation import MIN_SHARE, Proof
 
 _LABELS = ("J  inertia", "B  viscous friction", "Mf Coulomb friction", "Ma constant torque")
 
 
+def table(title: str, first: str, *right: str, caption: str | None = None) -> Table:
+    """A table with a left-aligned first column and right-aligned others; title, headers and
+    caption as plain text."""
+    t = Table(
+        title=Text(title),
+        title_justify="left",
+        caption=Text(caption) if caption else None,
+        caption_justify="left",
+    )
+    t.add_column(Text(first))
+    for name in right:
+        t.add_column(Text(name), justify="right")
+    return t
+
+
+def add_row(t: Table, *cells: str) -> None:
+    """A row of plain-text cells (brackets in a value or a name are shown as they are)."""
+    t.add_row(*(Text(c) for c in cells))
+
+
 def parameter_table(ident: Identification) -> Table:
     """The identified J, B, Mf, Ma with their 95 % interval and unit."""
-    t = Table(title="Identified mechanics", title_justify="left")
-    t.add_column("parameter")
-    t.add_column("value", justify="right")
-    t.add_column("±95 %", justify="right")
+    t = table("Identified mechanics", "parameter", "value", "±95 %")
     t.add_column("unit")
     for label, est, unit in zip(_LABELS, ident.estimates, PARAMETER_UNITS, strict=True):
         half = est.ci95[1] - est.value
-        t.add_row(label, f"{est.value:.6g}", f"{half:.2g}", unit)
+        add_row(t, label, f"{est.value:.6g}", f"{half:.2g}", unit)
     return t
 
 
 def gains_table(gains: Gains) -> Table:
     """The gains in the drive's units."""
-    t = Table(title="Feedforward gains (drive units)", title_justify="left")
-    t.add_column("gain")
-    t.add_column("value", justify="right")
+    t = table("Feedforward gains (drive units)", "gain", "value")
     t.add_column("unit")
     for g in gains.as_dict().values():
-        t.add_row(g.name, f"{g.value:.6g}", g.unit)
+        add_row(t, g.name, f"{g.value:.6g}", g.unit)
     return t
 
 
 def fit_table(ident: Identification) -> Table:
     """R², residual, condition, samples, current, filter."""
-    t = Table(title="Fit", title_justify="left")
-    t.add_column("diagnostic")
-    t.add_column("value", justify="right")
-    t.add_row("R²", f"{ident.r2:.6f}")
-    t.add_row("residual RMS", f"{ident.rms_nm:.4g} N·m")
-    t.add_row("condition number", f"{ident.cond:.3g}")
-    t.add_row("samples used / excluded", f"{ident.samples_used} / {ident.samples_excluded}")
-    t.add_row("current", ident.current)
-    t.add_row("filter cutoff", f"{ident.cutoff_hz:g} Hz")
+    t = table("Fit", "diagnostic", "value")
+    add_row(t, "R²", f"{ident.r2:.6f}")
+    add_row(t, "residual RMS", f"{ident.rms_nm:.4g} N·m")
+    add_row(t, "condition number", f"{ident.cond:.3g}")
+    add_row(t, "samples used / excluded", f"{ident.samples_used} / {ident.samples_excluded}")
+    add_row(t, "current", ident.current)
+    add_row(t, "filter cutoff", f"{ident.cutoff_hz:g} Hz")
     return t
 
 
-def tracking_table(tr: Tracking) -> Table:
-    """Peak and RMS tracking error [counts] without and with feedforward."""
-    t = Table(title="Validation move: tracking error", title_justify="left")
-    t.add_column("")
-    t.add_column("without FF", justify="right")
-    t.add_column("with FF", justify="right")
-    t.add_column("ratio", justify="right")
-    t.add_row(
-        "peak [counts]",
-        f"{tr.peak_before_counts:.4g}",
-        f"{tr.peak_after_counts:.4g}",
-        f"{tr.ratio:.3g}x",
-    )
+def tracking_table(tr: Tracking, counts_per_rad: float | None = None) -> Table:
+    """Peak and RMS tracking error without and with feedforward [counts], and in rad when
+    ``counts_per_rad`` (the position resolution [counts/rad]) is given."""
+    t = table("Validation move: tracking error", "", "without FF", "with FF", "ratio")
     ratio_rms = tr.rms_before_counts / tr.rms_after_counts if tr.rms_after_counts else 0.0
-    t.add_row(
-        "RMS [counts]",
-        f"{tr.rms_before_counts:.4g}",
-        f"{tr.rms_after_counts:.4g}",
-        f"{ratio_rms:.3g}x",
+    rows = (
+        ("peak", tr.peak_before_counts, tr.peak_after_counts, tr.ratio),
+        ("RMS", tr.rms_before_counts, tr.rms_after_counts, ratio_rms),
     )
-    return t
-
-
-def _table(title: str, first: str, *right: str) -> Table:
-    """A table with a left-aligned first column and right-aligned others."""
-    t = Table(title=title, title_justify="left")
-    t.add_column(first)
-    for name in right:
-        t.add_column(name, justify="right")
+    for name, before, after, ratio in rows:
+        add_row(t, f"{name} [counts]", f"{before:.4g}", f"{after:.4g}", ratio_text(ratio))
+        if counts_per_rad:
+            k = 1.0 / counts_per_rad
+            add_row(t, f"{name} [rad]", f"{before * k:.4g}", f"{after * k:.4g}", "")
     return t
 
 
 def checks_table(checks: Sequence[Check]) -> Table:
     """The checks on the identification: value, limit, passed."""
-    t = _table("Checks on the identification", "check", "value", "limit", "")
+    t = table("Checks on the identification", "check", "value", "limit", "")
     for c in checks:
         unit = f" {c.unit}" if c.unit else ""
         bound = "<=" if c.kind == "max" else ">="
         verdict = "ok" if c.passed else "FAIL"
-        t.add_row(c.name, f"{c.value:.4g}{unit}", f"{bound} {c.limit:.4g}{unit}", verdict)
+        add_row(t, c.name, f"{c.value:.4g}{unit}", f"{bound} {c.limit:.4g}{unit}", verdict)
     return t
 
 
 def refinement_table(proof: Proof) -> Table:
     """Identified and refined parameters with their 95 % intervals, and the ones in use."""
-    t = _table(
+    t = table(
         "Parameters: identified, from the tracking error, used",
         "parameter",
         "identified ±95 %",
@@ -113,13 +114,19 @@ def refinement_table(proof: Proof) -> Table:
             if p["fitted"]
             else "not identifiable"
         )
-        t.add_row(label, ident, ref, f"{p['used']:.6g}")
+        add_row(t, label, ident, ref, f"{p['used']:.6g}")
     return t
 
 
-def trials_table(proof: Proof) -> Table:
-    """Each validation with feedforward: peak and RMS error, the predicted peak, the kept one."""
-    t = _table(
+def trials_table(proof: Proof) -> Group:
+    """Each validation with feedforward: peak and RMS error, the predicted peak, the kept one;
+    then one line with the ratios and why refinement stopped (not wrapped to the table)."""
+    line = (
+        f"tracking ratio {ratio_text(proof.measured_ratio)}, predicted "
+        f"{ratio_text(proof.predicted_ratio)} (share {proof.share:.3g}, at least "
+        f"{MIN_SHARE:g}); refinement: {proof.stopped}"
+    )
+    t = table(
         "Validations with feedforward",
         "trial",
         "peak [counts]",
@@ -128,15 +135,12 @@ def trials_table(proof: Proof) -> Table:
         "",
     )
     for k, tr in enumerate(proof.trials):
-        t.add_row(
+        add_row(
+            t,
             "identified" if k == 0 else f"refined {k}",
             f"{tr.peak_counts:.4g}",
             f"{tr.predicted_peak_counts:.4g}",
             f"{tr.rms_counts:.4g}",
             "kept" if k == proof.kept else "",
         )
-    t.caption = (
-        f"tracking ratio {proof.measured_ratio:.3g}x, predicted {proof.predicted_ratio:.3g}x "
-        f"(share {proof.share:.3g}, at least {MIN_SHARE:g}); refinement: {proof.stopped}"
-    )
-    return t
+    return Group(t, Text(line))

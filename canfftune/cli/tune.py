@@ -140,14 +140,14 @@ def tune(
     if profile_path is None:  # checked above; says so to the type checker
         raise click.UsageError("missing --profile")
     try:
-        res, doc = _tune_one(profile_path, bus, flags, guest, parent, report_dir is not None)
+        res, doc, units = _tune_one(profile_path, bus, flags, guest, parent, report_dir is not None)
     except (CanfftuneError, KeyboardInterrupt) as err:
         if flags.as_json:
             from ..workflow.documents import error_json
 
             click.echo(json.dumps({"error": error_json(err)}))
         raise
-    _print_result(res, doc, flags.as_json)
+    _print_result(res, doc, flags.as_json, units)
 
 
 def _tune_one(
@@ -157,8 +157,9 @@ def _tune_one(
     guest: GuestFlags,
     parent: Path | None,
     with_plots: bool,
-) -> tuple[TuneResult, dict[str, Any]]:
-    """One axis: the run in a new run folder inside ``parent``; its result and JSON document."""
+) -> tuple[TuneResult, dict[str, Any], DriveUnits]:
+    """One axis: the run in a new run folder inside ``parent``; its result, JSON document and
+    the drive's units (for the tables)."""
     from ..config.profile import load_profile
     from ..drive.units import DriveUnits
     from ..traces.files import new_run_dir, write_json
@@ -174,12 +175,13 @@ def _tune_one(
             out.rmdir()  # only if the run wrote nothing (e.g. the bus did not open)
     doc = result_json(res)
     doc["bus"] = bus_doc
+    units = DriveUnits.from_profile(profile)
     if res.outcome is not None:
         doc["files"]["report"] = str(write_json(out / "report.json", doc))
         if with_plots:
-            doc["files"]["plots"] = _plots(out, res, DriveUnits.from_profile(profile))
+            doc["files"]["plots"] = _plots(out, res, units)
             write_json(out / "report.json", doc)
-    return res, doc
+    return res, doc, units
 
 
 def _run_axis(
@@ -244,7 +246,7 @@ def _run_axis(
         return res, session.as_dict() | use.as_dict()
 
 
-def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool) -> None:
+def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool, units: DriveUnits) -> None:
     from . import render
 
     if as_json:
@@ -264,7 +266,7 @@ def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool) -> None:
     console.print(render.fit_table(res.outcome.ident))
     console.print(render.checks_table(res.outcome.checks))
     if res.tracking is not None:
-        console.print(render.tracking_table(res.tracking))
+        console.print(render.tracking_table(res.tracking, units.counts_per_rad))
     if res.proof is not None:
         console.print(render.trials_table(res.proof))
         console.print(render.refinement_table(res.proof))

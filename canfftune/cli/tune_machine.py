@@ -25,10 +25,12 @@ from ..workflow import interrupts
 from ..workflow.documents import machine_json
 from ..workflow.machine import AxisOutcome, AxisStatus, MachineResult, run_machine
 from ..workflow.run import TuneOptions
+from ..workflow.tracking import ratio_text
 from .console import console
 from .guest import GuestFlags, open_guest
 from .options import RunFlags, check_run_options, confirmation
 from .progress import RichReporter
+from .render import add_row
 
 
 class _AxisReporter:
@@ -70,13 +72,14 @@ def _summary(doc: dict[str, Any]) -> Table:
         vals = [
             f"{p[k]:.4g}" if k in p else "" for k in ("J_kgm2", "B_nms_per_rad", "Mf_nm", "Ma_nm")
         ]
-        t.add_row(
+        add_row(
+            t,
             a["axis"],
             str(a["node_id"]),
             Path(a["profile"]).stem,
             a["status"],
             *vals,
-            f"{tr['ratio']:.3g}x" if tr else "",
+            ratio_text(tr["ratio"]) if tr else "",
         )
     return t
 

@@ -44,6 +44,17 @@ class Tracking:
         }
 
 
+def ratio_text(ratio: float) -> str:
+    """A ratio as a person reads it: ``3952x``, ``42.5x``, ``1.73x`` (no exponent), ``infx``
+    for an error cut to nothing, ``n/a`` for none."""
+    if math.isnan(ratio):
+        return "n/a"
+    if math.isinf(ratio):
+        return "infx"
+    digits = 0 if abs(ratio) >= 100 else 1 if abs(ratio) >= 10 else 2
+    return f"{ratio:.{digits}f}x"
+
+
 #: after a sample a motion path marked invalid (a host glitch), the axis' answer to it is not
 #: the feedforward's doing for this long [s]: left out of the tracking error and the loop fit
 GLITCH_SETTLE_S = 0.05

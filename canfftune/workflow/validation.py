@@ -38,7 +38,7 @@ from ..identify.trust import Check
 from ..traces.trace import Trace
 from .analysis import Outcome
 from .defaults import MAX_REFINE
-from .tracking import tracking_of, undisturbed
+from .tracking import ratio_text, tracking_of, undisturbed
 
 #: a validation must cut the peak error at least this share as much as predicted
 MIN_SHARE = 0.5
@@ -336,8 +336,8 @@ def refusal(proof: Proof) -> ValidationError:
             "were restored"
         )
     return ValidationError(
-        f"the validation cut the peak tracking error {proof.measured_ratio:.3g}x "
+        f"the validation cut the peak tracking error {ratio_text(proof.measured_ratio)} "
         f"({proof.peak_before_counts:.4g} -> {t.peak_counts:.4g} counts), the prediction "
-        f"{proof.predicted_ratio:.3g}x ({t.predicted_peak_counts:.4g} counts): share "
+        f"{ratio_text(proof.predicted_ratio)} ({t.predicted_peak_counts:.4g} counts): share "
         f"{proof.share:.3g} < {MIN_SHARE:g}; the old gains were restored"
     )
