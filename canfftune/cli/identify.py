@@ -160,11 +160,13 @@ def _identify(
 
 def _trace(trace: Path | None, bus_log: Path | None, profile: Profile | None) -> Trace:
     """The trace file, or the identification recording of the bus log."""
-    from ..traces.trace import read_trace
+    from ..traces.trace import read_trace, require_current
     from ..workflow.offline import identification_trace, logged_recordings
 
     if bus_log is None or profile is None:
         if trace is None:  # checked by the caller; says so to the type checker
             raise click.UsageError("missing TRACE")
-        return read_trace(trace)
+        tr = read_trace(trace)
+        require_current(tr, str(trace))
+        return tr
     return identification_trace(profile, bus_log, logged_recordings(profile, bus_log))

@@ -48,17 +48,16 @@ def channels_of(fmt: RecorderFormat, mask: int) -> tuple[str, ...]:
     return tuple(name for name, bit in fmt.bits.items() if mask >> bit & 1)
 
 
-def _complete(cols: dict[str, FloatArray], ch: Mapping[str, FloatArray], fs: float, n: int) -> str:
-    """Add what a trace needs and the recording lacks (a velocity from the position, a current
-    column) and the ``valid`` column; the velocity convention (``velocity`` metadata)."""
+def _complete(cols: dict[str, FloatArray], fs: float) -> str:
+    """Add what a trace needs and the recording lacks (a velocity from the position); the
+    velocity convention (``velocity`` metadata). A recording without currents (a validation
+    move) stays without: no made-up current column."""
     velocity = "instant"  # re-timed by the drive's own delay
     if "velocity_rad_s" not in cols:
         if "position_rad" not in cols:
             raise DriveError("the recording has neither velocity nor position actual")
         cols["velocity_rad_s"] = np.gradient(cols["position_rad"], 1.0 / fs)
         velocity = "central"
-    if not any(k in cols for k in ("current_a", "current_cmd_a")):
-        cols["current_cmd_a"] = np.zeros(n)  # a trace needs a current column
     return velocity
 
 
@@ -94,7 +93,7 @@ def to_trace(rec: Recording, units: DriveUnits, metadata: Mapping[str, str]) -> 
     for src, dst in _POSITIONS:
         if src in ch:
             cols[dst] = units.position_rad(ch[src])
-    velocity = _complete(cols, ch, fs, n)
+    velocity = _complete(cols, fs)
     meta = {
         "kt_nm_per_a": repr(units.kt_nm_per_a),
         "fs_hz": repr(fs),

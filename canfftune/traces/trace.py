@@ -8,7 +8,8 @@ column                 unit    meaning
 t_s                    s       sample time (uniform, 1/Fs apart)
 velocity_rad_s         rad/s   actual velocity (required)
 current_a              A       measured current (torque-producing, Iq)
-current_cmd_a          A       current command (at least one of the two currents)
+current_cmd_a          A       current command (to identify, at least one of the two
+                               currents; a validation trace has neither)
 position_rad           rad     actual position (optional)
 position_demand_rad    rad     position demand (optional)
 valid                  1       1: captured as it happened, 0: lost, late or made up by the
@@ -118,9 +119,16 @@ def _check_columns(columns: Collection[str], source: str) -> None:
             f"{', '.join(columns) or 'none'}); a trace needs {', '.join(REQUIRED)} "
             "and current_a or current_cmd_a"
         )
-    if not any(c in columns for c in CURRENTS):
+
+
+def require_current(trace: Trace, source: str = "the trace") -> None:
+    """Refuse to identify a trace without a current column (a validation trace holds only
+    positions): TraceError naming ``source``."""
+    if not any(c in trace.columns for c in CURRENTS):
         raise TraceError(
-            f"{source}: no current column; a trace needs current_a (measured) or current_cmd_a"
+            f"{source}: no current column; identifying needs current_a (measured) or "
+            "current_cmd_a (a validation trace holds only the positions: identify the run's "
+            "trace.csv)"
         )
 
 

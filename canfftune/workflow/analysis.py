@@ -34,7 +34,7 @@ from ..identify.trust import (
     residual_check,
     trusted,
 )
-from ..traces.trace import Trace
+from ..traces.trace import Trace, require_current
 
 #: without a profile: no feed axis turns faster [rad/s] (about 190 000 rpm) ...
 MAX_PLAUSIBLE_SPEED_RAD_S = 2.0e4
@@ -234,6 +234,7 @@ def identify_trace(
     feedforward lead that cancels the current loop's lag if ``with_lead`` (the drive has a lead
     parameter). A trace outside the plausible range (see :func:`check_plausible`) is refused
     before the fit."""
+    require_current(trace)
     if len(trace) < 2:
         raise IdentificationError(f"the trace has {len(trace)} rows; record the whole test program")
     check_plausible(trace, limits)

@@ -3,7 +3,7 @@ import pytest
 from numpy.testing import assert_array_equal
 
 from canfftune.errors import TraceError
-from canfftune.traces.trace import make_trace, read_trace, write_trace
+from canfftune.traces.trace import make_trace, read_trace, require_current, write_trace
 
 
 def _trace(n=100):
@@ -37,7 +37,7 @@ def test_errors(tmp_path):
         read_trace(f)
     f.write_text("t_s,velocity_rad_s\n0,1\n")
     with pytest.raises(TraceError, match="no current column"):
-        read_trace(f)
+        require_current(read_trace(f))  # readable (a validation trace), not identifiable
     f.write_text("t_s,velocity_rad_s,current_a\n0,1,2\n1,x,3\n")
     with pytest.raises(TraceError, match="comma-separated numbers"):
         read_trace(f)
