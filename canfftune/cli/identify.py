@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -18,6 +18,7 @@ from .options import FILE, file_option
 if TYPE_CHECKING:  # the numerics load when a trace is identified, not for --help
     from ..config.profile import Profile
     from ..traces.trace import Trace
+    from ..workflow.analysis import Outcome
 
 
 def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | None) -> float:
@@ -71,15 +72,19 @@ def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | 
     is_flag=True,
     help="Show the result of a trace that fails the checks on the identification (exit 0).",
 )
+@click.option(
+    "--plot",
+    "plot_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Write recording.png and fit.png of the trace into this folder (the plot extra).",
+)
 def identify(
     trace: Path | None,
     bus_log: Path | None,
     profile_path: Path | None,
-    kt_nm_per_a: float | None,
-    cutoff_hz: float | None,
-    current: CurrentChoice | None,
     as_json: bool,
-    untrusted_ok: bool,
+    plot_dir: Path | None,
+    **fit: Any,
 ) -> None:
     """Identify J, B, Mf and Ma from TRACE (CSV or .npz) and compute the feedforward gains.
 
@@ -97,32 +102,29 @@ def identify(
     if bus_log is not None and profile_path is None:
         raise click.UsageError("--bus-log needs --profile (node id, objects, recorder layout)")
     try:
-        _identify(
-            trace, bus_log, profile_path, kt_nm_per_a, cutoff_hz, current, as_json, untrusted_ok
-        )
+        tr, out = _identified(trace, bus_log, profile_path, **fit)
+        plots = _plots(plot_dir, tr, out) if plot_dir is not None else None
     except CanfftuneError as err:
         if as_json:  # a script gets one JSON object whatever happened
             click.echo(json.dumps({"error": {"cause": str(err), "exit_code": err.exit_code}}))
         raise
+    _show(out, as_json, plots)
 
 
-def _identify(
+def _identified(
     trace: Path | None,
     bus_log: Path | None,
     profile_path: Path | None,
     kt_nm_per_a: float | None,
     cutoff_hz: float | None,
     current: CurrentChoice | None,
-    as_json: bool,
     untrusted_ok: bool,
-) -> None:
-    """The command's work once the usage is right."""
+) -> tuple[Trace, Outcome]:
+    """The trace and its identification, once the usage is right."""
     from ..config.profile import load_profile
     from ..drive.units import DriveUnits
     from ..identify.trust import failures
     from ..workflow.analysis import fit_settings, identify_trace
-    from ..workflow.documents import outcome_json
-    from .render import checks_table, fit_table, gains_table, parameter_table
 
     profile = load_profile(profile_path) if profile_path is not None else None
     tr = _trace(trace, bus_log, profile)
@@ -146,8 +148,28 @@ def _identify(
         if not untrusted_ok:
             raise IdentificationError(f"{text} (--untrusted-ok shows the result anyway)")
         err_console.print(f"warning: {text}", style="bold yellow", markup=False)
+    return tr, out
+
+
+def _plots(plot_dir: Path, tr: Trace, out: Outcome) -> list[str]:
+    """The trace's figures in ``plot_dir``; their paths."""
+    try:
+        from ..workflow.report import identify_plots
+    except ImportError as err:
+        raise click.UsageError("--plot needs the plot extra (pip install canfftune[plot])") from err
+    return [str(p) for p in identify_plots(plot_dir, tr, out)]
+
+
+def _show(out: Outcome, as_json: bool, plots: list[str] | None) -> None:
+    """The result: tables (or one JSON object), and where the figures went."""
+    from ..workflow.documents import outcome_json
+    from .render import checks_table, fit_table, gains_table, parameter_table
+
     if as_json:
-        click.echo(json.dumps(outcome_json(out)))
+        doc = outcome_json(out)
+        if plots is not None:
+            doc["plots"] = plots
+        click.echo(json.dumps(doc))
         return
     console.print(parameter_table(out.ident))
     if out.gains is not None:
@@ -156,6 +178,8 @@ def _identify(
         console.print("gains: pass --profile to compute them in the drive's units")
     console.print(fit_table(out.ident))
     console.print(checks_table(out.checks))
+    if plots:
+        console.print("plots " + ", ".join(plots), markup=False, highlight=False)
 
 
 def _trace(trace: Path | None, bus_log: Path | None, profile: Profile | None) -> Trace:
