@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -162,12 +163,12 @@ def _trace_csv(tmp_path: Path, rows: int = 400) -> Path:
 def test_a_truncated_trace_names_its_last_line(tmp_path):
     f = _trace_csv(tmp_path)
     f.write_bytes(f.read_bytes()[:-5])  # cut inside the last row
-    p = cli("identify", str(f), "--json", cwd=tmp_path)
-    assert p.returncode == 1, p.stderr
-    (line,) = error_lines(p.stderr)
+    r = CliRunner().invoke(main, ["identify", str(f), "--json"])
+    assert r.exit_code == 1, r.stderr
+    (line,) = error_lines(r.stderr)
     assert line.startswith(f"error: {f}: line 402: '0.1596,") and "cut short" in line, line
-    assert "usecols" not in p.stderr
-    assert json.loads(p.stdout)["error"]["cause"] == line.removeprefix("error: ")
+    assert "usecols" not in r.stderr
+    assert json.loads(r.stdout)["error"]["cause"] == line.removeprefix("error: ")
 
 
 def test_a_nan_names_file_line_and_column(tmp_path):
@@ -215,3 +216,82 @@ def test_bare_canfftune_prints_help_without_error(tmp_path):
     assert p.stdout.startswith("Usage: canfftune") and "error:" not in p.stdout
     # each command's summary is a whole phrase (the sim's was cut at "(e.g.")
     assert "sim       Serve the simulated drive of a profile on a CAN bus until Ctrl-C." in p.stdout
+
+
+# --- items 9-11: one run with a report, read as a newcomer reads it --------------------------
+@pytest.fixture(scope="module")
+def reported(tmp_path_factory):
+    """``tune --sim --report`` (tables on stdout, not a terminal): its output and run folder,
+    with every figure the report drew (captured before it was closed)."""
+    pytest.importorskip("matplotlib")
+    from canfftune.workflow import report
+
+    figures = {}
+    save = report._save
+
+    def keep(fig, path):
+        fig.canvas.draw()
+        figures[path.name] = (
+            [(ax.get_window_extent(), ax.get_legend()) for ax in fig.axes if ax.get_legend()],
+            [ax.get_ylabel() for ax in fig.axes],
+            [line.get_label() for ax in fig.axes for line in ax.get_lines()],
+        )
+        return save(fig, path)
+
+    parent = tmp_path_factory.mktemp("report")
+    mp = pytest.MonkeyPatch()
+    mp.setattr(report, "_save", keep)
+    try:
+        r = CliRunner().invoke(main, ["tune", "--sim", "--profile", PROFILE, "--report", parent])
+    finally:
+        mp.undo()
+    assert r.exit_code == 0, r.stderr
+    (run,) = parent.iterdir()
+    return r.stdout, run, figures
+
+
+def test_tables_keep_units_and_whole_values_when_piped(reported):
+    out, run, _ = reported
+    assert "│ peak [counts] │" in out and "│ peak [rad]    │" in out and "RMS [counts]" in out
+    assert "peak [counts]" in out.split("Validations with feedforward")[1]
+    assert re.search(r"│ \d+x │", out) and not re.search(r"e[+-]\d+x", out)  # 3938x
+    assert "…" not in out  # no cell cut short
+    (line,) = [ln for ln in out.splitlines() if ln.startswith("trace ")]
+    assert line.endswith("stored: no; drive READY TO SWITCH ON") and str(run) in line
+
+
+def test_validation_traces_hold_no_made_up_current(reported):
+    _, run, _ = reported
+    header = [ln for ln in (run / "validation_before.csv").read_text().splitlines()[:20]]
+    assert "t_s,velocity_rad_s,position_rad,position_demand_rad" in header
+    r = CliRunner().invoke(main, ["identify", str(run / "validation_before.csv")])
+    assert r.exit_code == 1
+    (line,) = error_lines(r.stderr)
+    assert line.startswith(f"error: {run / 'validation_before.csv'}: no current column")
+
+
+def test_legends_sit_beside_the_data_and_the_figures_show_what_was_missing(reported):
+    _, _, figures = reported
+    assert set(figures) == {"fit.png", "recording.png", "tracking.png"}
+    for name, (legends, _, _) in figures.items():
+        assert legends, name
+        for axes_box, legend in legends:
+            assert not axes_box.overlaps(legend.get_window_extent()), name
+    _, ylabels, _ = figures["tracking.png"]
+    assert ylabels == ["tracking error [counts]", "with feedforward, zoomed [counts]"]
+    _, _, lines = figures["recording.png"]
+    assert {"velocity actual", "velocity demand", "current measured", "current command"} <= set(
+        lines
+    )
+
+
+def test_identify_plots_a_saved_trace(reported, tmp_path):
+    _, run, _ = reported
+    r = CliRunner().invoke(
+        main, ["identify", str(run / "trace.csv"), "--plot", str(tmp_path / "p"), "--json"]
+    )
+    assert r.exit_code == 0, r.stderr
+    plots = json.loads(r.stdout)["plots"]
+    assert [Path(p).name for p in plots] == ["recording.png", "fit.png"]
+    for p in plots:
+        assert Path(p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
