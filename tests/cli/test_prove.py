@@ -178,8 +178,9 @@ def test_a_trace_with_misattributed_or_made_up_samples_is_refused(trace_file, tm
     bad = _swap(tr, k) if fault == "swap" else _interpolated(tr, k)
     path = write_trace(tmp_path / "bad.csv", bad)
     r = _identify(path, "--json")
-    assert r.exit_code == 1 and r.stdout == ""
+    assert r.exit_code == 1
     line = _error_line(r.stderr)
+    assert json.loads(r.stdout) == {"error": {"cause": line[len("error: ") :], "exit_code": 1}}
     assert "the identification is not trusted:" in line and "--untrusted-ok" in line
     failed = "acceleration" if fault == "swap" else "residual"
     assert failed in line
