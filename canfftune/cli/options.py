@@ -11,7 +11,7 @@ from typing import Any
 
 import click
 
-from ..bus.network import BusConfig, resolve
+from ..bus.network import BusConfig
 
 F = Callable[..., Any]
 
@@ -86,8 +86,6 @@ def check_run_options(bus: BusConfig, flags: RunFlags) -> None:
         )
     if flags.dry_run and flags.store:
         raise click.UsageError("--dry-run moves and writes nothing, so there is nothing to --store")
-    if not flags.sim:
-        resolve(bus)  # no usable interface or channel: said now, before any file is read
 
 
 def ask(text: str) -> bool:

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from ..bus.network import BusConfig
+from ..bus.network import BusConfig, resolve
 from ..errors import CanfftuneError
 from ..workflow import interrupts
 from ..workflow.defaults import MAX_REFINE
@@ -117,7 +117,6 @@ def tune(
     guest = GuestFlags.pop_from(run)
     flags = RunFlags(**run)
     check_run_options(bus, flags)
-    confirmation(flags)  # nobody to confirm (no terminal, no --yes): refused before anything opens
     if out_dir is not None and report_dir is not None and out_dir != report_dir:
         raise click.UsageError(
             "--report writes the trace and backup into its folder too: give "
@@ -129,6 +128,9 @@ def tune(
             if profile_path
             else "missing --profile (one axis) or --machine (several axes)"
         )
+    confirmation(flags)  # nobody to confirm (no terminal, no --yes): refused before anything opens
+    if not flags.sim:
+        resolve(bus)  # no usable interface or channel: said now, before any file is read
     parent = report_dir or out_dir
     if machine_path is not None:
         if flags.repeat != 1:

@@ -139,9 +139,9 @@ CASES = [
     (["identify", "{nokt}"], 2, ["--kt-nm-per-a"]),
     (["identify", "{trace}", "--kt-nm-per-a", "fast"], 2, ["--kt-nm-per-a"]),
     (["identify", "{trace}", "--kt-nm-per-a", "1", "--current", "both"], 2, ["--current"]),
-    (["identify", "{trace}", "--kt-nm-per-a", "1", "--cutoff-hz", "-5"], 1, ["cutoff"]),
+    (["identify", "{trace}", "--kt-nm-per-a", "1", "--cutoff-hz", "-5"], 2, ["'--cutoff-hz'"]),
     (["identify", "{trace}", "--kt-nm-per-a", "nan"], 1, ["Kt"]),
-    (["identify", "{trace}", "--profile", "{nosim}", "--cutoff-hz", "2000"], 1, ["cutoff"]),
+    (["identify", "{trace}", "--profile", "{nosim}", "--cutoff-hz", "2000"], 2, ["'--cutoff-hz'"]),
     # restore
     (["restore"], 2, ["Missing argument 'BACKUP'"]),
     (["restore", "missing.json", "--sim"], 1, ["missing.json", "cannot use this backup"]),
