@@ -51,6 +51,9 @@ class _Group(click.Group):
     handlers of :mod:`canfftune.workflow.interrupts` while a command runs."""
 
     def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        if not args and self.no_args_is_help and not ctx.resilient_parsing:
+            click.echo(ctx.get_help(), color=ctx.color)  # help asked for by giving nothing
+            ctx.exit(0)
         try:
             return super().parse_args(ctx, args)
         except click.UsageError as err:
@@ -78,7 +81,9 @@ class _Group(click.Group):
         except CanfftuneError as err:
             if debug:
                 raise
-            _say(f"error: {err}")
+            # exit 2 is a usage error (e.g. no CAN interface given): with the command's help
+            hint = f" (see '{ctx.command_path} {ctx.invoked_subcommand} --help')"
+            _say(f"error: {err}{hint if err.exit_code == 2 else ''}")
             ctx.exit(err.exit_code)
         except KeyboardInterrupt as err:
             if debug:

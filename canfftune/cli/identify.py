@@ -6,21 +6,19 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import click
 
-from ..config.profile import Profile, load_profile
-from ..drive.units import DriveUnits
-from ..errors import IdentificationError, TraceError
-from ..identify.fit import CURRENT_CHOICES, CurrentChoice
-from ..identify.trust import failures
-from ..traces.trace import Trace, read_trace
-from ..workflow.analysis import fit_settings, identify_trace
-from ..workflow.documents import outcome_json
-from ..workflow.offline import identification_trace, logged_recordings
+from ..errors import CanfftuneError, IdentificationError, TraceError
+from ..identify.settings import CURRENT_CHOICES, CurrentChoice
 from .console import console, err_console
 from .options import FILE, file_option
-from .render import checks_table, fit_table, gains_table, parameter_table
+
+if TYPE_CHECKING:  # the numerics load when a trace is identified, not for --help
+    from ..config.profile import Profile
+    from ..traces.trace import Trace
+    from ..workflow.analysis import Outcome
 
 
 def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | None) -> float:
@@ -58,7 +56,11 @@ def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | 
     "--profile", "profile_path", "Drive profile (TOML): Kt, identification settings, gain units."
 )
 @click.option("--kt-nm-per-a", type=float, help="Torque constant [N·m/A] (overrides the profile).")
-@click.option("--cutoff-hz", type=float, help="Filter cutoff [Hz] (overrides the profile).")
+@click.option(
+    "--cutoff-hz",
+    type=click.FloatRange(0.0, min_open=True),
+    help="Filter cutoff [Hz], > 0 and below half the sampling rate (overrides the profile).",
+)
 @click.option(
     "--current",
     type=click.Choice(CURRENT_CHOICES),
@@ -70,15 +72,19 @@ def _kt_from(trace_meta: dict[str, str], profile: Profile | None, flag: float | 
     is_flag=True,
     help="Show the result of a trace that fails the checks on the identification (exit 0).",
 )
+@click.option(
+    "--plot",
+    "plot_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Write recording.png and fit.png of the trace into this folder (the plot extra).",
+)
 def identify(
     trace: Path | None,
     bus_log: Path | None,
     profile_path: Path | None,
-    kt_nm_per_a: float | None,
-    cutoff_hz: float | None,
-    current: CurrentChoice | None,
     as_json: bool,
-    untrusted_ok: bool,
+    plot_dir: Path | None,
+    **fit: Any,
 ) -> None:
     """Identify J, B, Mf and Ma from TRACE (CSV or .npz) and compute the feedforward gains.
 
@@ -95,8 +101,38 @@ def identify(
         )
     if bus_log is not None and profile_path is None:
         raise click.UsageError("--bus-log needs --profile (node id, objects, recorder layout)")
+    try:
+        tr, out = _identified(trace, bus_log, profile_path, **fit)
+        plots = _plots(plot_dir, tr, out) if plot_dir is not None else None
+    except CanfftuneError as err:
+        if as_json:  # a script gets one JSON object whatever happened
+            click.echo(json.dumps({"error": {"cause": str(err), "exit_code": err.exit_code}}))
+        raise
+    _show(out, as_json, plots)
+
+
+def _identified(
+    trace: Path | None,
+    bus_log: Path | None,
+    profile_path: Path | None,
+    kt_nm_per_a: float | None,
+    cutoff_hz: float | None,
+    current: CurrentChoice | None,
+    untrusted_ok: bool,
+) -> tuple[Trace, Outcome]:
+    """The trace and its identification, once the usage is right."""
+    from ..config.profile import load_profile
+    from ..drive.units import DriveUnits
+    from ..identify.trust import failures
+    from ..workflow.analysis import fit_settings, identify_trace
+
     profile = load_profile(profile_path) if profile_path is not None else None
     tr = _trace(trace, bus_log, profile)
+    if cutoff_hz is not None and cutoff_hz >= tr.fs_hz / 2:
+        raise click.BadParameter(
+            f"{cutoff_hz:g} Hz: must be below half the trace's sampling rate ({tr.fs_hz / 2:g} Hz)",
+            param_hint="'--cutoff-hz'",
+        )
     kt = _kt_from(dict(tr.metadata), profile, kt_nm_per_a)
     settings = fit_settings(profile, cutoff_hz=cutoff_hz, current=current)
     out = identify_trace(
@@ -112,8 +148,28 @@ def identify(
         if not untrusted_ok:
             raise IdentificationError(f"{text} (--untrusted-ok shows the result anyway)")
         err_console.print(f"warning: {text}", style="bold yellow", markup=False)
+    return tr, out
+
+
+def _plots(plot_dir: Path, tr: Trace, out: Outcome) -> list[str]:
+    """The trace's figures in ``plot_dir``; their paths."""
+    try:
+        from ..workflow.report import identify_plots
+    except ImportError as err:
+        raise click.UsageError("--plot needs the plot extra (pip install canfftune[plot])") from err
+    return [str(p) for p in identify_plots(plot_dir, tr, out)]
+
+
+def _show(out: Outcome, as_json: bool, plots: list[str] | None) -> None:
+    """The result: tables (or one JSON object), and where the figures went."""
+    from ..workflow.documents import outcome_json
+    from .render import checks_table, fit_table, gains_table, parameter_table
+
     if as_json:
-        click.echo(json.dumps(outcome_json(out)))
+        doc = outcome_json(out)
+        if plots is not None:
+            doc["plots"] = plots
+        click.echo(json.dumps(doc))
         return
     console.print(parameter_table(out.ident))
     if out.gains is not None:
@@ -122,12 +178,19 @@ def identify(
         console.print("gains: pass --profile to compute them in the drive's units")
     console.print(fit_table(out.ident))
     console.print(checks_table(out.checks))
+    if plots:
+        console.print("plots " + ", ".join(plots), markup=False, highlight=False)
 
 
 def _trace(trace: Path | None, bus_log: Path | None, profile: Profile | None) -> Trace:
     """The trace file, or the identification recording of the bus log."""
+    from ..traces.trace import read_trace, require_current
+    from ..workflow.offline import identification_trace, logged_recordings
+
     if bus_log is None or profile is None:
         if trace is None:  # checked by the caller; says so to the type checker
             raise click.UsageError("missing TRACE")
-        return read_trace(trace)
+        tr = read_trace(trace)
+        require_current(tr, str(trace))
+        return tr
     return identification_trace(profile, bus_log, logged_recordings(profile, bus_log))

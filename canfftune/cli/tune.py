@@ -9,36 +9,22 @@ import json
 from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
-from ..bus.clock import MONOTONIC, Clock
-from ..bus.network import BusConfig
-from ..bus.simulated import simulated_bus
-from ..config.profile import Profile, load_profile
-from ..drive.drive import Drive
-from ..drive.units import DriveUnits
+from ..bus.network import BusConfig, resolve
 from ..errors import CanfftuneError
-from ..traces.files import new_run_dir, write_json
 from ..workflow import interrupts
-from ..workflow.documents import error_json, result_json
-from ..workflow.run import Run, TuneOptions, TuneResult
-from ..workflow.validation import MAX_REFINE
+from ..workflow.defaults import MAX_REFINE
 from .console import console, err_console
 from .guest import GuestFlags, guest_options, open_guest
-from .options import RunFlags, ask, bus_options, check_run_options, file_option
-from .progress import RichReporter
-from .render import (
-    checks_table,
-    fit_table,
-    gains_table,
-    parameter_table,
-    refinement_table,
-    tracking_table,
-    trials_table,
-)
-from .tune_machine import tune_machine
+from .options import RunFlags, bus_options, check_run_options, confirmation, file_option
+
+if TYPE_CHECKING:  # the run (numpy, scipy, canopen, rich) loads when it starts, not for --help
+    from ..config.profile import Profile
+    from ..drive.units import DriveUnits
+    from ..workflow.run import TuneResult
 
 Decorator = Callable[[Callable[..., Any]], Callable[..., Any]]
 
@@ -143,21 +129,28 @@ def tune(
             if profile_path
             else "missing --profile (one axis) or --machine (several axes)"
         )
+    confirmation(flags)  # nobody to confirm (no terminal, no --yes): refused before anything opens
+    if not flags.sim:
+        resolve(bus)  # no usable interface or channel: said now, before any file is read
     parent = report_dir or out_dir
     if machine_path is not None:
         if flags.repeat != 1:
             raise click.UsageError("--repeat applies to one axis (--profile)")
+        from .tune_machine import tune_machine
+
         tune_machine(machine_path, bus, flags, out_dir=parent, guest=guest)
         return
     if profile_path is None:  # checked above; says so to the type checker
         raise click.UsageError("missing --profile")
     try:
-        res, doc = _tune_one(profile_path, bus, flags, guest, parent, report_dir is not None)
+        res, doc, units = _tune_one(profile_path, bus, flags, guest, parent, report_dir is not None)
     except (CanfftuneError, KeyboardInterrupt) as err:
         if flags.as_json:
+            from ..workflow.documents import error_json
+
             click.echo(json.dumps({"error": error_json(err)}))
         raise
-    _print_result(res, doc, flags.as_json)
+    _print_result(res, doc, flags.as_json, units)
 
 
 def _tune_one(
@@ -167,8 +160,14 @@ def _tune_one(
     guest: GuestFlags,
     parent: Path | None,
     with_plots: bool,
-) -> tuple[TuneResult, dict[str, Any]]:
-    """One axis: the run in a new run folder inside ``parent``; its result and JSON document."""
+) -> tuple[TuneResult, dict[str, Any], DriveUnits]:
+    """One axis: the run in a new run folder inside ``parent``; its result, JSON document and
+    the drive's units (for the tables)."""
+    from ..config.profile import load_profile
+    from ..drive.units import DriveUnits
+    from ..traces.files import new_run_dir, write_json
+    from ..workflow.documents import result_json
+
     profile = load_profile(profile_path)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
     out = new_run_dir(parent or Path("canfftune-runs"), profile.drive.name, stamp)
@@ -179,12 +178,13 @@ def _tune_one(
             out.rmdir()  # only if the run wrote nothing (e.g. the bus did not open)
     doc = result_json(res)
     doc["bus"] = bus_doc
+    units = DriveUnits.from_profile(profile)
     if res.outcome is not None:
         doc["files"]["report"] = str(write_json(out / "report.json", doc))
         if with_plots:
-            doc["files"]["plots"] = _plots(out, res, DriveUnits.from_profile(profile))
+            doc["files"]["plots"] = _plots(out, res, units)
             write_json(out / "report.json", doc)
-    return res, doc
+    return res, doc, units
 
 
 def _run_axis(
@@ -197,7 +197,13 @@ def _run_axis(
 ) -> tuple[TuneResult, dict[str, Any]]:
     """The run on the bus (or the simulated one) as a guest: its result and the bus' part of
     the report (the guest session and the run's bus use: frames, payload, wire time)."""
-    confirm = None if (flags.sim or flags.yes) else ask
+    from ..bus.clock import MONOTONIC, Clock
+    from ..bus.simulated import simulated_bus
+    from ..drive.drive import Drive
+    from ..workflow.run import Run, TuneOptions
+    from .progress import RichReporter
+
+    confirm = confirmation(flags)
     with contextlib.ExitStack() as stack:
         own = profile.drive.motion == "csp"  # the CSP path times its frames by their echo
         cfg: BusConfig = bus
@@ -211,15 +217,9 @@ def _run_axis(
             cfg, clock = sim.config, sim.clock
         cfg = dataclasses.replace(cfg, receive_own_messages=own)
         bitrate = cfg.resolved_bitrate()
+        axes = [(profile, profile.drive.node_id)]
         net, session = stack.enter_context(
-            open_guest(
-                cfg,
-                [(profile, profile.drive.node_id)],
-                guest,
-                clock,
-                guest.log_path(out),
-                flags.sim,
-            )
+            open_guest(cfg, axes, guest, clock, guest.log_path(out), flags.sim)
         )
         opts = TuneOptions(
             out_dir=out,
@@ -244,7 +244,9 @@ def _run_axis(
         return res, session.as_dict() | use.as_dict()
 
 
-def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool) -> None:
+def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool, units: DriveUnits) -> None:
+    from . import render
+
     if as_json:
         click.echo(json.dumps(doc))
         return
@@ -261,16 +263,16 @@ def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool) -> None:
             markup=False,
         )
         return
-    console.print(parameter_table(res.outcome.ident))
+    console.print(render.parameter_table(res.outcome.ident))
     if res.outcome.gains is not None:
-        console.print(gains_table(res.outcome.gains))
-    console.print(fit_table(res.outcome.ident))
-    console.print(checks_table(res.outcome.checks))
+        console.print(render.gains_table(res.outcome.gains))
+    console.print(render.fit_table(res.outcome.ident))
+    console.print(render.checks_table(res.outcome.checks))
     if res.tracking is not None:
-        console.print(tracking_table(res.tracking))
+        console.print(render.tracking_table(res.tracking, units.counts_per_rad))
     if res.proof is not None:
-        console.print(trials_table(res.proof))
-        console.print(refinement_table(res.proof))
+        console.print(render.trials_table(res.proof))
+        console.print(render.refinement_table(res.proof))
     for note in res.notes:
         console.print(note, highlight=False, markup=False)
     log = doc.get("bus", {}).get("bus_log")

@@ -37,14 +37,13 @@ from ..identify.signals import current_loop_model
 from ..identify.trust import Check
 from ..traces.trace import Trace
 from .analysis import Outcome
-from .tracking import tracking_of, undisturbed
+from .defaults import MAX_REFINE
+from .tracking import ratio_text, tracking_of, undisturbed
 
 #: a validation must cut the peak error at least this share as much as predicted
 MIN_SHARE = 0.5
 #: refinement stops when an iteration improves (or would improve) the peak by less than this
 MIN_IMPROVEMENT = 0.1
-#: at most this many refinement iterations (also the default, each only if it pays)
-MAX_REFINE = 3
 #: a correction is applied only if one of its parameters moves by this many standard errors
 Z_REFINE = 4.0
 #: ... and none moves by more than this share of its value (a model that far off is wrong)
@@ -337,8 +336,8 @@ def refusal(proof: Proof) -> ValidationError:
             "were restored"
         )
     return ValidationError(
-        f"the validation cut the peak tracking error {proof.measured_ratio:.3g}x "
+        f"the validation cut the peak tracking error {ratio_text(proof.measured_ratio)} "
         f"({proof.peak_before_counts:.4g} -> {t.peak_counts:.4g} counts), the prediction "
-        f"{proof.predicted_ratio:.3g}x ({t.predicted_peak_counts:.4g} counts): share "
+        f"{ratio_text(proof.predicted_ratio)} ({t.predicted_peak_counts:.4g} counts): share "
         f"{proof.share:.3g} < {MIN_SHARE:g}; the old gains were restored"
     )

@@ -50,12 +50,10 @@ def traces(out: Path) -> dict[str, Path]:
 
 
 def peak_measured_a(path: Path) -> float:
+    """The peak |current| of a trace [A] (0 for one without currents: the validations)."""
     tr = read_trace(path)
-    return max(
-        float(np.max(np.abs(c)))
-        for c in (tr.get("current_a"), tr.get("current_cmd_a"))
-        if c is not None
-    )
+    cols = [c for c in (tr.get("current_a"), tr.get("current_cmd_a")) if c is not None]
+    return max((float(np.max(np.abs(c))) for c in cols), default=0.0)
 
 
 def test_paper_axis_at_half_an_ampere_is_refused_at_enable(tmp_path):
