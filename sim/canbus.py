@@ -144,16 +144,33 @@ class BusStats:
 
 
 class Endpoint:
-    """Something that sends on and receives from the :class:`Wire`."""
+    """Something that sends on and receives from the :class:`Wire`.
+
+    ``tx`` is its transmit queue (the world's thread fills it). ``inbox`` holds frames handed
+    over by another thread of a realtime world, each stamped with the time [s,
+    :func:`time.monotonic`] it reached the adapter, without waiting for the world's lock: the
+    world queues each at that time, in order with its own events (:meth:`admit`), also when its
+    thread runs late, so a frame never enters the wire later than it arrived because the world
+    was busy (an endpoint with an inbox is in ``World.inboxes``).
+    """
 
     name = "endpoint"
     receive_own = False
 
     def __init__(self) -> None:
         self.tx: collections.deque[can.Message] = collections.deque()
+        self.inbox: collections.deque[tuple[float, can.Message]] = collections.deque()
 
     def deliver(self, msg: can.Message) -> None:  # pragma: no cover - overridden
         raise NotImplementedError
+
+    def next_arrival(self) -> float:
+        """When the oldest frame not yet on the wire arrived [s], ``inf`` if none."""
+        return self.inbox[0][0] if self.inbox else math.inf
+
+    def admit(self) -> None:
+        """Queue the oldest arrived frame for the wire (the world, at its arrival time)."""
+        self.tx.append(self.inbox.popleft()[1])
 
 
 class Wire:
@@ -179,6 +196,7 @@ class Wire:
         if ep in self.endpoints:
             self.endpoints.remove(ep)
             ep.tx.clear()
+            ep.inbox.clear()
 
     def frame_time_s(self, msg: can.Message) -> float:
         return frame_bits(msg) / self.bitrate_bit_s
@@ -327,9 +345,14 @@ class HostBus(Endpoint, can.BusABC):
     :param receive_own_messages: Deliver the frames this bus sent back to it, at the end of
         their wire time (as SocketCAN does).
     :param bitrate: If given, must equal the simulated wire's bit rate.
+    :param wall_timestamps: Realtime worlds only: received frames carry their wire time on
+        :func:`time.time` (python-can's convention for real interfaces) instead of the world's
+        :func:`time.monotonic`: for a client in another process (a python-can-remote hub's).
 
     ``send()`` stamps the frame at the world's time, adds the host timing model's send latency
-    (the adapter) and, in virtual mode, runs the world until the wire is quiet. Received frames
+    (the adapter) and, in virtual mode, runs the world until the wire is quiet; in a realtime
+    world the frame is stamped when ``send()`` is called and enters the wire then (plus the
+    latency), whatever the world's thread is doing (:class:`Endpoint`). Received frames
     (and the own ones, with ``receive_own_messages``) carry ``timestamp`` = the end of their
     wire time, in the world's time base (an adapter's hardware timestamp), and reach the host
     after the model's receive latency, in wire order; the model may also drop some (adapter
@@ -341,6 +364,7 @@ class HostBus(Endpoint, can.BusABC):
         channel: Any = None,
         receive_own_messages: bool = False,
         bitrate: int | None = None,
+        wall_timestamps: bool = False,
         **kwargs: Any,
     ) -> None:
         from .world import World
@@ -355,7 +379,10 @@ class HostBus(Endpoint, can.BusABC):
             raise can.CanInitializationError(
                 f"the simulated bus runs at {world.wire.bitrate_bit_s} bit/s, not {bitrate}"
             )
+        if wall_timestamps and world.mode != "realtime":
+            raise can.CanInitializationError("wall_timestamps need a realtime world")
         Endpoint.__init__(self)
+        self.wall_timestamps = bool(wall_timestamps)
         self.world = world
         self.name = f"host-{len(world.host_buses)}"
         self.receive_own = bool(receive_own_messages)
@@ -368,9 +395,12 @@ class HostBus(Endpoint, can.BusABC):
         self._last_send_t = -float("inf")
         self._last_rx_t = -float("inf")
         self._pending_rx = 0
+        self._send_lock = threading.Lock()
         with world.lock:
             world.wire.add(self)
             world.host_buses.append(self)
+            if world.mode == "realtime":
+                world.inboxes.append(self)
         can.BusABC.__init__(self, channel=channel, **kwargs)
 
     # ------------------------------------------------------------------ sending
@@ -378,8 +408,11 @@ class HostBus(Endpoint, can.BusABC):
         if self._is_shutdown:
             raise can.CanOperationError("the simulated bus is shut down")
         world = self.world
+        if world.mode == "realtime":
+            self._arrive(msg)
+            return
         with world.lock:
-            t = world.time_for_external()
+            t = world.now
             # an adapter is a FIFO: a frame never overtakes the one sent before it
             t_wire = max(t + world.timing.send_latency_s(), self._last_send_t)
             self._last_send_t = t_wire
@@ -388,6 +421,15 @@ class HostBus(Endpoint, can.BusABC):
             else:
                 self._enter_wire(msg)
         world.settle()
+
+    def _arrive(self, msg: can.Message) -> None:
+        """Realtime: the frame reaches the adapter now and enters the wire after the send
+        latency, through the inbox (:class:`Endpoint`), in FIFO order."""
+        with self._send_lock:
+            t_wire = time.monotonic() + self.world.timing.send_latency_s()
+            self._last_send_t = t_wire = max(t_wire, self._last_send_t)
+            self.inbox.append((t_wire, msg))
+        self.world._kick()
 
     def _enter_wire(self, msg: can.Message) -> None:
         if not self._is_shutdown:
@@ -445,7 +487,10 @@ class HostBus(Endpoint, can.BusABC):
                 self._cond.wait_for(lambda: bool(self._rx) or self._is_shutdown, timeout)
             if self._rx:
                 self._recv_idle = False
-                return self._rx.popleft(), False
+                msg = self._rx.popleft()
+                if self.wall_timestamps:  # the world's time is time.monotonic()
+                    msg.timestamp += time.time() - time.monotonic()
+                return msg, False
             return None, False
 
     def wait_drained(self, timeout_s: float = 2.0) -> bool:
@@ -467,6 +512,8 @@ class HostBus(Endpoint, can.BusABC):
             self.world.wire.remove(self)
             if self in self.world.host_buses:
                 self.world.host_buses.remove(self)
+            if self in self.world.inboxes:
+                self.world.inboxes.remove(self)
         with self._cond:
             self._cond.notify_all()
 
@@ -483,8 +530,6 @@ class Gateway(Endpoint):
         self.world, self.bus = world, bus
         self._out: queue.SimpleQueue[can.Message | None] = queue.SimpleQueue()
         self._stop = threading.Event()
-        #: frames from the real bus with their arrival [s, time.monotonic], not yet on the wire
-        self._inbox: collections.deque[tuple[float, can.Message]] = collections.deque()
         with world.lock:
             world.wire.add(self)
             world.inboxes.append(self)
@@ -507,19 +552,9 @@ class Gateway(Endpoint):
                 continue
             if msg is None or msg.is_error_frame:
                 continue
-            # stamped now, without waiting for the world: it enters the wire in time order
-            # with the world's events (World._step), also while the world thread runs late
-            self._inbox.append((time.monotonic(), msg))
-            with self.world.lock:
-                self.world._kick()
-
-    def next_arrival(self) -> float:
-        """When the oldest frame not yet on the wire arrived [s], ``inf`` if none."""
-        return self._inbox[0][0] if self._inbox else math.inf
-
-    def admit(self) -> None:
-        """Queue the oldest arrived frame for the wire (the world, at its arrival time)."""
-        self.tx.append(self._inbox.popleft()[1])
+            # stamped now, without waiting for the world (Endpoint.inbox)
+            self.inbox.append((time.monotonic(), msg))
+            self.world._kick()
 
     def _transmit(self) -> None:
         while True:

@@ -18,9 +18,9 @@ Two modes:
   Between host calls no simulated time passes: the host's own computation is free.
 - ``"realtime"``: a world thread runs each event when :func:`time.monotonic` reaches it, and
   ``World.now`` is in the :func:`time.monotonic` time base. Frames from other threads (the host's
-  bus, a gateway to a real bus) enter the wire when they arrive; a gateway's frames are stamped
-  with their arrival and enter in time order with the world's own events, also when the world
-  thread runs late (a consumer's timeout never overtakes a frame that arrived before it). For
+  bus, a gateway to a real bus) enter the wire when they arrive: they are stamped with their
+  arrival and enter in time order with the world's own events, also when the world thread runs
+  late (a consumer's timeout never overtakes a frame that arrived before it). For
   serving the simulated drive to another process and for ``--realtime`` runs.
 
 Nodes implement :class:`Node` and never block, sleep or read a wall clock: ``World.now`` is their
@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING, Literal, Protocol, cast
 if TYPE_CHECKING:
     import can
 
-    from .canbus import Gateway, HostBus, NodePort, Wire
+    from .canbus import Endpoint, HostBus, NodePort, Wire
     from .hosttiming import HostTiming
 
 Mode = Literal["virtual", "realtime"]
@@ -123,12 +123,14 @@ class World:
         self.wire: Wire = Wire(self, bitrate_bit_s)
         self.clock = HostClock(self)
         self._closed = False
-        self._cond = threading.Condition(self.lock)
+        #: realtime: wakes the world thread; set without the lock (:meth:`_kick`)
+        self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self._closers: list[Callable[[], None]] = []
-        #: gateways whose frames wait, stamped with their arrival, to enter the wire in order
-        self.inboxes: list[Gateway] = []
+        #: endpoints whose frames from other threads wait, stamped with their arrival, to enter
+        #: the wire in order (gateways; host buses of a realtime world)
+        self.inboxes: list[Endpoint] = []
         self._guard_t, self._guard_node, self._guard_n = math.nan, cast("Node | None", None), 0
         if mode == "realtime":
             self._thread = threading.Thread(
@@ -149,15 +151,6 @@ class World:
     @property
     def now(self) -> float:
         """Simulated time [s] of the event being processed (or reached)."""
-        return self._now
-
-    def time_for_external(self) -> float:
-        """The time a frame arriving from another thread right now is stamped with: the present
-        simulated time (virtual), the wall clock (realtime; the world first catches up)."""
-        if self.mode == "realtime":
-            t = time.monotonic()
-            self._run_events(t)
-            return max(t, self._now)
         return self._now
 
     # ------------------------------------------------------------------ participants
@@ -206,8 +199,10 @@ class World:
             return item
 
     def _kick(self) -> None:
+        """Realtime: wake the world thread to look at its events again. Needs no lock, so a
+        thread handing over a frame never waits for the world to finish what it is doing."""
         if self.mode == "realtime":
-            self._cond.notify_all()
+            self._wake.set()
 
     def _next_node(self) -> tuple[float, Node | None]:
         best_t, best = math.inf, None
@@ -217,7 +212,7 @@ class World:
                 best_t, best = t, node
         return best_t, best
 
-    def _next_arrival(self) -> tuple[float, Gateway | None]:
+    def _next_arrival(self) -> tuple[float, Endpoint | None]:
         best_t, best = math.inf, None
         for gw in self.inboxes:
             t = gw.next_arrival()
@@ -300,8 +295,11 @@ class World:
 
     # ------------------------------------------------------------------ realtime thread
     def _realtime_loop(self) -> None:
-        with self.lock:
-            while not self._closed:
+        while True:
+            with self.lock:
+                if self._closed:
+                    return
+                self._wake.clear()  # a kick from now on ends the wait below
                 try:
                     now = time.monotonic()
                     while self._step(now):
@@ -310,9 +308,9 @@ class World:
                 except BaseException as err:  # noqa: BLE001 - reported to the host's next call
                     self._error = err
                     return
-                delay = min(t_next - time.monotonic(), 0.05)
-                if delay > 0:
-                    self._cond.wait(delay)
+            delay = min(t_next - time.monotonic(), 0.05)
+            if delay > 0:
+                self._wake.wait(delay)
 
     def _raise_error(self) -> None:
         if self._error is not None:
@@ -325,7 +323,7 @@ class World:
             if self._closed:
                 return
             self._closed = True
-            self._cond.notify_all()
+            self._kick()
             closers, self._closers = self._closers, []
             buses = list(self.host_buses)
             ports = list(self._nodes.values())

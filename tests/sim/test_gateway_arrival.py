@@ -4,6 +4,7 @@ order with the world's own events, not when the world gets round to it."""
 
 from __future__ import annotations
 
+import threading
 import time
 import uuid
 
@@ -36,3 +37,34 @@ def test_a_frame_enters_the_wire_at_its_arrival_while_the_world_is_late():
         world.close()
         real.shutdown()
         other.shutdown()
+
+
+def test_a_host_bus_frame_enters_the_wire_when_sent_while_the_world_is_late():
+    """The same for a realtime world's own host bus (a python-can-remote hub's client): send()
+    does not wait for the world's lock, and the frame enters the wire at its send time."""
+    world = World("realtime")
+    bus = world.host_bus()
+    try:
+        world.wire.start_frames()
+        sent: list[tuple[float, float]] = []
+
+        def send() -> None:
+            t = time.monotonic()
+            bus.send(can.Message(arbitration_id=0x201, data=b"\x01", is_extended_id=False))
+            sent.append((t, time.monotonic()))
+
+        with world.lock:  # the world thread is held up
+            sender = threading.Thread(target=send)
+            sender.start()
+            sender.join(1.0)
+            assert sent, "send() waited for the world"
+            time.sleep(0.2)
+        deadline = time.monotonic() + 2.0
+        while not world.wire.stats.per_id[0x201] and time.monotonic() < deadline:
+            time.sleep(0.01)
+        with world.lock:
+            start = next(t for t, _, m in world.wire.take_frames() if m.arbitration_id == 0x201)
+        assert sent[0][0] <= start <= sent[0][1] + 1e-3  # at its send, not 0.2 s late
+    finally:
+        bus.shutdown()
+        world.close()
