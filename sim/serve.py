@@ -13,13 +13,16 @@ bus would answer every request twice.
 - ``interface="remote"`` (python-can-remote, ``can_remote``): a websocket hub, ``channel`` =
   ``"host:port"`` or ``"ws://host:port/"`` (default ``127.0.0.1:54701``). If no hub answers there
   and the host is this machine, :func:`serve` starts one, bound to 127.0.0.1 only, whose clients
-  share an in-process virtual bus with the drive. A non-local host that does not answer is an
-  error (the sim never binds a public address).
+  are adapters on the drive's simulated wire (:class:`RemoteHub`: no gateway; the periodic
+  frames a client asks for are timed by the world, as a real adapter's). A non-local host that
+  does not answer is an error (the sim never binds a public address).
 """
 
 from __future__ import annotations
 
+import gc
 import logging
+import os
 import socket
 import sys
 import threading
@@ -35,6 +38,7 @@ import can
 from .config import load_sim_config
 from .csp import SimCspDrive
 from .options import DriveOptions
+from .session import INTERFACE
 from .world import World
 
 logger = logging.getLogger(__name__)
@@ -90,19 +94,36 @@ def remote_reachable(address: RemoteAddress, timeout_s: float = 0.5) -> bool:
 
 
 class RemoteHub:
-    """A python-can-remote server on 127.0.0.1 whose clients share a virtual bus.
+    """A python-can-remote server on 127.0.0.1.
 
-    :param port: TCP port to listen on (127.0.0.1 only).
-    :param virtual_channel: The in-process virtual channel the clients are connected to.
+    :param port: TCP port to listen on (127.0.0.1 only; 0: any free port).
+    :param virtual_channel: Without ``world``: the in-process virtual channel the clients share
+        (a plain hub, as ``python -m can_remote`` runs one).
+    :param world: The realtime :class:`~canfftune_sim.world.World` whose wire the clients are
+        on: each client's bus is an adapter on the simulated wire
+        (:class:`~canfftune_sim.canbus.HostBus`, frames stamped on :func:`time.time`), so the
+        periodic frames a client asks for (``bus.send_periodic``; python-can-remote runs them in
+        the server) are timed by the world at exact deadlines and enter the bit-timed wire like
+        any frame, as a real adapter or SocketCAN's broadcast manager times them, not by a
+        Python thread; stop and new data work as python-can-remote asks. No virtual bus, no
+        gateway thread between the clients and the drive.
     """
 
-    def __init__(self, port: int, virtual_channel: str | None = None) -> None:
+    def __init__(
+        self, port: int, virtual_channel: str | None = None, world: World | None = None
+    ) -> None:
         from can_remote import RemoteServer
 
-        self.virtual_channel = virtual_channel or f"canfftune-sim-remote-{port}"
-        self.server = RemoteServer(
-            host="127.0.0.1", port=port, interface="virtual", channel=self.virtual_channel
-        )
+        config: dict[str, Any]
+        if world is not None:
+            if world.mode != "realtime":
+                raise ValueError("a hub on a simulated wire needs a realtime world")
+            self.virtual_channel = None
+            config = {"interface": INTERFACE, "channel": world.channel, "wall_timestamps": True}
+        else:
+            self.virtual_channel = virtual_channel or f"canfftune-sim-remote-{port}"
+            config = {"interface": "virtual", "channel": self.virtual_channel}
+        self.server = RemoteServer(host="127.0.0.1", port=port, **config)
         self.address = RemoteAddress("127.0.0.1", self.server.server_address[1])
         self._thread = threading.Thread(
             target=self.server.serve_forever, name="canfftune-sim-remote-hub", daemon=True
@@ -111,16 +132,28 @@ class RemoteHub:
         logger.info("python-can-remote hub on %s", self.address.channel)
 
     def close(self) -> None:
-        """Stop accepting clients and close the listening socket."""
+        """Stop accepting clients, close the listening socket and tell every connected client
+        that the hub goes (their threads end when the client answers, or the process exits)."""
         self.server.shutdown()
         self.server.server_close()
         self._thread.join()
+        for client in list(self.server.clients):
+            client.running = False
+            try:
+                client.close()
+            except OSError:
+                pass  # the client is gone already
 
 
 def open_bus(
-    interface: str, channel: str | None, bitrate: int | None = None
-) -> tuple[can.BusABC, RemoteHub | None]:
-    """The bus the drive serves on, and the hub started for it (``interface="remote"`` only)."""
+    interface: str, channel: str | None, bitrate: int | None = None, world: World | None = None
+) -> tuple[can.BusABC | None, RemoteHub | None]:
+    """The bus the drive serves on, and the hub started for it (``interface="remote"`` only).
+
+    With ``world`` (realtime) a hub started here puts its clients on the world's wire
+    (:class:`RemoteHub`) and there is no bus: ``(None, hub)``. Without, the hub's clients share
+    a virtual bus with the returned one.
+    """
     kwargs: dict[str, Any] = {}
     if bitrate is not None:
         kwargs["bitrate"] = bitrate
@@ -141,6 +174,8 @@ def open_bus(
             f"no python-can-remote server at {address.channel}; the sim starts one only on "
             "this machine (channel 127.0.0.1:<port>)"
         )
+    if world is not None:
+        return None, RemoteHub(address.port, world=world)
     hub = RemoteHub(address.port)
     try:
         bus = can.Bus(interface="virtual", channel=hub.virtual_channel)
@@ -148,6 +183,21 @@ def open_bus(
         hub.close()
         raise
     return bus, hub
+
+
+def realtime_priority(priority: int) -> bool:
+    """Run the calling thread, and the threads it starts from now on, under the real-time
+    scheduler (``SCHED_RR`` at ``priority``, 1-99): a busy machine then no longer delays the
+    served drive's threads by its time slices (a real drive is hardware of its own). Linux with
+    the permission only; False (and a warning) where it is not allowed."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
+    except (AttributeError, OSError, ValueError) as err:  # not Linux, or not permitted
+        logger.warning(
+            "real-time priority %d not set (%s): serving at normal priority", priority, err
+        )
+        return False
+    return True
 
 
 class NodeIdInUse(OSError):
@@ -186,6 +236,7 @@ def serve(
     options: DriveOptions | None = None,
     stop: threading.Event | None = None,
     on_ready: Callable[[str], None] | None = None,
+    rt_priority: int | None = None,
 ) -> None:
     """Serve the simulated drive of ``profile_path`` until KeyboardInterrupt (or ``stop``).
 
@@ -199,26 +250,38 @@ def serve(
     :param options: The drive's behaviours (default: the realistic free-running drive).
     :param stop: Set it to stop serving (from another thread).
     :param on_ready: Called once, with a one-line description, when the drive is on the bus.
+    :param rt_priority: Serve under the real-time scheduler at this priority
+        (:func:`realtime_priority`; default: normal priority).
+
+    Every object that exists once the drive is on the bus is frozen for Python's garbage
+    collector (:func:`gc.freeze`): a full collection of the set-up's objects holds every thread
+    of the process for 15-30 ms (measured here), a stall no drive has.
 
     Raises :class:`NodeIdInUse` if the bus already has a node with the drive's id.
     """
     config = load_sim_config(profile_path)
     stop = stop or threading.Event()
-    # the world thread computes the drive's loop; the hub and gateway threads pass frames: a
-    # short GIL switch interval keeps frames from waiting behind a batch of loop ticks (a real
-    # drive has no such coupling)
-    sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
-    bus, hub = open_bus(interface, channel, bitrate)
-    world: World | None = None
+    # the world thread computes the drive's loop; the hub's threads pass frames: a short GIL
+    # switch interval keeps frames from waiting behind a batch of loop ticks (a real drive has
+    # no such coupling)
+    switch_interval = sys.getswitchinterval()  # restored on return (a process-wide setting)
+    sys.setswitchinterval(min(switch_interval, SWITCH_INTERVAL_S))
+    if rt_priority is not None:
+        realtime_priority(rt_priority)
+    world = World("realtime", bitrate_bit_s=bitrate or 1_000_000)
+    bus: can.BusABC | None = None
+    hub: RemoteHub | None = None
     drive: SimCspDrive | None = None
     try:
+        bus, hub = open_bus(interface, channel, bitrate, world)
         where = hub.address.channel if hub is not None else f"{interface} {channel}"
-        if hub is None:
-            _refuse_duplicate(bus, config.node_id, where)
-        world = World("realtime", bitrate_bit_s=bitrate or 1_000_000)
+        if bus is not None:
+            if hub is None:
+                _refuse_duplicate(bus, config.node_id, where)
+            world.gateway(bus)
         drive = SimCspDrive(config, seed=seed, options=options)
-        world.gateway(bus)
         drive.attach(world)
+        gc.freeze()
         description = f"simulated drive node {drive.node.id} on {where}"
         logger.info("Serving %s", description)
         if on_ready is not None:
@@ -228,10 +291,12 @@ def serve(
     except KeyboardInterrupt:
         logger.info("Interrupted")
     finally:
-        if drive is not None:
-            drive.close()
-        if world is not None:
-            world.close()
-        bus.shutdown()
+        gc.unfreeze()
+        sys.setswitchinterval(switch_interval)
         if hub is not None:
             hub.close()
+        if drive is not None:
+            drive.close()
+        world.close()
+        if bus is not None:
+            bus.shutdown()

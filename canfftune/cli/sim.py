@@ -20,12 +20,20 @@ from .options import bus_options, file_option
 )
 @bus_options
 @click.option("--realtime", is_flag=True, help="Pace programs like the real drive.")
+@click.option(
+    "--rt-priority",
+    type=click.IntRange(1, 99),
+    default=None,
+    help="Serve under the real-time scheduler (SCHED_RR) at this priority, as a drive of its "
+    "own would not wait for a busy host (Linux, needs the permission).",
+)
 def sim(
     profile_path: Path,
     interface: str | None,
     channel: str | None,
     bitrate: int | None,
     realtime: bool,
+    rt_priority: int | None,
 ) -> None:
     """Serve a simulated drive (e.g. --interface remote --channel 127.0.0.1:54701, or
     --interface socketcan --channel vcan0 on Linux with vcan) until Ctrl-C."""
@@ -62,6 +70,7 @@ def sim(
             bitrate=bitrate,
             realtime=realtime,
             on_ready=ready,
+            rt_priority=rt_priority,
         )
     except KeyboardInterrupt:
         err_console.print("stopped")

@@ -12,12 +12,14 @@ import struct
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import can
 import canopen
+import numpy as np
 import pytest
 
 from canfftune_sim.node import EDS_PATH
@@ -29,6 +31,7 @@ from canfftune_sim.serve import (
     remote_reachable,
     serve,
 )
+from canfftune_sim.world import World
 
 PROFILE = Path(__file__).resolve().parents[2] / "profiles" / "paper-axis.toml"
 NODE_ID = 1
@@ -177,3 +180,42 @@ def test_serve_on_a_virtual_bus_until_stopped() -> None:
         stop.set()
         thread.join(10.0)
     assert not thread.is_alive()
+
+
+def test_a_hub_clients_periodic_frame_is_timed_by_the_world() -> None:
+    """python-can-remote runs a client's ``send_periodic`` in the hub: on the served world it is
+    the world's own periodic task (as SocketCAN's broadcast manager), on the wire at exact
+    multiples of the period, stopped when the client stops it; the client's echo carries the
+    wire time on python-can's time base (time.time)."""
+    period_s, n = 0.002, 25
+    world = World("realtime")
+    hub = RemoteHub(0, world=world)
+    client = can.Bus(interface="remote", channel=hub.address.channel, receive_own_messages=True)
+    try:
+        world.wire.start_frames()
+        task = client.send_periodic(
+            can.Message(arbitration_id=0x80, data=b"", is_extended_id=False), period_s
+        )
+        echoes: list[float] = []
+        while len(echoes) < n:
+            msg = client.recv(2.0)
+            assert msg is not None, "no periodic frame within 2 s"
+            if msg.arbitration_id == 0x80:
+                echoes.append(msg.timestamp)
+        task.stop()
+        last = echoes[-1]
+        while (msg := client.recv(0.05)) is not None:  # frames already sent before the stop
+            last = msg.timestamp
+        with world.lock:
+            starts = [t for t, _, m in world.wire.take_frames() if m.arbitration_id == 0x80]
+        assert len(starts) >= n
+        assert np.diff(starts) == pytest.approx(period_s, abs=1e-9)  # the world's deadlines
+        assert np.diff(echoes) == pytest.approx(period_s, abs=5e-6)  # (offset read per frame)
+        assert abs(echoes[0] - time.time()) < 5.0  # on time.time(), not time.monotonic()
+        assert client.recv(5 * period_s) is None and last == pytest.approx(
+            echoes[0] + (len(starts) - 1) * period_s, abs=5e-6
+        )
+    finally:
+        client.shutdown()
+        hub.close()
+        world.close()
