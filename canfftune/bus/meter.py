@@ -29,8 +29,12 @@ import canopen
 from .clock import MONOTONIC, Clock
 from .wire import Frame, frames_bits
 
-#: frames measured per batch (bounds the memory of a long run)
-BATCH = 4096
+#: frames kept before they are measured (bounds the memory of a long run, ~10 MB). A batch is
+#: measured at once in the thread that counts its last frame, ~3.5 us a frame (a 4096-frame
+#: batch took 14-25 ms on this machine, a dozen CSP setpoints late): time-critical code measures
+#: what is pending before it starts (:meth:`BusMeter.flush`), so a stream of fewer frames
+#: never waits for a batch
+BATCH = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -105,6 +109,11 @@ class BusMeter(can.Listener):
                 entry.stop_s = self.clock.now()
 
         return stopped
+
+    def flush(self) -> None:
+        """Measure the frames counted so far now (see :data:`BATCH`)."""
+        with self._lock:
+            self._flush()
 
     def _flush(self) -> None:
         if self._pending:

@@ -56,8 +56,10 @@ from .stream import (
     StreamLog,
     Subscription,
     SyncSeen,
+    measure_pending,
     stream_external,
     stream_lockstep,
+    stream_priority,
     stream_wall_clock,
     wait_for_tpdos,
 )
@@ -306,6 +308,7 @@ class CspPath:
         )
         ext = external_sync(d)
         capture = self._capture(mapped, label, ext is not None)
+        measure_pending(d.node.network)
         d.enable()
         log = StreamLog(1.0 / cfg.cycle_hz if ext is None else ext.period_s)
         try:
@@ -383,19 +386,20 @@ class CspPath:
         net = self.d.node.network
         ext = external_sync(self.d)
         try:
-            if ext is not None:
-                seen = SyncSeen(self.clock, ext.period_s, stamp_offset(self.clock))
-                sub = Subscription(net)
-                sub.add(ext.cob_id, seen.on_sync)
-                try:
-                    stream_external(
-                        net, seen, payloads, n, capture, pace, log, EXTERNAL_FIRST_SYNC_S
-                    )
-                finally:
-                    sub.close()
-            else:
-                run = stream_lockstep if mapped.lockstep else stream_wall_clock
-                run(net, self.cfg, payloads, n, capture, pace, log)
+            with stream_priority(self.clock):
+                if ext is not None:
+                    seen = SyncSeen(self.clock, ext.period_s, stamp_offset(self.clock))
+                    sub = Subscription(net)
+                    sub.add(ext.cob_id, seen.on_sync)
+                    try:
+                        stream_external(
+                            net, seen, payloads, n, capture, pace, log, EXTERNAL_FIRST_SYNC_S
+                        )
+                    finally:
+                        sub.close()
+                else:
+                    run = stream_lockstep if mapped.lockstep else stream_wall_clock
+                    run(net, self.cfg, payloads, n, capture, pace, log)
         finally:
             ui.end_progress()
 

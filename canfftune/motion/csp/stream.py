@@ -25,16 +25,20 @@ stand in) and each TPDO's frames, in order, with their timestamps; and runs the 
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
 import struct
+import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import canopen
 
-from ...bus.clock import Clock
+from ...bus.clock import Clock, is_virtual
+from ...bus.meter import MeteredNetwork
 from ...config.csp import CspConfig
 from ...errors import DriveError
 
@@ -197,6 +201,40 @@ class Pacing:
 def _cycle_check(capture: Capture, pace: Pacing) -> None:
     capture.raise_failure()
     pace.alarm()
+
+
+def measure_pending(net: canopen.Network) -> None:
+    """Before a stream: the network's bus meter measures the frames it holds now, so that it
+    does not while the stream runs (:data:`~canfftune.bus.meter.BATCH`)."""
+    if isinstance(net, MeteredNetwork):
+        net.meter.flush()
+
+
+#: the interpreter's thread switch interval while streaming [s]
+STREAM_SWITCH_INTERVAL_S = 2e-4
+
+
+@contextlib.contextmanager
+def stream_priority(clock: Clock) -> Iterator[None]:
+    """While streaming on a real clock (a virtual one stands still while the tool computes:
+    nothing), the pacing thread is not held up by the tool's own Python: the garbage
+    collector leaves the objects that existed before alone (:func:`gc.freeze`; a full
+    collection of them, the object dictionary, the profile, numpy, rich, held every thread for
+    15-100 ms once or twice per test program on this machine: tens of setpoints late on any
+    bus; the stream's own objects are still collected), and a thread that wakes (the pacing
+    one after its sleep) gets the interpreter within :data:`STREAM_SWITCH_INTERVAL_S` instead
+    of the default 5 ms while the receive thread handles frames."""
+    if is_virtual(clock):
+        yield
+        return
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(min(interval, STREAM_SWITCH_INTERVAL_S))
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+        sys.setswitchinterval(interval)
 
 
 def _grid(
