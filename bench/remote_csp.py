@@ -15,8 +15,10 @@ Real-time runs depend on the machine's load: note it with the figures.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import signal
 import socket
 import statistics
 import subprocess
@@ -36,7 +38,7 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _wait_for_hub(port: int, sim: subprocess.Popen[str], timeout_s: float = 30.0) -> None:
+def _wait_for_hub(port: int, sim: subprocess.Popen[bytes], timeout_s: float = 30.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         try:
@@ -57,20 +59,18 @@ def one(profile: Path, rt_priority: int | None, out: Path) -> dict[str, Any]:
     if rt_priority is not None:
         cmd += ["--rt-priority", str(rt_priority)]
     load = os.getloadavg()[0]
-    sim = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
-    try:
-        _wait_for_hub(port, sim)
-        tune = [sys.executable, "-m", "canfftune", "tune", "--profile", str(profile)]
-        tune += ["--interface", "remote", "--channel", f"ws://127.0.0.1:{port}/"]
-        tune += ["--yes", "--json", "--out", str(out)]
-        p = subprocess.run(tune, capture_output=True, text=True, timeout=600, cwd=ROOT)
-    finally:
-        sim.terminate()
+    with subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as sim:
         try:
-            sim.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.wait()
+            _wait_for_hub(port, sim)
+            tune = [sys.executable, "-m", "canfftune", "tune", "--profile", str(profile)]
+            tune += ["--interface", "remote", "--channel", f"ws://127.0.0.1:{port}/"]
+            tune += ["--yes", "--json", "--out", str(out)]
+            p = subprocess.run(tune, capture_output=True, text=True, timeout=600, cwd=ROOT)
+        finally:
+            sim.send_signal(signal.SIGINT)  # serve() returns on Ctrl-C
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                sim.wait(timeout=10)
+            sim.kill()  # nothing once it has exited
     return summarise(p.returncode, p.stdout, p.stderr, load)
 
 

@@ -16,10 +16,19 @@ def _free_port():
         return s.getsockname()[1]
 
 
-#: what may stop a CSP run whose SYNC and setpoints travel through Python threads of two
-#: processes on a loaded host (no real-time adapter): the drive's SYNC loss, speed or following
-#: error, or gains the glitches keep from proving themselves
-REALTIME_STOPS = ("EMCY 0x8700", "EMCY 0x8400", "EMCY 0x8611", "the prediction", "not trusted")
+#: what may stop a CSP run whose setpoints travel through Python threads of two processes on a
+#: loaded host (no real-time adapter): the drive's speed or following error after setpoints that
+#: missed their SYNC or arrived together, or an identification / gains the glitches keep from
+#: proving themselves. Never SYNC loss (0x8700): the served world times the SYNC the tool asks
+#: for (send_periodic) on its own clock, as an adapter's broadcast manager does. Measured on this
+#: 2-core machine at load 2-3.5 (bench/remote_csp.py, 20 runs): 0 completed; 11 overspeed
+#: 0x8400, 9 refused identifications, no 0x8700
+REALTIME_STOPS = (
+    "EMCY 0x8400",
+    "EMCY 0x8611",
+    "the prediction",
+    "not trusted",
+)
 
 
 @pytest.mark.parametrize(
@@ -34,8 +43,10 @@ def test_tune_over_remote_against_sim_in_another_process(tmp_path, profile, tol,
     """The simulated drive serves a real-time world in its own process (its own clock, the
     bit-timed wire behind a gateway); the tool reaches it as any remote bus, with the host's
     real timing. The table path must complete. The CSP stream needs the host in time every
-    SYNC period: it completes, or the drive stops it and the tool says why in one line with the
-    old gains restored (never a traceback, never a half-written drive)."""
+    SYNC period: it completes with the SYNC on exact deadlines (the world's periodic task: only
+    arbitration moves it), or the setpoints' timing stops it and the tool says why in one line
+    with the old gains restored (never SYNC loss, never a traceback, never a half-written
+    drive)."""
     pytest.importorskip("can_remote")
     port = _free_port()
     sim = subprocess.Popen(
@@ -95,6 +106,8 @@ def test_tune_over_remote_against_sim_in_another_process(tmp_path, profile, tol,
         doc = json.loads(p.stdout)
         assert doc["parameters"]["J_kgm2"] == pytest.approx(0.001, rel=tol)
         assert doc["tracking"]["ratio"] >= cut
+        for run in doc.get("stream", []):  # one 8-byte frame at 1 Mbit/s: ~130 us
+            assert run["sync_jitter_max_s"] < 150e-6, run
     finally:
         sim.terminate()
         try:
