@@ -315,7 +315,7 @@ class _WorldCyclicTask(CyclicSendTaskABC):
         self._stopped = False
         world = bus.world
         self._end = None if duration is None else world.now + duration
-        self._next = world.clock.now()
+        self._next = bus.arrived_at() if world.mode == "realtime" else world.clock.now()
         self._handle = world.schedule(self._next, self._fire)
 
     def _fire(self) -> None:
@@ -348,6 +348,10 @@ class HostBus(Endpoint, can.BusABC):
     :param wall_timestamps: Realtime worlds only: received frames carry their wire time on
         :func:`time.time` (python-can's convention for real interfaces) instead of the world's
         :func:`time.monotonic`: for a client in another process (a python-can-remote hub's).
+    :param arrival: Realtime worlds: called in ``send()`` (and ``send_periodic()``: its first
+        frame is then), when the frame reached this machine
+        [s, :func:`time.monotonic`] (e.g. the kernel's receive timestamp of the socket it came
+        from; None: now). Earlier than now by less than ``World.lag_s``, it is still on time.
 
     ``send()`` stamps the frame at the world's time, adds the host timing model's send latency
     (the adapter) and, in virtual mode, runs the world until the wire is quiet; in a realtime
@@ -365,6 +369,7 @@ class HostBus(Endpoint, can.BusABC):
         receive_own_messages: bool = False,
         bitrate: int | None = None,
         wall_timestamps: bool = False,
+        arrival: Callable[[], float | None] | None = None,
         **kwargs: Any,
     ) -> None:
         from .world import World
@@ -383,6 +388,7 @@ class HostBus(Endpoint, can.BusABC):
             raise can.CanInitializationError("wall_timestamps need a realtime world")
         Endpoint.__init__(self)
         self.wall_timestamps = bool(wall_timestamps)
+        self._arrival = arrival
         self.world = world
         self.name = f"host-{len(world.host_buses)}"
         self.receive_own = bool(receive_own_messages)
@@ -422,11 +428,19 @@ class HostBus(Endpoint, can.BusABC):
                 self._enter_wire(msg)
         world.settle()
 
+    def arrived_at(self) -> float:
+        """Realtime: when what the calling thread hands over (a frame, a periodic frame's
+        request) reached this machine [s]: ``arrival``'s stamp, else now."""
+        now = time.monotonic()
+        t = self._arrival() if self._arrival is not None else None
+        return now if t is None or not now - 1.0 < t <= now else t  # off by > 1 s: not one
+
     def _arrive(self, msg: can.Message) -> None:
         """Realtime: the frame reaches the adapter now and enters the wire after the send
         latency, through the inbox (:class:`Endpoint`), in FIFO order."""
+        t = self.arrived_at()
         with self._send_lock:
-            t_wire = time.monotonic() + self.world.timing.send_latency_s()
+            t_wire = t + self.world.timing.send_latency_s()
             self._last_send_t = t_wire = max(t_wire, self._last_send_t)
             self.inbox.append((t_wire, msg))
         self.world._kick()

@@ -24,6 +24,7 @@ import gc
 import logging
 import os
 import socket
+import struct
 import sys
 import threading
 import time
@@ -93,6 +94,57 @@ def remote_reachable(address: RemoteAddress, timeout_s: float = 0.5) -> bool:
         return False
 
 
+#: the served world's lag behind the wall clock with a hub of its own [s] (``World.lag_s``): a
+#: frame the hub's thread reads up to this late still enters the wire when it reached the
+#: machine (measured here at normal priority: read p99 1.3-2.5 ms, max 4-32 ms after the
+#: kernel received it); what the drive sends reaches the clients this much later
+HUB_LAG_S = 0.010
+#: Linux' SO_TIMESTAMPNS / SCM_TIMESTAMPNS (Python names neither)
+_SO_TIMESTAMPNS = 35
+_ARRIVAL = threading.local()
+
+
+def _arrival() -> float | None:
+    """When the frame the calling hub thread is handing over reached this machine [s,
+    :func:`time.monotonic`]: the kernel's timestamp of the last bytes it read, None if none."""
+    t = getattr(_ARRIVAL, "t", None)
+    _ARRIVAL.t = None
+    return t
+
+
+class _StampedSocket:
+    """A client connection of the hub whose reads note the kernel's receive timestamp of the
+    bytes (in the reading thread, for :func:`_arrival`); everything else is the socket's."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self._sock = sock
+        sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._sock, name)
+
+    def recv_into(self, buf: Any, nbytes: int = 0, flags: int = 0) -> int:
+        view = memoryview(buf)
+        n, ancillary, _, _ = self._sock.recvmsg_into([view[: nbytes or len(view)]], 64, flags)
+        for level, kind, data in ancillary:
+            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= 16:
+                sec, nsec = struct.unpack("qq", data[:16])  # CLOCK_REALTIME
+                _ARRIVAL.t = sec + nsec * 1e-9 - (time.time() - time.monotonic())
+        return int(n)
+
+
+def _stamping_handler(base: Any) -> Any:
+    """python-can-remote's request handler with :class:`_StampedSocket` connections."""
+
+    class StampingHandler(base):
+        def setup(self) -> None:
+            me: Any = self  # socketserver's handler: ``request`` is the connection
+            me.request = _StampedSocket(me.request)
+            super().setup()
+
+    return StampingHandler
+
+
 class RemoteHub:
     """A python-can-remote server on 127.0.0.1.
 
@@ -119,11 +171,18 @@ class RemoteHub:
             if world.mode != "realtime":
                 raise ValueError("a hub on a simulated wire needs a realtime world")
             self.virtual_channel = None
-            config = {"interface": INTERFACE, "channel": world.channel, "wall_timestamps": True}
+            config = {
+                "interface": INTERFACE,
+                "channel": world.channel,
+                "wall_timestamps": True,
+                "arrival": _arrival if sys.platform == "linux" else None,
+            }
         else:
             self.virtual_channel = virtual_channel or f"canfftune-sim-remote-{port}"
             config = {"interface": "virtual", "channel": self.virtual_channel}
         self.server = RemoteServer(host="127.0.0.1", port=port, **config)
+        if world is not None and sys.platform == "linux":
+            self.server.RequestHandlerClass = _stamping_handler(self.server.RequestHandlerClass)
         self.address = RemoteAddress("127.0.0.1", self.server.server_address[1])
         self._thread = threading.Thread(
             target=self.server.serve_forever, name="canfftune-sim-remote-hub", daemon=True
@@ -268,7 +327,8 @@ def serve(
     sys.setswitchinterval(min(switch_interval, SWITCH_INTERVAL_S))
     if rt_priority is not None:
         realtime_priority(rt_priority)
-    world = World("realtime", bitrate_bit_s=bitrate or 1_000_000)
+    lag = HUB_LAG_S if interface == "remote" else 0.0
+    world = World("realtime", bitrate_bit_s=bitrate or 1_000_000, lag_s=lag)
     bus: can.BusABC | None = None
     hub: RemoteHub | None = None
     drive: SimCspDrive | None = None

@@ -94,6 +94,11 @@ class World:
     :param channel: Name under which :class:`~canfftune_sim.canbus.HostBus` finds this world
         (the python-can ``channel``); default a unique name.
     :param timing: How the host behaves (wake-up lateness, adapter latencies); default ideal.
+    :param lag_s: Realtime: the world thread runs each event this long [s] after its
+        :func:`time.monotonic` time. Frames from other threads that are stamped with when they
+        reached the machine (a kernel receive timestamp) still enter the wire at that time if
+        the thread that hands them over was held up for less than this; what the world sends
+        leaves this much later (its timestamps stay the wire times).
     """
 
     def __init__(
@@ -102,6 +107,7 @@ class World:
         bitrate_bit_s: int = 1_000_000,
         channel: str | None = None,
         timing: HostTiming | None = None,
+        lag_s: float = 0.0,
     ) -> None:
         from .canbus import Wire
         from .hosttiming import HostTiming
@@ -109,13 +115,16 @@ class World:
         if mode not in ("virtual", "realtime"):
             raise ValueError(f"mode (={mode!r}) must be 'virtual' or 'realtime'")
         self.mode: Mode = mode
+        if not 0.0 <= lag_s <= 1.0 or (lag_s and mode != "realtime"):
+            raise ValueError(f"lag_s (={lag_s!r}) must be 0..1 s, and only in realtime mode")
+        self.lag_s = float(lag_s)
         self.lock = threading.RLock()
         self.timing = timing if timing is not None else HostTiming.ideal()
         self.channel = channel or f"canfftune-sim-{uuid.uuid4().hex[:12]}"
         if self.channel in _WORLDS:
             raise ValueError(f"a simulated bus named {self.channel!r} exists already")
         _WORLDS[self.channel] = self
-        self._now = time.monotonic() if mode == "realtime" else 0.0
+        self._now = time.monotonic() - self.lag_s if mode == "realtime" else 0.0
         self._heap: list[_Scheduled] = []
         self._seq = itertools.count()
         self._nodes: dict[Node, NodePort] = {}
@@ -271,7 +280,7 @@ class World:
         """Run every event up to time ``t`` [s] and leave the clock at ``t`` (virtual mode).
         In realtime mode this waits (really) until the world thread has reached ``t``."""
         if self.mode == "realtime":
-            delay = t - time.monotonic()
+            delay = t + self.lag_s - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
             self._run_events(t)
@@ -301,14 +310,14 @@ class World:
                     return
                 self._wake.clear()  # a kick from now on ends the wait below
                 try:
-                    now = time.monotonic()
+                    now = time.monotonic() - self.lag_s
                     while self._step(now):
                         pass
                     t_next = self._next_time()
                 except BaseException as err:  # noqa: BLE001 - reported to the host's next call
                     self._error = err
                     return
-            delay = min(t_next - time.monotonic(), 0.05)
+            delay = min(t_next + self.lag_s - time.monotonic(), 0.05)
             if delay > 0:
                 self._wake.wait(delay)
 

@@ -68,3 +68,24 @@ def test_a_host_bus_frame_enters_the_wire_when_sent_while_the_world_is_late():
     finally:
         bus.shutdown()
         world.close()
+
+
+def test_a_frame_stamped_with_its_arrival_enters_the_wire_then_in_a_lagging_world():
+    """A world that runs ``lag_s`` behind the wall clock puts a frame whose arrival stamp (the
+    kernel's, for a python-can-remote hub) is up to that much in the past on the wire at that
+    stamp: a hub thread read late does not make the frame late."""
+    world = World("realtime", lag_s=0.05)
+    stamp = time.monotonic() - 0.02  # the frame reached the machine 20 ms ago
+    bus = world.host_bus(arrival=lambda: stamp)
+    try:
+        world.wire.start_frames()
+        bus.send(can.Message(arbitration_id=0x201, data=b"\x01", is_extended_id=False))
+        deadline = time.monotonic() + 2.0
+        while not world.wire.stats.per_id[0x201] and time.monotonic() < deadline:
+            time.sleep(0.01)
+        with world.lock:
+            start = next(t for t, _, m in world.wire.take_frames() if m.arbitration_id == 0x201)
+        assert start == stamp
+    finally:
+        bus.shutdown()
+        world.close()
