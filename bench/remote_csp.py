@@ -18,6 +18,7 @@ import argparse
 import contextlib
 import json
 import os
+import re
 import signal
 import socket
 import statistics
@@ -138,7 +139,10 @@ def main() -> None:
     stops: dict[str, int] = {}
     for r in rows:
         if r["stop"] is not None:
-            key = r["stop"].split(";")[0]
+            key = r["stop"].split(";")[0].split(":")[0]  # the step
+            code = re.search(r"error code (0x[0-9A-Fa-f]{4})", r["stop"])
+            why = re.search(r"not trusted: (\w+)", r["stop"])
+            key += f", drive fault {code[1]}" if code else f", not trusted: {why[1]}" if why else ""
             stops[key] = stops.get(key, 0) + 1
     for reason, count in sorted(stops.items(), key=lambda kv: -kv[1]):
         print(f"stopped {count}x: {reason}")
