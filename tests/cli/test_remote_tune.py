@@ -22,7 +22,7 @@ def _free_port():
 #: proving themselves. Never SYNC loss (0x8700): the served world times the SYNC the tool asks
 #: for (send_periodic) on its own clock, as an adapter's broadcast manager does. Measured on this
 #: shared 2-core machine (bench/remote_csp.py 10): before, 8 of 10 runs stopped by SYNC loss
-#: (load 2.8-4.7); now none in 40 runs: at load 1.8-2.8, 5 overspeed 0x8400 (setpoints the loopback
+#: (load 2.8-4.7); now none in 50 runs: at load 1.8-2.8, 5 overspeed 0x8400 (setpoints the loopback
 #: delivered together) and 5 refused identifications; with the sim under SCHED_RR at load
 #: 0.8-1.9, 1 completed and kept gains, 9 refused by the trust checks, no drive fault
 REALTIME_STOPS = (
