@@ -57,9 +57,11 @@ from .stream import (
     StreamLog,
     Subscription,
     SyncSeen,
+    measure_pending,
     send_setpoint,
     stream_external,
     stream_lockstep,
+    stream_priority,
     stream_wall_clock,
     wait_for_tpdos,
 )
@@ -327,6 +329,7 @@ class CspPath:
             self._own_sync()
         gated = ext is not None or self._own is not None
         capture = self._capture(mapped, label, gated, move.guard)
+        measure_pending(net)
         d.enable()
         log = StreamLog(1.0 / cfg.cycle_hz if ext is None else ext.period_s)
         try:
@@ -407,23 +410,24 @@ class CspPath:
         net = self.d.node.network
         ext = external_sync(self.d)
         try:
-            if ext is not None:
-                seen = SyncSeen(self.clock, ext.period_s, stamp_offset(self.clock))
-                sub = Subscription(net)
-                sub.add(ext.cob_id, seen.on_sync)
-                try:
+            with stream_priority(self.clock):
+                if ext is not None:
+                    seen = SyncSeen(self.clock, ext.period_s, stamp_offset(self.clock))
+                    sub = Subscription(net)
+                    sub.add(ext.cob_id, seen.on_sync)
+                    try:
+                        stream_external(
+                            net, seen, payloads, n, capture, pace, log, EXTERNAL_FIRST_SYNC_S
+                        )
+                    finally:
+                        sub.close()
+                elif self._own is not None:
                     stream_external(
-                        net, seen, payloads, n, capture, pace, log, EXTERNAL_FIRST_SYNC_S
+                        net, self._own.seen, payloads, n, capture, pace, log, EXTERNAL_FIRST_SYNC_S
                     )
-                finally:
-                    sub.close()
-            elif self._own is not None:
-                stream_external(
-                    net, self._own.seen, payloads, n, capture, pace, log, EXTERNAL_FIRST_SYNC_S
-                )
-            else:
-                run = stream_lockstep if mapped.lockstep else stream_wall_clock
-                run(net, self.cfg, payloads, n, capture, pace, log)
+                else:
+                    run = stream_lockstep if mapped.lockstep else stream_wall_clock
+                    run(net, self.cfg, payloads, n, capture, pace, log)
         finally:
             ui.end_progress()
 
