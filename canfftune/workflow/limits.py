@@ -43,7 +43,7 @@ from .probe import (
     ProbeResult,
     analyse_probe,
     fit_programs,
-    late_hold_s,
+    held_error_rad,
     play_probe,
 )
 from .validation import Prover
@@ -197,13 +197,14 @@ def check_validation_error(
     prover: Prover | None, val_prog: Trajectory, lim: Limits, profile: Profile
 ) -> None:
     """Before the validation without feedforward: its peak following error as the loop model
-    of the test program predicts it (richer than the probe's), plus a late setpoint's hold on
-    the CSP path, plus the margin; SafetyLimitError, with the numbers, above the run's window
-    (None: no check; nor without a loop model)."""
+    of the test program predicts it (richer than the probe's), on the CSP path at least what a
+    held target leaves (:func:`~.probe.held_error_rad`), plus the margin; SafetyLimitError,
+    with the numbers, above the run's window (no check without a loop model)."""
     if prover is None or lim.following_error_rad is None:
         return
     peak = prover.predicted_peak_counts((0.0, 0.0, 0.0, 0.0)) / prover.units.counts_per_rad
-    peak += late_hold_s(profile) * float(np.max(np.abs(val_prog.velocity_rad_s), initial=0.0))
+    speed = float(np.max(np.abs(val_prog.velocity_rad_s), initial=0.0))
+    peak = max(peak, held_error_rad(profile, prover.ident, lim.current_a, speed))
     if peak * (1.0 + MARGIN) > lim.following_error_rad:
         raise SafetyLimitError(
             f"the validation move would reach a following error of {peak:.3g} rad without "

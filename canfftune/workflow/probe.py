@@ -217,23 +217,29 @@ class Prediction:
         return f"{self.current_a:.3g} A (limit {self.current_limit_a:g} A), following error {fe}"
 
 
-def late_hold_s(profile: Profile) -> float:
-    """How long a late setpoint holds the target [s]: one SYNC period on the CSP path, 0 on
-    the table path (the drive plays its own table)."""
-    csp = profile.csp if profile.drive.motion == "csp" else None
-    return 1.0 / float(csp.get("cycle_hz", profile.scaling.fs_hz)) if csp is not None else 0.0
+def held_error_rad(
+    profile: Profile, ident: Identification, current_a: float, speed: float
+) -> float:
+    """The following error [rad] a held target leaves at ``speed`` [rad/s] on the CSP path (0
+    on the table path, whose drive plays its own table): a host that misses its setpoints for
+    a while (a stall) makes the drive hold the target, and the axis, braking with what the
+    current limit ``current_a`` [A] leaves over the friction and constant torque of ``ident``,
+    overshoots it by its stopping distance ``speed² / (2 a)``."""
+    if profile.drive.motion != "csp" or speed <= 0.0:
+        return 0.0
+    j, _, mf, ma = (abs(e.value) for e in ident.estimates)
+    brake = (abs(profile.scaling.kt_nm_per_a) * current_a - ma - mf) / j if j > 0 else 0.0
+    return speed * speed / (2.0 * brake) if brake > 0 else math.inf
 
 
 def predictor(probe: ProbeResult, profile: Profile) -> Callable[[Trajectory], Prediction]:
     """The prediction of a move from the probe: the current bound of
     :func:`~canfftune.identify.predict.peak_current_bound_a`; the following error the probe's
     loop response answers the move's torque with (:func:`predicted_error_rad`; without one,
-    the probe's peak times the ratio of the torques the loop builds up), plus on the CSP path
-    the peak speed times one SYNC period (a setpoint late for its SYNC holds the target that
-    long: the error grows by that much), plus the margin."""
+    the probe's peak times the ratio of the torques the loop builds up), on the CSP path at
+    least what a held target leaves (:func:`held_error_rad`), plus the margin."""
     kt, lim, ident = profile.scaling.kt_nm_per_a, profile.limits, probe.ident
     base = dynamic_torque_peak_nm(probe.traj.velocity_rad_s, probe.traj.acceleration_rad_s2, ident)
-    held_s = late_hold_s(profile)
 
     def predict(traj: Trajectory) -> Prediction:
         w, a = traj.velocity_rad_s, traj.acceleration_rad_s2
@@ -242,7 +248,8 @@ def predictor(probe: ProbeResult, profile: Profile) -> Callable[[Trajectory], Pr
         else:
             ratio = dynamic_torque_peak_nm(w, a, ident) / base if base > 0 else 1.0
             error = probe.peak_error_rad * max(ratio, 1.0)
-        error += held_s * float(np.max(np.abs(w), initial=0.0))
+        speed = float(np.max(np.abs(w), initial=0.0))
+        error = max(error, held_error_rad(profile, ident, lim.current_a, speed))
         return Prediction(
             peak_current_bound_a(w, a, ident, kt),
             error * (1.0 + MARGIN),
