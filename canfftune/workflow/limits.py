@@ -35,13 +35,13 @@ from ..drive.recording import Recording
 from ..drive.settings import Setting
 from ..drive.units import DriveUnits
 from ..errors import SafetyLimitError, SdoAbort
-from ..identify.predict import MARGIN
 from ..motion.path import MotionPath, Move, Reporter
 from ..planning.trajectory import Trajectory
 from .probe import (
     PROBE_CHANNELS,
     ProbeResult,
     analyse_probe,
+    error_margin,
     fit_programs,
     held_error_rad,
     play_probe,
@@ -205,10 +205,11 @@ def check_validation_error(
     peak = prover.predicted_peak_counts((0.0, 0.0, 0.0, 0.0)) / prover.units.counts_per_rad
     speed = float(np.max(np.abs(val_prog.velocity_rad_s), initial=0.0))
     peak = max(peak, held_error_rad(profile, prover.ident, lim.current_a, speed))
-    if peak * (1.0 + MARGIN) > lim.following_error_rad:
+    margin = error_margin(profile)
+    if peak * (1.0 + margin) > lim.following_error_rad:
         raise SafetyLimitError(
             f"the validation move would reach a following error of {peak:.3g} rad without "
-            f"feedforward (+{MARGIN:.0%}: {peak * (1.0 + MARGIN):.3g} rad), predicted from the "
+            f"feedforward (+{margin:.0%}: {peak * (1.0 + margin):.3g} rad), predicted from the "
             f"test program; the run's window is {lim.following_error_rad:.3g} rad: lower "
             f"[program.validation] in {profile.path}, or widen the window if the machine allows"
         )

@@ -217,6 +217,17 @@ class Prediction:
         return f"{self.current_a:.3g} A (limit {self.current_limit_a:g} A), following error {fe}"
 
 
+#: the following error's margin on the CSP path: the host's timing (late and bunched
+#: setpoints) adds to the loop's error there, the probe's short recording predicts it less well
+CSP_ERROR_MARGIN = 0.5
+
+
+def error_margin(profile: Profile) -> float:
+    """The share added to a predicted following error: :data:`MARGIN`, on the CSP path
+    :data:`CSP_ERROR_MARGIN`."""
+    return CSP_ERROR_MARGIN if profile.drive.motion == "csp" else MARGIN
+
+
 def held_error_rad(
     profile: Profile, ident: Identification, current_a: float, speed: float
 ) -> float:
@@ -252,7 +263,7 @@ def predictor(probe: ProbeResult, profile: Profile) -> Callable[[Trajectory], Pr
         error = max(error, held_error_rad(profile, ident, lim.current_a, speed))
         return Prediction(
             peak_current_bound_a(w, a, ident, kt),
-            error * (1.0 + MARGIN),
+            error * (1.0 + error_margin(profile)),
             lim.current_a,
             lim.following_error_rad,
         )
