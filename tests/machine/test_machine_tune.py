@@ -159,7 +159,7 @@ def test_independent_axes_move_together_with_the_same_results(tmp_path):
     with virtual_sims(machine) as (_, bus, clock), network(bus) as net:
         opts = TuneOptions(out_dir=tmp_path / "o", clock=clock)
         outcomes = run_machine(machine, net, opts, reporter)
-    assert [o.status for o in outcomes] == ["tuned", "tuned"]
+    assert [o.status for o in outcomes] == ["tuned", "tuned"], [o.error for o in outcomes]
     for o in outcomes:  # as accurate as one after another (the drives share one wire and run
         # on their own clocks: a noisy axis' numbers are not the same to the digit)
         assert o.result is not None and o.result.outcome is not None
