@@ -345,7 +345,9 @@ def _fit_one(
         return predict(move)
 
     full = pred(1.0, 1.0)
-    ui.step(f"{which} predicted from the probe (+{MARGIN:.0%}): {full.text()}")
+    fe = error_margin(profile)
+    margins = f"+{MARGIN:.0%}" + (f", following error +{fe:.0%}" if fe != MARGIN else "")
+    ui.step(f"{which} predicted from the probe ({margins}): {full.text()}")
     if full.fits:
         return profile
     vel = 1.0
