@@ -15,7 +15,7 @@ guards, then samples clipped at the current limit.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -104,12 +104,12 @@ def _rated_current_ma(drive: Drive) -> float | None:
 
 
 def set_guards(
-    drive: Drive, settings: tuple[Setting, ...], rated: float | None, ui: Reporter
+    drive: Drive, before: Mapping[str, float | int], rated: float | None, ui: Reporter
 ) -> Limits:
-    """Write the drive's guards for the run (module docstring; ``rated``: 0x6075 [mA] if
-    known); the limits its moves must fit."""
+    """Write the drive's guards for the run (module docstring; ``before``: their values before
+    it, :func:`~canfftune.drive.guards.before_values`; ``rated``: 0x6075 [mA] if known); the
+    limits its moves must fit."""
     prof, units = drive.profile, drive.units
-    before = before_values(settings)
     start = int(drive.read("position_actual")) if drive.has("position_actual") else 0
     g = GuardInputs(prof.limits, units.counts_per_rad, start, rated, before)
     lo, hi = position_window(g)
@@ -182,7 +182,7 @@ def prepare_motion(
     save("hold", hold_rec, "holding current")
     check_hold(prof.limits, hold, prof.path)
     ui.step(f"holding current {hold:.2f} A (limit {prof.limits.current_a:g} A)")
-    lim = set_guards(drive, settings, rated, ui)
+    lim = set_guards(drive, before, rated, ui)
     traj, rec = play_probe(drive, path, ui, lim)
     rec = mark_clipped(rec, lim.current_a, drive.units)
     save("probe", rec, "probe move")

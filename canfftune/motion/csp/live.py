@@ -12,11 +12,13 @@ stopped at the first sample beyond it.
 
 from __future__ import annotations
 
+import numpy as np
+
 from ...config.csp import CspConfig
 from ...config.profile import Profile
 from ...drive.units import DriveUnits
 from ..path import Guard
-from .frames import offset_of
+from .frames import NUMPY_TYPES, offset_of
 from .setup import Mapped
 from .stream import Check, FieldCheck
 
@@ -24,17 +26,14 @@ from .stream import Check, FieldCheck
 CURRENT_SHARE = 1.05
 
 
-#: struct formats of the integer types a TPDO field may have
-STRUCT = {"int8": "<b", "uint8": "<B", "int16": "<h", "uint16": "<H", "int32": "<i", "uint32": "<I"}
-
-
-def _field(
+def field_check(
     cfg: CspConfig, profile: Profile, mapped: Mapped, name: str, check: Check
 ) -> FieldCheck | None:
-    """``check`` on the field ``name`` of the first TPDO that carries it (None: none does)."""
-    fmt = STRUCT.get(cfg.ref(profile, name).type) if name in profile.objects else None
+    """``check`` on the field ``name`` of the first TPDO that carries it, decoded as the
+    recording decodes it (:data:`~.frames.NUMPY_TYPES`); None if no TPDO does."""
     for i, layout in enumerate(mapped.tpdos):
-        if fmt is not None and name in layout.objects:
+        if name in layout.objects:
+            fmt = "<" + np.dtype(NUMPY_TYPES[cfg.ref(profile, name).type]).char
             return FieldCheck(i, offset_of(cfg, profile, layout.objects, name), fmt, check)
     return None
 
@@ -63,7 +62,7 @@ def live_checks(
                     f"run's current limit {guard.current_a:g} A ([limits] current_a): stopped"
                 )
 
-            field = _field(cfg, profile, mapped, cfg.current_source, current)
+            field = field_check(cfg, profile, mapped, cfg.current_source, current)
             out += [field] if field is not None else []
     if guard.following_error_rad is not None:
         window = guard.following_error_rad
@@ -77,6 +76,6 @@ def live_checks(
                 f"limit {window:.3g} rad ([limits] following_error_rad, 0x6065): stopped"
             )
 
-        field = _field(cfg, profile, mapped, "following_error_actual", error)
+        field = field_check(cfg, profile, mapped, "following_error_actual", error)
         out += [field] if field is not None else []
     return out

@@ -47,12 +47,11 @@ from ...identify.current_loop import CurrentLoop, applied_current
 from ...identify.refine import FeedforwardBasis
 from ...planning.trajectory import Trajectory
 from ..path import Guard, Move, Reporter, demand_basis
-from .frames import NUMPY_TYPES, Assembler, StreamStats, offset_of
-from .live import live_checks
+from .frames import NUMPY_TYPES, Assembler, StreamStats
+from .live import field_check, live_checks
 from .setup import MODE_CSP, CspSetup, Mapped, settings_refs
 from .stream import (
     Capture,
-    FieldCheck,
     Pacing,
     StreamLog,
     Subscription,
@@ -378,15 +377,12 @@ class CspPath:
         subscribed to the network (``external``: closed until the stream opens it, the SYNC
         flows already)."""
         cfg, prof = self.cfg, self.profile
-        sw = next(i for i, t in enumerate(mapped.tpdos) if "statusword" in t.objects)
-        layout = mapped.tpdos[sw]
-        check = FieldCheck(
-            sw,
-            offset_of(cfg, prof, layout.objects, "statusword"),
-            "<H",
-            lambda word: self._state_failure(int(word), label),
+        state = field_check(
+            cfg, prof, mapped, "statusword", lambda word: self._state_failure(int(word), label)
         )
-        checks = [check, *live_checks(cfg, prof, mapped, guard, label)]
+        if state is None:
+            raise DriveError("no TPDO carries the statusword (0x6041): the CSP set-up maps it")
+        checks = [state, *live_checks(cfg, prof, mapped, guard, label)]
         cap = Capture(len(mapped.tpdos), checks, closed=external)
         sub = Subscription(self.d.node.network)
         sub.add(cfg.sync_cob_id, cap.on_sync)
