@@ -33,7 +33,7 @@ import numpy as np
 from scipy.interpolate import CubicHermiteSpline
 
 from ...bus.budget import cycle_budget
-from ...bus.clock import MONOTONIC, Clock, stamp_offset
+from ...bus.clock import MONOTONIC, Clock
 from ...config.csp import CspConfig, csp_config
 from ...config.objects import GAIN_NAMES, ObjectRef
 from ...drive.cia402 import describe
@@ -55,7 +55,6 @@ from .stream import (
     Pacing,
     StreamLog,
     Subscription,
-    SyncSeen,
     measure_pending,
     send_setpoint,
     stream_external,
@@ -64,7 +63,7 @@ from .stream import (
     stream_wall_clock,
     wait_for_tpdos,
 )
-from .sync import OwnSync, start_own_sync
+from .sync import OwnSync, start_own_sync, watch_sync
 from .upstream import UpstreamGains, offset_basis, torque_offsets, upstream_names
 
 #: how long the drive may take to show CSP in 0x6061 [s]
@@ -408,9 +407,7 @@ class CspPath:
         try:
             with stream_priority(self.clock):
                 if ext is not None:
-                    seen = SyncSeen(self.clock, ext.period_s, stamp_offset(self.clock))
-                    sub = Subscription(net)
-                    sub.add(ext.cob_id, seen.on_sync)
+                    seen, sub = watch_sync(net, ext.cob_id, ext.period_s, self.clock)
                     try:
                         stream_external(
                             net, seen, payloads, n, capture, pace, log, EXTERNAL_FIRST_SYNC_S

@@ -45,14 +45,23 @@ class OwnSync:
         self.subscription.close()
 
 
+def watch_sync(
+    net: canopen.Network, cob_id: int, period_s: float, clock: Clock
+) -> tuple[SyncSeen, Subscription]:
+    """The SYNC frames on ``cob_id`` (period ``period_s`` [s]) as the host sees them, and the
+    subscription that feeds them (close it when done)."""
+    seen = SyncSeen(clock, period_s, stamp_offset(clock))
+    sub = Subscription(net)
+    sub.add(cob_id, seen.on_sync)
+    return seen, sub
+
+
 def start_own_sync(
     net: canopen.Network, cob_id: int, period_s: float, clock: Clock
 ) -> OwnSync | None:
     """Start the periodic SYNC on ``cob_id`` every ``period_s`` [s] and wait for its first echo
     (:data:`ECHO_WAIT_PERIODS`); None (the SYNC stopped again) if none comes back."""
-    seen = SyncSeen(clock, period_s, stamp_offset(clock))
-    sub = Subscription(net)
-    sub.add(cob_id, seen.on_sync)
+    seen, sub = watch_sync(net, cob_id, period_s, clock)
     task = net.send_periodic(cob_id, b"", period_s)
     deadline = clock.now() + ECHO_WAIT_PERIODS * period_s
     while seen.latest()[0] < 0 and clock.now() < deadline:
