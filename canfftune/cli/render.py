@@ -70,9 +70,12 @@ def fit_table(ident: Identification) -> Table:
     return t
 
 
-def tracking_table(tr: Tracking, counts_per_rad: float | None = None) -> Table:
-    """Peak and RMS tracking error without and with feedforward [counts], and in rad when
-    ``counts_per_rad`` (the position resolution [counts/rad]) is given."""
+def tracking_table(
+    tr: Tracking, counts_per_rad: float | None = None, mm_per_rad: float | None = None
+) -> Table:
+    """Peak and RMS tracking error without and with feedforward [counts], and when
+    ``counts_per_rad`` (the position resolution [counts/rad]) is given also in mm on a linear
+    axis (``mm_per_rad``: its travel [mm/rad]), else in rad."""
     t = table("Validation move: tracking error", "", "without FF", "with FF", "ratio")
     ratio_rms = tr.rms_before_counts / tr.rms_after_counts if tr.rms_after_counts else 0.0
     rows = (
@@ -82,8 +85,8 @@ def tracking_table(tr: Tracking, counts_per_rad: float | None = None) -> Table:
     for name, before, after, ratio in rows:
         add_row(t, f"{name} [counts]", f"{before:.4g}", f"{after:.4g}", ratio_text(ratio))
         if counts_per_rad:
-            k = 1.0 / counts_per_rad
-            add_row(t, f"{name} [rad]", f"{before * k:.4g}", f"{after * k:.4g}", "")
+            k, unit = (mm_per_rad or 1.0) / counts_per_rad, "mm" if mm_per_rad else "rad"
+            add_row(t, f"{name} [{unit}]", f"{before * k:.4g}", f"{after * k:.4g}", "")
     return t
 
 

@@ -105,7 +105,8 @@ class Scaling:
     """``[scaling]``: the factors between SI and drive units, as the profile gives them (applied
     by :class:`canfftune.drive.units.DriveUnits`): loop rate [Hz], Kt [N·m/A], current
     [counts/A], position [counts/rev], current-loop tau [s], velocity delay [s], program table
-    [LSB per position count] and the units the drive's gains multiply."""
+    [LSB per position count], the units the drive's gains multiply and, for a linear axis, its
+    travel per motor revolution [mm/rev] (None: a rotary axis; errors shown in rad)."""
 
     fs_hz: float
     kt_nm_per_a: float
@@ -118,6 +119,7 @@ class Scaling:
     kb_input: KbInput
     gain_output: GainOutput
     ff_lead_unit: FfLeadUnit = "cycles"
+    lead_mm_per_rev: float | None = None
 
 
 @dataclass(frozen=True)
@@ -234,6 +236,7 @@ def _scaling(t: Table) -> Scaling:
         kb_input=t.choice("kb_input", get_args(KbInput)),
         gain_output=t.choice("gain_output", get_args(GainOutput), default="current_counts"),
         ff_lead_unit=t.choice("ff_lead_unit", get_args(FfLeadUnit), default="cycles"),
+        lead_mm_per_rev=t.positive("lead_mm_per_rev", 1e4) if t.has("lead_mm_per_rev") else None,
     )
     t.done()
     return s
@@ -397,13 +400,9 @@ def _recorder(t: Table | None) -> RecorderFormat:
     return r
 
 
-def _looks_like_a_machine_file(data: Mapping[str, Any]) -> bool:
-    return "axis" in data and "drive" not in data
-
-
 def profile_from_dict(data: Mapping[str, Any], path: str = "<profile>") -> Profile:
     """Validate a parsed TOML document (a dict) into a :class:`Profile`."""
-    if _looks_like_a_machine_file(data):
+    if "axis" in data and "drive" not in data:  # a machine file
         raise ProfileError(path, "", "this is a machine file ([[axis]] tables): use --machine")
     top = Table(path, "", dict(data))
     drive_t, scaling_t, limits_t, identify_t = (

@@ -67,7 +67,8 @@ class Gains:
 class DriveUnits:
     """The unit factors of one drive (module docstring): loop rate [Hz], Kt [N·m/A], position
     [counts/rev], current [counts/A], program table [LSB/count], the velocity the recorder
-    reports late [s], and the units of the recorded velocity and of the gains."""
+    reports late [s], the units of the recorded velocity and of the gains, and a linear axis'
+    travel per motor revolution [mm/rev] (None: rotary)."""
 
     fs_hz: float
     kt_nm_per_a: float
@@ -80,6 +81,7 @@ class DriveUnits:
     kb_input: KbInput
     gain_output: GainOutput
     ff_lead_unit: FfLeadUnit
+    lead_mm_per_rev: float | None = None
 
     @classmethod
     def from_profile(cls, profile: Profile) -> DriveUnits:
@@ -97,6 +99,7 @@ class DriveUnits:
             kb_input=sc.kb_input,
             gain_output=sc.gain_output,
             ff_lead_unit=sc.ff_lead_unit,
+            lead_mm_per_rev=sc.lead_mm_per_rev,
         )
 
     # --- position, velocity, current --------------------------------------------------------
@@ -104,6 +107,11 @@ class DriveUnits:
     def counts_per_rad(self) -> float:
         """Position counts per rad."""
         return self.position_counts_per_rev / TWO_PI
+
+    @property
+    def mm_per_rad(self) -> float | None:
+        """Travel of a linear axis per rad of the motor [mm/rad] (None: a rotary axis)."""
+        return None if self.lead_mm_per_rev is None else self.lead_mm_per_rev / TWO_PI
 
     @property
     def rad_per_count(self) -> float:

@@ -74,3 +74,10 @@ def test_bad_toml_and_missing_file(tmp_path):
         load_profile(f)
     with pytest.raises(ProfileError, match="cannot read"):
         load_profile(tmp_path / "nope.toml")
+
+
+def test_a_linear_axis_gives_its_lead_and_a_rotary_one_none():
+    assert load_profile("profiles/paper-axis.toml").scaling.lead_mm_per_rev is None
+    assert load_profile("profiles/vertical-axis.toml").scaling.lead_mm_per_rev == 10.0
+    msg = _broken(lambda d: d["scaling"].__setitem__("lead_mm_per_rev", 0.0))
+    assert "scaling.lead_mm_per_rev" in msg and "> 0" in msg
