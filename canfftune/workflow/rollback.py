@@ -44,6 +44,20 @@ def short(err: BaseException) -> str:
     return str(err)
 
 
+def uninterrupted(rollback: Callable[[], Left]) -> Left:
+    """``rollback`` with every signal deferred (a second Ctrl-C must not cut it short); a
+    first press that lands before the deferral took hold starts it again (it is safe twice,
+    and later presses never raise)."""
+    for _ in range(3):
+        try:
+            with interrupts.deferred(then_raise=False):
+                return rollback()
+        except KeyboardInterrupt:
+            continue
+    with interrupts.deferred(then_raise=False):
+        return rollback()
+
+
 def _attempt(action: Callable[[], Any]) -> None:
     try:
         action()

@@ -42,12 +42,13 @@ from ..motion.select import make_path
 from ..planning.trajectory import Trajectory
 from ..traces.files import write_new_json
 from ..traces.trace import write_trace
-from . import interrupts, tuning
+from . import tuning
 from .analysis import Outcome, fit_settings, gains_of, identify_trace
 from .backup import backup_document
 from .checks import check_gains, check_validation_current, describe_program, plan_programs
 from .limits import Prepared, check_validation_error, guard_refs, mark_clipped, prepare_motion
-from .rollback import UNTOUCHED, Left, Rollback
+from .rollback import UNTOUCHED, Left, Rollback, uninterrupted
+from .settle import move_part, settle_time_s, settling, with_settle
 from .storing import save, store_request
 from .tracking import Tracking, tracking_of
 from .tuning import FIT_CHANNELS, IDENT_CHANNELS, VALIDATION_CHANNELS, Step, TuneOptions, TuneResult
@@ -78,6 +79,7 @@ class Run:
         self.touched = False
         self.step_name = Step.CONNECT
         self.guard = opts.guest.guard(drive) if opts.guest is not None else None
+        self.extra_notes: list[str] = []  # how the validation without feedforward settled
 
     def _step(self, step: Step, text: str) -> None:
         self.step_name = step
@@ -101,17 +103,8 @@ class Run:
             ) from err
 
     def _make_safe(self) -> Left:
-        """The rollback with every signal deferred (a second Ctrl-C must not cut it short); a
-        first press that lands before the deferral took hold starts it again (it is safe twice,
-        and later presses never raise)."""
-        for _ in range(3):
-            try:
-                with interrupts.deferred(then_raise=False):
-                    return self._rollback()
-            except KeyboardInterrupt:
-                continue
-        with interrupts.deferred(then_raise=False):
-            return self._rollback()
+        """The rollback with every signal deferred (:func:`.rollback.uninterrupted`)."""
+        return uninterrupted(self._rollback)
 
     def _rollback(self) -> Left:
         self.d.accept_reset()
@@ -155,15 +148,17 @@ class Run:
         self._capture(rec)
         out, target, prover = self._identify(rec, ident_prog, val_prog)
         check_validation_error(prover, val_prog, prep.limits, self.profile)
-        before = self._validate(val_prog, with_ff=False, full=prover is None)
+        loop = prover.loop.response if prover is not None else prep.probe.loop
+        settled_prog = with_settle(val_prog, settle_time_s(loop))  # until it settles
+        before = self._validate(settled_prog, with_ff=False, full=prover is None)
         if prover is None:  # the loop's response from this clean run without feedforward
-            out, prover = self._prover(before, val_prog, val_prog, out)
+            out, prover = self._prover(before, settled_prog, val_prog, out)
         after, target, proof = self._prove(prover, val_prog, out, target, before)
         self.ui.step("disabling the drive")
         final = disabled_text(self.d.disable())
         self._release()
         self._save_trace("validation_after", after, "validation with feedforward")
-        tracking = self._compare(before, after, proof)
+        tracking = self._compare(move_part(before, len(val_prog)), after, proof)
         self._restore_settings()
         stored = self._store()
         return TuneResult(
@@ -372,7 +367,8 @@ class Run:
             self.d.disable()
             target = prover.trials[k].gains
             self._write(target)
-        return recs[k], dict(target), prover.verdict(tracking_of(before)[0])
+        verdict = prover.verdict(tracking_of(move_part(before, len(val_prog)))[0])
+        return recs[k], dict(target), verdict
 
     def _validate(
         self, val_prog: Trajectory, with_ff: bool, trial: int = 0, full: bool = False
@@ -393,6 +389,8 @@ class Run:
         if not with_ff:
             self.d.disable()  # the gains are written without torque
             self._save_trace("validation_before", rec, "validation without feedforward")
+            self.extra_notes.append(settling(rec).describe("the validation without feedforward"))
+            self.ui.step(self.extra_notes[-1])
         return rec
 
     def _write(self, target: Mapping[str, float | int]) -> None:
@@ -424,7 +422,7 @@ class Run:
             raise DriveError(f"could not write back {', '.join(failed)}")
 
     def _notes(self) -> tuple[str, ...]:
-        return tuple(self.guard.notes()) if self.guard is not None else ()
+        return (*(self.guard.notes() if self.guard is not None else ()), *self.extra_notes)
 
     def _store_request(self) -> StoreRequest | None:
         return store_request(self.d, self.opts.store, self.opts.store_subindex)

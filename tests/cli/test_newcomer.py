@@ -11,10 +11,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
 from canfftune.cli import main
+from canfftune.traces.trace import read_trace
 
 ROOT = Path(__file__).resolve().parents[2]
 PROFILE = str(ROOT / "profiles" / "paper-axis.toml")
@@ -295,3 +297,16 @@ def test_identify_plots_a_saved_trace(reported, tmp_path):
     assert [Path(p).name for p in plots] == ["recording.png", "fit.png"]
     for p in plots:
         assert Path(p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_validation_without_ff_records_until_the_axis_settled(reported):
+    out, run, _ = reported
+    tr = read_trace(run / "validation_before.csv")
+    demand, actual = tr.get("position_demand_rad"), tr.get("position_rad")
+    e = demand - actual
+    stop = int(np.flatnonzero(np.diff(demand))[-1]) + 1
+    last, band = slice(-int(0.1 * 2500), None), 0.05 * np.max(np.abs(e))
+    assert np.all(np.abs(e[last]) <= band)  # the last 0.1 s inside the 5 % band
+    assert np.ptp(actual[last]) < band  # and no faster than that band in 0.1 s
+    assert (tr.t_s[-1] - tr.t_s[stop]) > 1.0  # the old recording ended 0.15 s after the stop
+    assert "the validation without feedforward settled" in out
