@@ -270,6 +270,8 @@ def _print_result(res: TuneResult, doc: dict[str, Any], as_json: bool, units: Dr
     console.print(render.checks_table(res.outcome.checks))
     if res.tracking is not None:
         console.print(render.tracking_table(res.tracking, units.counts_per_rad, units.mm_per_rad))
+    if res.settling is not None:
+        console.print(res.settling, highlight=False, markup=False)
     if res.proof is not None:
         console.print(render.trials_table(res.proof))
         console.print(render.refinement_table(res.proof))

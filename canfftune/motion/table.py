@@ -311,9 +311,11 @@ class TablePath:
             end = float(d.read("position_demand"))
             d0 = demand_check.finish(end) if check else end - float(rel[-1])
             self.demand_checked = True
+        due = t_acked + n / d.units.fs_hz  # a recording past the program's end: its samples
+        self._hold(due - clock.now(), label)  # ... while the drive holds, watched as at the start
         cb = ui.progress(f"upload {label}", n * table.sample_bytes(channels), "B")
-        try:  # a recording past the program's end is due its samples after the start
-            rec = table.read_recording(channels, cb, t_acked + n / d.units.fs_hz)
+        try:
+            rec = table.read_recording(channels, cb, due)
         finally:
             ui.end_progress()
         if d0 is None:
@@ -321,8 +323,9 @@ class TablePath:
         return complete(rec, move, d0 + np.concatenate([rel, np.full(cut.tail, rel[-1])]))
 
     def _hold(self, hold_s: float, label: str) -> None:
-        """The leading standstill [s]: the drive holds its demand; the statusword is read every
-        ``progress_s`` meanwhile (a fault shows, a communication watchdog is fed)."""
+        """A standstill [s] before the start or after the end: the drive holds its demand; the
+        statusword is read every ``progress_s`` meanwhile (a fault shows, a communication
+        watchdog is fed)."""
         clock, d = self.clock, self.d
         end = clock.now() + hold_s
         while clock.now() + self.polling.progress_s < end:

@@ -70,6 +70,7 @@ def result_json(res: TuneResult) -> dict[str, Any]:
     out: dict[str, Any] = outcome_json(res.outcome) if res.outcome is not None else {}
     out["tracking"] = res.tracking.as_dict() if res.tracking is not None else None
     out["validation"] = res.proof.as_dict() if res.proof is not None else None
+    out["settling"] = res.settling  # how the validation without feedforward settled
     out["files"] = {
         "trace": res.files.get("trace"),
         "backup": res.files.get("backup"),

@@ -79,7 +79,7 @@ class Run:
         self.touched = False
         self.step_name = Step.CONNECT
         self.guard = opts.guest.guard(drive) if opts.guest is not None else None
-        self.extra_notes: list[str] = []  # how the validation without feedforward settled
+        self.settling: str | None = None  # how the validation without feedforward settled
 
     def _step(self, step: Step, text: str) -> None:
         self.step_name = step
@@ -174,6 +174,7 @@ class Run:
             stream=tuple(self.path.stats()),
             budget=getattr(self.path, "budget", None),
             proof=proof,
+            settling=self.settling,
         )
 
     def _restore_settings(self) -> None:
@@ -389,8 +390,8 @@ class Run:
         if not with_ff:
             self.d.disable()  # the gains are written without torque
             self._save_trace("validation_before", rec, "validation without feedforward")
-            self.extra_notes.append(settling(rec).describe("the validation without feedforward"))
-            self.ui.step(self.extra_notes[-1])
+            self.settling = settling(rec).describe("the validation without feedforward")
+            self.ui.step(self.settling)
         return rec
 
     def _write(self, target: Mapping[str, float | int]) -> None:
@@ -422,7 +423,7 @@ class Run:
             raise DriveError(f"could not write back {', '.join(failed)}")
 
     def _notes(self) -> tuple[str, ...]:
-        return (*(self.guard.notes() if self.guard is not None else ()), *self.extra_notes)
+        return tuple(self.guard.notes()) if self.guard is not None else ()
 
     def _store_request(self) -> StoreRequest | None:
         return store_request(self.d, self.opts.store, self.opts.store_subindex)

@@ -98,3 +98,5 @@ class TuneResult:
     #: the CSP stream's bus budget (None for the table path)
     budget: Mapping[str, Any] | None = None
     proof: Proof | None = None
+    #: how the validation without feedforward settled after its move (one line)
+    settling: str | None = None
