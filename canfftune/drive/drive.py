@@ -26,6 +26,8 @@ from .units import DriveUnits
 
 #: program status (0x2011:2 on the simulated drive): playing
 PROGRAM_RUNNING = 1
+#: the longest wait for the axis to stop after a quick stop on a crossed limit [s]
+QUICK_STOP_WAIT_S = 0.5
 
 
 class Drive(DriveNode):
@@ -153,6 +155,22 @@ class Drive(DriveNode):
     def quick_stop(self) -> None:
         """Send the quick-stop command (no wait)."""
         self.write("controlword", int(Controlword.QUICK_STOP))
+
+    def stop_quickly(self, timeout_s: float = QUICK_STOP_WAIT_S) -> bool:
+        """Quick stop, then wait (at most ``timeout_s`` [s]) until the axis stands still
+        (velocity actual within :attr:`DriveUnits.standstill_rad_s` where mapped) or the
+        drive left the powered states; True if it stands. The caller disables it after."""
+        self.quick_stop()
+        end = self.clock.now() + timeout_s
+        while self.state() in (Cia402State.QUICK_STOP_ACTIVE, Cia402State.OPERATION_ENABLED):
+            if self.has("velocity_actual"):
+                v = self.units.velocity_rad_s(float(self.read("velocity_actual")))
+                if abs(v) <= self.units.standstill_rad_s:
+                    return True
+            if self.clock.now() >= end:
+                return False
+            self.clock.sleep_until(self.clock.now() + 0.005)
+        return True
 
     def check_ready(self) -> None:
         """Before the first motion: the drive is not faulted, plays no program, and the axis

@@ -166,3 +166,18 @@ def test_torque_offsets_are_streamed_from_the_upstream_gains():
         b.drive.disable()
         assert b.sim.torque_offset == 200  # 1 N·m of the 5 N·m rated torque
         assert path.rated_torque_nm == pytest.approx(5.0)
+
+
+def test_a_crossed_live_limit_quick_stops_the_axis_before_disabling():
+    from canfftune.motion.path import Guard
+
+    with bench(profile(STANDARD_PROFILE)) as b:
+        path = CspPath(b.drive, clock=b.clock)
+        path.preflight(None, Quiet())
+        guard = Guard(following_error_rad=0.2)  # the paper axis trails by ~1 rad without FF
+        with pytest.raises(SafetyLimitError, match="following error"):
+            path.play(Move(MOVE, CHANNELS, "move", guard=guard), Quiet())
+        words = [r[3] for r in b.sim.requests if r[:3] == ("value", 0x6040, 0)]
+        assert 0x02 in words  # quick stop ...
+        assert words.index(0x02) < len(words) - 1  # ... then disabled
+        assert b.sim.state.name not in ("OPERATION_ENABLED", "QUICK_STOP_ACTIVE")

@@ -2,12 +2,13 @@
 measured current and the following error checked in every TPDO frame as it arrives.
 
 A crossing sets the capture's failure in the network's receive thread; the stream raises it
-before its next setpoint (within one SYNC period) and the path disables the drive while the SYNC
-still flows. The drive's own guards (max current, following error window: set for the run by
-the workflow) act first where the drive has them; these checks stop a drive without them. The
-current check sits :data:`CURRENT_SHARE` above the limit: a drive that clamps its current at the
-limit never crosses it (its clipped samples are marked invalid instead), one that does not is
-stopped at the first sample beyond it.
+(SafetyLimitError) before its next setpoint (within one SYNC period) and the path quick-stops
+the axis (the drive brakes it on its quick-stop ramp, at most 0.5 s until it stands) and
+disables the drive while the SYNC still flows. The drive's own guards (max current, following
+error window: set for the run by the workflow) act first where the drive has them; these
+checks stop a drive without them. The current check sits :data:`CURRENT_SHARE` above the
+limit: a drive that clamps its current at the limit never crosses it (its clipped samples are
+marked invalid instead), one that does not is stopped at the first sample beyond it.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 from ...config.csp import CspConfig
 from ...config.profile import Profile
 from ...drive.units import DriveUnits
+from ...errors import CanfftuneError, DriveError, SafetyLimitError
 from ..path import Guard
 from .frames import NUMPY_TYPES, offset_of
 from .setup import Mapped
@@ -27,14 +29,21 @@ CURRENT_SHARE = 1.05
 
 
 def field_check(
-    cfg: CspConfig, profile: Profile, mapped: Mapped, name: str, check: Check
+    cfg: CspConfig,
+    profile: Profile,
+    mapped: Mapped,
+    name: str,
+    check: Check,
+    error: type[CanfftuneError] = DriveError,
 ) -> FieldCheck | None:
     """``check`` on the field ``name`` of the first TPDO that carries it, decoded as the
-    recording decodes it (:data:`~.frames.NUMPY_TYPES`); None if no TPDO does."""
+    recording decodes it (:data:`~.frames.NUMPY_TYPES`), failing with ``error``; None if no
+    TPDO does."""
     for i, layout in enumerate(mapped.tpdos):
         if name in layout.objects:
             fmt = "<" + np.dtype(NUMPY_TYPES[cfg.ref(profile, name).type]).char
-            return FieldCheck(i, offset_of(cfg, profile, layout.objects, name), fmt, check)
+            at = offset_of(cfg, profile, layout.objects, name)
+            return FieldCheck(i, at, fmt, check, error)
     return None
 
 
@@ -62,7 +71,7 @@ def live_checks(
                     f"run's current limit {guard.current_a:g} A ([limits] current_a): stopped"
                 )
 
-            field = field_check(cfg, profile, mapped, cfg.current_source, current)
+            field = field_check(cfg, profile, mapped, cfg.current_source, current, SafetyLimitError)
             out += [field] if field is not None else []
     if guard.following_error_rad is not None:
         window = guard.following_error_rad
@@ -76,6 +85,6 @@ def live_checks(
                 f"limit {window:.3g} rad ([limits] following_error_rad, 0x6065): stopped"
             )
 
-        field = field_check(cfg, profile, mapped, "following_error_actual", error)
+        field = field_check(cfg, profile, mapped, "following_error_actual", error, SafetyLimitError)
         out += [field] if field is not None else []
     return out

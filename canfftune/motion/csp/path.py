@@ -332,9 +332,12 @@ class CspPath:
         log = StreamLog(1.0 / cfg.cycle_hz if ext is None else ext.period_s)
         try:
             self._stream(payloads, n, capture, label, ui, mapped, log)
-        except BaseException:
-            # the drive holds the last target it latched; disabled while the SYNC still flows
+        except BaseException as err:
+            # the drive holds the last target it latched; disabled while the SYNC still flows,
+            # after a quick stop where a limit was crossed (the drive brakes on its ramp)
             with contextlib.suppress(CanfftuneError):
+                if isinstance(err, SafetyLimitError):
+                    d.stop_quickly()
                 d.disable()
             log.stop_sync()
             raise

@@ -40,7 +40,7 @@ import canopen
 from ...bus.clock import Clock, is_virtual
 from ...bus.meter import MeteredNetwork
 from ...config.csp import CspConfig
-from ...errors import DriveError
+from ...errors import CanfftuneError, DriveError
 
 #: how long after a SYNC deadline the setpoint for the next SYNC is sent [s] (at most a quarter
 #: period): the SYNC is on the wire by then, the setpoint has the rest of the period to arrive
@@ -63,12 +63,14 @@ Check = Callable[[float], "str | None"]
 @dataclass(frozen=True)
 class FieldCheck:
     """A live check of one field of one TPDO: which TPDO, the byte offset, the struct format,
-    and the check."""
+    the check, and what its failure raises (SafetyLimitError: a limit of motion was crossed,
+    the path quick-stops the axis)."""
 
     tpdo: int
     offset: int
     fmt: str
     check: Check
+    error: type[CanfftuneError] = DriveError
 
 
 @dataclass
@@ -82,6 +84,7 @@ class Capture:
     rpdo_t: list[float] = field(default_factory=list)
     tpdo: list[list[tuple[float, bytes]]] = field(default_factory=list)
     failure: str | None = None
+    failure_error: type[CanfftuneError] = DriveError
     lock: threading.Lock = field(default_factory=threading.Lock)
     #: frame timestamps [s]: SYNCs after ``gate_s`` and setpoints after ``rpdo_gate_s`` are
     #: kept, TPDOs after the first SYNC kept (an external SYNC flows before the stream starts);
@@ -135,7 +138,7 @@ class Capture:
                 if c.tpdo == i and len(data) >= c.offset + struct.calcsize(c.fmt):
                     msg = c.check(float(struct.unpack_from(c.fmt, data, c.offset)[0]))
                     if msg is not None:
-                        self.failure = msg
+                        self.failure, self.failure_error = msg, c.error
                         return
 
     def end_after(self, syncs: int) -> None:
@@ -155,9 +158,9 @@ class Capture:
             return len(self.tpdo[i])
 
     def raise_failure(self) -> None:
-        """Raise the first live check that failed (DriveError)."""
+        """Raise the first live check that failed (its FieldCheck's error)."""
         if self.failure is not None:
-            raise DriveError(self.failure)
+            raise self.failure_error(self.failure)
 
 
 @dataclass
