@@ -6,9 +6,10 @@ Each one the profile maps and the drive has is set from ``[limits]`` but never l
 drive had it (a run only tightens a drive's protection): the current to ``current_a``, the
 window to ``following_error_rad``, the position limits to the start position ± ``travel_rad``,
 both speeds to :data:`SPEED_MARGIN` times ``velocity_rad_s`` (the speed of the motor shaft the
-position is measured on). The values before the run are backed up and written back with the
-run's other settings (:mod:`.settings`). What the drive already had also bounds what the run may
-plan: :func:`effective_limits`.
+position is measured on; the demand's on the CSP path :data:`LATE_SETPOINT_MARGIN` times more).
+The values before the run are backed up and written back with the run's other settings
+(:mod:`.settings`). What the drive already had also bounds what the run may plan:
+:func:`effective_limits`.
 
 Pure arithmetic on plain data (positions in the drive's position units, currents in A); the
 drive's I/O is the workflow's.
@@ -35,6 +36,11 @@ GUARD_NAMES = (
 )
 #: the speed guards sit this far above the speed limit (a following axis overshoots a little)
 SPEED_MARGIN = 1.2
+#: on the CSP path the demand's speed guard (0x607F) sits this much higher again: a setpoint
+#: that reaches the drive one SYNC late is taken at the next SYNC, and the drive's interpolation
+#: covers two periods' travel in one (twice the speed for a period; the motor does not follow
+#: that step, so 0x6080 on the measured speed keeps the SPEED_MARGIN alone)
+LATE_SETPOINT_MARGIN = 2.0
 #: 0x6065 = 0xFFFFFFFF switches the following-error supervision off (CiA 402)
 WINDOW_OFF = 0xFFFFFFFF
 INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
@@ -44,13 +50,15 @@ INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
 class GuardInputs:
     """What the guards are computed from: the profile's ``limits``, the drive's position units
     per rad, where the axis stands [position units], the motor rated current 0x6075 [mA] (None:
-    not known, 0x6073 is then not set) and the values before the run (name -> drive units)."""
+    not known, 0x6073 is then not set), the values before the run (name -> drive units) and
+    whether the host streams the setpoints (CSP: :data:`LATE_SETPOINT_MARGIN`)."""
 
     limits: Limits
     units_per_rad: float
     start: int
     rated_current_ma: float | None
     before: Mapping[str, float | int]
+    streamed: bool = False
 
 
 def before_values(settings: tuple[Setting, ...]) -> dict[str, float | int]:
@@ -83,7 +91,8 @@ def guard_values(g: GuardInputs) -> dict[str, int]:
     if lim.following_error_rad is not None:
         want["following_error_window"] = round(lim.following_error_rad * g.units_per_rad)
     speed = SPEED_MARGIN * lim.velocity_rad_s
-    want["max_profile_velocity"] = math.ceil(speed * g.units_per_rad)
+    demand = speed * (LATE_SETPOINT_MARGIN if g.streamed else 1.0)
+    want["max_profile_velocity"] = math.ceil(demand * g.units_per_rad)
     want["max_motor_speed"] = math.ceil(speed * 60.0 / (2.0 * math.pi))
     out = {n: min(v, int(g.before[n])) for n, v in want.items() if n in g.before}
     lo, hi = position_window(g)

@@ -111,7 +111,8 @@ def set_guards(
     limits its moves must fit."""
     prof, units = drive.profile, drive.units
     start = int(drive.read("position_actual")) if drive.has("position_actual") else 0
-    g = GuardInputs(prof.limits, units.counts_per_rad, start, rated, before)
+    csp = prof.drive.motion == "csp"
+    g = GuardInputs(prof.limits, units.counts_per_rad, start, rated, before, streamed=csp)
     lo, hi = position_window(g)
     room = min(start - lo, hi - start) / units.counts_per_rad
     if room <= 0:

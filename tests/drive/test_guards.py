@@ -75,3 +75,13 @@ def test_the_drive_bounds_what_the_run_may_plan():
     assert lim.current_a == pytest.approx(8.0)
     assert lim.following_error_rad == pytest.approx(2000 / PER_RAD)
     assert effective_limits(LIMITS, FACTORY, PER_RAD, 10000.0).following_error_rad == 60.0
+
+
+def test_streamed_setpoints_leave_the_demand_room_for_one_late_setpoint():
+    table = guard_values(inputs())
+    csp = guard_values(dataclasses.replace(inputs(), streamed=True))
+    # 1.2 x 250 rad/s on the measured speed on both paths; the demand's guard twice that on
+    # CSP (a setpoint one SYNC late is covered in one period), never above the drive's own
+    assert csp["max_motor_speed"] == table["max_motor_speed"] == math.ceil(300 * 60 / (2 * math.pi))
+    assert table["max_profile_velocity"] == math.ceil(300 * PER_RAD)
+    assert csp["max_profile_velocity"] == min(math.ceil(600 * PER_RAD), 666667)
