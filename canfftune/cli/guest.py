@@ -9,7 +9,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import click
 
@@ -21,6 +21,7 @@ if TYPE_CHECKING:  # python-can and the workflow load when the run opens its bus
     from ..bus.guest import GuestNetwork
     from ..config.profile import Profile
     from ..workflow.guest import GuestSession
+    from .options import RunFlags
 
 F = Callable[..., Any]
 #: the option names this module adds (popped before the run flags are read)
@@ -153,6 +154,38 @@ def open_guest(
         settings = settings.resolved(cfg.resolved_bitrate(), thread_timed)
         policy = GuestPolicy(settings, flags.sync, sends_sync_and_nmt=csp)
         yield net, GuestSession(net, policy, clock)
+
+
+@contextlib.contextmanager
+def open_run_bus(
+    bus: BusConfig,
+    run: RunFlags,
+    drives: Sequence[tuple[Profile, Path, int | None]],
+    flags: GuestFlags,
+    log_path: Path | None,
+) -> Iterator[tuple[GuestNetwork, GuestSession, Clock, int | None]]:
+    """The bus a tune works on, as a guest (:func:`open_guest`): ``bus``, or with ``--sim``
+    the in-process simulated one with a drive for each ``(profile, its file, node id or None:
+    the profile's)``, in virtual time unless ``--realtime``. The tool's own frames are echoed
+    where a CSP axis times its frames by them. Yields the network, its session, the clock every
+    wait uses and the bit rate [bit/s] (None: the interface's own, unknown)."""
+    from ..bus.clock import MONOTONIC
+
+    with contextlib.ExitStack() as stack:
+        cfg, clock = bus, cast("Clock", MONOTONIC)
+        if run.sim:
+            from ..bus.simulated import simulated_bus
+
+            sims = [(path, node) for _, path, node in drives]
+            sim = stack.enter_context(
+                simulated_bus(sims, run.seed, bitrate=bus.bitrate, realtime=run.realtime)
+            )
+            cfg, clock = sim.config, sim.clock
+        own = any(p.drive.motion == "csp" for p, _, _ in drives)
+        cfg = dataclasses.replace(cfg, receive_own_messages=own)
+        axes = [(p, p.drive.node_id if n is None else n) for p, _, n in drives]
+        net, session = stack.enter_context(open_guest(cfg, axes, flags, clock, log_path, run.sim))
+        yield net, session, clock, cfg.resolved_bitrate()
 
 
 def _sync_id(profile: Profile) -> int:

@@ -4,7 +4,6 @@ with ``--machine`` every axis of a machine (:mod:`.tune_machine`)."""
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 from collections.abc import Callable
 from datetime import datetime
@@ -18,7 +17,7 @@ from ..errors import CanfftuneError
 from ..workflow import interrupts
 from ..workflow.defaults import MAX_REFINE
 from .console import console, err_console
-from .guest import GuestFlags, guest_options, open_guest
+from .guest import GuestFlags, guest_options, open_run_bus
 from .options import RunFlags, bus_options, check_run_options, confirmation, file_option
 
 if TYPE_CHECKING:  # the run (numpy, scipy, canopen, rich) loads when it starts, not for --help
@@ -197,30 +196,13 @@ def _run_axis(
 ) -> tuple[TuneResult, dict[str, Any]]:
     """The run on the bus (or the simulated one) as a guest: its result and the bus' part of
     the report (the guest session and the run's bus use: frames, payload, wire time)."""
-    from ..bus.clock import MONOTONIC, Clock
-    from ..bus.simulated import simulated_bus
     from ..drive.drive import Drive
     from ..workflow.run import Run, TuneOptions
     from .progress import RichReporter
 
     confirm = confirmation(flags)
-    with contextlib.ExitStack() as stack:
-        own = profile.drive.motion == "csp"  # the CSP path times its frames by their echo
-        cfg: BusConfig = bus
-        clock: Clock = MONOTONIC
-        if flags.sim:
-            sim = stack.enter_context(
-                simulated_bus(
-                    [(profile_path, None)], flags.seed, bitrate=bus.bitrate, realtime=flags.realtime
-                )
-            )
-            cfg, clock = sim.config, sim.clock
-        cfg = dataclasses.replace(cfg, receive_own_messages=own)
-        bitrate = cfg.resolved_bitrate()
-        axes = [(profile, profile.drive.node_id)]
-        net, session = stack.enter_context(
-            open_guest(cfg, axes, guest, clock, guest.log_path(out), flags.sim)
-        )
+    drives, log = [(profile, profile_path, None)], guest.log_path(out)
+    with open_run_bus(bus, flags, drives, guest, log) as (net, session, clock, bitrate):
         opts = TuneOptions(
             out_dir=out,
             store=flags.store,

@@ -5,8 +5,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
 import json
 from collections.abc import Callable
 from datetime import datetime
@@ -16,9 +14,7 @@ from typing import Any
 import click
 from rich.table import Table
 
-from ..bus.clock import MONOTONIC, Clock
 from ..bus.network import BusConfig
-from ..bus.simulated import simulated_bus
 from ..config.machine import Machine, MachineAxis, load_machine
 from ..traces.files import new_run_dir, write_json
 from ..workflow import interrupts
@@ -27,7 +23,7 @@ from ..workflow.machine import AxisOutcome, AxisStatus, MachineResult, run_machi
 from ..workflow.run import TuneOptions
 from ..workflow.tracking import ratio_text
 from .console import console
-from .guest import GuestFlags, open_guest
+from .guest import GuestFlags, open_run_bus
 from .options import RunFlags, check_run_options, confirmation
 from .progress import RichReporter
 from .render import add_row
@@ -137,21 +133,9 @@ def _run(
 ) -> tuple[tuple[AxisOutcome, ...], dict[str, Any]]:
     """Every axis on the bus (or the simulated one) as a guest: the outcomes and the bus' part
     of the report."""
-    drives = [(a.profile_path, a.node_id) for a in machine.axes]
-    with contextlib.ExitStack() as stack:
-        cfg: BusConfig = bus
-        clock: Clock = MONOTONIC
-        if flags.sim:
-            sim = stack.enter_context(
-                simulated_bus(drives, flags.seed, bitrate=bus.bitrate, realtime=flags.realtime)
-            )
-            cfg, clock = sim.config, sim.clock
-        own = any(a.profile.drive.motion == "csp" for a in machine.axes)
-        cfg = dataclasses.replace(cfg, receive_own_messages=own)  # CSP times frames by echo
-        axes = [(a.profile, a.node_id) for a in machine.axes]
-        net, session = stack.enter_context(
-            open_guest(cfg, axes, guest, clock, guest.log_path(out), flags.sim)
-        )
+    drives = [(a.profile, a.profile_path, a.node_id) for a in machine.axes]
+    log = guest.log_path(out)
+    with open_run_bus(bus, flags, drives, guest, log) as (net, session, clock, bitrate):
         opts = TuneOptions(
             out_dir=out,
             store=flags.store,
@@ -160,7 +144,7 @@ def _run(
             clock=clock,
             guest=session,
             store_subindex=guest.store_subindex,
-            bitrate_bit_s=cfg.resolved_bitrate(),
+            bitrate_bit_s=bitrate,
             refine=flags.refine,
         )
         try:
