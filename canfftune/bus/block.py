@@ -42,6 +42,9 @@ MIN_BLKSIZE = 4
 STALLS = 4
 #: a sub-block segment's byte 0: the last segment flag and the sequence number 1..127
 LAST = 0x80
+#: aborts a drive answers a late frame of an earlier transfer with (unknown command, invalid
+#: sequence number): before the initiate's answer they are not about this one
+STALE_ABORTS = (0x05040001, 0x05040003)
 #: the drive's answer when the data it took is not the size announced (after a lost
 #: acknowledgement taken for a whole sub-block): the transfer is to be restarted
 ABORT_LENGTH = 0x06070010
@@ -84,6 +87,12 @@ class _Upload:
         if not 1 <= seq <= MAX_BLKSIZE:
             return  # not a segment (an earlier answer)
         self.seen = True
+        if not self.block and seq != 1:
+            # a late segment of the sub-block before (already acknowledged), or this one's
+            # first was lost: never acknowledged on its own (an answer to a late frame puts
+            # the drive a sub-block ahead of us, and each such answer makes another); a lost
+            # first segment is acknowledged when the sub-block's time is up
+            return
         if seq == len(self.block) + 1:
             self.block.append(frame[1:8])
         if seq >= self.blksize or b0 & LAST:
@@ -93,7 +102,10 @@ class _Upload:
         """Acknowledge the segments taken in order of a sub-block of ``sent`` segments."""
         taken = len(self.block)
         self.losses.sent += max(sent, taken)
-        self.losses.lost += max(sent - taken, 0)
+        # one lost segment costs the rest of the sub-block, but only it was lost: the rate is
+        # of lost segments (counting the rest made one loss in 600 look like 17 % and shrank
+        # the block to 4 segments for the rest of the transfer)
+        self.losses.lost += 1 if sent > taken else 0
         self.out += b"".join(self.block)
         self.block, self.seen = [], False
         self.blksize = self.losses.blksize()
@@ -141,12 +153,17 @@ class BlockClient:
             if attempt:  # a drive still in a sub-block takes every frame for a segment
                 self._send(struct.pack("<BHBL", 0x80, index, subindex, 0x05040000))
             self._send(request)
-            while (frame := self._next()) is not None:
-                if frame[0] & 0xE0 == answer_cs and struct.unpack_from("<HB", frame, 1) == (
-                    index,
-                    subindex,
-                ):
-                    return frame
+            try:
+                while (frame := self._next()) is not None:
+                    if frame[0] & 0xE0 == answer_cs and struct.unpack_from("<HB", frame, 1) == (
+                        index,
+                        subindex,
+                    ):
+                        return frame
+            except SdoAbortedError as err:
+                # the drive's answer to a frame of the transfer before (still on its way)
+                if int(err.code) not in STALE_ABORTS or attempt + 1 == STALLS:
+                    raise
         raise SdoCommunicationError("no answer to the block transfer's initiate request")
 
     def _crc(self, data: bytes) -> int:
