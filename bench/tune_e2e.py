@@ -11,12 +11,16 @@ of the table path: frames, payload bytes and wire time as the simulated wire cou
 played: test program + validation move twice), the wall time of the run, and the figures the
 tool reports (identification and tracking, to the digits it prints). ``--before REV`` runs the
 same measurement on the tool *and* simulated drive of commit REV and prints both tables and the
-reported figures that differ.
+reported figures that differ. ``--breakdown PROFILE`` (default paper-axis; ``none``: no table)
+prints where that profile's bus use at 500 kbit/s goes: per transfer (each download, upload and
+program run as the run's progress bars name them) and, for the frames between them, per kind
+of frame (SDO, NMT, SYNC, PDO, EMCY, heartbeat), from the simulated wire's frame log.
 """
 
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import os
 import statistics
@@ -52,6 +56,70 @@ def reported(doc: dict[str, Any]) -> list[str]:
     return out
 
 
+#: the frames outside a transfer, by their COB-ID: (first id, last id, kind)
+KINDS = (
+    (0x000, 0x000, "NMT"),
+    (0x080, 0x080, "SYNC"),
+    (0x081, 0x0FF, "EMCY"),
+    (0x180, 0x57F, "PDO"),
+    (0x580, 0x67F, "SDO"),
+    (0x700, 0x77F, "heartbeat / boot-up"),
+)
+#: the transfers a breakdown names (the run's progress bars); the frames between them are
+#: booked by kind
+TRANSFERS = ("download ", "upload ", "run ")
+
+
+def frame_kind(cob_id: int) -> str:
+    """The kind of a frame outside a transfer, by its COB-ID."""
+    for lo, hi, kind in KINDS:
+        if lo <= cob_id <= hi:
+            return f"between transfers: {kind}"
+    return "between transfers: other"
+
+
+class PhaseMarks:
+    """A quiet reporter that notes the simulated time at which each progress bar starts and
+    ends (a transfer: its label), to book the wire's frame log to them afterwards."""
+
+    def __init__(self, now: Any) -> None:
+        self.now = now
+        self.marks: list[tuple[float, str | None]] = []
+
+    def step(self, text: str) -> None:
+        """Say nothing."""
+
+    def progress(self, label: str, total: float, unit: str) -> Any:
+        """Mark the start of ``label``."""
+        self.marks.append((self.now(), label))
+        return lambda done, total: None
+
+    def end_progress(self) -> None:
+        """Mark the end of the transfer."""
+        self.marks.append((self.now(), None))
+
+
+def book(frames: list[Any], marks: list[tuple[float, str | None]]) -> list[list[Any]]:
+    """Per transfer, then per kind of frame between them: [name, frames, payload bytes, bits]
+    of the wire's frame log (start time, sender, message), the transfers in the order they
+    first ran. A frame belongs to the last mark before its start (every frame before a mark
+    ended by then: the virtual wire runs until quiet)."""
+    from canfftune_sim.canbus import frame_bits
+
+    out: dict[str, list[Any]] = {}
+    times = [t for t, _ in marks]
+    for t, _, msg in frames:
+        i = bisect.bisect_right(times, t) - 1
+        label = marks[i][1] if i >= 0 else None
+        if label is None or not label.startswith(TRANSFERS):
+            label = frame_kind(msg.arbitration_id)
+        row = out.setdefault(label, [label, 0, 0, 0])
+        row[1] += 1
+        row[2] += 0 if msg.is_remote_frame else len(msg.data)
+        row[3] += frame_bits(msg)
+    return sorted(out.values(), key=lambda r: r[0].startswith("between"))
+
+
 def measure(root: Path, profile: str, bitrate: int) -> dict[str, Any]:
     """One in-process run of ``root/profiles/<profile>.toml`` at ``bitrate``: bus use, motion
     and wall time, and the result document (only APIs that the commit before issue 16 has
@@ -60,7 +128,6 @@ def measure(root: Path, profile: str, bitrate: int) -> dict[str, Any]:
     from canfftune.bus.simulated import simulated_bus
     from canfftune.config.profile import load_profile
     from canfftune.drive.drive import Drive
-    from canfftune.motion.path import QuietReporter
     from canfftune.workflow.checks import plan_programs
     from canfftune.workflow.documents import result_json
     from canfftune.workflow.run import Run, TuneOptions
@@ -73,11 +140,15 @@ def measure(root: Path, profile: str, bitrate: int) -> dict[str, Any]:
         t0 = time.perf_counter()
         with simulated_bus([(path, None)], bitrate=bitrate) as sim:
             start = sim.bus_stats()
+            wire = sim.session.world.wire
+            wire.start_frames()
+            ui = PhaseMarks(sim.clock.now)
             with network(sim.config) as net:
                 drive = Drive(net, prof, clock=sim.clock)
                 opts = TuneOptions(out_dir=Path(tmp), clock=sim.clock)
-                res = Run(drive, opts, QuietReporter()).execute()
+                res = Run(drive, opts, ui).execute()
             stats = sim.bus_stats()
+            phases = book(wire.take_frames(), ui.marks)
         wall = time.perf_counter() - t0
     return {
         "frames": stats["frames"] - start["frames"],
@@ -86,6 +157,7 @@ def measure(root: Path, profile: str, bitrate: int) -> dict[str, Any]:
         "motion_s": ident.duration_s + 2 * val.duration_s,
         "wall_s": wall,
         "result": result_json(res),
+        "phases": phases,
     }
 
 
@@ -149,6 +221,18 @@ def table(title: str, data: dict[str, dict[str, Any]]) -> None:
         )
 
 
+def breakdown(title: str, phases: list[list[Any]]) -> None:
+    """Where one run's bus use goes (:func:`book`), with its wire time at both rates."""
+    print(f"\n{title}")
+    print(f"{'':48} {'frames':>7} {'payload B':>10} {'wire 500k':>10} {'wire 1M':>8}")
+    for name, frames, payload, bits in phases:
+        print(
+            f"{name:48} {frames:>7} {payload:>10} {bits / RATES[0]:>9.3f}s {bits / RATES[1]:>7.3f}s"
+        )
+    f, b, n = (sum(r[i] for r in phases) for i in (1, 2, 3))
+    print(f"{'total':48} {f:>7} {b:>10} {n / RATES[0]:>9.3f}s {n / RATES[1]:>7.3f}s")
+
+
 def compare(before: dict[str, dict[str, Any]], after: dict[str, dict[str, Any]]) -> None:
     """Wire time before -> after, and the reported figures that differ (1 Mbit/s runs)."""
     print("\nbefore -> after")
@@ -180,6 +264,12 @@ def main() -> None:
         metavar="N",
         help="median wall time of N command-line runs of the paper axis",
     )
+    ap.add_argument(
+        "--breakdown",
+        default="paper-axis",
+        metavar="PROFILE",
+        help="where that profile's bus use goes (none: no table)",
+    )
     ap.add_argument("--measure", metavar="ROOT", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.measure:  # the subprocess of --before: one JSON line
@@ -192,6 +282,11 @@ def main() -> None:
     table("after (this tree)", after)
     if args.before:
         compare(before, after)
+    lo = str(RATES[0])
+    if args.before and args.breakdown in before:
+        breakdown(f"{args.breakdown} before ({args.before})", before[args.breakdown][lo]["phases"])
+    if args.breakdown in after:
+        breakdown(f"{args.breakdown} after (this tree)", after[args.breakdown][lo]["phases"])
     for p, by_rate in after.items():
         print(f"\n{p} (1 Mbit/s) reports:")
         for line in reported(by_rate[str(RATES[1])]["result"]):
