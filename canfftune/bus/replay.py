@@ -10,7 +10,10 @@ reassembled from their frames (CiA 301 §7.2.4), for re-identifying a run offlin
   client with the last segment it kept, end with the CRC) is reassembled the way the client did:
   the segments up to each acknowledgement are kept, the rest is dropped (the node sends them
   again), and the CRC-16 the node sent is checked. A transfer that is aborted or restarted is
-  dropped; the one that completed counts.
+  dropped; the one that completed counts;
+- a block download (the program table) likewise, the roles swapped: the tool's segments up to
+  each acknowledgement of the node, the CRC the tool sent checked, complete once the node
+  confirmed its end.
 """
 
 from __future__ import annotations
@@ -58,13 +61,17 @@ class _Follower:
     def __init__(self) -> None:
         self.out: list[Transfer] = []
         self.up: _Upload | None = None
+        self.down: _Upload | None = None  # a block download (the same bookkeeping)
         self.pending: tuple[int, int, bytes, float] | None = None  # an expedited download
 
     def client(self, d: bytes, t: float) -> None:
         b0 = d[0]
         up = self.up
+        if self._download_request(d, t):
+            return
+        self.down = None  # another request: a block download not confirmed is not complete
         if b0 == 0x80:  # abort
-            self.up = self.pending = None
+            self.up = self.down = self.pending = None
         elif b0 & 0xE3 == 0xA0:  # initiate block upload
             index, sub = struct.unpack_from("<HB", d, 1)
             self.up = _Upload(index, sub, t)
@@ -84,7 +91,10 @@ class _Follower:
 
     def server(self, d: bytes, t: float) -> None:
         b0 = d[0]
-        up = self.up
+        up, down = self.up, self.down
+        if down is not None and b0 != 0x80:
+            self._download_answer(down, d)
+            return
         if up is not None and up.phase == "segments":
             seq = b0 & 0x7F
             up.block[seq] = d[1:8]
@@ -92,7 +102,7 @@ class _Follower:
                 up.last_seq = seq
             return
         if b0 == 0x80:
-            self.up = self.pending = None
+            self.up = self.down = self.pending = None
         elif up is not None and up.phase == "init" and b0 & 0xE1 == 0xC0:  # initiate response
             up.size = struct.unpack_from("<I", d, 4)[0] if b0 & 0x02 else None
         elif up is not None and up.phase == "end" and b0 & 0xE3 == 0xC1:  # end, with the CRC
@@ -109,6 +119,45 @@ class _Follower:
             if struct.unpack_from("<HB", d, 1) == (index, sub):
                 self.out.append(Transfer("download", index, sub, data, t0))
             self.pending = None
+
+    def _download_request(self, d: bytes, t: float) -> bool:
+        """The tool's frame of a block download (initiate, a segment, the end with its CRC);
+        False for any other frame."""
+        b0, down = d[0], self.down
+        if b0 == 0x80:
+            return False
+        if down is not None and down.phase == "segments":
+            down.block[b0 & 0x7F] = d[1:8]
+            if b0 & 0x80:
+                down.last_seq = b0 & 0x7F
+        elif b0 & 0xE1 == 0xC0:  # initiate block download
+            index, sub = struct.unpack_from("<HB", d, 1)
+            self.down = _Upload(index, sub, t)
+        elif down is not None and down.phase == "end" and b0 & 0xE3 == 0xC1:  # end, with the CRC
+            down.kept = down.kept[: len(down.kept) - ((b0 >> 2) & 0x7)]
+            down.size = struct.unpack_from("<H", d, 1)[0]  # the CRC, checked at the answer
+        else:
+            return False
+        return True
+
+    def _download_answer(self, down: _Upload, d: bytes) -> None:
+        """The node's answer in a block download: initiate, each acknowledgement, the end."""
+        b0 = d[0]
+        if down.phase == "init" and b0 & 0xE3 == 0xA0:
+            down.phase = "segments"
+        elif down.phase == "segments" and b0 == 0xA2:  # sub-block acknowledged
+            for seq in range(1, d[1] + 1):
+                down.kept += down.block.get(seq, b"")
+            if down.last_seq is not None and down.last_seq <= d[1]:
+                down.phase = "end"
+            down.block, down.last_seq = {}, None
+        elif down.phase == "end" and b0 == 0xA1:  # end confirmed
+            data = bytes(down.kept)
+            check = SdoBase.crc_cls()
+            check.process(data)
+            ok = check.final() == down.size
+            self.out.append(Transfer("download", down.index, down.subindex, data, down.t_s, ok))
+            self.down = None
 
 
 def sdo_transfers(frames: Iterable[can.Message], node_id: int) -> list[Transfer]:

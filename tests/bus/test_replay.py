@@ -83,3 +83,36 @@ def test_expedited_downloads_confirmed_by_the_node():
     (t,) = sdo_transfers(frames, 1)
     assert (t.kind, t.index, t.subindex, t.data) == ("download", 0x2020, 1, b"\x1f")
     assert sdo_transfers(frames, 2) == []  # another node's channel
+
+
+def _download(data: bytes, lose: int | None = None) -> list[can.Message]:
+    """A block download of ``data`` to node 1 (the program table) in sub-blocks of 4 segments;
+    segment ``lose`` of the first sub-block is lost once: the node acknowledges the one before,
+    the tool sends the rest again."""
+    segs = [data[i : i + 7] for i in range(0, len(data), 7)]
+    out = [
+        _m(0x601, bytes([0xC6, 0x10, 0x20, 0x00]) + struct.pack("<I", len(data))),
+        _m(0x581, bytes([0xA4, 0x10, 0x20, 0x00, 4])),
+    ]
+    pos, first = 0, True
+    while pos < len(segs):
+        block, got = segs[pos : pos + 4], len(segs[pos : pos + 4])
+        for k, s in enumerate(block, 1):
+            if first and lose == k:
+                got = k - 1
+                continue
+            out.append(_m(0x601, bytes([(0x80 if pos + k == len(segs) else 0) | k]) + s))
+        out.append(_m(0x581, bytes([0xA2, got, 4])))
+        pos, first = pos + got, False
+    unused = 7 * len(segs) - len(data)
+    out.append(_m(0x601, bytes([0xC1 | unused << 2]) + struct.pack("<H", _crc(data))))
+    out.append(_m(0x581, bytes([0xA1])))
+    return out
+
+
+def test_a_block_download_is_reassembled_from_the_segments_the_node_kept():
+    for lose in (None, 3):
+        (t,) = sdo_transfers(_download(DATA, lose), 1)
+        assert (t.kind, t.index, t.data, t.crc_ok) == ("download", 0x2010, DATA, True)
+    unconfirmed = _download(DATA)[:-1]  # the node never confirmed the end: not complete
+    assert sdo_transfers(unconfirmed + _upload(DATA[:10]), 1)[0].kind == "upload"
