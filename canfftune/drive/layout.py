@@ -14,11 +14,23 @@ channel's range and the resolution it needs:
   paper axis (bench/tune_e2e.py): currents at 2^-8 current counts (int24 over ±32 768) and
   velocity at 2^-4 counts/s change none of the reported digits, 2^-4 current counts or
   1 count/s do;
-- positions and the position error: REAL32. The error needs a resolution relative to its own
-  size, which differs by four decades between the runs without and with feedforward.
+- the position error of a move whose peak the tool knows beforehand (``error_counts``, a
+  prediction or a bound: the probe's excursion, the validations' predicted peaks,
+  :mod:`canfftune.workflow.limits` and :meth:`~canfftune.workflow.validation.Prover.reach_rad`):
+  as the currents, over :data:`RANGE_MARGIN` times that peak, so that each move gets the
+  resolution its own error needs (the errors without and with feedforward differ by four
+  decades): int24 on the shipped profiles. int16 would resolve the range to 1 part in 2^15
+  only: the peak with feedforward is printed to 4 digits of a value its range exceeds several
+  times. The test program's error stays REAL32: the fit differentiates the position rebuilt
+  from it, and at int24 (2^-10 count) the fit's rms changed in its 4th digit on the noiseless
+  shipped profiles (bench/tune_e2e.py --exact-error);
+- positions, and the error without such a peak: REAL32 (its resolution is relative to its
+  size).
 
 A sample at either end of an integer format's range may have been clipped: reading it back
-raises DriveError (the axis went beyond the profile's limits).
+raises DriveError (the axis went beyond the profile's limits); :meth:`Layout.clipped` tells
+which channels were before decoding (a motion path records a move again whose error left the
+range its prediction gave).
 """
 
 from __future__ import annotations
@@ -60,22 +72,35 @@ class ChannelFormat:
         binary point in the high byte."""
         return codes[self.kind] | (self.fraction_bits << 8)
 
+    def _codes(self, raw: np.ndarray) -> np.ndarray:
+        """The integer codes of an integer format's bytes (shape (samples, size))."""
+        if self.kind == "int24":
+            b = raw.astype(np.int32)
+            codes = b[:, 0] | (b[:, 1] << 8) | (b[:, 2] << 16)
+            return np.where(codes >= 1 << 23, codes - (1 << 24), codes)
+        dtype = "<i4" if self.kind == "int32" else "<i2"
+        return np.ascontiguousarray(raw).view(dtype).ravel().astype(np.int64)
+
+    def _clipped(self, codes: np.ndarray) -> np.ndarray:
+        """Indices of the samples at either end of the format's range."""
+        top = (1 << (8 * self.size - 1)) - 1
+        return np.flatnonzero((codes >= top) | (codes <= -top - 1))
+
+    def clipped(self, raw: np.ndarray) -> bool:
+        """Whether a sample of the channel's bytes (shape (samples, size)) sits at either end
+        of an integer format (clipped)."""
+        return self.kind != "real32" and bool(self._clipped(self._codes(raw)).size)
+
     def decode(self, raw: np.ndarray, channel: str) -> FloatArray:
         """The channel's values from its bytes (shape (samples, size)); DriveError if a sample
         sits at either end of an integer format (clipped)."""
         if self.kind == "real32":
             return np.ascontiguousarray(raw).view("<f4").ravel().astype(np.float64)
-        if self.kind == "int24":
-            b = raw.astype(np.int32)
-            codes = b[:, 0] | (b[:, 1] << 8) | (b[:, 2] << 16)
-            codes = np.where(codes >= 1 << 23, codes - (1 << 24), codes)
-        else:
-            dtype = "<i4" if self.kind == "int32" else "<i2"
-            codes = np.ascontiguousarray(raw).view(dtype).ravel().astype(np.int64)
-        top = (1 << (8 * self.size - 1)) - 1
-        clipped = np.flatnonzero((codes >= top) | (codes <= -top - 1))
+        codes = self._codes(raw)
+        clipped = self._clipped(codes)
         if clipped.size:
             lsb = 2.0**-self.fraction_bits
+            top = (1 << (8 * self.size - 1)) - 1
             raise DriveError(
                 f"the recorder's {channel} reached the end of its {self.kind} range "
                 f"(±{top * lsb:.6g}) at sample {int(clipped[0])}: the axis went beyond the "
@@ -100,15 +125,25 @@ class Layout:
         """Bytes per sample."""
         return sum(f.size for f in self.formats)
 
-    def decode(self, data: bytes, count: int) -> dict[str, FloatArray]:
-        """The columns (drive units) of ``count`` samples; DriveError for a clipped sample."""
+    def _columns(
+        self, data: bytes, count: int
+    ) -> list[tuple[RecorderChannel, ChannelFormat, np.ndarray]]:
+        """Each channel, its format and its bytes (shape (count, size))."""
         raw = np.frombuffer(data, dtype=np.uint8).reshape(count, self.sample_bytes)
-        out: dict[str, FloatArray] = {}
-        pos = 0
+        out, pos = [], 0
         for c, f in zip(self.channels, self.formats, strict=True):
-            out[c] = f.decode(raw[:, pos : pos + f.size], c)
+            out.append((c, f, raw[:, pos : pos + f.size]))
             pos += f.size
         return out
+
+    def decode(self, data: bytes, count: int) -> dict[str, FloatArray]:
+        """The columns (drive units) of ``count`` samples; DriveError for a clipped sample."""
+        return {c: f.decode(raw, c) for c, f, raw in self._columns(data, count)}
+
+    def clipped(self, data: bytes) -> tuple[RecorderChannel, ...]:
+        """The channels of which a sample of ``data`` (whole samples) was clipped."""
+        count = len(data) // self.sample_bytes if self.sample_bytes else 0
+        return tuple(c for c, f, raw in self._columns(data, count) if f.clipped(raw))
 
 
 def logged_layout(
@@ -134,11 +169,18 @@ def logged_layout(
 
 
 def channel_range(
-    profile: Profile, channel: RecorderChannel, current_a: float | None = None
+    profile: Profile,
+    channel: RecorderChannel,
+    current_a: float | None = None,
+    error_counts: float | None = None,
 ) -> float | None:
     """The range (±, drive units) an integer format of ``channel`` must hold: the profile's
     velocity limit, or the current the drive may produce (``current_a`` [A], else the
-    profile's limit), times :data:`RANGE_MARGIN`; None for positions and the error."""
+    profile's limit), or the error's peak (``error_counts`` [counts]), times
+    :data:`RANGE_MARGIN`; None for positions, and for the error without a peak."""
+    if channel == "position_error":
+        known = error_counts is not None and math.isfinite(error_counts)
+        return RANGE_MARGIN * max(abs(error_counts), 1.0) if known else None  # type: ignore[arg-type]
     units, lim = DriveUnits.from_profile(profile), profile.limits
     if channel == "velocity_actual":
         counts_s = lim.velocity_rad_s * units.counts_per_rad
@@ -163,10 +205,14 @@ def integer_format(
 
 
 def plan_layout(
-    profile: Profile, channels: Sequence[RecorderChannel], current_a: float | None = None
+    profile: Profile,
+    channels: Sequence[RecorderChannel],
+    current_a: float | None = None,
+    error_counts: float | None = None,
 ) -> Layout:
     """The layout of a recording of ``channels`` (module docstring), in bit order; currents up
-    to ``current_a`` [A] (None: the profile's limit)."""
+    to ``current_a`` [A] (None: the profile's limit), the position error up to
+    ``error_counts`` [counts] (None: not known)."""
     rec = profile.recorder
     order = tuple(sorted(channels, key=lambda c: rec.bits[c]))
     if rec.packing == "fixed":
@@ -174,7 +220,7 @@ def plan_layout(
         return Layout(order, tuple(fixed for _ in order))
     formats = []
     for c in order:
-        r = channel_range(profile, c, current_a)
+        r = channel_range(profile, c, current_a, error_counts)
         f = None if r is None else integer_format(r, tuple(rec.formats), rec.max_fraction_bits)
         formats.append(REAL32 if f is None else f)
     return Layout(order, tuple(formats))

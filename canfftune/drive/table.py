@@ -139,11 +139,16 @@ class ProgramTable:
         d.sdo.block_download(ref.index, ref.subindex, piece, what, cb, attempts=attempts)
 
     def arm_recorder(
-        self, channels: Sequence[RecorderChannel], samples: int, after_end: bool = False
+        self,
+        channels: Sequence[RecorderChannel],
+        samples: int,
+        after_end: bool = False,
+        error_counts: float | None = None,
     ) -> None:
         """Arm the recorder for ``samples`` samples of ``channels``, triggered by the start
         (``after_end``: recording also after the program ends, with the profile's
-        ``full_length_trigger``)."""
+        ``full_length_trigger``); a packed recorder sizes the position error by its expected
+        peak ``error_counts`` [counts] (None: not known; :mod:`.layout`)."""
         top = self.d.profile.recorder.max_samples
         if samples > top:
             raise SafetyLimitError(
@@ -153,7 +158,7 @@ class ProgramTable:
         self._armed_samples = None
         d = self.d
         d.write("recorder_control", 0)
-        self._layout = plan_layout(d.profile, channels, d.current_clamp_a)
+        self._layout = plan_layout(d.profile, channels, d.current_clamp_a, error_counts)
         self._write_formats(self._layout)
         d.write("recorder_channels", d.channel_mask(tuple(channels)))
         d.write("recorder_length", samples)
@@ -230,9 +235,17 @@ class ProgramTable:
             )
         return count
 
+    def layout(self, channels: Sequence[RecorderChannel]) -> Layout:
+        """The layout of a recording of ``channels``: the one the recorder was armed with, else
+        as :func:`~.layout.plan_layout` plans it."""
+        layout = self._layout
+        if layout is None or set(layout.channels) != set(channels):
+            layout = plan_layout(self.d.profile, channels, self.d.current_clamp_a)
+        return layout
+
     def sample_bytes(self, channels: Sequence[RecorderChannel]) -> int:
-        """Bytes per sample of a recording of ``channels``."""
-        return plan_layout(self.d.profile, channels, self.d.current_clamp_a).sample_bytes
+        """Bytes per sample of a recording of ``channels`` (:meth:`layout`)."""
+        return self.layout(channels).sample_bytes
 
     def read_recording(
         self,
@@ -242,9 +255,18 @@ class ProgramTable:
     ) -> Recording:
         """Upload the recorder's data once it is complete (see :meth:`wait_recorder`);
         columns in drive units (in the layout the recorder was armed with)."""
-        layout = self._layout
-        if layout is None or set(layout.channels) != set(channels):
-            layout = plan_layout(self.d.profile, channels, self.d.current_clamp_a)
+        data = self.upload_recording(channels, progress, due_s)
+        return decode_recording(self.layout(channels), self.d.units.fs_hz, data)
+
+    def upload_recording(
+        self,
+        channels: Sequence[RecorderChannel],
+        progress: Progress | None = None,
+        due_s: float | None = None,
+    ) -> bytes:
+        """The recorder's data bytes once it is complete (see :meth:`wait_recorder`), whole
+        samples of :meth:`layout`."""
+        layout = self.layout(channels)
         count = self.wait_recorder(due_s)
         ref = self.d.ref("recorder_data")
         size = count * layout.sample_bytes
@@ -256,4 +278,4 @@ class ProgramTable:
                 f"recorder data is {len(data)} bytes, {count} samples of "
                 f"{len(layout.channels)} channels ({layout.sample_bytes} bytes each) are {size}"
             )
-        return decode_recording(layout, self.d.units.fs_hz, data)
+        return bytes(data)

@@ -76,7 +76,10 @@ class Move:
     workflow uses the recording only from the last standstill sample before the trajectory
     first moves (the standstill before it settles the loop); a path may hold that standstill
     instead of playing and recording it (the recording then starts at that sample).
-    ``guard``: the live limits (:class:`Guard`)."""
+    ``guard``: the live limits (:class:`Guard`). ``error_rad``: the peak |following error|
+    [rad] the move is expected to reach (a prediction or a bound; None: not known); a path may
+    record the error in a format sized by it, and records the move again in full where the
+    error left that format."""
 
     traj: Trajectory
     channels: tuple[RecorderChannel, ...]
@@ -85,6 +88,7 @@ class Move:
     needed: tuple[RecorderChannel, ...] = ()
     hold_lead_in: bool = False
     guard: Guard = Guard()
+    error_rad: float | None = None
 
 
 class MotionPath(Protocol):

@@ -11,11 +11,14 @@ recorded once the drive has shown, in the first program of the run, that it play
 sent (:class:`DemandCheck`); a position actual is recorded as the position error where the
 recorder has one (actual = demand - error); channels the workflow does not use
 (``Move.needed``) are left out. A profile that maps no position demand keeps recording what is
-asked.
+asked. A packed recorder sizes the position error by the peak the move is expected to reach
+(``Move.error_rad``, :mod:`canfftune.drive.layout`); a move whose error left that range is run
+again with the error recorded in full (REAL32).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -28,7 +31,7 @@ from ..drive.cia402 import Cia402State
 from ..drive.drive import Drive
 from ..drive.emcy import fault_text
 from ..drive.gains import DriveGains, GainStore
-from ..drive.recording import Recording
+from ..drive.recording import Recording, decode_recording
 from ..drive.settings import Setting, restore_settings
 from ..drive.table import ProgramStatus, ProgramTable
 from ..drive.units import DriveUnits
@@ -193,11 +196,12 @@ def trim(move: Move, rel: FloatArray, after_end: bool) -> Trim:
     standstill but its last :data:`LEAD_IN_KEEP` samples is held instead of played (the drive
     holds its demand between enabling and the start exactly as it would play them); where the
     recorder records ``after_end``, the trailing standstill but :data:`TAIL_KEEP` samples is
-    left to the drive, which holds its last entry after the end (as it would play them)."""
+    left to the drive, which holds its last entry after the end (as it would play them); a
+    standstill (the holding current) is all trailing standstill."""
     n = len(move.traj)
     moving = np.flatnonzero(np.diff(rel) != 0)
     if not moving.size:
-        return Trim(move.traj, 0, n)
+        return Trim(move.traj, 0, min(1 + TAIL_KEEP, n) if after_end else n)
     start = max(int(moving[0]) + 1 - LEAD_IN_KEEP, 0) if move.hold_lead_in else 0
     stop = min(int(moving[-1]) + 2 + TAIL_KEEP, n) if after_end else n
     return Trim(move.traj, start, stop)
@@ -281,7 +285,22 @@ class TablePath:
         return restore_settings(self.d, settings)
 
     def play(self, move: Move, ui: Reporter) -> Recording:
-        """Download (if needed), arm, enable, start, wait, upload (module docstring)."""
+        """Download (if needed), arm, enable, start, wait, upload; again with the error in full
+        where it left the range its expected peak sized (module docstring)."""
+        rec = self._play(move, ui)
+        if rec is None:
+            ui.step(
+                f"{move.label}: the following error went beyond the recorder's range for the "
+                f"{move.error_rad:.3g} rad expected; running it again, the error recorded in full"
+            )
+            rec = self._play(dataclasses.replace(move, fresh=True, error_rad=None), ui)
+        if rec is None:  # an error in full (REAL32) is never clipped
+            raise DriveError(f"the {move.label}'s following error cannot be recorded")
+        return rec
+
+    def _play(self, move: Move, ui: Reporter) -> Recording | None:
+        """One run of ``move`` (:meth:`play`); None if its error left the range its expected
+        peak sized."""
         d, table, clock = self.d, self.table, self.clock
         after_end = d.profile.recorder.full_length_trigger is not None
         cut = trim(move, table.relative_demand(move.traj), after_end)
@@ -290,7 +309,8 @@ class TablePath:
         n = traj.position_rad.size + cut.tail
         self._download(traj, label, ui)
         channels = recorded_channels(d, move)
-        table.arm_recorder(channels, n, after_end=cut.tail > 0)
+        peak = None if move.error_rad is None else move.error_rad * d.units.counts_per_rad
+        table.arm_recorder(channels, n, cut.tail > 0, peak)
         table.set_table_mode()
         if move.fresh:
             d.disable()
@@ -310,12 +330,17 @@ class TablePath:
         if d.has("position_demand"):  # the drive holds the last setpoint now
             end = float(d.read("position_demand"))
             d0 = demand_check.finish(end) if check else end - float(rel[-1])
-            self.demand_checked = True
+            # checked once a reading fell on motion: not by a standstill (the holding current)
+            self.demand_checked = self.demand_checked or (check and demand_check.checks > 0)
         cb = ui.progress(f"upload {label}", n * table.sample_bytes(channels), "B")
         try:  # a recording past the program's end is due its samples after the start
-            rec = table.read_recording(channels, cb, t_acked + n / d.units.fs_hz)
+            data = table.upload_recording(channels, cb, t_acked + n / d.units.fs_hz)
         finally:
             ui.end_progress()
+        layout = table.layout(channels)
+        if peak is not None and "position_error" in layout.clipped(data):
+            return None
+        rec = decode_recording(layout, d.units.fs_hz, data)
         if d0 is None:
             return complete(rec, move, None)
         return complete(rec, move, d0 + np.concatenate([rel, np.full(cut.tail, rel[-1])]))

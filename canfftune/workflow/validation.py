@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -238,6 +238,12 @@ class Prover:
         start = self._window(self.basis.moving())
         peak = float(np.max(np.abs(e[start:]))) if e.size > start else 0.0
         return (peak + self.loop.floor_peak_rad) * self.units.counts_per_rad
+
+    def reach_rad(self, params: Sequence[float]) -> float:
+        """The peak error [rad] a trial of ``params`` (J, B, Mf, Ma) may reach and still pass
+        the proof (:meth:`verdict`): the predicted peak over :data:`MIN_SHARE`."""
+        peak = self.predicted_peak_counts(cast(Params, tuple(params)))
+        return peak / MIN_SHARE / self.units.counts_per_rad
 
     def add(self, rec: Recording, params: Params, gains: dict[str, float | int]) -> Trial:
         """Assess one validation with feedforward (``rec``, drive units) and keep it."""
