@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config.objects import ObjectRef
+from ..config.objects import ObjectRef, RecorderChannel
 from ..config.profile import Limits, Profile
 from ..drive.drive import Drive
 from ..drive.guards import (
@@ -38,19 +38,22 @@ from ..errors import SafetyLimitError, SdoAbort
 from ..motion.path import MotionPath, Move, Reporter
 from ..planning.trajectory import Trajectory
 from .probe import (
-    PROBE_CHANNELS,
     ProbeResult,
     analyse_probe,
     error_margin,
     fit_programs,
     held_error_rad,
     play_probe,
+    predictor,
 )
 from .validation import Prover
 
 #: how long the axis is held at standstill to measure its holding current [s]; the second half
 #: is averaged (the first lets the position loop settle after the enable)
 HOLD_S = 0.3
+#: what the holding current records: the measured current, and the velocity a trace needs
+#: besides (a position error would need a range to be recorded narrow, a velocity has one)
+HOLD_CHANNELS: tuple[RecorderChannel, ...] = ("velocity_actual", "current_actual")
 #: ``current_a`` must exceed the holding current by this share
 HOLD_MARGIN = 0.2
 #: a sample whose |current| reaches this share of the current limit was clipped by the drive
@@ -70,7 +73,7 @@ def hold_current(drive: Drive, path: MotionPath, ui: Reporter) -> tuple[float, R
     zeros = np.zeros(n)
     ui.step(f"holding the axis at standstill for {HOLD_S:g} s to measure its holding current")
     traj = Trajectory(fs, zeros, zeros, zeros)
-    rec = path.play(Move(traj, PROBE_CHANNELS, "holding current", fresh=True), ui)
+    rec = path.play(Move(traj, HOLD_CHANNELS, "holding current", fresh=True), ui)
     drive.disable()
     trace = drive.to_trace(rec, {})
     current = trace.get("current_a")
@@ -154,13 +157,16 @@ def mark_clipped(rec: Recording, current_limit_a: float, units: DriveUnits) -> R
 @dataclass(frozen=True)
 class Prepared:
     """What the run moves within and what it plays: the limits (:func:`set_guards`), the
-    holding current [A], the probe, and the test program and validation move fitted to it."""
+    holding current [A], the probe, the test program and validation move fitted to it, and the
+    validation's peak following error [rad] as the probe predicts it (with the margin,
+    :func:`~.probe.predictor`: what a packed recorder sizes its error by)."""
 
     limits: Limits
     hold_a: float
     probe: ProbeResult
     ident_prog: Trajectory
     val_prog: Trajectory
+    val_error_rad: float | None = None
 
 
 def prepare_motion(
@@ -190,26 +196,30 @@ def prepare_motion(
     ui.step(res.describe())
     fitted = dataclasses.replace(prof, limits=lim)
     ident, val = fit_programs(fitted, res, plan[0], plan[1], ui)
-    return Prepared(lim, hold, res, ident, val)
+    return Prepared(lim, hold, res, ident, val, predictor(res, fitted)(val).error_rad)
 
 
-def check_validation_error(
-    prover: Prover | None, val_prog: Trajectory, lim: Limits, profile: Profile
-) -> None:
+def check_validation_error(prover: Prover | None, prep: Prepared, profile: Profile) -> float | None:
     """Before the validation without feedforward: its peak following error as the loop model
     of the test program predicts it (richer than the probe's), on the CSP path at least what a
     held target leaves (:func:`~.probe.held_error_rad`), plus the margin; SafetyLimitError,
-    with the numbers, above the run's window (no check without a loop model)."""
-    if prover is None or lim.following_error_rad is None:
-        return
+    with the numbers, above the run's window (no check without a loop model). Returns the peak
+    [rad] the move is expected to reach: the larger of that and the probe's prediction (None
+    without a loop model: the move's error is then what the loop model is fitted from, in
+    full)."""
+    val_prog, lim = prep.val_prog, prep.limits
+    if prover is None:
+        return None
     peak = prover.predicted_peak_counts((0.0, 0.0, 0.0, 0.0)) / prover.units.counts_per_rad
     speed = float(np.max(np.abs(val_prog.velocity_rad_s), initial=0.0))
     peak = max(peak, held_error_rad(profile, prover.ident, lim.current_a, speed))
     margin = error_margin(profile)
-    if peak * (1.0 + margin) > lim.following_error_rad:
-        raise SafetyLimitError(
-            f"the validation move would reach a following error of {peak:.3g} rad without "
-            f"feedforward (+{margin:.0%}: {peak * (1.0 + margin):.3g} rad), predicted from the "
-            f"test program; the run's window is {lim.following_error_rad:.3g} rad: lower "
-            f"[program.validation] in {profile.path}, or widen the window if the machine allows"
-        )
+    expected = max(peak * (1.0 + margin), prep.val_error_rad or 0.0)
+    if lim.following_error_rad is None or peak * (1.0 + margin) <= lim.following_error_rad:
+        return expected
+    raise SafetyLimitError(
+        f"the validation move would reach a following error of {peak:.3g} rad without "
+        f"feedforward (+{margin:.0%}: {peak * (1.0 + margin):.3g} rad), predicted from the "
+        f"test program; the run's window is {lim.following_error_rad:.3g} rad: lower "
+        f"[program.validation] in {profile.path}, or widen the window if the machine allows"
+    )

@@ -5,12 +5,14 @@ upload of ``recorder_data`` (:func:`canfftune.bus.replay.sdo_transfers` reassemb
 its CRC), and the channel mask the tool wrote to ``recorder_channels`` before it says what the
 columns are; on a packed recorder the format codes it wrote to the channels' format objects say
 how each column is stored (:func:`canfftune.drive.layout.logged_layout`). The identification
-recording is the first upload whose channels include a current and the velocity (the probe
-move records no velocity: :mod:`.probe`); it is identified with the run's
-settings from the same bytes. Where the run rebuilt the position actual from the table it sent
-and the drive's position error (a packed recorder), the log's table download is not decoded
-here: the drive's velocity column is used instead of the position's difference, and the result
-agrees with the run's to ~2e-8 (relative), not bit for bit.
+recording is the first upload with both currents and the velocity (a run before the
+identification left the velocity out), else the first with both currents (the holding current
+and the probe record the measured current only: :mod:`.limits`, :mod:`.probe`); it is
+identified with the run's settings from the same bytes. Where the run rebuilt the position
+actual from the table it sent and the drive's position error, the position is rebuilt here
+from the last table the log downloads before the recording (``program_table``, a block
+download, in pieces after ``program_offset`` on a lossy bus): relative to the start demand,
+which is not in the log and which the fit (the position's difference) does not see.
 
 A CSP run's recording is the drive's TPDOs, sampled at SYNC; re-identifying it needs the
 stream's cycle bookkeeping and is not done here yet (the CSP path's issue).
@@ -22,6 +24,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
+
+import numpy as np
 
 from ..bus.replay import Transfer, read_log, sdo_transfers
 from ..config.objects import RecorderChannel
@@ -57,19 +61,39 @@ def logged_recordings(profile: Profile, path: Path) -> list[LoggedRecording]:
         if fmt_ref is None
         else {(fmt_ref.index, fmt_ref.subindex + b): c for c, b in profile.recorder.bits.items()}
     )
+    table_ref, offset_ref = profile.objects["program_table"], profile.objects.get("program_offset")
     transfers = sdo_transfers(read_log(path), profile.drive.node_id)
     out: list[LoggedRecording] = []
     mask: int | None = None
     codes: dict[RecorderChannel, int] = {}  # the format codes written (packed recorder)
+    table, offset = b"", 0  # the setpoints the drive holds, the entry the next piece goes to
     for t in transfers:
         key = (t.index, t.subindex)
         if t.kind == "download" and key == (rec.index, rec.subindex):
             mask = int.from_bytes(t.data, "little")
         elif t.kind == "download" and key in bits:
             codes[bits[key]] = int.from_bytes(t.data, "little")
+        elif t.kind == "download" and offset_ref and key == (offset_ref.index, offset_ref.subindex):
+            offset = int.from_bytes(t.data, "little")
+        elif t.kind == "download" and key == (table_ref.index, table_ref.subindex):
+            table, offset = table[: 4 * offset] + bytes(t.data), 0
         elif t.kind == "upload" and key == (data_ref.index, data_ref.subindex):
-            out.append(_recording(profile, path, t, mask, codes))
+            out.append(_recording(profile, path, t, mask, codes, table))
     return out
+
+
+def _with_position(rec: Recording, profile: Profile, table: bytes) -> Recording:
+    """``rec`` with the position actual rebuilt from its position error and the ``table`` the
+    drive played (module docstring), where it has the error but no position; the samples past
+    the table's end hold its last entry."""
+    cols = rec.channels
+    if "position_error" not in cols or "position_actual" in cols or len(table) < 4:
+        return rec
+    rel = np.frombuffer(table[: len(table) // 4 * 4], dtype="<i4").astype(np.float64)
+    rel /= profile.scaling.program_lsb_per_count
+    n = cols["position_error"].size
+    demand = np.concatenate([rel, np.full(max(n - rel.size, 0), rel[-1])])[:n]
+    return Recording(rec.fs_hz, {**cols, "position_actual": demand - cols["position_error"]})
 
 
 def _recording(
@@ -78,6 +102,7 @@ def _recording(
     t: Transfer,
     mask: int | None,
     codes: dict[RecorderChannel, int],
+    table: bytes,
 ) -> LoggedRecording:
     if not t.crc_ok:
         raise TraceError(f"{path}: the recording uploaded at {t.t_s:.3f} s fails its CRC")
@@ -91,17 +116,25 @@ def _recording(
         profile, cast(tuple[RecorderChannel, ...], channels), codes if packed else {}
     )
     fs_hz = profile.scaling.fs_hz
-    return LoggedRecording(t.t_s, channels, decode_recording(layout, fs_hz, t.data))
+    rec = _with_position(decode_recording(layout, fs_hz, t.data), profile, table)
+    return LoggedRecording(t.t_s, channels, rec)
+
+
+def _currents(r: LoggedRecording) -> int:
+    return sum(c in r.channels for c in ("current_command", "current_actual"))
 
 
 def identification_trace(profile: Profile, path: Path, found: Sequence[LoggedRecording]) -> Trace:
-    """The SI trace of the identification recording (the first with a current and the velocity
-    channel: the probe's has no velocity)."""
-    for r in found:
-        if any(c.startswith("current") for c in r.channels) and "velocity_actual" in r.channels:
-            meta = {"drive": profile.drive.name, "profile": profile.path, "bus_log": str(path)}
-            return to_trace(r.recording, DriveUnits.from_profile(profile), meta)
-    raise TraceError(
-        f"{path}: no identification recording of node {profile.drive.node_id} in the log "
-        f"({len(found)} recordings without a current channel)"
-    )
+    """The SI trace of the identification recording: the first with both currents and the
+    velocity (a run before the identification left out the velocity, whose probe recorded both
+    currents), else the first with both currents (the hold and the probe record the measured
+    current only)."""
+    ident = [r for r in found if "velocity_actual" in r.channels and _currents(r) == 2]
+    ident += [r for r in found if _currents(r) == 2]
+    if not ident:
+        raise TraceError(
+            f"{path}: no identification recording of node {profile.drive.node_id} in the log "
+            f"({len(found)} recordings, none with the velocity or both currents)"
+        )
+    meta = {"drive": profile.drive.name, "profile": profile.path, "bus_log": str(path)}
+    return to_trace(ident[0].recording, DriveUnits.from_profile(profile), meta)

@@ -42,13 +42,17 @@ from .checks import plan_programs
 from .tracking import undisturbed
 
 #: what the probe records: the identification's channels but the velocity (the fit takes the
-#: position's central difference), which tells its recording apart in a bus log
+#: position's central difference)
 PROBE_CHANNELS: tuple[RecorderChannel, ...] = (
     "position_demand",
     "position_actual",
     "current_command",
     "current_actual",
 )
+#: of those, what the probe uses where a path can leave out the rest: the fit and the loop
+#: response take the measured current, not the command (which tells the identification's
+#: recording apart in a bus log)
+PROBE_NEEDED: tuple[RecorderChannel, ...] = ("position_demand", "position_actual", "current_actual")
 
 #: the lowest share of its acceleration, then of its speed, a move is scaled to
 MIN_SHARE = 0.2
@@ -101,7 +105,10 @@ def play_probe(
     )
     ui.step(probe.describe())
     guard = Guard(lim.current_a, lim.following_error_rad)
-    rec = path.play(Move(probe.traj, PROBE_CHANNELS, "probe move", fresh=True, guard=guard), ui)
+    # a loop that lags behind its demand falls back at most the distance moved (plan_probe)
+    reach_rad = float(np.max(np.abs(probe.traj.position_rad - probe.traj.position_rad[0])))
+    move = Move(probe.traj, PROBE_CHANNELS, "probe move", True, PROBE_NEEDED, guard=guard)
+    rec = path.play(dataclasses.replace(move, error_rad=reach_rad), ui)
     drive.disable()
     return probe.traj, rec
 

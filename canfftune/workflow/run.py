@@ -151,11 +151,11 @@ class Run:
         prep = self._probe()
         ident_prog, val_prog = prep.ident_prog, prep.val_prog
         self.watch = Guard(prep.limits.current_a, prep.limits.following_error_rad)
-        rec = self._excite(ident_prog, prep.limits.current_a)
+        rec = self._excite(ident_prog, prep)
         self._capture(rec)
         out, target, prover = self._identify(rec, ident_prog, val_prog)
-        check_validation_error(prover, val_prog, prep.limits, self.profile)
-        before = self._validate(val_prog, with_ff=False, full=prover is None)
+        expected_rad = check_validation_error(prover, prep, self.profile)
+        before = self._validate(val_prog, False, full=prover is None, error_rad=expected_rad)
         if prover is None:  # the loop's response from this clean run without feedforward
             out, prover = self._prover(before, val_prog, val_prog, out)
         after, target, proof = self._prove(prover, val_prog, out, target, before)
@@ -252,12 +252,12 @@ class Run:
         plan, save = (self.opts.settle_s, self.opts.repeat), self._save_trace
         return prepare_motion(self.d, self.path, self.settings, self.ui, save, plan)
 
-    def _excite(self, program: Trajectory, current_limit_a: float) -> Recording:
+    def _excite(self, program: Trajectory, prep: Prepared) -> Recording:
         self._step(Step.EXCITE, "running the test program")
         move = Move(program, IDENT_CHANNELS, "test program", needed=FIT_CHANNELS, guard=self.watch)
         rec = self.path.play(move, self.ui)
         self.d.disable()  # no torque while the tool computes
-        return mark_clipped(rec, current_limit_a, self.d.units)
+        return mark_clipped(rec, prep.limits.current_a, self.d.units)
 
     def _capture(self, rec: Recording) -> None:
         self._step(Step.CAPTURE, "saving the trace")
@@ -350,7 +350,7 @@ class Run:
         recs: list[Recording] = []
         while True:
             self._write(target)
-            recs.append(self._validate(val_prog, with_ff=True, trial=len(recs)))
+            recs.append(self._validate(val_prog, True, len(recs), False, prover.reach_rad(params)))
             t = prover.add(recs[-1], params, target)  # type: ignore[arg-type]
             self.ui.step(
                 f"peak tracking error {t.peak_counts:.4g} counts (predicted "
@@ -375,21 +375,24 @@ class Run:
         return recs[k], dict(target), prover.verdict(tracking_of(before)[0])
 
     def _validate(
-        self, val_prog: Trajectory, with_ff: bool, trial: int = 0, full: bool = False
+        self,
+        val_prog: Trajectory,
+        with_ff: bool,
+        trial: int = 0,
+        full: bool = False,
+        error_rad: float | None = None,
     ) -> Recording:
         """One validation move; ``full``: recording what the loop's response is fitted from
-        (the identification's channels)."""
+        (the identification's channels); ``error_rad``: the peak error [rad] it is expected to
+        reach (:class:`~canfftune.motion.path.Move`)."""
         ff = "refined feedforward" if trial else "new feedforward"
         self._step(
             Step.VALIDATE, f"validation move with{f' the {ff}' if with_ff else 'out feedforward'}"
         )
-        label = (
-            "validation move ("
-            + (f"refined {trial}" if trial else "with FF" if with_ff else "no FF")
-            + ")"
-        )
+        kind = f"refined {trial}" if trial else "with FF" if with_ff else "no FF"
         channels = IDENT_CHANNELS if full else VALIDATION_CHANNELS
-        rec = self.path.play(Move(val_prog, channels, label, fresh=True, guard=self.watch), self.ui)
+        move = Move(val_prog, channels, f"validation move ({kind})", True, guard=self.watch)
+        rec = self.path.play(dataclasses.replace(move, error_rad=error_rad), self.ui)
         if not with_ff:
             self.d.disable()  # the gains are written without torque
             self._save_trace("validation_before", rec, "validation without feedforward")
@@ -438,13 +441,6 @@ class Run:
         return True
 
     def _save_trace(self, key: str, rec: Recording, note: str) -> None:
-        tr = self.d.to_trace(
-            rec,
-            {
-                "drive": self.profile.drive.name,
-                "profile": self.profile.path,
-                "run": note,
-                "created": datetime.now(UTC).isoformat(),
-            },
-        )
+        meta = {"drive": self.profile.drive.name, "profile": self.profile.path, "run": note}
+        tr = self.d.to_trace(rec, {**meta, "created": datetime.now(UTC).isoformat()})
         self.files[key] = str(write_trace(self.opts.out_dir / f"{key}.csv", tr))

@@ -29,8 +29,9 @@ IDENT_CHANNELS: tuple[RecorderChannel, ...] = (
 DRY_CURRENT = "dry run: the current could not be checked without moving (--dry-run --probe)"
 VALIDATION_CHANNELS: tuple[RecorderChannel, ...] = ("position_demand", "position_actual")
 #: of the identification's channels, what the fit and the loop response use (a motion path may
-#: leave out the others, e.g. the demand it knows)
-FIT_CHANNELS: tuple[RecorderChannel, ...] = IDENT_CHANNELS[1:]
+#: leave out the others, e.g. the demand it knows): not the drive's velocity, the fit takes the
+#: position's central difference (:func:`~.analysis.trace_velocity`)
+FIT_CHANNELS: tuple[RecorderChannel, ...] = ("position_actual", "current_command", "current_actual")
 
 
 class Step(enum.StrEnum):

@@ -22,8 +22,8 @@ from .guest_helpers import error_line, fast_profile, patched_sessions, tune
 def same_fit(again, run):
     """The same recording, the same fit, to the digits the tool prints and beyond: the run
     takes the velocity from the position actual it rebuilds from the table it sent and the
-    drive's position error; offline the log's table download is not decoded (yet), so the
-    drive's velocity column is used and the figures agree to ~2e-8, not bit for bit."""
+    drive's position error; offline the same from the log's table download, relative to the
+    start (the run's start demand is not in the log)."""
     for key in ("parameters",):
         for name, value in run[key].items():
             assert again[key][name] == pytest.approx(value, rel=1e-6), name
@@ -135,6 +135,6 @@ def test_identify_from_a_bus_log_needs_a_table_profile(tmp_path):
     )
     assert r.exit_code == 1
     assert error_line(r.stderr) == (
-        f"error: {log}: no identification recording of node 1 in the log (0 recordings without "
-        "a current channel)"
+        f"error: {log}: no identification recording of node 1 in the log (0 recordings, none "
+        "with the velocity or both currents)"
     )
