@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import bisect
+import contextlib
 import json
 import os
 import statistics
@@ -29,8 +30,11 @@ import sys
 import tarfile
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILES = ("paper-axis", "paper-axis-designed", "paper-axis-noisy", "vertical-axis")
@@ -120,10 +124,37 @@ def book(frames: list[Any], marks: list[tuple[float, str | None]]) -> list[list[
     return sorted(out.values(), key=lambda r: r[0].startswith("between"))
 
 
-def measure(root: Path, profile: str, bitrate: int) -> dict[str, Any]:
+@contextlib.contextmanager
+def exact_error(axis: Any) -> Iterator[None]:
+    """While active, a recording whose position error the recorder packed into an integer
+    format is decoded with the error as REAL32 would have carried it (the simulated axis' own
+    samples in float32) instead: the same run, bus and timing, without the format's
+    quantisation (``--exact-error``)."""
+    import canfftune.motion.table as table_path
+    from canfftune.drive.recording import Recording
+
+    real = table_path.decode_recording
+
+    def decode(layout: Any, fs_hz: float, data: bytes) -> Recording:
+        rec = real(layout, fs_hz, data)
+        kinds = dict(zip(layout.channels, (f.kind for f in layout.formats), strict=True))
+        if kinds.get("position_error", "real32") == "real32":
+            return rec
+        col = list(layout.channels).index("position_error")  # bit order, as the axis keeps them
+        exact = axis.samples()[:, col].astype(np.float32).astype(np.float64)
+        return Recording(rec.fs_hz, {**rec.channels, "position_error": exact}, rec.valid)
+
+    table_path.decode_recording = decode  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        table_path.decode_recording = real
+
+
+def measure(root: Path, profile: str, bitrate: int, exact: bool = False) -> dict[str, Any]:
     """One in-process run of ``root/profiles/<profile>.toml`` at ``bitrate``: bus use, motion
     and wall time, and the result document (only APIs that the commit before issue 16 has
-    too)."""
+    too); ``exact``: with :func:`exact_error`."""
     from canfftune.bus.network import network
     from canfftune.bus.simulated import simulated_bus
     from canfftune.config.profile import load_profile
@@ -143,7 +174,8 @@ def measure(root: Path, profile: str, bitrate: int) -> dict[str, Any]:
             wire = sim.session.world.wire
             wire.start_frames()
             ui = PhaseMarks(sim.clock.now)
-            with network(sim.config) as net:
+            patch = exact_error(sim.session.drives[0].axis) if exact else contextlib.nullcontext()
+            with patch, network(sim.config) as net:
                 drive = Drive(net, prof, clock=sim.clock)
                 opts = TuneOptions(out_dir=Path(tmp), clock=sim.clock)
                 res = Run(drive, opts, ui).execute()
@@ -161,9 +193,9 @@ def measure(root: Path, profile: str, bitrate: int) -> dict[str, Any]:
     }
 
 
-def measure_all(root: Path, profiles: list[str]) -> dict[str, dict[str, Any]]:
+def measure_all(root: Path, profiles: list[str], exact: bool = False) -> dict[str, dict[str, Any]]:
     """:func:`measure` of each profile at each rate."""
-    return {p: {str(r): measure(root, p, r) for r in RATES} for p in profiles}
+    return {p: {str(r): measure(root, p, r, exact) for r in RATES} for p in profiles}
 
 
 def cli_median(profile: str, runs: int) -> float:
@@ -233,6 +265,16 @@ def breakdown(title: str, phases: list[list[Any]]) -> None:
     print(f"{'total':48} {f:>7} {b:>10} {n / RATES[0]:>9.3f}s {n / RATES[1]:>7.3f}s")
 
 
+def differing(before: dict[str, dict[str, Any]], after: dict[str, dict[str, Any]]) -> None:
+    """The reported figures that differ between two measurements of the same profiles."""
+    for p in after:
+        for rate in (str(r) for r in RATES):
+            b, a = (reported(x[p][rate]["result"]) for x in (before, after))
+            pairs = zip(b, a, strict=True)
+            diff = [f"{x}  ->  {y}" for x, y in pairs if x != y]
+            print(f"{p:22} at {int(rate) // 1000} kbit/s: " + ("; ".join(diff) or "no difference"))
+
+
 def compare(before: dict[str, dict[str, Any]], after: dict[str, dict[str, Any]]) -> None:
     """Wire time before -> after, and the reported figures that differ (1 Mbit/s runs)."""
     print("\nbefore -> after")
@@ -270,6 +312,12 @@ def main() -> None:
         metavar="PROFILE",
         help="where that profile's bus use goes (none: no table)",
     )
+    ap.add_argument(
+        "--exact-error",
+        action="store_true",
+        help="also run this tree with the packed position error decoded as REAL32 would carry "
+        "it (same bus and timing): the reported figures the narrow format alone changes",
+    )
     ap.add_argument("--measure", metavar="ROOT", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.measure:  # the subprocess of --before: one JSON line
@@ -287,6 +335,9 @@ def main() -> None:
         breakdown(f"{args.breakdown} before ({args.before})", before[args.breakdown][lo]["phases"])
     if args.breakdown in after:
         breakdown(f"{args.breakdown} after (this tree)", after[args.breakdown][lo]["phases"])
+    if args.exact_error:
+        print("\nnarrow position error -> the error as REAL32 (same run and timing):")
+        differing(after, measure_all(ROOT, args.profiles, exact=True))
     for p, by_rate in after.items():
         print(f"\n{p} (1 Mbit/s) reports:")
         for line in reported(by_rate[str(RATES[1])]["result"]):
