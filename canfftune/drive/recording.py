@@ -23,11 +23,14 @@ class Recording:
     """What a motion path recorded, in drive units: one column per recorded channel name
     (positions in counts, velocity in the recorder's unit, currents in current counts),
     sampled at ``fs_hz`` [Hz]; ``valid`` (1/0 per sample, None: all valid) marks the samples a
-    motion path could not attribute or that a host glitch touched."""
+    motion path could not attribute or that a host glitch touched; ``start``: the sample of the
+    move's trajectory the recording begins at (a path that held the lead-in instead of playing
+    it, ``Move.hold_lead_in``)."""
 
     fs_hz: float
     channels: Mapping[str, FloatArray]
     valid: FloatArray | None = None
+    start: int = 0
 
 
 def decode_recording(layout: Layout, fs_hz: float, data: bytes) -> Recording:

@@ -76,6 +76,12 @@ class FeedforwardBasis:
                 f"{np.shape(self.applied)}"
             )
 
+    def after(self, start: int) -> FeedforwardBasis:
+        """The basis from sample ``start`` on (a recording that begins there)."""
+        if start == 0:
+            return self
+        return FeedforwardBasis(self.nominal[start:], self.applied[start:], self.fs_hz)
+
     def at(self, fs_hz: float, n: int) -> FeedforwardBasis:
         """The basis at ``n`` samples ``1/fs_hz`` [Hz] apart from the same start (linear
         interpolation, the sign columns signs again; itself if it is sampled so already): for a

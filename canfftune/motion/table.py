@@ -207,16 +207,17 @@ def trim(move: Move, rel: FloatArray, after_end: bool) -> Trim:
     return Trim(move.traj, start, stop)
 
 
-def complete(rec: Recording, move: Move, demand: FloatArray | None) -> Recording:
+def complete(rec: Recording, move: Move, demand: FloatArray | None, start: int = 0) -> Recording:
     """The recording with the channels of ``move`` the tool knows: the demand [counts], and
-    the position actual from it and the position error."""
+    the position actual from it and the position error; it begins at sample ``start`` of the
+    move (:class:`Trim`)."""
     cols = dict(rec.channels)
     if demand is not None:
         if "position_demand" in move.channels:
             cols.setdefault("position_demand", demand)
         if "position_actual" in move.channels and "position_error" in cols:
             cols.setdefault("position_actual", demand - cols["position_error"])
-    return Recording(rec.fs_hz, cols)
+    return Recording(rec.fs_hz, cols, rec.valid, start)
 
 
 def table_basis(
@@ -342,8 +343,9 @@ class TablePath:
             return None
         rec = decode_recording(layout, d.units.fs_hz, data)
         if d0 is None:
-            return complete(rec, move, None)
-        return complete(rec, move, d0 + np.concatenate([rel, np.full(cut.tail, rel[-1])]))
+            return complete(rec, move, None, cut.start)
+        demand = d0 + np.concatenate([rel, np.full(cut.tail, rel[-1])])
+        return complete(rec, move, demand, cut.start)
 
     def _hold(self, hold_s: float, label: str) -> None:
         """The leading standstill [s]: the drive holds its demand; the statusword is read every

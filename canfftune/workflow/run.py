@@ -392,7 +392,8 @@ class Run:
         kind = f"refined {trial}" if trial else "with FF" if with_ff else "no FF"
         channels = IDENT_CHANNELS if full else VALIDATION_CHANNELS
         move = Move(val_prog, channels, f"validation move ({kind})", True, guard=self.watch)
-        rec = self.path.play(dataclasses.replace(move, error_rad=error_rad), self.ui)
+        move = dataclasses.replace(move, error_rad=error_rad, hold_lead_in=not full)
+        rec = self.path.play(move, self.ui)
         if not with_ff:
             self.d.disable()  # the gains are written without torque
             self._save_trace("validation_before", rec, "validation without feedforward")

@@ -248,19 +248,20 @@ class Prover:
     def add(self, rec: Recording, params: Params, gains: dict[str, float | int]) -> Trial:
         """Assess one validation with feedforward (``rec``, drive units) and keep it."""
         err = rec.channels["position_demand"] - rec.channels["position_actual"]
-        self.basis = self.basis.at(rec.fs_hz, err.size)
+        self.basis = self.basis.at(rec.fs_hz, rec.start + err.size)
+        basis = self.basis.after(rec.start)  # a recording without its held lead-in
         e_rad = self.units.position_rad(err)
         corr = None
         rows = linear_rows(
             self.units.position_rad(rec.channels["position_actual"]),
-            self.basis.moving(),
-            max(1, int(round(GUARD_S * self.basis.fs_hz))),
+            basis.moving(),
+            max(1, int(round(GUARD_S * basis.fs_hz))),
         )
         ok = undisturbed(rec.valid, rec.fs_hz)
         if ok is not None:
             rows = rows & ok
         if self.loop.response.fs_hz == rec.fs_hz:
-            corr = correction(e_rad, self.basis, params, self.loop.response, rows)
+            corr = correction(e_rad, basis, params, self.loop.response, rows)
         peak, rms = tracking_of(rec)
         trial = Trial(params, dict(gains), peak, rms, self.predicted_peak_counts(params), corr)
         self.trials.append(trial)
