@@ -9,8 +9,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from canfftune.bus.network import network
+from canfftune.bus.simulated import simulated_bus
 from canfftune.config.objects import RecorderChannel
 from canfftune.config.profile import load_profile
+from canfftune.drive.drive import Drive
 from canfftune.drive.layout import (
     RANGE_MARGIN,
     REAL32,
@@ -19,9 +22,12 @@ from canfftune.drive.layout import (
     plan_layout,
 )
 from canfftune.errors import DriveError
-from canfftune.motion.path import Move
-from canfftune.motion.table import TAIL_KEEP, trim
+from canfftune.motion.path import Move, QuietReporter
+from canfftune.motion.table import TAIL_KEEP, TablePath, trim
+from canfftune.planning.program import Segment, build_program
+from canfftune.planning.scurve import MoveLimits
 from canfftune.planning.trajectory import Trajectory
+from tests.cli.guest_helpers import fast_profile
 
 PAPER = load_profile("profiles/paper-axis.toml")  # packed, int16/int24/int32/real32, 24 bits
 VALIDATION: tuple[RecorderChannel, ...] = ("position_error",)
@@ -90,3 +96,30 @@ def test_a_standstill_is_left_to_the_drive_where_the_recorder_records_on():
     cut = trim(move, zeros, after_end=True)
     assert (cut.start, cut.stop, cut.tail) == (0, 1 + TAIL_KEEP, 750 - 1 - TAIL_KEEP)
     assert trim(move, zeros, after_end=False).stop == 750  # else played whole
+
+
+class Steps(QuietReporter):
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+
+    def step(self, text: str) -> None:
+        self.lines.append(text)
+
+
+def test_a_move_whose_error_left_its_range_is_run_again_with_the_error_in_full(tmp_path):
+    profile = fast_profile(tmp_path)
+    prof = load_profile(profile)
+    traj = build_program(
+        [Segment(0.5, MoveLimits(20.0, 400.0, 2e4))], prof.scaling.fs_hz, 0.02, 0.02
+    )
+    with simulated_bus([(profile, None)]) as sim, network(sim.config) as net:
+        drive = Drive(net, prof, clock=sim.clock)
+        path, ui = TablePath(drive, clock=sim.clock), Steps()
+        move = Move(traj, ("position_demand", "position_actual"), "small move", True)
+        rec = path.play(dataclasses.replace(move, error_rad=1e-6), ui)  # 1.25 counts: clipped
+        drive.disable()
+    again = [s for s in ui.lines if "running it again" in s]
+    assert len(again) == 1 and "small move" in again[0]
+    err = rec.channels["position_demand"] - rec.channels["position_actual"]
+    assert np.max(np.abs(err)) > 10 * RANGE_MARGIN  # recorded in full the second time
+    assert rec.channels["position_error"].size == len(traj)
