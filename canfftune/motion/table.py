@@ -287,7 +287,8 @@ class TablePath:
 
     def play(self, move: Move, ui: Reporter) -> Recording:
         """Download (if needed), arm, enable, start, wait, upload; again with the error in full
-        where it left the range its expected peak sized (module docstring)."""
+        where it left the range its expected peak sized (module docstring; a run's moves go out
+        and back, so the second run starts where the first did)."""
         rec = self._play(move, ui)
         if rec is None:
             ui.step(
