@@ -172,7 +172,9 @@ def measure(root: Path, profile: str, bitrate: int, exact: bool = False) -> dict
         with simulated_bus([(path, None)], bitrate=bitrate) as sim:
             start = sim.bus_stats()
             wire = sim.session.world.wire
-            wire.start_frames()
+            logs = hasattr(wire, "start_frames")  # a simulated wire before 31e94d1 keeps none
+            if logs:
+                wire.start_frames()
             ui = PhaseMarks(sim.clock.now)
             patch = exact_error(sim.session.drives[0].axis) if exact else contextlib.nullcontext()
             with patch, network(sim.config) as net:
@@ -180,7 +182,7 @@ def measure(root: Path, profile: str, bitrate: int, exact: bool = False) -> dict
                 opts = TuneOptions(out_dir=Path(tmp), clock=sim.clock)
                 res = Run(drive, opts, ui).execute()
             stats = sim.bus_stats()
-            phases = book(wire.take_frames(), ui.marks)
+            phases = book(wire.take_frames(), ui.marks) if logs else []
         wall = time.perf_counter() - t0
     return {
         "frames": stats["frames"] - start["frames"],
@@ -256,6 +258,9 @@ def table(title: str, data: dict[str, dict[str, Any]]) -> None:
 def breakdown(title: str, phases: list[list[Any]]) -> None:
     """Where one run's bus use goes (:func:`book`), with its wire time at both rates."""
     print(f"\n{title}")
+    if not phases:
+        print("    (that tree's simulated wire keeps no frame log)")
+        return
     print(f"{'':48} {'frames':>7} {'payload B':>10} {'wire 500k':>10} {'wire 1M':>8}")
     for name, frames, payload, bits in phases:
         print(
