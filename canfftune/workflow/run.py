@@ -151,7 +151,7 @@ class Run:
         prep = self._probe()
         ident_prog, val_prog = prep.ident_prog, prep.val_prog
         self.watch = Guard(prep.limits.current_a, prep.limits.following_error_rad)
-        rec = self._excite(ident_prog, prep)
+        rec = self._excite(ident_prog, prep.limits.current_a)
         self._capture(rec)
         out, target, prover = self._identify(rec, ident_prog, val_prog)
         expected_rad = check_validation_error(prover, prep, self.profile)
@@ -252,12 +252,12 @@ class Run:
         plan, save = (self.opts.settle_s, self.opts.repeat), self._save_trace
         return prepare_motion(self.d, self.path, self.settings, self.ui, save, plan)
 
-    def _excite(self, program: Trajectory, prep: Prepared) -> Recording:
+    def _excite(self, program: Trajectory, current_limit_a: float) -> Recording:
         self._step(Step.EXCITE, "running the test program")
         move = Move(program, IDENT_CHANNELS, "test program", needed=FIT_CHANNELS, guard=self.watch)
         rec = self.path.play(move, self.ui)
         self.d.disable()  # no torque while the tool computes
-        return mark_clipped(rec, prep.limits.current_a, self.d.units)
+        return mark_clipped(rec, current_limit_a, self.d.units)
 
     def _capture(self, rec: Recording) -> None:
         self._step(Step.CAPTURE, "saving the trace")
