@@ -17,6 +17,7 @@ feedforward, which need no settling time.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -114,9 +115,12 @@ def settling(rec: Recording) -> Settling:
 
 
 def move_part(rec: Recording, n: int) -> Recording:
-    """The first ``n`` samples of ``rec``: the validation move without the standstill
-    :func:`with_settle` appended (module docstring)."""
+    """``rec`` up to the ``n``-th sample of the move it recorded (its recording may begin at
+    ``rec.start``): the validation move without the standstill :func:`with_settle` appended
+    (module docstring)."""
+    n -= rec.start
     if n >= min((c.size for c in rec.channels.values()), default=0):
         return rec
     valid = None if rec.valid is None else rec.valid[:n]
-    return Recording(rec.fs_hz, {k: v[:n] for k, v in rec.channels.items()}, valid)
+    cut = {k: v[:n] for k, v in rec.channels.items()}
+    return dataclasses.replace(rec, channels=cut, valid=valid)

@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -239,22 +239,29 @@ class Prover:
         peak = float(np.max(np.abs(e[start:]))) if e.size > start else 0.0
         return (peak + self.loop.floor_peak_rad) * self.units.counts_per_rad
 
+    def reach_rad(self, params: Sequence[float]) -> float:
+        """The peak error [rad] a trial of ``params`` (J, B, Mf, Ma) may reach and still pass
+        the proof (:meth:`verdict`): the predicted peak over :data:`MIN_SHARE`."""
+        peak = self.predicted_peak_counts(cast(Params, tuple(params)))
+        return peak / MIN_SHARE / self.units.counts_per_rad
+
     def add(self, rec: Recording, params: Params, gains: dict[str, float | int]) -> Trial:
         """Assess one validation with feedforward (``rec``, drive units) and keep it."""
         err = rec.channels["position_demand"] - rec.channels["position_actual"]
-        self.basis = self.basis.at(rec.fs_hz, err.size)
+        self.basis = self.basis.at(rec.fs_hz, rec.start + err.size)
+        basis = self.basis.after(rec.start)  # a recording without its held lead-in
         e_rad = self.units.position_rad(err)
         corr = None
         rows = linear_rows(
             self.units.position_rad(rec.channels["position_actual"]),
-            self.basis.moving(),
-            max(1, int(round(GUARD_S * self.basis.fs_hz))),
+            basis.moving(),
+            max(1, int(round(GUARD_S * basis.fs_hz))),
         )
         ok = undisturbed(rec.valid, rec.fs_hz)
         if ok is not None:
             rows = rows & ok
         if self.loop.response.fs_hz == rec.fs_hz:
-            corr = correction(e_rad, self.basis, params, self.loop.response, rows)
+            corr = correction(e_rad, basis, params, self.loop.response, rows)
         peak, rms = tracking_of(rec)
         trial = Trial(params, dict(gains), peak, rms, self.predicted_peak_counts(params), corr)
         self.trials.append(trial)
