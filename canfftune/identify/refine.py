@@ -250,15 +250,18 @@ def _solve(
     y: FloatArray, x: FloatArray, rows: NDArray[np.bool_], block: int
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Least squares (QR on scaled columns) over ``rows``: solution, batch-means standard
-    errors and residual."""
+    errors and residual. A column that is zero on every row (a restart whose response starts
+    past the last row kept) is left out: its coefficient is 0, its error NaN."""
     scale = np.sqrt(np.mean(x[rows] ** 2, axis=0))
-    scale = np.where(scale > 0, scale, 1.0)
-    xs = x[rows] / scale
+    live = scale > 0
+    xs = x[rows][:, live] / scale[live]
     q, r = linalg.qr(xs, mode="economic")
-    theta = linalg.solve_triangular(r, q.T @ y[rows]) / scale
+    theta, se = np.zeros(x.shape[1]), np.full(x.shape[1], math.nan)
+    theta[live] = linalg.solve_triangular(r, q.T @ y[rows]) / scale[live]
     resid = y[rows] - x[rows] @ theta
     r_inv = linalg.solve_triangular(r, np.eye(r.shape[0]))
-    return theta, _batch_stderr(xs, resid, r_inv, block) / scale, resid
+    se[live] = _batch_stderr(xs, resid, r_inv, block) / scale[live]
+    return theta, se, resid
 
 
 def correction(

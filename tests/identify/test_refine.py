@@ -177,3 +177,15 @@ def test_a_basis_resamples_to_a_recording_at_another_rate():
     np.testing.assert_allclose(half.nominal[:, :2], BASIS.nominal[::2, :2], atol=1e-9)
     assert set(np.unique(half.nominal[:, 2])) <= {-1.0, 0.0, 1.0}
     assert BASIS.at(FS, BASIS.nominal.shape[0]) is BASIS
+
+
+def test_a_run_of_rows_too_short_to_keep_does_not_make_the_system_singular(response):
+    # a glitch leaves one sample in motion at the very end: its restart column is zero on
+    # every row the prewhitening keeps (it was "singular matrix ... at diagonal 41")
+    start = np.array((0.9, 1, 1, 1)) * TRUE
+    e, x, _ = _run(start)
+    rows = _rows(x)
+    rows[-3:] = (False, False, True)
+    c = correction(e, BASIS, tuple(start), response, rows)
+    assert c.significant()
+    np.testing.assert_allclose((start + np.array(c.step()))[:2], TRUE[:2], rtol=5e-4)
