@@ -210,10 +210,15 @@ def test_a_hub_clients_periodic_frame_is_timed_by_the_world() -> None:
             starts = [t for t, _, m in world.wire.take_frames() if m.arbitration_id == 0x80]
         assert len(starts) >= n
         assert np.diff(starts) == pytest.approx(period_s, abs=1e-9)  # the world's deadlines
-        assert np.diff(echoes) == pytest.approx(period_s, abs=5e-6)  # (offset read per frame)
+        # the echoes carry the wire's spacing (receive times would scatter by far more); a
+        # wall-clock step between two of them (NTP: time.time() moved 0.5 ms against
+        # time.monotonic() once in CI) moves one interval, so one may differ
+        exact = np.abs(np.diff(echoes) - period_s) <= 5e-6
+        assert exact.sum() >= len(echoes) - 2, np.diff(echoes)
         assert abs(echoes[0] - time.time()) < 5.0  # on time.time(), not time.monotonic()
+        step = (echoes[-1] - echoes[0]) - (len(echoes) - 1) * period_s  # a wall-clock step
         assert client.recv(5 * period_s) is None and last == pytest.approx(
-            echoes[0] + (len(starts) - 1) * period_s, abs=5e-6
+            echoes[0] + step + (len(starts) - 1) * period_s, abs=5e-6
         )
     finally:
         client.shutdown()
