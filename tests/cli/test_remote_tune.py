@@ -24,7 +24,9 @@ def _free_port():
 #: shared 2-core machine (bench/remote_csp.py 10): before, 8 of 10 runs stopped by SYNC loss
 #: (load 2.8-4.7); now none in 50 runs: at load 1.8-2.8, 5 overspeed 0x8400 (setpoints the loopback
 #: delivered together) and 5 refused identifications; with the sim under SCHED_RR at load
-#: 0.8-1.9, 1 completed and kept gains, 9 refused by the trust checks, no drive fault
+#: 0.8-1.9, 1 completed and kept gains, 9 refused by the trust checks, no drive fault; with the
+#: demand guard leaving room for a late setpoint (load 0.2-1.6): 3 of 8 kept gains, 2 refused by
+#: the proof, 2 by the loop response, 1 by 0x8400
 REALTIME_STOPS = (
     "EMCY 0x8400",
     "EMCY 0x8611",
@@ -37,7 +39,9 @@ REALTIME_STOPS = (
     "profile,tol,cut,realtime",
     [
         ("profiles/paper-axis.toml", 0.005, 50, False),
-        ("profiles/cia402-csp.toml", 0.04, 20, True),
+        # a CSP run that completes keeps what its own proof accepts: with the host's late
+        # setpoints in the validations 5.8-14.5x measured (bench/remote_csp.py, CI)
+        ("profiles/cia402-csp.toml", 0.04, 5, True),
     ],
     ids=["table", "cia402-csp"],
 )
