@@ -99,7 +99,7 @@ class Rollback:
         except BaseException:  # noqa: BLE001 - keep going: the next action may still work
             st = None
         if st in (None, Cia402State.OPERATION_ENABLED):
-            _attempt(d.quick_stop)
+            _attempt(d.stop_quickly)  # the drive brakes the axis before it is disabled
         _attempt(self.stop)
         stop = self._abandoned("disable")
         if stop is not None:
