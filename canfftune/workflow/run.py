@@ -153,12 +153,13 @@ class Run:
         before = self._validate(settled_prog, False, full=prover is None, error_rad=expected_rad)
         if prover is None:  # the loop's response from this clean run without feedforward
             out, prover = self._prover(before, settled_prog, val_prog, out)
-        after, target, proof = self._prove(prover, val_prog, out, target, before)
+        before_move = tracking_of(move_part(before, len(val_prog)))  # without the settle tail
+        after, target, proof = self._prove(prover, val_prog, out, target, before_move[0])
         self.ui.step("disabling the drive")
         final = disabled_text(self.d.disable())
         self._release()
         self._save_trace("validation_after", after, "validation with feedforward")
-        tracking = self._compare(move_part(before, len(val_prog)), after, proof)
+        tracking = self._compare(before_move, after, proof)
         self._restore_settings()
         stored = self._store()
         return TuneResult(
@@ -338,10 +339,10 @@ class Run:
         val_prog: Trajectory,
         out: Outcome,
         target: dict[str, float | int],
-        before: Recording,
+        peak_before_counts: float,
     ) -> tuple[Recording, dict[str, float | int], Proof]:
         """Write, validate, refine while it pays (:class:`.validation.Prover`); the best
-        trial's gains stay written."""
+        trial's gains stay written; judged against the peak error without feedforward."""
         params = tuple(e.value for e in out.ident.estimates)
         recs: list[Recording] = []
         while True:
@@ -368,8 +369,7 @@ class Run:
             self.d.disable()
             target = prover.trials[k].gains
             self._write(target)
-        verdict = prover.verdict(tracking_of(move_part(before, len(val_prog)))[0])
-        return recs[k], dict(target), verdict
+        return recs[k], dict(target), prover.verdict(peak_before_counts)
 
     def _validate(
         self,
@@ -409,8 +409,10 @@ class Run:
                     "did not take the gain"
                 )
 
-    def _compare(self, before: Recording, after: Recording, proof: Proof) -> Tracking:
-        pb, rb = tracking_of(before)
+    def _compare(self, before: tuple[float, float], after: Recording, proof: Proof) -> Tracking:
+        """The tracking without (peak, RMS [counts]) and with feedforward; the refusal if the
+        proof failed."""
+        pb, rb = before
         pa, ra = tracking_of(after)
         if not proof.passed:
             raise refusal(proof)

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..drive.recording import Recording
 from ..identify.loop import LoopResponse
+from ..identify.signals import FloatArray
 from ..planning.trajectory import Trajectory, concatenate, hold
 
 #: settled: the following error within this share of the move's peak (a 5 % settling band)
@@ -56,11 +57,16 @@ def settle_time_s(response: LoopResponse | None) -> float:
     return min(tau * math.log(1.0 / SETTLE_SHARE) + SETTLE_HOLD_S, SETTLE_MAX_S)
 
 
+def _stopped_at(demand: FloatArray) -> int:
+    """The sample from which ``demand`` no longer changes (0 if it never does)."""
+    moving = np.flatnonzero(np.diff(demand) != 0)
+    return int(moving[-1]) + 1 if moving.size else 0
+
+
 def with_settle(traj: Trajectory, settle_s: float) -> Trajectory:
     """``traj`` with a standstill at its end so that it ends ``settle_s`` [s] after the
     demand last moved (nothing is added where its own standstill is that long)."""
-    moving = np.flatnonzero(np.diff(traj.position_rad) != 0)
-    last = int(moving[-1]) + 1 if moving.size else 0
+    last = _stopped_at(traj.position_rad)
     extra = settle_s - (len(traj) - 1 - last) / traj.fs_hz
     if extra <= 0.5 / traj.fs_hz:
         return traj
@@ -100,16 +106,15 @@ def settling(rec: Recording) -> Settling:
     """Measure how ``rec`` (position demand and actual [counts]) settled after its demand
     stopped (:class:`Settling`)."""
     demand = np.asarray(rec.channels["position_demand"], dtype=np.float64)
-    e = demand - np.asarray(rec.channels["position_actual"], dtype=np.float64)
-    moving = np.flatnonzero(np.diff(demand) != 0)
-    stop = int(moving[-1]) + 1 if moving.size else 0
+    actual = np.asarray(rec.channels["position_actual"], dtype=np.float64)
+    e = demand - actual
+    stop = _stopped_at(demand)
     band = SETTLE_SHARE * float(np.max(np.abs(e), initial=0.0))
     outside = np.flatnonzero(np.abs(e[stop:]) > band)
     tail, fs = e.size - stop, rec.fs_hz
     entered = int(outside[-1]) + 1 if outside.size else 0  # samples after the stop
     settled = entered / fs if (tail - 1 - entered) / fs >= SETTLE_HOLD_S else None
     k = max(e.size - 1 - max(int(round(0.01 * fs)), 1), 0)  # speed over the last 10 ms
-    actual = np.asarray(rec.channels["position_actual"], dtype=np.float64)
     speed = abs(float(actual[-1] - actual[k])) * fs / max(e.size - 1 - k, 1)
     return Settling(band, settled, float(e[-1]) if e.size else 0.0, speed, (tail - 1) / fs)
 
