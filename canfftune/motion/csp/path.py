@@ -335,9 +335,10 @@ class CspPath:
         except BaseException as err:
             # the drive holds the last target it latched; disabled while the SYNC still flows,
             # after a quick stop where a limit was crossed (the drive brakes on its ramp)
-            with contextlib.suppress(CanfftuneError):
-                if isinstance(err, SafetyLimitError):
+            if isinstance(err, SafetyLimitError):
+                with contextlib.suppress(CanfftuneError):  # a failed quick stop still disables
                     d.stop_quickly()
+            with contextlib.suppress(CanfftuneError):
                 d.disable()
             log.stop_sync()
             raise
