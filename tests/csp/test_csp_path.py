@@ -168,10 +168,11 @@ def test_torque_offsets_are_streamed_from_the_upstream_gains():
         assert path.rated_torque_nm == pytest.approx(5.0)
 
 
-def test_a_crossed_live_limit_quick_stops_the_axis_before_disabling():
+@pytest.mark.parametrize("timing", ["ideal", "measured"])  # measured: the host's late wake-ups
+def test_a_crossed_live_limit_quick_stops_the_axis_before_disabling(timing):
     from canfftune.motion.path import Guard
 
-    with bench(profile(STANDARD_PROFILE)) as b:
+    with bench(profile(STANDARD_PROFILE), timing=timing, seed=3) as b:
         path = CspPath(b.drive, clock=b.clock)
         path.preflight(None, Quiet())
         guard = Guard(following_error_rad=0.2)  # the paper axis trails by ~1 rad without FF
