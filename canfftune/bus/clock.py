@@ -10,6 +10,7 @@ simulated drive can answer, or time out, in its own time.
 
 from __future__ import annotations
 
+import collections
 import queue
 import time
 from typing import Any, Protocol
@@ -71,30 +72,62 @@ class ClockQueue(queue.Queue[Any]):
     """A queue whose timed ``get`` waits on a :class:`Clock` (canopen's SDO answers arrive in
     one): on a real clock an ordinary blocking wait; on a virtual clock the frames already
     delivered are taken first, then the clock is advanced in :data:`VIRTUAL_STEP_S` steps until
-    an item arrives or ``timeout`` [s] of the clock's time has passed."""
+    an item arrives or ``timeout`` [s] of the clock's time has passed.
+
+    On a virtual clock the items sit in a deque without the queue's lock (appending and popping
+    are atomic): the main thread polls it all the time, and a Ctrl-C raised between taking
+    the queue's lock and entering its ``with`` block left that lock held, so that the
+    rollback's first SDO exchange waited for it forever. On a real clock the lock stays (a
+    blocking wait needs it); :meth:`jammed` tells whether an interrupt left it held."""
 
     def __init__(self, clock: Clock) -> None:
         super().__init__()
         self.clock = clock
+        self._virtual = is_virtual(clock)
+        self._items: collections.deque[Any] = collections.deque()
+
+    def put(self, item: Any, block: bool = True, timeout: float | None = None) -> None:
+        """Add ``item`` (a delivered answer)."""
+        if self._virtual:
+            self._items.append(item)
+        else:
+            super().put(item, block, timeout)
+
+    def empty(self) -> bool:
+        """Whether no item waits."""
+        return not self._items if self._virtual else super().empty()
+
+    def qsize(self) -> int:
+        """How many items wait."""
+        return len(self._items) if self._virtual else super().qsize()
+
+    def jammed(self) -> bool:
+        """Whether the queue's lock is held: by an interrupted put or get (no other thread
+        holds it for longer than a few instructions)."""
+        return not self._virtual and self.mutex.locked()
+
+    def _take(self) -> Any:
+        try:
+            return self._items.popleft()
+        except IndexError:
+            raise queue.Empty from None
 
     def get(self, block: bool = True, timeout: float | None = None) -> Any:
         """An item; ``queue.Empty`` once ``timeout`` [s of the clock] passed without one."""
         clock = self.clock
-        if not block or not is_virtual(clock):
+        if not self._virtual:
             return super().get(block, timeout)
+        if not block:
+            return self._take()
         drain = getattr(clock, "drain", None)
         deadline = clock.now() + (60.0 if timeout is None else timeout)
         while True:
-            try:
-                return super().get_nowait()
-            except queue.Empty:
-                pass
+            if self._items:
+                return self._take()
             if drain is not None:
                 drain()
-                try:
-                    return super().get_nowait()
-                except queue.Empty:
-                    pass
+                if self._items:
+                    return self._take()
             now = clock.now()
             if now >= deadline:
                 raise queue.Empty

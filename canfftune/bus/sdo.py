@@ -117,6 +117,15 @@ class SdoClient:
         # the clock: a simulated drive answers, or times out, in its own time
         node.sdo.responses = ClockQueue(clock)
 
+    def unjam(self) -> None:
+        """A fresh answer queue on the clock where the old one is not ours (canopen replaces a
+        queue that holds stale answers) or an interrupt left its lock held
+        (:meth:`~canfftune.bus.clock.ClockQueue.jammed`): every later exchange would wait for
+        that lock forever."""
+        q = self.node.sdo.responses
+        if not isinstance(q, ClockQueue) or q.jammed():
+            self.node.sdo.responses = ClockQueue(self.clock)
+
     # --- the policy --------------------------------------------------------------------------
     def run(
         self,

@@ -87,6 +87,12 @@ class DriveNode:
         """Go on talking to a node that reset (the rollback does, to make it safe)."""
         self._boot_ups_accepted = self._boot_ups
 
+    def unjam(self) -> None:
+        """Talk to the node again after an interrupt (the rollback does first): a fresh SDO
+        answer queue where the interrupt left the old one's lock held
+        (:meth:`~canfftune.bus.sdo.SdoClient.unjam`)."""
+        self.sdo.unjam()
+
     def _check_reset(self) -> None:
         if self.was_reset:
             raise DriveError(

@@ -93,6 +93,7 @@ class Rollback:
     def run(self) -> Left:
         """Make the drive safe (module docstring); what it was left in."""
         d = self.drive
+        d.unjam()  # an interrupt may have left the SDO answer queue's lock held
         d.accept_reset()  # a node that reset is made safe like any other
         try:
             st: Cia402State | None = d.state()
