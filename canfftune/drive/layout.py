@@ -21,9 +21,13 @@ channel's range and the resolution it needs:
   resolution its own error needs (the errors without and with feedforward differ by four
   decades): int24 on the shipped profiles. int16 would resolve the range to 1 part in 2^15
   only: the peak with feedforward is printed to 4 digits of a value its range exceeds several
-  times. The test program's error stays REAL32: the fit differentiates the position rebuilt
-  from it, and at int24 (2^-10 count) the fit's rms changed in its 4th digit on the noiseless
-  shipped profiles (bench/tune_e2e.py --exact-error);
+  times. A move whose error is used only for its peak in whole counts, its RMS and its
+  settling band (the validation without feedforward, thousands of counts) states the
+  resolution it needs in counts instead (``error_lsb_counts``, 1/4 count): int16 with 2
+  fraction bits on the shipped profiles. The test program's error stays REAL32: the fit
+  differentiates the position rebuilt from it, and at int24 (2^-10 count) the fit's rms
+  changed in its 4th digit on the noiseless shipped profiles (bench/tune_e2e.py
+  --exact-error);
 - positions, and the error without such a peak: REAL32 (its resolution is relative to its
   size).
 
@@ -192,11 +196,15 @@ def channel_range(
 
 
 def integer_format(
-    range_: float, kinds: Sequence[ChannelKind], max_fraction_bits: int
+    range_: float,
+    kinds: Sequence[ChannelKind],
+    max_fraction_bits: int,
+    lsb: float | None = None,
 ) -> ChannelFormat | None:
     """The narrowest integer format of ``kinds`` that holds ±``range_`` with a resolution of
-    2^-22 of it or finer (module docstring); None if none does."""
-    need = range_ * 2.0**-RESOLUTION_BITS
+    2^-22 of it or finer, or of ``lsb`` (the channel's unit) where that is coarser (module
+    docstring); None if none does."""
+    need = max(range_ * 2.0**-RESOLUTION_BITS, lsb or 0.0)
     for kind in sorted((k for k in kinds if k != "real32"), key=lambda k: SIZES[k]):
         f = min(max_fraction_bits, 8 * SIZES[kind] - 1 - math.ceil(math.log2(range_)))
         if f >= 0 and 2.0**-f <= need:
@@ -209,10 +217,12 @@ def plan_layout(
     channels: Sequence[RecorderChannel],
     current_a: float | None = None,
     error_counts: float | None = None,
+    error_lsb_counts: float | None = None,
 ) -> Layout:
     """The layout of a recording of ``channels`` (module docstring), in bit order; currents up
     to ``current_a`` [A] (None: the profile's limit), the position error up to
-    ``error_counts`` [counts] (None: not known)."""
+    ``error_counts`` [counts] (None: not known) at a resolution of ``error_lsb_counts``
+    [counts] where that is coarser than 2^-22 of its range (None: relative)."""
     rec = profile.recorder
     order = tuple(sorted(channels, key=lambda c: rec.bits[c]))
     if rec.packing == "fixed":
@@ -221,6 +231,7 @@ def plan_layout(
     formats = []
     for c in order:
         r = channel_range(profile, c, current_a, error_counts)
-        f = None if r is None else integer_format(r, tuple(rec.formats), rec.max_fraction_bits)
+        lsb = error_lsb_counts if c == "position_error" else None
+        f = None if r is None else integer_format(r, tuple(rec.formats), rec.max_fraction_bits, lsb)
         formats.append(REAL32 if f is None else f)
     return Layout(order, tuple(formats))

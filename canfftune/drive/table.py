@@ -144,11 +144,13 @@ class ProgramTable:
         samples: int,
         after_end: bool = False,
         error_counts: float | None = None,
+        error_lsb_counts: float | None = None,
     ) -> None:
         """Arm the recorder for ``samples`` samples of ``channels``, triggered by the start
         (``after_end``: recording also after the program ends, with the profile's
         ``full_length_trigger``); a packed recorder sizes the position error by its expected
-        peak ``error_counts`` [counts] (None: not known; :mod:`.layout`)."""
+        peak ``error_counts`` [counts] (None: not known) at ``error_lsb_counts`` [counts]
+        where that is coarse enough (None: relative; :mod:`.layout`)."""
         top = self.d.profile.recorder.max_samples
         if samples > top:
             raise SafetyLimitError(
@@ -158,7 +160,9 @@ class ProgramTable:
         self._armed_samples = None
         d = self.d
         d.write("recorder_control", 0)
-        self._layout = plan_layout(d.profile, channels, d.current_clamp_a, error_counts)
+        self._layout = plan_layout(
+            d.profile, channels, d.current_clamp_a, error_counts, error_lsb_counts
+        )
         self._write_formats(self._layout)
         d.write("recorder_channels", d.channel_mask(tuple(channels)))
         d.write("recorder_length", samples)

@@ -79,7 +79,9 @@ class Move:
     ``guard``: the live limits (:class:`Guard`). ``error_rad``: the peak |following error|
     [rad] the move is expected to reach (a prediction or a bound; None: not known); a path may
     record the error in a format sized by it, and records the move again in full where the
-    error left that format."""
+    error left that format. ``error_lsb_rad``: the resolution [rad] the workflow needs the
+    error at where it uses only its peak, RMS and settling (None: relative to its range, as a
+    fit needs); a path may record it that coarsely."""
 
     traj: Trajectory
     channels: tuple[RecorderChannel, ...]
@@ -89,6 +91,7 @@ class Move:
     hold_lead_in: bool = False
     guard: Guard = Guard()
     error_rad: float | None = None
+    error_lsb_rad: float | None = None
 
 
 class MotionPath(Protocol):

@@ -311,8 +311,10 @@ class TablePath:
         n = traj.position_rad.size + cut.tail
         self._download(traj, label, ui)
         channels = recorded_channels(d, move)
-        peak = None if move.error_rad is None else move.error_rad * d.units.counts_per_rad
-        table.arm_recorder(channels, n, cut.tail > 0, peak)
+        per = d.units.counts_per_rad
+        peak = None if move.error_rad is None else move.error_rad * per
+        lsb = None if move.error_lsb_rad is None else move.error_lsb_rad * per
+        table.arm_recorder(channels, n, cut.tail > 0, peak, lsb)
         table.set_table_mode()
         if move.fresh:
             d.disable()

@@ -123,3 +123,20 @@ def test_a_move_whose_error_left_its_range_is_run_again_with_the_error_in_full(t
     err = rec.channels["position_demand"] - rec.channels["position_actual"]
     assert np.max(np.abs(err)) > 10 * RANGE_MARGIN  # recorded in full the second time
     assert rec.channels["position_error"].size == len(traj)
+
+
+@pytest.mark.parametrize(
+    ("peak_counts", "fmt"),
+    [
+        (3000.0, ChannelFormat("int16", 3)),  # ±3750 counts: int16, LSB 1/8 count
+        (6000.0, ChannelFormat("int16", 2)),  # ±7500: LSB 1/4 count, as coarse as allowed
+        (12000.0, ChannelFormat("int24", 9)),  # int16 would be 1/2 count: int24 instead
+        (0.5, ChannelFormat("int16", 14)),  # a small error still fits int16, finer than asked
+    ],
+)
+def test_an_error_needed_to_a_quarter_count_takes_the_narrowest_format_that_resolves_it(
+    peak_counts, fmt
+):
+    layout = plan_layout(PAPER, VALIDATION, error_counts=peak_counts, error_lsb_counts=0.25)
+    assert layout.formats == (fmt,)
+    assert error_format(peak_counts).kind == "int24"  # relative to its range: as before
