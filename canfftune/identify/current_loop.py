@@ -13,11 +13,16 @@ residual of a loop that regulates a noisy measurement is not white.
 
 The feedforward lead that cancels the loop's lag is ``tau + d/Fs + 1/(2*Fs)``: the command is
 held for a whole cycle, so on average it acts half a cycle late on top of the loop itself.
+
+A loop identified from one recording (the probe move's) serves another that leaves the command
+out when it is :func:`precise` enough for that lead; the other recording's trace then states
+it in its metadata (:func:`loop_metadata`, :func:`loop_from_metadata`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal
 
@@ -29,19 +34,25 @@ from .fit import Z95
 from .signals import FloatArray
 
 MAX_DEAD_CYCLES = 4
+#: a loop identified to within this many loop cycles (half-width of tau's 95 % interval) is
+#: precise enough for the feedforward lead: 0.02 cycle is 8 us at 2500 Hz
+PRECISE_LEAD_CYCLES = 0.02
+#: the trace metadata that state a current loop identified elsewhere
+_META = ("tau_s", "tau_stderr_s", "dead_cycles", "rms_a", "source")
 
 
 @dataclass(frozen=True)
 class CurrentLoop:
     """The identified current loop: time constant [s] with its standard error, dead time
-    [cycles], and the residual RMS [A]. ``source`` is "identified" or "profile"."""
+    [cycles], and the residual RMS [A]. ``source`` is "identified" (from the recording it
+    serves), "probe" (from the probe move's) or "profile"."""
 
     tau_s: float
     tau_stderr_s: float
     dead_cycles: int
     rms_a: float
     fs_hz: float
-    source: Literal["identified", "profile"]
+    source: Literal["identified", "profile", "probe"]
 
     @property
     def tau_ci95_s(self) -> tuple[float, float]:
@@ -150,6 +161,38 @@ def _tau_stderr(
         omega = float(g @ g)
     jtj = float(sens @ sens)
     return resid, math.sqrt(omega) / jtj if jtj > 0 else math.inf
+
+
+def precise(loop: CurrentLoop) -> bool:
+    """Whether ``loop`` was identified to within :data:`PRECISE_LEAD_CYCLES`."""
+    half = Z95 * loop.tau_stderr_s * loop.fs_hz
+    return loop.source != "profile" and math.isfinite(half) and half <= PRECISE_LEAD_CYCLES
+
+
+def loop_metadata(loop: CurrentLoop) -> dict[str, str]:
+    """``loop`` as trace metadata (``current_loop_tau_s`` [s], ``current_loop_tau_stderr_s``
+    [s], ``current_loop_dead_cycles``, ``current_loop_rms_a`` [A], ``current_loop_source``)."""
+    return {f"current_loop_{k}": str(getattr(loop, k)) for k in _META}
+
+
+def loop_from_metadata(meta: Mapping[str, str], fs_hz: float) -> CurrentLoop | None:
+    """The current loop a trace's metadata state (:func:`loop_metadata`) at the loop rate
+    ``fs_hz`` [Hz]; None if they state none. IdentificationError if they state it wrongly."""
+    if "current_loop_tau_s" not in meta:
+        return None
+    try:
+        tau, se, dead, rms = (float(meta[f"current_loop_{k}"]) for k in _META[:4])
+        source = meta["current_loop_source"]
+    except (KeyError, ValueError) as err:
+        raise IdentificationError(
+            f"the trace's current_loop_* metadata are incomplete or not numbers ({err})"
+        ) from err
+    if not (tau >= 0.0 and dead == int(dead) and source in ("identified", "probe")):
+        raise IdentificationError(
+            f"the trace's current loop (tau {tau!r} s, dead time {dead!r} cycles, source "
+            f"{source!r}) is not one the tool identifies"
+        )
+    return CurrentLoop(tau, se, int(dead), rms, float(fs_hz), "probe")
 
 
 def ripple_offset_s(loop: CurrentLoop) -> float:

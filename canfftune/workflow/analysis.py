@@ -15,7 +15,12 @@ from numpy.typing import NDArray
 from ..config.profile import Limits, Profile
 from ..drive.units import DriveUnits, Gains
 from ..errors import IdentificationError
-from ..identify.current_loop import CurrentLoop, from_profile, identify_current_loop
+from ..identify.current_loop import (
+    CurrentLoop,
+    from_profile,
+    identify_current_loop,
+    loop_from_metadata,
+)
 from ..identify.fit import (
     FitData,
     FitSettings,
@@ -26,6 +31,7 @@ from ..identify.gains import feedforward_gains
 from ..identify.settings import CurrentChoice
 from ..identify.signals import FloatArray, bridge_invalid
 from ..identify.trust import (
+    MIN_CAPTURE_PER_CUTOFF,
     Check,
     acceleration_check,
     capture_checks,
@@ -91,6 +97,21 @@ def fit_settings(
     )
 
 
+def capture_settings(profile: Profile, capture_hz: float) -> tuple[FitSettings, str | None]:
+    """The profile's identification settings for a capture at ``capture_hz`` [Hz]: the filter
+    cutoff lowered to what that rate supports (``MIN_CAPTURE_PER_CUTOFF``), with the line that
+    says so (None: the profile's cutoff holds)."""
+    settings = fit_settings(profile)
+    top = capture_hz / MIN_CAPTURE_PER_CUTOFF
+    if settings.cutoff_hz <= top:
+        return settings, None
+    note = (
+        f"filter cutoff {top:.4g} Hz instead of {settings.cutoff_hz:.4g} Hz: the capture runs "
+        f"at {capture_hz:.4g} Hz"
+    )
+    return dataclasses.replace(settings, cutoff_hz=top), note
+
+
 def _peak(x: Any) -> float:
     a = np.asarray(x, dtype=np.float64)
     return float(np.max(np.abs(a))) if a.size else 0.0
@@ -125,8 +146,10 @@ def check_plausible(trace: Trace, limits: Limits | None = None) -> None:
 
 
 def current_loop_of(trace: Trace, fs_hz: float, tau_fallback_s: float) -> CurrentLoop:
-    """The current loop identified from the trace's command and measured current, or the
-    profile's time constant when the trace lacks one of them (or they do not identify it)."""
+    """The current loop identified from the trace's command and measured current; where the
+    trace lacks one of them (or they do not identify it), the one its metadata state (the
+    probe move's: :func:`~canfftune.identify.current_loop.loop_from_metadata`), else the
+    profile's time constant."""
     cmd, meas = trace.get("current_cmd_a"), trace.get("current_a")
     if cmd is not None and meas is not None:
         valid = _valid(trace)
@@ -135,7 +158,8 @@ def current_loop_of(trace: Trace, fs_hz: float, tau_fallback_s: float) -> Curren
             return identify_current_loop(cmd, meas, fs_hz)
         except IdentificationError:
             pass
-    return from_profile(tau_fallback_s, fs_hz)
+    stated = loop_from_metadata(trace.metadata, fs_hz)
+    return stated if stated is not None else from_profile(tau_fallback_s, fs_hz)
 
 
 def trace_velocity(trace: Trace) -> tuple[FloatArray, str]:

@@ -5,11 +5,12 @@ upload of ``recorder_data`` (:func:`canfftune.bus.replay.sdo_transfers` reassemb
 its CRC), and the channel mask the tool wrote to ``recorder_channels`` before it says what the
 columns are; on a packed recorder the format codes it wrote to the channels' format objects say
 how each column is stored (:func:`canfftune.drive.layout.logged_layout`). The identification
-recording is the first upload with both currents and the velocity (a run before the
-identification left the velocity out), else the first with both currents (the holding current
-and the probe record the measured current only: :mod:`.limits`, :mod:`.probe`); it is
-identified with the run's settings from the same bytes. Where the run rebuilt the position
-actual from the table it sent and the drive's position error, the position is rebuilt here
+recording is the test program's: the second with the measured current and a position (the
+probe's is the first; the holding current records no position: :mod:`.limits`,
+:mod:`.probe`), identified with the run's settings from the same bytes, and with the current
+loop from the probe's bytes where the run took it from there (:mod:`.moves`). Where the run
+rebuilt the position actual from the table it sent and the drive's position error, the
+position is rebuilt here
 from the last table the log downloads before the recording (``program_table``, a block
 download, in pieces after ``program_offset`` on a lossy bus): relative to the start demand,
 which is not in the log and which the fit (the position's difference) does not see.
@@ -20,6 +21,8 @@ stream's cycle bookkeeping and is not done here yet (the CSP path's issue).
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +38,8 @@ from ..drive.recording import Recording, channels_of, decode_recording, to_trace
 from ..drive.units import DriveUnits
 from ..errors import IdentificationError, TraceError
 from ..traces.trace import Trace
+from .analysis import current_loop_of
+from .moves import ident_metadata
 
 
 @dataclass(frozen=True)
@@ -120,21 +125,37 @@ def _recording(
     return LoggedRecording(t.t_s, channels, rec)
 
 
-def _currents(r: LoggedRecording) -> int:
-    return sum(c in r.channels for c in ("current_command", "current_actual"))
+def _positioned(r: LoggedRecording) -> bool:
+    """A recording of the measured current along a move (the hold has no position)."""
+    has_position = any(c in r.channels for c in ("position_actual", "position_error"))
+    return "current_actual" in r.channels and has_position
+
+
+def _probe_metadata(
+    probe: LoggedRecording, units: DriveUnits, meta: dict[str, str]
+) -> dict[str, str]:
+    """The current loop the run took from the probe's recording, as trace metadata."""
+    trace = to_trace(probe.recording, units, meta)
+    loop = current_loop_of(trace, units.fs_hz, math.nan)
+    if loop.source != "identified":
+        return {}
+    return ident_metadata(dataclasses.replace(loop, source="probe"))
 
 
 def identification_trace(profile: Profile, path: Path, found: Sequence[LoggedRecording]) -> Trace:
-    """The SI trace of the identification recording: the first with both currents and the
-    velocity (a run before the identification left out the velocity, whose probe recorded both
-    currents), else the first with both currents (the hold and the probe record the measured
-    current only)."""
-    ident = [r for r in found if "velocity_actual" in r.channels and _currents(r) == 2]
-    ident += [r for r in found if _currents(r) == 2]
-    if not ident:
+    """The SI trace of the identification recording: the second recording of the measured
+    current along a move (the first is the probe's; the hold records no position). Where it
+    has no current command, the run took the current loop from the probe's recording
+    (:mod:`.moves`): so does this, into the trace's metadata."""
+    moves = [r for r in found if _positioned(r)]
+    if len(moves) < 2:
         raise TraceError(
             f"{path}: no identification recording of node {profile.drive.node_id} in the log "
-            f"({len(found)} recordings, none with the velocity or both currents)"
+            f"({len(found)} recordings, {len(moves)} with the measured current and a position: "
+            "the probe's and the test program's are needed)"
         )
+    units = DriveUnits.from_profile(profile)
     meta = {"drive": profile.drive.name, "profile": profile.path, "bus_log": str(path)}
-    return to_trace(ident[0].recording, DriveUnits.from_profile(profile), meta)
+    if "current_command" not in moves[1].channels and "current_command" in moves[0].channels:
+        meta.update(_probe_metadata(moves[0], units, meta))
+    return to_trace(moves[1].recording, units, meta)

@@ -26,18 +26,18 @@ from ..config.profile import Limits, Profile
 from ..drive.drive import Drive
 from ..drive.recording import Recording
 from ..errors import IdentificationError, SafetyLimitError
+from ..identify.current_loop import CurrentLoop
 from ..identify.fit import Identification, fit_axis
 from ..identify.loop import LoopResponse, fit_loop_response, needed_torque
 from ..identify.predict import MARGIN, dynamic_torque_peak_nm, peak_current_bound_a
 from ..identify.signals import FloatArray
-from ..identify.trust import MIN_CAPTURE_PER_CUTOFF
 from ..motion.path import Guard, MotionPath, Move, Reporter
 from ..planning.design import MoveSpec
 from ..planning.probe import plan_probe, scaled_move
 from ..planning.scurve import MoveLimits
 from ..planning.trajectory import Trajectory
 from ..traces.trace import Trace
-from .analysis import fit_settings, trace_velocity
+from .analysis import capture_settings, current_loop_of, trace_velocity
 from .checks import plan_programs
 from .tracking import undisturbed
 
@@ -50,9 +50,14 @@ PROBE_CHANNELS: tuple[RecorderChannel, ...] = (
     "current_actual",
 )
 #: of those, what the probe uses where a path can leave out the rest: the fit and the loop
-#: response take the measured current, not the command (which tells the identification's
-#: recording apart in a bus log)
-PROBE_NEEDED: tuple[RecorderChannel, ...] = ("position_demand", "position_actual", "current_actual")
+#: response take the measured current, the current loop both (the test program then records
+#: the measured current only, where the probe identified the loop precisely)
+PROBE_NEEDED: tuple[RecorderChannel, ...] = (
+    "position_demand",
+    "position_actual",
+    "current_command",
+    "current_actual",
+)
 
 #: the lowest share of its acceleration, then of its speed, a move is scaled to
 MIN_SHARE = 0.2
@@ -76,6 +81,9 @@ class ProbeResult:
     #: the loop's response from torque to following error fitted on the probe (None: no stable
     #: model explains it; the following error is then predicted from the probe's peak)
     loop: LoopResponse | None = None
+    #: the current loop identified from the probe's command and measured current (source
+    #: "probe"; None: the probe recorded no command, or they do not identify it)
+    current_loop: CurrentLoop | None = None
 
     def describe(self) -> str:
         """One line with the probe's figures."""
@@ -125,9 +133,7 @@ def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording, lim: Limits) -
     peak_a = max(float(np.max(np.abs(c), initial=0.0)) for c in currents if c is not None)
     demand, actual = trace.get("position_demand_rad"), trace.get("position_rad")
     err = 0.0 if demand is None or actual is None else float(np.max(np.abs(demand - actual)))
-    settings = fit_settings(prof)
-    top = rec.fs_hz / MIN_CAPTURE_PER_CUTOFF
-    settings = dataclasses.replace(settings, cutoff_hz=min(settings.cutoff_hz, top), rough=True)
+    settings = dataclasses.replace(capture_settings(prof, rec.fs_hz)[0], rough=True)
     velocity, _ = trace_velocity(trace)
     try:
         ident, _ = fit_axis(
@@ -141,8 +147,15 @@ def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording, lim: Limits) -
         )
     except IdentificationError as e:
         raise IdentificationError(f"the probe move cannot be fitted ({e})") from e
+    cl = current_loop_of(trace, trace.fs_hz, prof.scaling.current_loop_tau_s)
     res = ProbeResult(
-        ident, peak_a, err, traj, traj.duration_s, _probe_loop(trace, traj, ident, kt)
+        ident,
+        peak_a,
+        err,
+        traj,
+        traj.duration_s,
+        _probe_loop(trace, traj, ident, kt),
+        dataclasses.replace(cl, source="probe") if cl.source == "identified" else None,
     )
     need_a = peak_current_bound_a(traj.velocity_rad_s, traj.acceleration_rad_s2, ident, kt)
     if need_a > lim.current_a:

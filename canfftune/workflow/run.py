@@ -36,22 +36,23 @@ from ..errors import (
     IdentificationError,
     TuneFailed,
 )
-from ..identify.trust import MIN_CAPTURE_PER_CUTOFF, failures
-from ..motion.path import Guard, MotionPath, Move, Reporter, feedforward_basis
+from ..identify.trust import failures
+from ..motion.path import Guard, MotionPath, Reporter, feedforward_basis
 from ..motion.select import make_path
 from ..planning.trajectory import Trajectory
 from ..traces.files import write_new_json
 from ..traces.trace import write_trace
 from . import tuning
-from .analysis import Outcome, fit_settings, gains_of, identify_trace
+from .analysis import Outcome, capture_settings, gains_of, identify_trace
 from .backup import backup_document
 from .checks import check_gains, check_validation_current, describe_program, plan_programs
 from .limits import Prepared, check_validation_error, guard_refs, mark_clipped, prepare_motion
+from .moves import ident_metadata, identification_move, validation_move
 from .rollback import UNTOUCHED, Left, Rollback, uninterrupted
 from .settle import move_part, settle_time_s, settling, with_settle
 from .storing import save, store_request
 from .tracking import Tracking, tracking_of
-from .tuning import FIT_CHANNELS, IDENT_CHANNELS, VALIDATION_CHANNELS, Step, TuneOptions, TuneResult
+from .tuning import Step, TuneOptions, TuneResult
 from .validation import Proof, Prover, fit_loop, refusal
 
 __all__ = ["Run", "Step", "TuneOptions", "TuneResult"]
@@ -80,6 +81,7 @@ class Run:
         self.step_name = Step.CONNECT
         self.guard = opts.guest.guard(drive) if opts.guest is not None else None
         self.settling: str | None = None  # how the validation without feedforward settled
+        self.ident_meta: dict[str, str] = {}  # the test program trace's (.moves)
 
     def _step(self, step: Step, text: str) -> None:
         self.step_name = step
@@ -144,7 +146,7 @@ class Run:
         prep = self._probe()
         ident_prog, val_prog = prep.ident_prog, prep.val_prog
         self.watch = Guard(prep.limits.current_a, prep.limits.following_error_rad)
-        rec = self._excite(ident_prog, prep.limits.current_a)
+        rec = self._excite(ident_prog, prep)
         self._capture(rec)
         out, target, prover = self._identify(rec, ident_prog, val_prog)
         expected_rad = check_validation_error(prover, prep, self.profile)
@@ -249,16 +251,17 @@ class Run:
         plan, save = (self.opts.settle_s, self.opts.repeat), self._save_trace
         return prepare_motion(self.d, self.path, self.settings, self.ui, save, plan)
 
-    def _excite(self, program: Trajectory, current_limit_a: float) -> Recording:
+    def _excite(self, program: Trajectory, prep: Prepared) -> Recording:
         self._step(Step.EXCITE, "running the test program")
-        move = Move(program, IDENT_CHANNELS, "test program", needed=FIT_CHANNELS, guard=self.watch)
+        self.ident_meta = ident_metadata(prep.probe.current_loop)
+        move = identification_move(program, prep.probe.current_loop, self.watch)
         rec = self.path.play(move, self.ui)
         self.d.disable()  # no torque while the tool computes
-        return mark_clipped(rec, current_limit_a, self.d.units)
+        return mark_clipped(rec, prep.limits.current_a, self.d.units)
 
     def _capture(self, rec: Recording) -> None:
         self._step(Step.CAPTURE, "saving the trace")
-        self._save_trace("trace", rec, "identification")
+        self._save_trace("trace", rec, "identification", self.ident_meta)
 
     def _identify(
         self, rec: Recording, ident_prog: Trajectory, val_prog: Trajectory
@@ -270,16 +273,11 @@ class Run:
         self._step(Step.IDENTIFY, "identifying the axis")
         prof, d = self.profile, self.d
         lead = d.has("ff_lead")
-        settings = fit_settings(prof)
-        top = rec.fs_hz / MIN_CAPTURE_PER_CUTOFF
-        if settings.cutoff_hz > top:  # the path captures slower than the filter needs
-            self.ui.step(
-                f"filter cutoff {top:.4g} Hz instead of {settings.cutoff_hz:.4g} Hz: the "
-                f"capture runs at {rec.fs_hz:.4g} Hz"
-            )
-            settings = dataclasses.replace(settings, cutoff_hz=top)
+        settings, note = capture_settings(prof, rec.fs_hz)  # a path may capture slower
+        if note is not None:
+            self.ui.step(note)
         out = identify_trace(
-            d.to_trace(rec, {}),
+            d.to_trace(rec, self.ident_meta),
             prof.scaling.kt_nm_per_a,
             settings,
             d.units,
@@ -387,9 +385,10 @@ class Run:
             Step.VALIDATE, f"validation move with{f' the {ff}' if with_ff else 'out feedforward'}"
         )
         kind = f"refined {trial}" if trial else "with FF" if with_ff else "no FF"
-        channels = IDENT_CHANNELS if full else VALIDATION_CHANNELS
-        move = Move(val_prog, channels, f"validation move ({kind})", True, guard=self.watch)
-        move = dataclasses.replace(move, error_rad=error_rad, hold_lead_in=not full)
+        label, per = f"validation move ({kind})", self.d.units.counts_per_rad
+        move = validation_move(
+            val_prog, label, self.watch, error_rad, per, with_ff=with_ff, full=full
+        )
         rec = self.path.play(move, self.ui)
         if not with_ff:
             self.d.disable()  # the gains are written without torque
@@ -442,7 +441,10 @@ class Run:
         save(self.d, req, self.opts.clock, self.ui)
         return True
 
-    def _save_trace(self, key: str, rec: Recording, note: str) -> None:
+    def _save_trace(
+        self, key: str, rec: Recording, note: str, extra: Mapping[str, str] | None = None
+    ) -> None:
         meta = {"drive": self.profile.drive.name, "profile": self.profile.path, "run": note}
+        meta.update(extra or {})
         tr = self.d.to_trace(rec, {**meta, "created": datetime.now(UTC).isoformat()})
         self.files[key] = str(write_trace(self.opts.out_dir / f"{key}.csv", tr))

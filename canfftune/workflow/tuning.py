@@ -11,27 +11,14 @@ from pathlib import Path
 from typing import Any
 
 from ..bus.clock import MONOTONIC, Clock
-from ..config.objects import RecorderChannel
 from ..motion.table import Polling
 from .analysis import Outcome
 from .guest import GuestSession
 from .tracking import Tracking
 from .validation import Proof
 
-IDENT_CHANNELS: tuple[RecorderChannel, ...] = (
-    "position_demand",
-    "position_actual",
-    "velocity_actual",
-    "current_command",
-    "current_actual",
-)
 #: what a dry run without the probe cannot check
 DRY_CURRENT = "dry run: the current could not be checked without moving (--dry-run --probe)"
-VALIDATION_CHANNELS: tuple[RecorderChannel, ...] = ("position_demand", "position_actual")
-#: of the identification's channels, what the fit and the loop response use (a motion path may
-#: leave out the others, e.g. the demand it knows): not the drive's velocity, the fit takes the
-#: position's central difference (:func:`~.analysis.trace_velocity`)
-FIT_CHANNELS: tuple[RecorderChannel, ...] = ("position_actual", "current_command", "current_actual")
 
 
 class Step(enum.StrEnum):

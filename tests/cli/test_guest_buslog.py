@@ -50,6 +50,10 @@ def test_the_run_is_re_identified_from_its_bus_log(tmp_path, name):
     assert run["bus"]["bus_log"] == str(log) and log.stat().st_size > 0
     again = identify_log(log, profile)
     same_fit(again, run)
+    # the test program recorded no current command: the current loop (and so the lead) is
+    # the probe's, taken from the probe's recording in the log as the run took it
+    assert run["current_loop"]["source"] == again["current_loop"]["source"] == "probe"
+    assert again["current_loop"]["tau_s"] == pytest.approx(run["current_loop"]["tau_s"], rel=1e-9)
     frames = list(can.LogReader(str(log)))
     sent = {m.arbitration_id for m in frames if not m.is_rx}
     received = {m.arbitration_id for m in frames if m.is_rx}
@@ -135,6 +139,6 @@ def test_identify_from_a_bus_log_needs_a_table_profile(tmp_path):
     )
     assert r.exit_code == 1
     assert error_line(r.stderr) == (
-        f"error: {log}: no identification recording of node 1 in the log (0 recordings, none "
-        "with the velocity or both currents)"
+        f"error: {log}: no identification recording of node 1 in the log (0 recordings, 0 with "
+        "the measured current and a position: the probe's and the test program's are needed)"
     )

@@ -282,9 +282,10 @@ def test_legends_sit_beside_the_data_and_the_figures_show_what_was_missing(repor
     _, ylabels, _ = figures["tracking.png"]
     assert ylabels == ["tracking error [counts]", "with feedforward, zoomed [counts]"]
     _, _, lines = figures["recording.png"]
-    assert {"velocity actual", "velocity demand", "current measured", "current command"} <= set(
-        lines
-    )
+    assert {"velocity actual", "velocity demand", "current measured"} <= set(lines)
+    # the test program records the command only where the probe could not tell the current
+    # loop precisely (canfftune/workflow/moves.py): not on the noise-free paper axis
+    assert "current command" not in lines
 
 
 def test_identify_plots_a_saved_trace(reported, tmp_path):

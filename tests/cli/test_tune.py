@@ -57,7 +57,10 @@ def test_accuracy_and_tracking(runs, name, rtol, mf_rtol, cut):
 def test_lead_compensation_cuts_the_tracking_error_by_hundreds(runs, name, cut):
     doc = runs[name]
     loop = doc["current_loop"]
-    assert loop["source"] == "identified" and loop["lead_applied"] is True
+    # from the probe move where it tells the loop precisely (noise-free), else from the test
+    # program's command (canfftune/workflow/moves.py)
+    source = {"paper-axis": "probe", "paper-axis-noisy": "identified"}[name]
+    assert loop["source"] == source and loop["lead_applied"] is True
     # the sim's 2*Tkt, within four standard errors (the 95 % interval misses it for 1 seed in 20)
     assert abs(loop["tau_s"] - 0.0008) <= 4 * loop["tau_stderr_s"], loop
     # the lead written is the identified loop's: tau plus half a cycle, in cycles

@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -51,3 +52,66 @@ def test_errors_and_profile_fallback():
         identify_current_loop(np.ones(50), np.ones(50), FS)
     fb = from_profile(0.0008, FS)
     assert fb.source == "profile" and fb.lead_s == pytest.approx(0.0008 + 0.5 / FS)
+
+
+def test_a_loop_is_precise_enough_for_the_lead_within_a_fiftieth_of_a_cycle():
+    from canfftune.identify.current_loop import PRECISE_LEAD_CYCLES, CurrentLoop, precise
+
+    half = PRECISE_LEAD_CYCLES / FS  # [s]
+    se = half / 1.959963984540054
+    tight = CurrentLoop(0.0008, 0.99 * se, 0, 0.01, FS, "identified")
+    assert precise(tight) and precise(dataclasses.replace(tight, source="probe"))
+    assert not precise(dataclasses.replace(tight, tau_stderr_s=1.01 * se))
+    assert not precise(dataclasses.replace(tight, tau_stderr_s=math.nan))
+    assert not precise(from_profile(0.0008, FS))  # a stated value is not a measurement
+
+
+def test_a_loop_goes_into_trace_metadata_and_back():
+    from canfftune.identify.current_loop import loop_from_metadata, loop_metadata
+
+    rng = np.random.default_rng(3)
+    u = np.repeat(rng.normal(0, 5, 400), 10)
+    cl = identify_current_loop(u, _loop(u, 0.0003, 1, noise_a=0.01), FS)
+    back = loop_from_metadata(loop_metadata(cl), FS)
+    assert back is not None and back.source == "probe"  # identified from another recording
+    assert (back.tau_s, back.tau_stderr_s, back.dead_cycles, back.rms_a) == (
+        cl.tau_s,
+        cl.tau_stderr_s,
+        cl.dead_cycles,
+        cl.rms_a,
+    )
+    assert back.lead_s == cl.lead_s
+    assert loop_from_metadata({"drive": "x"}, FS) is None
+
+
+@pytest.mark.parametrize(
+    "meta,words",
+    [
+        ({"current_loop_tau_s": "0.0008"}, "incomplete or not numbers"),
+        (
+            {
+                "current_loop_tau_s": "fast",
+                "current_loop_tau_stderr_s": "0",
+                "current_loop_dead_cycles": "0",
+                "current_loop_rms_a": "0",
+                "current_loop_source": "probe",
+            },
+            "incomplete or not numbers",
+        ),
+        (
+            {
+                "current_loop_tau_s": "-1",
+                "current_loop_tau_stderr_s": "0",
+                "current_loop_dead_cycles": "0.5",
+                "current_loop_rms_a": "0",
+                "current_loop_source": "probe",
+            },
+            "not one the tool identifies",
+        ),
+    ],
+)
+def test_wrong_current_loop_metadata_are_named(meta, words):
+    from canfftune.identify.current_loop import loop_from_metadata
+
+    with pytest.raises(IdentificationError, match=words):
+        loop_from_metadata(meta, FS)

@@ -18,7 +18,7 @@ from canfftune.planning.program import Segment, build_program
 from canfftune.planning.scurve import MoveLimits
 from canfftune.traces.trace import make_trace
 from canfftune.workflow.analysis import fit_settings, identify_trace, trace_velocity
-from canfftune.workflow.run import IDENT_CHANNELS
+from canfftune.workflow.moves import IDENT_CHANNELS
 from canfftune_sim.axis import SimAxis
 from canfftune_sim.config import sim_config_from_dict
 
