@@ -20,6 +20,12 @@ timing the tool knows is modelled, not folded into the parameters:
   the least-squares regression of that on the basis signals through ``G``
   (:func:`correction`).
 
+A path may know its feedforward's timing to a cycle but not within it (CSP: the drive's loop
+ticks inside the SYNC period, the current loop modelled at the SYNC rate): its basis says
+``free_timing`` and the regression estimates how much earlier the feedforward acts than the
+basis says, with one more regressor (the loop's answer to the rate of change of the
+feedforward torque). Left out, a few tenths of a cycle show as a per-cent bias of J.
+
 Where the axis stands still, static friction holds it with whatever torque it gets: the loop is
 not linear there. Those samples are left out, and the loop's unknown state when the axis moves
 again gets free-response regressors of its own. A Coulomb-friction or constant-torque error is
@@ -67,6 +73,9 @@ class FeedforwardBasis:
     nominal: FloatArray
     applied: FloatArray
     fs_hz: float
+    #: the path knows the feedforward's timing to a cycle but not within it (the drive's own
+    #: loop ticks inside the period): :func:`correction` estimates it from the measured error
+    free_timing: bool = False
 
     def __post_init__(self) -> None:
         n = np.shape(self.nominal)
@@ -80,7 +89,9 @@ class FeedforwardBasis:
         """The basis from sample ``start`` on (a recording that begins there)."""
         if start == 0:
             return self
-        return FeedforwardBasis(self.nominal[start:], self.applied[start:], self.fs_hz)
+        return FeedforwardBasis(
+            self.nominal[start:], self.applied[start:], self.fs_hz, self.free_timing
+        )
 
     def at(self, fs_hz: float, n: int) -> FeedforwardBasis:
         """The basis at ``n`` samples ``1/fs_hz`` [Hz] apart from the same start (linear
@@ -96,7 +107,26 @@ class FeedforwardBasis:
             out[:, 2] = np.sign(out[:, 2])
             return out
 
-        return FeedforwardBasis(resample(self.nominal), resample(self.applied), fs_hz)
+        return FeedforwardBasis(
+            resample(self.nominal), resample(self.applied), fs_hz, self.free_timing
+        )
+
+    def retimed(self, shift_s: float) -> FeedforwardBasis:
+        """The basis with the feedforward acting ``shift_s`` [s] earlier than this one says
+        (``applied`` evaluated that much later; held at the ends)."""
+        if shift_s == 0.0:
+            return self
+        k = np.arange(self.applied.shape[0], dtype=np.float64)
+        ahead = k + shift_s * self.fs_hz
+        applied = np.column_stack([np.interp(ahead, k, c) for c in self.applied.T])
+        return FeedforwardBasis(self.nominal, applied, self.fs_hz, self.free_timing)
+
+    def timing_rate_nm_per_s(self, params: Params) -> FloatArray:
+        """How fast [N·m/s] the feedforward torque of ``params`` changes while the demand
+        moves: the torque it adds per second by which it acts earlier (:meth:`retimed`)."""
+        torque = self.applied @ np.asarray(params, dtype=np.float64)
+        rate = np.gradient(torque) * self.fs_hz if torque.size > 1 else np.zeros_like(torque)
+        return np.asarray(rate * self.moving(), dtype=np.float64)
 
     def moving(self) -> NDArray[np.bool_]:
         """Samples at which the demand moves."""
@@ -122,10 +152,19 @@ class Correction:
     move does not excite is left at 0). ``r2`` is the share of the regressed error's variance
     explained, ``rms_left_rad`` the RMS of what the regression leaves on the rows used (noise,
     what the model misses), ``peak_error_rad`` the peak of the measured error and
-    ``peak_after_rad`` that of the measured error less the part :meth:`step` removes (same
-    rows), ``peak_left_rad`` the peak error [rad] the parameters corrected by :meth:`step` should
-    leave over the whole move; ``restarts`` counts the starts from standstill that got
-    free-response regressors."""
+    ``peak_after_rad`` that of the error the gains left (``peak_gains_rad``, below) less the
+    part :meth:`step` removes (same rows), ``peak_left_rad`` the peak error [rad] the
+    parameters corrected by :meth:`step` should leave over the whole move; ``restarts``
+    counts the starts from standstill that got free-response regressors.
+
+    ``timing_s`` is how much earlier [s] than the basis says the feedforward acts, with its
+    standard error (NaN: not estimated, the path knows it). On the rows used,
+    ``peak_unexplained_rad`` is the peak of what neither the timing, the parameters nor the
+    loop's restarts explain (noise, a host's glitch), ``peak_expected_rad`` the peak the
+    parameters used should leave given the loop's state at this move's starts (the timing
+    residual plus the fitted free responses: the state a standstill and the enabling leave,
+    which no gain changes) and ``peak_gains_rad`` the peak of the measured error less those
+    free responses (what the gains left: comparable between moves whose starts differ)."""
 
     delta: Params
     stderr: Params
@@ -136,15 +175,23 @@ class Correction:
     restarts: int
     peak_error_rad: float = math.nan
     peak_after_rad: float = math.nan
+    timing_s: float = math.nan
+    timing_stderr_s: float = math.nan
+    peak_unexplained_rad: float = math.nan
+    peak_expected_rad: float = math.nan
+    peak_gains_rad: float = math.nan
 
     @property
     def expected_gain(self) -> float:
-        """The share by which :meth:`step` should cut the peak error while the axis moves
-        (conservative: what the wrong parameters did through the loop's state after a
-        standstill, and this trial's noise, are counted as staying)."""
-        if not self.peak_error_rad > 0:
+        """The share by which :meth:`step` should cut the peak of the error the gains left
+        while the axis moves (``peak_gains_rad``; the measured peak where that was not
+        estimated). Conservative: this trial's noise counts as staying. The loop's ringing
+        after a start (enabling, a standstill) is left out of both: it depends on when the
+        move began, not on the gains, and would hide what they do."""
+        peak = self.peak_gains_rad if math.isfinite(self.peak_gains_rad) else self.peak_error_rad
+        if not peak > 0:
             return 0.0
-        return 1.0 - self.peak_after_rad / self.peak_error_rad
+        return 1.0 - self.peak_after_rad / peak
 
     def as_dict(self) -> dict[str, dict[str, float | bool]]:
         """Per parameter: the correction, its standard error (SI) and whether it was fitted."""
@@ -159,6 +206,13 @@ class Correction:
             f and abs(d) > z * s
             for d, s, f in zip(self.delta, self.stderr, self.fitted, strict=True)
         )
+
+    def timing_step_s(self, z: float = Z95) -> float:
+        """The feedforward's timing correction [s] to model from now on: ``timing_s`` when it is
+        beyond ``z`` standard errors, else 0."""
+        if abs(self.timing_s) > z * self.timing_stderr_s:  # False for NaN
+            return self.timing_s
+        return 0.0
 
     def step(self, z: float = Z95) -> Params:
         """The correction to apply: each fitted component beyond ``z`` standard errors (the
@@ -264,6 +318,18 @@ def _solve(
     return theta, se, resid
 
 
+def _nuisance(
+    basis: FeedforwardBasis, params: Params, response: LoopResponse, rows: NDArray[np.bool_]
+) -> tuple[list[FloatArray], list[FloatArray]]:
+    """The regressors besides the parameters': the feedforward's timing (a basis with
+    ``free_timing``: the loop's answer to the torque it would add by acting 1 s earlier,
+    negated as it is supplied) and the restarts' free responses."""
+    timing = []
+    if basis.free_timing:
+        timing.append(-response.apply(basis.timing_rate_nm_per_s(params)))
+    return timing, _restart_columns(rows, np.asarray(response.a, dtype=np.float64))
+
+
 def correction(
     error_rad: FloatArray,
     basis: FeedforwardBasis,
@@ -276,34 +342,44 @@ def correction(
     """Regress the tracking error [rad] a move with the feedforward of ``params`` left, less
     the error its timing alone should leave, on the basis signals through ``response``
     (module docstring), over ``rows`` (:func:`moving_rows`), prewhitened
-    (:data:`AR_ORDER`). A basis whose filtered signal is below ``min_share`` of the largest
-    one is not fitted. Raises IdentificationError for mismatched or non-finite input."""
+    (:data:`AR_ORDER`); with ``basis.free_timing`` the feedforward's timing within the cycle is
+    estimated alongside (one regressor: J and B stay physical instead of absorbing it). A
+    basis whose filtered signal is below ``min_share`` of the largest one is not fitted.
+    Raises IdentificationError for mismatched or non-finite input."""
     e = np.asarray(error_rad, dtype=np.float64)
     rows = np.asarray(rows, dtype=bool)
     _check(e, basis, rows)
-    y = e - predict_error(basis, params, response)
+    pred = predict_error(basis, params, response)
+    y = e - pred
     cols = np.column_stack([response.apply(basis.nominal[:, k]) for k in range(4)])
     size = np.sqrt(np.mean(cols[rows] ** 2, axis=0))
     use = (size > min_share * float(np.max(size))) & np.array(REFINABLE)
-    restart = _restart_columns(rows, np.asarray(response.a, dtype=np.float64))
-    x_all = np.column_stack([cols[:, use], *restart]) if restart else cols[:, use]
+    timing, restart = _nuisance(basis, params, response, rows)
+    x_all = np.column_stack([cols[:, use], *timing, *restart])
     yw, xw, rows_w = _prewhiten(y, x_all, rows, AR_ORDER)
-    block = max(int(round(block_s * response.fs_hz)), 1)
-    theta, se, resid = _solve(yw, xw, rows_w, block)
+    theta, se, resid = _solve(yw, xw, rows_w, max(int(round(block_s * response.fs_hz)), 1))
     k = int(use.sum())
     delta, stderr = np.zeros(4), np.full(4, math.nan)
     delta[use], stderr[use] = theta[:k], se[:k]
     step = np.where(use & (np.abs(delta) > Z95 * np.nan_to_num(stderr, nan=np.inf)), delta, 0.0)
     fix = cols @ step
     sst = float(yw[rows_w] @ yw[rows_w])
+    left = (y - x_all @ theta)[rows]
+    m = k + len(timing)
+    starts = x_all[:, m:] @ theta[m:]
     return Correction(
         tuple(float(v) for v in delta),  # type: ignore[arg-type]
         tuple(float(v) for v in stderr),  # type: ignore[arg-type]
         tuple(bool(u) for u in use),  # type: ignore[arg-type]
         1.0 - float(resid @ resid) / sst if sst > 0 else 0.0,
-        float(np.sqrt(np.mean((y - x_all @ theta)[rows] ** 2))),
+        float(np.sqrt(np.mean(left**2))),
         float(np.max(np.abs(e - fix))),
         len(restart) // max(len(response.a) - 1, 1),
         float(np.max(np.abs(e[rows]))),
-        float(np.max(np.abs((e - fix)[rows]))),
+        float(np.max(np.abs((e - starts - fix)[rows]))),
+        float(theta[k]) if timing else math.nan,
+        float(se[k]) if timing else math.nan,
+        float(np.max(np.abs(left))),
+        float(np.max(np.abs((pred + starts)[rows]))),
+        float(np.max(np.abs((e - starts)[rows]))),
     )

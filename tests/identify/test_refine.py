@@ -189,3 +189,28 @@ def test_a_run_of_rows_too_short_to_keep_does_not_make_the_system_singular(respo
     c = correction(e, BASIS, tuple(start), response, rows)
     assert c.significant()
     np.testing.assert_allclose((start + np.array(c.step()))[:2], TRUE[:2], rtol=5e-4)
+
+
+def test_a_free_timing_keeps_j_and_b_physical_when_the_basis_is_mistimed(response):
+    """A basis that has the feedforward act a fraction of a cycle earlier than the drive does
+    (here: a lead 0.4 cycles too long): with its timing fixed, J and B absorb the difference;
+    left free, the timing is estimated and J, B come out as with the right basis."""
+    start = np.array((0.95, 1.03, 1, 1)) * TRUE
+    e, x, _ = _run(start)
+    shift_s = 0.4 / FS
+    wrong = _basis(LEAD + shift_s)
+    free = FeedforwardBasis(wrong.nominal, wrong.applied, FS, free_timing=True)
+    assert free.after(5).free_timing and free.at(FS / 2, 100).free_timing
+    fixed = correction(e, wrong, tuple(start), response, _rows(x))
+    c = correction(e, free, tuple(start), response, _rows(x))
+    assert math.isnan(fixed.timing_s) and fixed.timing_step_s() == 0.0
+    biased = abs((start[0] + fixed.delta[0]) / TRUE[0] - 1)
+    assert biased > 2e-3
+    np.testing.assert_allclose((start + np.array(c.step()))[:2], TRUE[:2], rtol=biased / 20)
+    assert c.timing_s == pytest.approx(-shift_s, rel=0.05)
+    assert c.timing_step_s() == c.timing_s
+    # the estimate is the retiming that makes the basis the drive's again (acceleration and
+    # velocity: the sign and the constant are steps, which interpolation blurs)
+    back = free.retimed(c.timing_s).applied[:, :2]
+    wrong_by = np.max(np.abs(wrong.applied[:, :2] - BASIS.applied[:, :2]), axis=0)
+    assert np.all(np.max(np.abs(back - BASIS.applied[:, :2]), axis=0) < 0.15 * wrong_by)
