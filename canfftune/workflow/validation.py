@@ -10,9 +10,13 @@ keep or refuse (docs/method.md, "Proving the gains").
 3. Each validation with feedforward is a :class:`Trial`: its measured error is regressed on the
    basis signals through the loop (:func:`canfftune.identify.refine.correction`), and while the
    correction is significant, pays (auto) and the last iteration paid, the corrected
-   parameters are the next trial's (:meth:`Prover.next_params`).
+   parameters are the next trial's (:meth:`Prover.next_params`). Trials are compared by the
+   error their gains left: the measured error less the loop's ringing after the move's starts
+   (its free responses, fitted with the correction), which depends on when the host began the
+   move after enabling, not on the gains.
 4. The best trial's gains stay only if its tracking ratio reaches :data:`MIN_SHARE` of the
-   predicted one (:meth:`Prover.verdict`).
+   predicted one (:meth:`Prover.verdict`), the prediction counting the loop's state at the
+   starts the move had.
 """
 
 from __future__ import annotations
@@ -108,8 +112,12 @@ def fit_loop(
 @dataclass(frozen=True)
 class Trial:
     """One validation move with feedforward: the parameters (SI) whose gains (drive units) it
-    ran with, its peak and RMS tracking error [counts], the peak predicted before it ran from
-    the loop model, and the correction its error asks for."""
+    ran with, its peak and RMS tracking error [counts], the peak predicted from the loop model
+    with the loop's state at the move's starts as the move showed it (a start after enabling
+    or a standstill leaves the loop ringing, whatever the gains), the correction its error asks
+    for, the peak predicted before it ran (every start from rest) and the peak of the error
+    the gains left (the measured error less that ringing; NaN without a correction)
+    [counts]."""
 
     params: Params
     gains: dict[str, float | int]
@@ -117,6 +125,15 @@ class Trial:
     rms_counts: float
     predicted_peak_counts: float
     correction: Correction | None
+    predicted_from_rest_counts: float = math.nan
+    gains_peak_counts: float = math.nan
+
+    @property
+    def comparable_counts(self) -> float:
+        """The peak [counts] trials are compared by: what the gains left where it is known
+        (the ringing after the starts differs from move to move with the host's timing), else
+        the measured peak."""
+        return self.gains_peak_counts if math.isfinite(self.gains_peak_counts) else self.peak_counts
 
     def as_dict(self) -> dict[str, Any]:
         """For JSON (SI parameters by name)."""
@@ -126,6 +143,13 @@ class Trial:
             "peak_counts": self.peak_counts,
             "rms_counts": self.rms_counts,
             "predicted_peak_counts": self.predicted_peak_counts,
+            "predicted_from_rest_counts": self.predicted_from_rest_counts,
+            "gains_peak_counts": None
+            if math.isnan(self.gains_peak_counts)
+            else self.gains_peak_counts,
+            "feedforward_timing_s": None
+            if self.correction is None or math.isnan(self.correction.timing_s)
+            else self.correction.timing_s,
             "correction": None if self.correction is None else self.correction.as_dict(),
             "expected_gain": None if self.correction is None else self.correction.expected_gain,
         }
@@ -263,20 +287,26 @@ class Prover:
         if self.loop.response.fs_hz == rec.fs_hz:
             corr = correction(e_rad, basis, params, self.loop.response, rows)
         peak, rms = tracking_of(rec)
-        trial = Trial(params, dict(gains), peak, rms, self.predicted_peak_counts(params), corr)
+        rest = self.predicted_peak_counts(params)
+        pred, left, cpr = rest, math.nan, self.units.counts_per_rad
+        if corr is not None:  # with the loop's state at the starts this move had, and noise
+            pred = max(rest, (corr.peak_expected_rad + corr.peak_unexplained_rad) * cpr)
+            left = corr.peak_gains_rad * cpr
+        trial = Trial(params, dict(gains), peak, rms, pred, corr, rest, left)
         self.trials.append(trial)
         return trial
 
     def best(self) -> int:
-        """Index of the trial with the smallest peak error."""
-        return int(np.argmin([t.peak_counts for t in self.trials]))
+        """Index of the trial whose gains left the smallest peak error
+        (:attr:`Trial.comparable_counts`)."""
+        return int(np.argmin([t.comparable_counts for t in self.trials]))
 
     def next_params(self) -> Params | None:
         """The parameters of the next trial, or None (``stopped`` says why)."""
         last = self.trials[-1]
         if len(self.trials) >= 2:
-            before = min(t.peak_counts for t in self.trials[:-1])
-            gain = 1.0 - last.peak_counts / before if before > 0 else 0.0
+            before = min(t.comparable_counts for t in self.trials[:-1])
+            gain = 1.0 - last.comparable_counts / before if before > 0 else 0.0
             if gain < MIN_IMPROVEMENT:
                 self.stopped = f"the last iteration improved the peak by {100 * gain:.3g} %"
                 return None

@@ -114,5 +114,11 @@ def test_torque_offsets_at_500_hz(tmp_path):
     assert res.outcome.ident.fs_hz == 500.0
     assert res.tracking.ratio >= 30
     assert res.backup == {}  # nothing in the drive to back up
-    streams = [s for s in ui.steps if "streaming" in s]  # hold, probe, test, validation twice
-    assert ["with torque offsets" in s for s in streams] == [False] * 4 + [True]
+    # hold, probe, test, validation without and with feedforward, refined ones (at most 3)
+    streams = [s for s in ui.steps if "streaming" in s]
+    assert res.proof is not None
+    tries = len(res.proof.trials)
+    assert ["with torque offsets" in s for s in streams] == [False] * 4 + [True] * tries
+    assert 2 <= tries <= 4  # the identified J is a few per cent low: the tracking error says so
+    j_used = res.proof.used.params[0]
+    assert j_used == pytest.approx(sim_truth(OFFSETS_PROFILE)["J_kgm2"], rel=0.01)

@@ -117,3 +117,19 @@ def test_the_proof_reports_identified_refined_and_used_parameters():
     assert j["refined"] == pytest.approx(P0[0] + 2e-6) and j["fitted"]
     assert doc["parameters"]["Mf_nm"]["refined"] is None
     assert doc["used"] == "identified" and doc["refine"]["iterations"] == 0
+
+
+def test_trials_are_compared_by_what_the_gains_left_not_by_the_ringing_after_the_start():
+    """The refined trial's move began later after enabling and rang more: its measured peak is
+    no better, but the error its gains left is a fifth: it goes on and it is kept."""
+    p = _prover()
+    first = Trial(P0, {"kaff": 1.0}, 35.0, 12.0, 30.0, _corr(1e-4, 1e-6), 10.0, 25.0)
+    second = Trial(P0, {"kaff": 1.0}, 36.0, 9.0, 36.0, _corr(1e-6, 1e-6), 12.0, 5.0)
+    p.trials += [first, second]
+    assert second.comparable_counts == 5.0 and _trial(7.0, None).comparable_counts == 7.0
+    assert p.next_params() is None and "no correction beyond" in p.stopped  # not "improved"
+    proof = p.verdict(2650.0)
+    assert proof.kept == 1 and proof.passed
+    assert proof.as_dict()["trials"][1]["gains_peak_counts"] == 5.0
+    p.trials[1] = Trial(P0, {"kaff": 1.0}, 30.0, 9.0, 36.0, _corr(1e-6, 1e-6), 12.0, 24.0)
+    assert p.next_params() is None and "improved the peak by 4 %" in p.stopped

@@ -212,7 +212,10 @@ class CspPath:
         """The feedforward's basis sampled like this path's recording (one sample per SYNC):
         the drive's own gains act on the demand as :func:`~canfftune.motion.path.demand_basis`
         says; gains kept upstream arrive as torque offsets, each the mean over its SYNC period
-        :meth:`_offset_lead` ahead (:func:`~.upstream.offset_basis`), through the current loop;
+        :meth:`_offset_lead` ahead (:func:`~.upstream.offset_basis`), held over the period that
+        ends at its sample (the one whose demand it travels with), through the current loop.
+        Where the drive's loop ticks within the SYNC period is not known, so the timing within
+        the cycle is left free (:attr:`~canfftune.identify.refine.FeedforwardBasis.free_timing`);
         see :meth:`~canfftune.motion.path.AppliesFeedforward.feedforward_basis`."""
         hz = self.cfg.cycle_hz
         t = self._times(traj)
@@ -222,11 +225,14 @@ class CspPath:
         upstream = self.upstream.names if self.upstream is not None else ()
         cols = [k for k, name in enumerate(GAIN_NAMES) if name in upstream]
         if not cols:
-            return basis
-        offsets = applied_current(offset_basis(traj, t.size, hz, self._offset_lead()), loop)
+            return FeedforwardBasis(basis.nominal, basis.applied, hz, free_timing=True)
+        held = offset_basis(traj, t.size, hz, self._offset_lead())
+        # offset j is held over the period that *ends* at sample j, whereas applied_current
+        # takes command k to act over the period that starts at sample k: one cycle earlier
+        offsets = applied_current(np.vstack([held[1:], held[-1:]]), loop)
         applied = basis.applied.copy()
         applied[:, cols] = offsets[:, cols]
-        return FeedforwardBasis(basis.nominal, applied, hz)
+        return FeedforwardBasis(basis.nominal, applied, hz, free_timing=True)
 
     # --- one run ------------------------------------------------------------------------
     def _times(self, traj: Trajectory) -> FloatArray:
