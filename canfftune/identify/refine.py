@@ -152,8 +152,8 @@ class Correction:
     move does not excite is left at 0). ``r2`` is the share of the regressed error's variance
     explained, ``rms_left_rad`` the RMS of what the regression leaves on the rows used (noise,
     what the model misses), ``peak_error_rad`` the peak of the measured error and
-    ``peak_after_rad`` that of the error the gains left (``peak_gains_rad``, below) less the
-    part :meth:`step` removes (same rows), ``peak_left_rad`` the peak error [rad] the
+    ``peak_after_rad`` that of the measured error less the part :meth:`step` removes (same
+    rows), ``peak_left_rad`` the peak error [rad] the
     parameters corrected by :meth:`step` should leave over the whole move; ``restarts``
     counts the starts from standstill that got free-response regressors.
 
@@ -163,8 +163,9 @@ class Correction:
     loop's restarts explain (noise, a host's glitch), ``peak_expected_rad`` the peak the
     parameters used should leave given the loop's state at this move's starts (the timing
     residual plus the fitted free responses: the state a standstill and the enabling leave,
-    which no gain changes) and ``peak_gains_rad`` the peak of the measured error less those
-    free responses (what the gains left: comparable between moves whose starts differ)."""
+    which no gain changes), ``peak_gains_rad`` the peak of the measured error less those
+    free responses (what the gains left: comparable between moves whose starts differ) and
+    ``peak_gains_after_rad`` that less the part :meth:`step` removes."""
 
     delta: Params
     stderr: Params
@@ -180,18 +181,24 @@ class Correction:
     peak_unexplained_rad: float = math.nan
     peak_expected_rad: float = math.nan
     peak_gains_rad: float = math.nan
+    peak_gains_after_rad: float = math.nan
 
     @property
     def expected_gain(self) -> float:
-        """The share by which :meth:`step` should cut the peak of the error the gains left
-        while the axis moves (``peak_gains_rad``; the measured peak where that was not
-        estimated). Conservative: this trial's noise counts as staying. The loop's ringing
-        after a start (enabling, a standstill) is left out of both: it depends on when the
-        move began, not on the gains, and would hide what they do."""
-        peak = self.peak_gains_rad if math.isfinite(self.peak_gains_rad) else self.peak_error_rad
-        if not peak > 0:
-            return 0.0
-        return 1.0 - self.peak_after_rad / peak
+        """The share by which :meth:`step` should cut the peak error while the axis moves
+        (conservative: this trial's noise counts as staying): of the measured error, or of
+        the error the gains left (``peak_gains_rad``), whichever it cuts more. The measured
+        peak may be the loop's ringing after the move's start (the host's enable timing),
+        which no gain changes; the gains' own peak leaves out what a parameter error did
+        through the loop's state at the starts."""
+
+        def cut(before: float, after: float) -> float:
+            return 1.0 - after / before if before > 0 else 0.0
+
+        return max(
+            cut(self.peak_error_rad, self.peak_after_rad),
+            cut(self.peak_gains_rad, self.peak_gains_after_rad),
+        )
 
     def as_dict(self) -> dict[str, dict[str, float | bool]]:
         """Per parameter: the correction, its standard error (SI) and whether it was fitted."""
@@ -376,10 +383,11 @@ def correction(
         float(np.max(np.abs(e - fix))),
         len(restart) // max(len(response.a) - 1, 1),
         float(np.max(np.abs(e[rows]))),
-        float(np.max(np.abs((e - starts - fix)[rows]))),
+        float(np.max(np.abs((e - fix)[rows]))),
         float(theta[k]) if timing else math.nan,
         float(se[k]) if timing else math.nan,
         float(np.max(np.abs(left))),
         float(np.max(np.abs((pred + starts)[rows]))),
         float(np.max(np.abs((e - starts)[rows]))),
+        float(np.max(np.abs((e - starts - fix)[rows]))),
     )

@@ -214,8 +214,11 @@ class CspPath:
         says; gains kept upstream arrive as torque offsets, each the mean over its SYNC period
         :meth:`_offset_lead` ahead (:func:`~.upstream.offset_basis`), held over the period that
         ends at its sample (the one whose demand it travels with), through the current loop.
-        Where the drive's loop ticks within the SYNC period is not known, so the timing within
-        the cycle is left free (:attr:`~canfftune.identify.refine.FeedforwardBasis.free_timing`);
+        Where the drive's loop ticks within the SYNC period is not known, so the offsets'
+        timing within the cycle is left free
+        (:attr:`~canfftune.identify.refine.FeedforwardBasis.free_timing`; the drive's own
+        gains keep :func:`~canfftune.motion.path.demand_basis`'s: freed, their refinement
+        points further off, J -1.7 % instead of -1.1 % at 500 Hz);
         see :meth:`~canfftune.motion.path.AppliesFeedforward.feedforward_basis`."""
         hz = self.cfg.cycle_hz
         t = self._times(traj)
@@ -225,7 +228,7 @@ class CspPath:
         upstream = self.upstream.names if self.upstream is not None else ()
         cols = [k for k, name in enumerate(GAIN_NAMES) if name in upstream]
         if not cols:
-            return FeedforwardBasis(basis.nominal, basis.applied, hz, free_timing=True)
+            return basis  # the drive's own gains on its demand: the timing as demand_basis has it
         held = offset_basis(traj, t.size, hz, self._offset_lead())
         # offset j is held over the period that *ends* at sample j, whereas applied_current
         # takes command k to act over the period that starts at sample k: one cycle earlier
