@@ -10,6 +10,7 @@ planned bus load, and the parameter errors. Prints a Markdown table (docs/csp.md
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import tempfile
 import time
@@ -49,10 +50,14 @@ def one(rate: float, interp: str, seed: int) -> dict[str, object]:
     assert res.outcome is not None and res.tracking is not None
     p = res.outcome.ident.values()
     streams = list(res.stream)
+    proof = res.proof
     return {
         "kept": True,
         "ratio": res.tracking.ratio,
         "err": {k: 100 * (p[k] / v - 1) for k, v in TRUTH.items()},
+        # the J whose gains stayed (identified, or refined from the tracking error) [%]
+        "used_j": 100 * (proof.used.params[0] / TRUTH["J_kgm2"] - 1) if proof else math.nan,
+        "iterations": len(proof.trials) - 1 if proof else 0,
         "jitter": max(float(st["sync_jitter_max_s"]) for st in streams),
         "jitter99": max(float(st["sync_jitter_p99_s"]) for st in streams),
         "late": sum(int(st["late_setpoints"]) for st in streams),
@@ -67,7 +72,7 @@ def _row(rate: float, interp: str, rows: list[dict[str, object]]) -> str:
     wall = statistics.median(float(r["wall_s"]) for r in rows)  # type: ignore[arg-type]
     head = f"| {rate:g} Hz | {interp} | {len(kept)}/{len(rows)} |"
     if not kept:
-        return head + " - | - | - | - | - | - |" + f" {wall:.1f} |"
+        return head + " - | - | - | - | - | - | - |" + f" {wall:.1f} |"
 
     def med(key: str) -> float:
         return statistics.median(float(r[key]) for r in kept)  # type: ignore[arg-type]
@@ -82,7 +87,8 @@ def _row(rate: float, interp: str, rows: list[dict[str, object]]) -> str:
     load = 100 * float(kept[0]["load"])  # type: ignore[arg-type]
     return (
         f"{head} {med('ratio'):.0f}x | {1e6 * med('jitter99'):.0f} / {1e6 * jitter:.0f} | "
-        f"{late} | {invalid} | {load:.0f} % | {errs} | {wall:.1f} |"
+        f"{late} | {invalid} | {load:.0f} % | {errs} | {med('used_j'):+.2f} / "
+        f"{max(int(r['iterations']) for r in kept)} | {wall:.1f} |"  # type: ignore[call-overload]
     )
 
 
@@ -95,9 +101,10 @@ def main() -> None:
     print(
         "| rate | interpolation | kept gains | tracking ratio (median, drive-side) | SYNC period "
         "jitter p99 / max [µs] | late setpoints | invalid samples | bus load | J / B / Mf / Ma "
-        "error [%] (median) | wall [s] (median) |"
+        "error [%] (median, identified) | J used [%] (median) / iterations (max) | wall [s] "
+        "(median) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     refused = []
     for rate in (float(r) for r in a.rates.split(",")):
         for interp in a.interp.split(","):
