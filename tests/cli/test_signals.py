@@ -108,7 +108,10 @@ def _check(code: int, doc: dict, lines: list[str], step: str | None, signum: int
         assert err["step"] is None and err["drive_state"] == "untouched", err
         return
     got = err["step"]
-    assert got in ORDER and ORDER.index(got) >= ORDER.index(step), (got, step)
+    # the gains are written, then validated (and written again for a refinement): a signal
+    # after "writing the gains" may land in the validation behind it
+    later = ("validate",) if step == "write" else ()
+    assert got in ORDER and (ORDER.index(got) >= ORDER.index(step) or got in later), (got, step)
     assert last.startswith(f"error: {got} failed: interrupted"), last
     if err["drive_state"] == "untouched":
         # stopped before the first write (probe: before the gains were zeroed)
