@@ -412,7 +412,8 @@ class TablePath:
         if rad > window:
             raise SafetyLimitError(
                 f"the following error reached {rad:.3g} rad during the {label}, above the run's "
-                f"limit {window:.3g} rad ([limits] following_error_rad, 0x6065): stopped"
+                f"limit {window:.3g} rad (below the window: [limits] following_error_rad, 0x6065): "
+                "stopped"
             )
 
     def _poll(

@@ -7,7 +7,8 @@ guards, then samples clipped at the current limit.
 - :func:`set_guards` writes the drive's own limits for the run (:mod:`canfftune.drive.guards`;
   backed up with the run's settings, restored after it) and returns the limits the run's moves
   must fit: the profile's, tightened to what the drive had (its max current, its following
-  error window) and to the position limits around the start.
+  error window) and to the position limits around the start; the following error to
+  :data:`WINDOW_SHARE` of the window, so that the tool stops first.
 - :func:`mark_clipped` marks the samples whose current reached the limit invalid: the drive
   clipped its command there, so the current no longer answers the motion.
 """
@@ -106,6 +107,12 @@ def _rated_current_ma(drive: Drive) -> float | None:
     return value if value > 0 else None
 
 
+#: the share of the run's following-error window (the profile's, or the drive's own where that
+#: is smaller) its moves are planned and watched within: the tool's own guard stops a move that
+#: a host hiccup pushes beyond its prediction before the drive's window faults the drive
+WINDOW_SHARE = 0.9
+
+
 def set_guards(
     drive: Drive, before: Mapping[str, float | int], rated: float | None, ui: Reporter
 ) -> Limits:
@@ -138,7 +145,12 @@ def set_guards(
     if refused:
         ui.step("drive limits left as they were (the drive refused them): " + ", ".join(refused))
     eff = effective_limits(prof.limits, before, units.counts_per_rad, rated)
-    return dataclasses.replace(eff, travel_rad=min(eff.travel_rad, room))
+    window = eff.following_error_rad
+    return dataclasses.replace(
+        eff,
+        travel_rad=min(eff.travel_rad, room),
+        following_error_rad=None if window is None else WINDOW_SHARE * window,
+    )
 
 
 def mark_clipped(rec: Recording, current_limit_a: float, units: DriveUnits) -> Recording:

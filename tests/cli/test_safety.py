@@ -132,6 +132,10 @@ def test_a_drive_window_of_2000_counts_fits_the_program_before_it_moves(tmp_path
     )
     r = tune(prof, tmp_path / "out", "--json")
     assert "0x8611" not in r.stderr, r.stderr  # never a fault mid-program
+    # planned and watched within 90 % of the drive's window (the tool stops first), which the
+    # drive keeps for the run
+    assert re.search(r"\(limit 1\.13\d* rad\)", r.stderr), r.stderr
+    assert "following_error_window 2000 (was 2000)" in r.stderr, r.stderr
     files = traces(tmp_path / "out")
     if r.exit_code == 0:
         assert "scaled to" in r.stderr, r.stderr
@@ -142,7 +146,7 @@ def test_a_drive_window_of_2000_counts_fits_the_program_before_it_moves(tmp_path
         demand, actual = tr.get("position_demand_rad"), tr.get("position_rad")
         if demand is not None and actual is not None:
             err_counts = np.max(np.abs(demand - actual)) * 10000 / (2 * np.pi)
-            assert err_counts < 2000, name
+            assert err_counts < 0.9 * 2000, name
 
 
 def test_a_small_following_error_limit_scales_the_program_and_holds(tmp_path):

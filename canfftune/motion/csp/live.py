@@ -82,7 +82,8 @@ def live_checks(
                 return None
             return (
                 f"the following error reached {rad:.3g} rad during the {label}, above the run's "
-                f"limit {window:.3g} rad ([limits] following_error_rad, 0x6065): stopped"
+                f"limit {window:.3g} rad (below the window: [limits] following_error_rad, 0x6065): "
+                "stopped"
             )
 
         field = field_check(cfg, profile, mapped, "following_error_actual", error, SafetyLimitError)
