@@ -5,15 +5,15 @@ upload of ``recorder_data`` (:func:`canfftune.bus.replay.sdo_transfers` reassemb
 its CRC), and the channel mask the tool wrote to ``recorder_channels`` before it says what the
 columns are; on a packed recorder the format codes it wrote to the channels' format objects say
 how each column is stored (:func:`canfftune.drive.layout.logged_layout`). The identification
-recording is the test program's: the second with the measured current and a position (the
-probe's is the first; the holding current records no position: :mod:`.limits`,
-:mod:`.probe`), identified with the run's settings from the same bytes, and with the current
-loop from the probe's bytes where the run took it from there (:mod:`.moves`). Where the run
-rebuilt the position actual from the table it sent and the drive's position error, the
-position is rebuilt here
-from the last table the log downloads before the recording (``program_table``, a block
-download, in pieces after ``program_offset`` on a lossy bus): relative to the start demand,
-which is not in the log and which the fit (the position's difference) does not see.
+recording is the test program's: the last recording of the second program table recorded with
+the measured current and a position (the probe's is the first; the holding current records no
+position: :mod:`.limits`, :mod:`.probe`), identified with the run's settings from the same
+bytes, and with the current loop from the probe's bytes where the run took it from there
+(:mod:`.moves`). Where the run rebuilt the position actual from the table it sent and the
+drive's position error, the position is rebuilt here from the last table the log downloads
+before the recording (``program_table``, a block download, in pieces after ``program_offset``
+on a lossy bus): relative to the start demand, which is not in the log and which the fit (the
+position's difference) does not see.
 
 A CSP run's recording is the drive's TPDOs, sampled at SYNC; re-identifying it needs the
 stream's cycle bookkeeping and is not done here yet (the CSP path's issue).
@@ -45,11 +45,13 @@ from .moves import ident_metadata
 @dataclass(frozen=True)
 class LoggedRecording:
     """One recording found in a bus log: when its upload started [s, the log's time base], its
-    channels and the data in drive units."""
+    channels, the data in drive units, and which program table the drive held (the count of
+    whole-table downloads before it: a move run again in full plays the table it holds)."""
 
     t_s: float
     channels: tuple[str, ...]
     recording: Recording
+    table: int = 0
 
 
 def logged_recordings(profile: Profile, path: Path) -> list[LoggedRecording]:
@@ -72,6 +74,7 @@ def logged_recordings(profile: Profile, path: Path) -> list[LoggedRecording]:
     mask: int | None = None
     codes: dict[RecorderChannel, int] = {}  # the format codes written (packed recorder)
     table, offset = b"", 0  # the setpoints the drive holds, the entry the next piece goes to
+    tables = 0  # whole tables downloaded so far (a first piece starts one)
     for t in transfers:
         key = (t.index, t.subindex)
         if t.kind == "download" and key == (rec.index, rec.subindex):
@@ -81,9 +84,11 @@ def logged_recordings(profile: Profile, path: Path) -> list[LoggedRecording]:
         elif t.kind == "download" and offset_ref and key == (offset_ref.index, offset_ref.subindex):
             offset = int.from_bytes(t.data, "little")
         elif t.kind == "download" and key == (table_ref.index, table_ref.subindex):
+            tables += offset == 0
             table, offset = table[: 4 * offset] + bytes(t.data), 0
         elif t.kind == "upload" and key == (data_ref.index, data_ref.subindex):
-            out.append(_recording(profile, path, t, mask, codes, table))
+            found = _recording(profile, path, t, mask, codes, table)
+            out.append(dataclasses.replace(found, table=tables))
     return out
 
 
@@ -143,16 +148,22 @@ def _probe_metadata(
 
 
 def identification_trace(profile: Profile, path: Path, found: Sequence[LoggedRecording]) -> Trace:
-    """The SI trace of the identification recording: the second recording of the measured
-    current along a move (the first is the probe's; the hold records no position). Where it
-    has no current command, the run took the current loop from the probe's recording
-    (:mod:`.moves`): so does this, into the trace's metadata."""
-    moves = [r for r in found if _positioned(r)]
+    """The SI trace of the identification recording: the last recording of the second program
+    table whose recordings hold the measured current along a move (the first such table is
+    the probe's; the hold records no position; the last of a table: a move whose error left its
+    format is recorded again in full). Where it has no current command, the run took the
+    current loop from the probe's recording (:mod:`.moves`): so does this, into the trace's
+    metadata."""
+    last: dict[int, LoggedRecording] = {}
+    for r in found:
+        if _positioned(r):
+            last[r.table] = r
+    moves = list(last.values())
     if len(moves) < 2:
         raise TraceError(
             f"{path}: no identification recording of node {profile.drive.node_id} in the log "
-            f"({len(found)} recordings, {len(moves)} with the measured current and a position: "
-            "the probe's and the test program's are needed)"
+            f"({len(found)} recordings, {len(moves)} tables recorded with the measured current "
+            "and a position: the probe's and the test program's are needed)"
         )
     units = DriveUnits.from_profile(profile)
     meta = {"drive": profile.drive.name, "profile": profile.path, "bus_log": str(path)}

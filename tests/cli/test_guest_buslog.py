@@ -139,6 +139,7 @@ def test_identify_from_a_bus_log_needs_a_table_profile(tmp_path):
     )
     assert r.exit_code == 1
     assert error_line(r.stderr) == (
-        f"error: {log}: no identification recording of node 1 in the log (0 recordings, 0 with "
-        "the measured current and a position: the probe's and the test program's are needed)"
+        f"error: {log}: no identification recording of node 1 in the log (0 recordings, 0 tables "
+        "recorded with the measured current and a position: the probe's and the test program's "
+        "are needed)"
     )
