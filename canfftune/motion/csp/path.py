@@ -47,6 +47,7 @@ from ...identify.current_loop import CurrentLoop, applied_current
 from ...identify.refine import FeedforwardBasis
 from ...planning.trajectory import Trajectory
 from ..path import Guard, Move, Reporter, demand_basis
+from .anchor import held_position
 from .frames import NUMPY_TYPES, Assembler, StreamStats
 from .live import field_check, live_checks
 from .setup import MODE_CSP, CspSetup, Mapped, settings_refs
@@ -63,45 +64,18 @@ from .stream import (
     stream_wall_clock,
     wait_for_tpdos,
 )
-from .sync import OwnSync, start_own_sync, watch_sync
+from .sync import (
+    EXTERNAL_FIRST_SYNC_S,
+    OwnSync,
+    check_external_sync,
+    external_sync,
+    start_own_sync,
+    watch_sync,
+)
 from .upstream import UpstreamGains, offset_basis, torque_offsets, upstream_names
 
 #: how long the drive may take to show CSP in 0x6061 [s]
 MODE_SWITCH_TIMEOUT_S = 0.5
-#: how far the external SYNC's measured period may be from ``1 / csp.cycle_hz`` (relative)
-EXTERNAL_PERIOD_TOLERANCE = 0.02
-#: how long to wait for the first external SYNC frame once the stream starts [s]
-EXTERNAL_FIRST_SYNC_S = 0.5
-
-
-def external_sync(drive: Drive) -> Any:
-    """The SYNC of another producer the run paces on (``--sync external``: an
-    :class:`~canfftune.bus.watch.ExternalSync`), None if the tool produces SYNC itself."""
-    return getattr(drive.node.network, "external_sync", None)
-
-
-def check_external_sync(cfg: CspConfig, ext: Any) -> None:
-    """SafetyLimitError unless the stream can pace on the external SYNC ``ext``: same COB-ID as
-    ``csp.sync_cob_id``, a period of ``1 / csp.cycle_hz``, and not the lockstep pacing."""
-    if ext is None:
-        return
-    if cfg.pacing == "lockstep":
-        raise SafetyLimitError(
-            '--sync external cannot pace a lockstep test drive (csp.pacing = "lockstep"): '
-            "use the drive's own SYNC"
-        )
-    if ext.cob_id != cfg.sync_cob_id:
-        raise SafetyLimitError(
-            f"the external SYNC is on COB-ID 0x{ext.cob_id:03X}, the profile's csp.sync_cob_id "
-            f"is 0x{cfg.sync_cob_id:03X}: set sync_cob_id = 0x{ext.cob_id:03X}"
-        )
-    want = 1.0 / cfg.cycle_hz
-    if not ext.period_s or abs(ext.period_s / want - 1.0) > EXTERNAL_PERIOD_TOLERANCE:
-        rate = f"{1.0 / ext.period_s:.4g} Hz" if ext.period_s else "an unknown rate (one frame)"
-        raise SafetyLimitError(
-            f"the external SYNC runs at {rate}, the profile's csp.cycle_hz is {cfg.cycle_hz:g} "
-            "Hz: set cycle_hz to the machine's SYNC rate (it must divide scaling.fs_hz)"
-        )
 
 
 class CspPath:
@@ -331,8 +305,9 @@ class CspPath:
         )
         ext = external_sync(d)
         net = d.node.network
-        if ext is None and not mapped.lockstep:
+        if not mapped.lockstep:
             send_setpoint(net, payloads, 0)  # what every SYNC latches until the move starts
+        if ext is None and not mapped.lockstep:
             self._own_sync()
         gated = ext is not None or self._own is not None
         capture = self._capture(mapped, label, gated, move.guard)
@@ -340,6 +315,8 @@ class CspPath:
         d.enable()
         log = StreamLog(1.0 / cfg.cycle_hz if ext is None else ext.period_s)
         try:
+            if offsets is not None and not mapped.lockstep:
+                targets, payloads = self._anchored(targets, offsets, mapped, log.period_s)
             self._stream(payloads, n, capture, label, ui, mapped, log)
         except BaseException as err:
             # the drive holds the last target it latched; disabled while the SYNC still flows,
@@ -368,6 +345,18 @@ class CspPath:
             f"samples {st.invalid}; tracking from {st.tracking_source}"
         )
         return rec, st
+
+    def _anchored(
+        self, targets: FloatArray, offsets: FloatArray, mapped: Mapped, period_s: float
+    ) -> tuple[FloatArray, list[tuple[int, bytes, int]]]:
+        """The targets (and payloads) moved to where the just-enabled axis holds its first
+        target, sent again now (a drive may forget RPDO data received before the enable, as
+        ours does) (:mod:`.anchor`)."""
+        send_setpoint(self.d.node.network, self._payloads(targets, offsets, mapped), 0)
+        shift = held_position(self.d, self.clock, period_s) - int(targets[0])
+        if shift:
+            targets = targets + shift
+        return targets, self._payloads(targets, offsets, mapped)
 
     def _mode_csp(self) -> None:
         """0x6060 = 8, then wait until 0x6061 shows it."""

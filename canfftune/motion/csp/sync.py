@@ -23,10 +23,17 @@ from typing import Any
 import canopen
 
 from ...bus.clock import Clock, stamp_offset
+from ...config.csp import CspConfig
+from ...drive.drive import Drive
+from ...errors import SafetyLimitError
 from .stream import Subscription, SyncSeen
 
 #: how long to wait for the first echo of the own SYNC before pacing without it [SYNC periods]
 ECHO_WAIT_PERIODS = 20
+#: how far the external SYNC's measured period may be from ``1 / csp.cycle_hz`` (relative)
+EXTERNAL_PERIOD_TOLERANCE = 0.02
+#: how long to wait for the first external SYNC frame once the stream starts [s]
+EXTERNAL_FIRST_SYNC_S = 0.5
 
 
 @dataclass
@@ -71,3 +78,33 @@ def start_own_sync(
         own.stop()
         return None
     return own
+
+
+def external_sync(drive: Drive) -> Any:
+    """The SYNC of another producer the run paces on (``--sync external``: an
+    :class:`~canfftune.bus.watch.ExternalSync`), None if the tool produces SYNC itself."""
+    return getattr(drive.node.network, "external_sync", None)
+
+
+def check_external_sync(cfg: CspConfig, ext: Any) -> None:
+    """SafetyLimitError unless the stream can pace on the external SYNC ``ext``: same COB-ID as
+    ``csp.sync_cob_id``, a period of ``1 / csp.cycle_hz``, and not the lockstep pacing."""
+    if ext is None:
+        return
+    if cfg.pacing == "lockstep":
+        raise SafetyLimitError(
+            '--sync external cannot pace a lockstep test drive (csp.pacing = "lockstep"): '
+            "use the drive's own SYNC"
+        )
+    if ext.cob_id != cfg.sync_cob_id:
+        raise SafetyLimitError(
+            f"the external SYNC is on COB-ID 0x{ext.cob_id:03X}, the profile's csp.sync_cob_id "
+            f"is 0x{cfg.sync_cob_id:03X}: set sync_cob_id = 0x{ext.cob_id:03X}"
+        )
+    want = 1.0 / cfg.cycle_hz
+    if not ext.period_s or abs(ext.period_s / want - 1.0) > EXTERNAL_PERIOD_TOLERANCE:
+        rate = f"{1.0 / ext.period_s:.4g} Hz" if ext.period_s else "an unknown rate (one frame)"
+        raise SafetyLimitError(
+            f"the external SYNC runs at {rate}, the profile's csp.cycle_hz is {cfg.cycle_hz:g} "
+            "Hz: set cycle_hz to the machine's SYNC rate (it must divide scaling.fs_hz)"
+        )
