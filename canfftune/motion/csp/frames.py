@@ -242,9 +242,9 @@ class Assembler:
             bad |= np.abs(_grid_offsets(sync_t)) > self._sync_tolerance_s()
         moving = np.concatenate(([False], np.diff(held) != 0))
         moving |= np.roll(moving, -1)
-        late = int(np.sum(pending & (step != 1)) - (1 if pending[0] else 0))
-        late_moving = int(np.sum(pending & (step != 1) & moving))
-        return ~bad, max(late, 0), late_moving
+        lag = pending & (step != 1)
+        lag[0] = False  # the first sample has no step to miss
+        return ~bad, int(np.sum(lag)), int(np.sum(lag & moving))
 
     def _demand(
         self, cols: dict[str, FloatArray], held: FloatArray, valid: np.ndarray

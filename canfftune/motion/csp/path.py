@@ -47,7 +47,7 @@ from ...identify.current_loop import CurrentLoop, applied_current
 from ...identify.refine import FeedforwardBasis
 from ...planning.trajectory import Trajectory
 from ..path import Guard, Move, Reporter, demand_basis
-from .anchor import held_position
+from .anchor import anchored_targets, held_position
 from .frames import NUMPY_TYPES, Assembler, StreamStats
 from .live import field_check, live_checks
 from .setup import MODE_CSP, CspSetup, Mapped, settings_refs
@@ -354,8 +354,7 @@ class CspPath:
         ours does) (:mod:`.anchor`)."""
         send_setpoint(self.d.node.network, self._payloads(targets, offsets, mapped), 0)
         shift = held_position(self.d, self.clock, period_s) - int(targets[0])
-        if shift:
-            targets = targets + shift
+        targets = anchored_targets(targets, shift, self.cfg.cycle_hz)
         return targets, self._payloads(targets, offsets, mapped)
 
     def _mode_csp(self) -> None:
