@@ -316,7 +316,7 @@ class CspPath:
         log = StreamLog(1.0 / cfg.cycle_hz if ext is None else ext.period_s)
         try:
             if offsets is not None and not mapped.lockstep:
-                targets, payloads = self._anchored(targets, offsets, mapped, log.period_s)
+                targets, payloads = self._anchored(targets, payloads, offsets, mapped, log.period_s)
             self._stream(payloads, n, capture, label, ui, mapped, log)
         except BaseException as err:
             # the drive holds the last target it latched; disabled while the SYNC still flows,
@@ -347,12 +347,17 @@ class CspPath:
         return rec, st
 
     def _anchored(
-        self, targets: FloatArray, offsets: FloatArray, mapped: Mapped, period_s: float
+        self,
+        targets: FloatArray,
+        payloads: list[tuple[int, bytes, int]],
+        offsets: FloatArray,
+        mapped: Mapped,
+        period_s: float,
     ) -> tuple[FloatArray, list[tuple[int, bytes, int]]]:
-        """The targets (and payloads) moved to where the just-enabled axis holds its first
-        target, sent again now (a drive may forget RPDO data received before the enable, as
-        ours does) (:mod:`.anchor`)."""
-        send_setpoint(self.d.node.network, self._payloads(targets, offsets, mapped), 0)
+        """The targets (and their ``payloads``) moved to where the just-enabled axis holds its
+        first target, sent again now (a drive may forget RPDO data received before the enable,
+        as ours does) (:mod:`.anchor`)."""
+        send_setpoint(self.d.node.network, payloads, 0)
         shift = held_position(self.d, self.clock, period_s) - int(targets[0])
         targets = anchored_targets(targets, shift, self.cfg.cycle_hz)
         return targets, self._payloads(targets, offsets, mapped)
