@@ -162,6 +162,13 @@ def current_loop_of(trace: Trace, fs_hz: float, tau_fallback_s: float) -> Curren
     return stated if stated is not None else from_profile(tau_fallback_s, fs_hz)
 
 
+def probe_current_loop(trace: Trace, fs_hz: float) -> CurrentLoop | None:
+    """The current loop the probe move's trace identifies at the loop rate ``fs_hz`` [Hz]
+    (source "probe"), None where it records no command or they do not identify it."""
+    loop = current_loop_of(trace, fs_hz, math.nan)
+    return dataclasses.replace(loop, source="probe") if loop.source == "identified" else None
+
+
 def trace_velocity(trace: Trace) -> tuple[FloatArray, str]:
     """The velocity [rad/s] to fit and where it came from: the zero-phase central difference
     of ``position_rad`` when the trace has one (a drive's velocity is often the backward

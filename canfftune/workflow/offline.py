@@ -22,7 +22,6 @@ stream's cycle bookkeeping and is not done here yet (the CSP path's issue).
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,7 +37,7 @@ from ..drive.recording import Recording, channels_of, decode_recording, to_trace
 from ..drive.units import DriveUnits
 from ..errors import IdentificationError, TraceError
 from ..traces.trace import Trace
-from .analysis import current_loop_of
+from .analysis import probe_current_loop
 from .moves import ident_metadata
 
 
@@ -141,10 +140,7 @@ def _probe_metadata(
 ) -> dict[str, str]:
     """The current loop the run took from the probe's recording, as trace metadata."""
     trace = to_trace(probe.recording, units, meta)
-    loop = current_loop_of(trace, units.fs_hz, math.nan)
-    if loop.source != "identified":
-        return {}
-    return ident_metadata(dataclasses.replace(loop, source="probe"))
+    return ident_metadata(probe_current_loop(trace, units.fs_hz))
 
 
 def identification_trace(profile: Profile, path: Path, found: Sequence[LoggedRecording]) -> Trace:

@@ -37,7 +37,7 @@ from ..planning.probe import plan_probe, scaled_move
 from ..planning.scurve import MoveLimits
 from ..planning.trajectory import Trajectory
 from ..traces.trace import Trace
-from .analysis import capture_settings, current_loop_of, trace_velocity
+from .analysis import capture_settings, probe_current_loop, trace_velocity
 from .checks import plan_programs
 from .tracking import undisturbed
 
@@ -147,7 +147,6 @@ def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording, lim: Limits) -
         )
     except IdentificationError as e:
         raise IdentificationError(f"the probe move cannot be fitted ({e})") from e
-    cl = current_loop_of(trace, trace.fs_hz, prof.scaling.current_loop_tau_s)
     res = ProbeResult(
         ident,
         peak_a,
@@ -155,7 +154,7 @@ def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording, lim: Limits) -
         traj,
         traj.duration_s,
         _probe_loop(trace, traj, ident, kt),
-        dataclasses.replace(cl, source="probe") if cl.source == "identified" else None,
+        probe_current_loop(trace, trace.fs_hz),
     )
     need_a = peak_current_bound_a(traj.velocity_rad_s, traj.acceleration_rad_s2, ident, kt)
     if need_a > lim.current_a:
