@@ -65,6 +65,18 @@ class Guard:
     current_a: float | None = None
     following_error_rad: float | None = None
 
+    def following_error_crossed(self, rad: float, label: str) -> str | None:
+        """The line that stops the ``label`` move where ``|rad|`` [rad] is beyond the guard's
+        following error (None: within it, or not watched)."""
+        window = self.following_error_rad
+        if window is None or abs(rad) <= window:
+            return None
+        return (
+            f"the following error reached {abs(rad):.3g} rad during the {label}, above the "
+            f"run's limit {window:.3g} rad (below the window: [limits] following_error_rad, "
+            "0x6065): stopped"
+        )
+
 
 @dataclass(frozen=True)
 class Move:

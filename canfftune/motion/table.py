@@ -405,16 +405,13 @@ class TablePath:
 
     def _watch(self, label: str) -> None:
         """The move's live following-error limit, read every poll (0x60F4 where mapped)."""
-        window, d = self._guard.following_error_rad, self.d
-        if window is None or not d.has("following_error_actual"):
+        guard, d = self._guard, self.d
+        if guard.following_error_rad is None or not d.has("following_error_actual"):
             return
-        rad = abs(float(d.read("following_error_actual"))) / d.units.counts_per_rad
-        if rad > window:
-            raise SafetyLimitError(
-                f"the following error reached {rad:.3g} rad during the {label}, above the run's "
-                f"limit {window:.3g} rad (below the window: [limits] following_error_rad, 0x6065): "
-                "stopped"
-            )
+        rad = float(d.read("following_error_actual")) / d.units.counts_per_rad
+        crossed = guard.following_error_crossed(rad, label)
+        if crossed is not None:
+            raise SafetyLimitError(crossed)
 
     def _poll(
         self, label: str, cb: Callable[[float, float], None], n: int, check: DemandCheck | None

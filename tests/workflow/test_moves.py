@@ -47,3 +47,15 @@ def test_only_the_validation_without_feedforward_is_recorded_to_a_quarter_count(
     full = validation_move(TRAJ, "v", Guard(), None, per, with_ff=False, full=True)
     assert full.error_lsb_rad is None and not full.hold_lead_in  # what a loop is fitted from
     assert "current_command" in full.channels
+
+
+def test_a_guard_names_a_crossed_following_error_the_same_on_both_paths():
+    guard = Guard(following_error_rad=1.13)
+    assert guard.following_error_crossed(1.13, "probe move") is None
+    assert guard.following_error_crossed(-1.0, "probe move") is None
+    line = guard.following_error_crossed(-1.2, "validation move (no FF)")
+    assert line == (
+        "the following error reached 1.2 rad during the validation move (no FF), above the run's "
+        "limit 1.13 rad (below the window: [limits] following_error_rad, 0x6065): stopped"
+    )
+    assert Guard().following_error_crossed(100.0, "x") is None  # not watched

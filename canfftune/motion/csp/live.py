@@ -74,17 +74,9 @@ def live_checks(
             field = field_check(cfg, profile, mapped, cfg.current_source, current, SafetyLimitError)
             out += [field] if field is not None else []
     if guard.following_error_rad is not None:
-        window = guard.following_error_rad
 
         def error(v: float) -> str | None:
-            rad = abs(v) / units.counts_per_rad
-            if rad <= window:
-                return None
-            return (
-                f"the following error reached {rad:.3g} rad during the {label}, above the run's "
-                f"limit {window:.3g} rad (below the window: [limits] following_error_rad, 0x6065): "
-                "stopped"
-            )
+            return guard.following_error_crossed(v / units.counts_per_rad, label)
 
         field = field_check(cfg, profile, mapped, "following_error_actual", error, SafetyLimitError)
         out += [field] if field is not None else []
