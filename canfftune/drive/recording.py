@@ -6,6 +6,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..config.profile import RecorderFormat
 from ..errors import DriveError
@@ -25,12 +26,15 @@ class Recording:
     sampled at ``fs_hz`` [Hz]; ``valid`` (1/0 per sample, None: all valid) marks the samples a
     motion path could not attribute or that a host glitch touched; ``start``: the sample of the
     move's trajectory the recording begins at (a path that held the lead-in instead of playing
-    it, ``Move.hold_lead_in``)."""
+    it, ``Move.hold_lead_in``); ``setpoint``: per sample, the index of the move's setpoint the
+    drive held then (a path that streams setpoints; None: sample ``k`` holds setpoint ``k``,
+    -1: none yet)."""
 
     fs_hz: float
     channels: Mapping[str, FloatArray]
     valid: FloatArray | None = None
     start: int = 0
+    setpoint: NDArray[np.int64] | None = None
 
 
 def decode_recording(layout: Layout, fs_hz: float, data: bytes) -> Recording:

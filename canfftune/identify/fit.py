@@ -264,8 +264,9 @@ def _condition(
     keep[:edge] = False
     keep[-edge:] = False
     if valid is not None and not bool(np.all(valid)):
-        # an invalid sample and the filter's reach around it (bridged, not measured)
-        bad = ndimage.maximum_filter1d((~valid).astype(np.uint8), size=2 * edge + 1)
+        # an invalid sample and the filter's reach around it, two periods of the cutoff (bridged,
+        # not measured: a bridge over a stall is a straight line where the axis stopped)
+        bad = ndimage.maximum_filter1d((~valid).astype(np.uint8), size=4 * edge + 1)
         keep &= ~bad.astype(bool)
     return _Conditioned(torque, wf, sf, acc, keep, which)
 

@@ -91,6 +91,72 @@ def needed_torque(
     return np.asarray(j * acc_rad_s2 + b * vel_rad_s + friction + ma, dtype=np.float64)
 
 
+#: a run of samples shorter than this between glitches is left out: too short to tell the loop's
+#: free state there from what the fit is after
+MIN_RUN = 24
+
+
+def long_runs(rows: NDArray[np.bool_], min_len: int = MIN_RUN) -> NDArray[np.bool_]:
+    """``rows`` without its runs of True shorter than ``min_len`` samples."""
+    r = np.asarray(rows, dtype=bool).copy()
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], r.astype(np.int8), [0]])))
+    for s0, end in zip(edges[::2], edges[1::2], strict=True):
+        if end - s0 < min_len:
+            r[s0:end] = False
+    return r
+
+
+def restart_columns(
+    rows: NDArray[np.bool_], a: FloatArray, after_gaps: bool = False
+) -> list[FloatArray]:
+    """Free responses of ``1/A(z)`` (one per lag up to the order) from the first sample of each
+    run of True in ``rows``, each zero past its run's end (the next run has its own): the
+    loop's unknown state there, after a standstill or a glitch left out. ``after_gaps``: only
+    for runs after a False (a run from sample 0 starts where the state is known)."""
+    r = np.asarray(rows, dtype=bool)
+    order, n = len(a) - 1, r.size
+    if order < 1 or n == 0:
+        return []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], r.astype(np.int8), [0]])))
+    imp = np.zeros(n)
+    imp[0] = 1.0
+    h = np.asarray(signal.lfilter([1.0], a, imp), dtype=np.float64)
+    cols: list[FloatArray] = []
+    for s0, end in zip(edges[::2], edges[1::2], strict=True):
+        if after_gaps and s0 == 0:
+            continue
+        for lag in range(min(order, int(end - s0))):
+            col = np.zeros(n)
+            k = int(s0) + lag
+            col[k:end] = h[: end - k]
+            cols.append(col)
+    return cols
+
+
+def _with_restarts(x: FloatArray, rows: NDArray[np.bool_], a: FloatArray, start: int) -> FloatArray:
+    """``x`` (its rows from sample ``start`` on) with the restart columns after each gap in
+    ``rows`` beside it."""
+    cols = restart_columns(rows, a, after_gaps=True)
+    if not cols:
+        return x
+    return np.column_stack([x, np.column_stack(cols)[start:]])
+
+
+def loop_residual(
+    resp: LoopResponse, torque_nm: FloatArray, error_rad: FloatArray, rows: NDArray[np.bool_]
+) -> FloatArray:
+    """``error_rad`` less the loop's answer to ``torque_nm`` and less the loop's free response
+    after each gap in ``rows`` (a glitch left out: the state after it is not the torque's
+    doing), fitted on ``rows`` [rad]."""
+    r = np.asarray(error_rad, dtype=np.float64) - resp.apply(torque_nm)
+    cols = restart_columns(rows, np.asarray(resp.a), after_gaps=True)
+    if cols:
+        f = np.column_stack(cols)
+        c, *_ = np.linalg.lstsq(f[rows], r[rows], rcond=None)
+        r = r - f @ c
+    return r
+
+
 def _lagged(x: FloatArray, start: int, lags: range) -> FloatArray:
     n = x.size
     return np.column_stack([x[start - k : n - k] for k in lags])
@@ -114,10 +180,10 @@ def _fit_b(
     the ``rows`` kept)."""
     uf = signal.lfilter([1.0], a, u)
     start = d + nb - 1
-    x = _lagged(uf, start, range(d, d + nb))
+    x = _with_restarts(_lagged(uf, start, range(d, d + nb)), rows, a, start)
     keep = rows[start:]
     b, *_ = np.linalg.lstsq(x[keep], y[start:][keep], rcond=None)
-    return np.asarray(b, dtype=np.float64)
+    return np.asarray(b[:nb], dtype=np.float64)
 
 
 def _steiglitz_mcbride(
@@ -139,6 +205,7 @@ def _steiglitz_mcbride(
         x = np.column_stack(
             [-_lagged(yf, start, range(1, na + 1)), _lagged(uf, start, range(d, d + nb))]
         )
+        x = _with_restarts(x, rows, a, start)
         theta, *_ = np.linalg.lstsq(x[keep], yf[start:][keep], rcond=None)
         a_new = _stable(np.concatenate([[1.0], theta[:na]]))
         done = a_new.size == a.size and float(np.max(np.abs(a_new - a))) < CONVERGED
@@ -173,7 +240,7 @@ def fit_loop_response(
         )
     if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(e))):
         raise IdentificationError("torque or tracking error has NaN/inf samples")
-    keep = np.ones(e.size, dtype=bool) if rows is None else np.asarray(rows, dtype=bool)
+    keep = np.ones(e.size, dtype=bool) if rows is None else long_runs(rows)
     if keep.shape != e.shape or int(keep.sum()) < 20 * (na + nb + max_delay):
         raise IdentificationError(
             f"the loop response needs {20 * (na + nb + max_delay)} undisturbed samples, "
@@ -191,7 +258,7 @@ def fit_loop_response(
         cand = LoopResponse(
             tuple(float(v) for v in b), tuple(float(v) for v in a), d, float(fs_hz), 0.0, 0.0
         )
-        resid = (e - cand.apply(tau))[keep]
+        resid = loop_residual(cand, tau, e, keep)[keep]
         r2 = 1.0 - float(resid @ resid) / energy
         cand = LoopResponse(cand.b, cand.a, d, float(fs_hz), r2, float(np.sqrt(np.mean(resid**2))))
         if best is None or cand.sim_r2 > best.sim_r2:

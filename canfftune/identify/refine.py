@@ -46,7 +46,7 @@ from numpy.typing import NDArray
 from scipy import linalg, ndimage, signal
 
 from ..errors import IdentificationError
-from .loop import LoopResponse, still_samples
+from .loop import MIN_RUN, LoopResponse, long_runs, restart_columns, still_samples
 from .signals import FloatArray
 
 #: the four parameters, in the order of the basis signals
@@ -109,6 +109,26 @@ class FeedforwardBasis:
 
         return FeedforwardBasis(
             resample(self.nominal), resample(self.applied), fs_hz, self.free_timing
+        )
+
+    def latched(self, setpoint: NDArray[np.int64] | None) -> FeedforwardBasis:
+        """The basis of a run whose drive held setpoint ``setpoint[k]`` (a row of this basis;
+        -1: none yet) at sample ``k`` (:attr:`~canfftune.drive.recording.Recording.setpoint`),
+        ``k`` counting the rows the run has. Where a setpoint came late the drive held the last
+        one a cycle and the move goes on a cycle later: the rows are taken at the held setpoint
+        (``applied`` too: a torque offset travels with its setpoint). The late cycle itself (the
+        demand at rest for a cycle, then a double step: the current saturates) is not modelled:
+        the samples it disturbs are left out and the loop's state after it is fitted free
+        (:func:`~canfftune.identify.loop.restart_columns`). Itself (at ``setpoint``'s length)
+        where every sample held its own setpoint."""
+        n = self.nominal.shape[0]
+        if setpoint is None or n < 1:
+            return self
+        held = np.clip(np.asarray(setpoint, dtype=np.int64), 0, n - 1)
+        if np.array_equal(held, np.minimum(np.arange(held.size), n - 1)):
+            return self.at(self.fs_hz, held.size)
+        return FeedforwardBasis(
+            self.nominal[held], self.applied[held], self.fs_hz, self.free_timing
         )
 
     def retimed(self, shift_s: float) -> FeedforwardBasis:
@@ -244,22 +264,6 @@ def moving_rows(
     return np.asarray(~still)
 
 
-def _restart_columns(rows: NDArray[np.bool_], a: FloatArray) -> list[FloatArray]:
-    """Free responses of ``1/A(z)`` (one per lag up to the order) from each start of a run of
-    ``rows``: the loop's unknown state after a standstill."""
-    starts = np.flatnonzero(rows & ~np.concatenate([[False], rows[:-1]]))
-    cols: list[FloatArray] = []
-    n, order = rows.size, a.size - 1
-    for s0 in starts:
-        for lag in range(order):
-            if s0 + lag >= n:
-                break
-            imp = np.zeros(n)
-            imp[s0 + lag] = 1.0
-            cols.append(np.asarray(signal.lfilter([1.0], a, imp), dtype=np.float64))
-    return cols
-
-
 def _batch_stderr(x: FloatArray, resid: FloatArray, r_inv: FloatArray, block: int) -> FloatArray:
     g = x * resid[:, None]
     n, p = g.shape
@@ -334,7 +338,7 @@ def _nuisance(
     timing = []
     if basis.free_timing:
         timing.append(-response.apply(basis.timing_rate_nm_per_s(params)))
-    return timing, _restart_columns(rows, np.asarray(response.a, dtype=np.float64))
+    return timing, restart_columns(rows, np.asarray(response.a, dtype=np.float64))
 
 
 def correction(
@@ -354,7 +358,7 @@ def correction(
     basis whose filtered signal is below ``min_share`` of the largest one is not fitted.
     Raises IdentificationError for mismatched or non-finite input."""
     e = np.asarray(error_rad, dtype=np.float64)
-    rows = np.asarray(rows, dtype=bool)
+    rows = long_runs(np.asarray(rows, dtype=bool), max(MIN_RUN, 3 * AR_ORDER))
     _check(e, basis, rows)
     pred = predict_error(basis, params, response)
     y = e - pred

@@ -8,7 +8,10 @@ passed):
 - ``j_phases``: J fitted on the acceleration phases alone and on the deceleration phases alone
   (B, Mf, Ma held at the fit's values) agree within max(4 sigma, :data:`J_REL_TOL`);
 - ``j_segments``: J fitted on each move alone agrees with the whole fit's within the same
-  bound (the worst move is reported);
+  bound (the worst move is reported). On a capture slower than the loop (the loop ripples
+  between samples and every sample sees it at the same phase: a bias on J, split a little
+  between the phases) these two may be proven instead (``proof``): by the tracking error
+  with the gains, which corrects J (:mod:`canfftune.workflow.validation`);
 - ``acceleration``: no sample accelerates faster than the largest torque in the trace can
   (plus the measurement's own scatter): a sample from another instant;
 - ``current_step``: no measured current changes faster between two samples than the current
@@ -62,7 +65,8 @@ Kind = Literal["max", "min"]
 class Check:
     """One check: ``value`` against ``limit`` (``kind`` "max": value <= limit passes, "min":
     value >= limit), in ``unit``; ``passed`` may also encode a rule the numbers alone do not
-    (a whole number of loop cycles)."""
+    (a whole number of loop cycles); ``proof``: a failure a proof on the axis may stand in for
+    (J corrected from the tracking error with the gains)."""
 
     name: str
     value: float
@@ -70,9 +74,10 @@ class Check:
     passed: bool
     unit: str = ""
     kind: Kind = "max"
+    proof: bool = False
 
     def as_dict(self) -> dict[str, float | str | bool]:
-        """``{name, value, limit, passed}`` for JSON (unit and kind too)."""
+        """``{name, value, limit, passed}`` for JSON (unit, kind and proof too)."""
         return {
             "name": self.name,
             "value": self.value,
@@ -80,6 +85,7 @@ class Check:
             "passed": self.passed,
             "unit": self.unit,
             "kind": self.kind,
+            "proof": self.proof,
         }
 
     def text(self) -> str:
@@ -91,14 +97,23 @@ class Check:
         return f"{self.name} {self.value:.3g}{unit} {op} {self.limit:.3g}{unit}"
 
 
-def _check(name: str, value: float, limit: float, unit: str = "", kind: Kind = "max") -> Check:
+def _check(
+    name: str, value: float, limit: float, unit: str = "", kind: Kind = "max", proof: bool = False
+) -> Check:
     ok = value <= limit if kind == "max" else value >= limit
-    return Check(name, float(value), float(limit), bool(ok and math.isfinite(value)), unit, kind)
+    return Check(
+        name, float(value), float(limit), bool(ok and math.isfinite(value)), unit, kind, bool(proof)
+    )
 
 
 def trusted(checks: Sequence[Check]) -> bool:
     """Every check passed."""
     return all(c.passed for c in checks)
+
+
+def provable(checks: Sequence[Check]) -> bool:
+    """Every check that failed is one a proof on the axis may stand in for (``proof``)."""
+    return all(c.passed or c.proof for c in checks)
 
 
 def failures(checks: Sequence[Check]) -> str:
@@ -151,8 +166,11 @@ def _accelerating(fit: FitData) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     return up, down
 
 
-def j_phase_checks(fit: FitData, ident: Identification, block: int) -> list[Check]:
-    """``j_phases`` and ``j_segments`` (module docstring); relative values [%]."""
+def j_phase_checks(
+    fit: FitData, ident: Identification, block: int, proof: bool = False
+) -> list[Check]:
+    """``j_phases`` and ``j_segments`` (module docstring); relative values [%]; ``proof``: the
+    capture is slower than the loop (their failure may be proven on the axis)."""
     j = ident.j_kgm2.value
     out: list[Check] = []
     up, down = _accelerating(fit)
@@ -160,7 +178,7 @@ def j_phase_checks(fit: FitData, ident: Identification, block: int) -> list[Chec
     if ja is not None and jd is not None:
         diff = abs(ja[0] - jd[0])
         bound = max(J_SIGMAS * math.hypot(ja[1], jd[1]), J_REL_TOL * j)
-        out.append(_check("j_phases", 100 * diff / j, 100 * bound / j, "%"))
+        out.append(_check("j_phases", 100 * diff / j, 100 * bound / j, "%", proof=proof))
     worst: tuple[float, float] | None = None
     for run in _runs(fit.keep):
         rows = np.zeros_like(fit.keep)
@@ -172,7 +190,7 @@ def j_phase_checks(fit: FitData, ident: Identification, block: int) -> list[Chec
         if worst is None or score[0] / score[1] > worst[0] / worst[1]:
             worst = score
     if worst is not None:
-        out.append(_check("j_segments", 100 * worst[0] / j, 100 * worst[1] / j, "%"))
+        out.append(_check("j_segments", 100 * worst[0] / j, 100 * worst[1] / j, "%", proof=proof))
     return out
 
 

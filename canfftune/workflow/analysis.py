@@ -36,10 +36,13 @@ from ..identify.trust import (
     acceleration_check,
     capture_checks,
     current_step_check,
+    failures,
     j_phase_checks,
+    provable,
     residual_check,
     trusted,
 )
+from ..motion.path import Reporter
 from ..traces.trace import Trace, require_current
 
 #: without a profile: no feed axis turns faster [rad/s] (about 190 000 rpm) ...
@@ -73,6 +76,24 @@ class Outcome:
     def trusted(self) -> bool:
         """Every check on the identification passed."""
         return trusted(self.checks)
+
+    @property
+    def on_proof(self) -> bool:
+        """Not trusted, but only by checks a proof on the axis may stand in for
+        (:func:`canfftune.identify.trust.provable`): J must come from the tracking error."""
+        return not self.trusted and provable(self.checks)
+
+
+def require_trusted(out: Outcome, ui: Reporter | None = None) -> None:
+    """IdentificationError unless ``out`` is trusted or on proof (:attr:`Outcome.on_proof`,
+    then said on ``ui``)."""
+    if not (out.trusted or out.on_proof):
+        raise IdentificationError(f"the identification is not trusted: {failures(out.checks)}")
+    if out.on_proof and ui is not None:
+        ui.step(
+            f"the fit's J is not trusted ({failures(out.checks)}: a capture slower than the "
+            "loop); J is to be proven by the tracking error with the gains"
+        )
 
 
 def fit_settings(
@@ -220,7 +241,8 @@ def trust_checks(
     ]
     top_a = max(float(np.max(c, initial=0.0)) for c in currents)
     block = max(1, int(math.ceil(4.0 * fs / ident.cutoff_hz)))
-    out = j_phase_checks(fit, ident, block)
+    slower = loop_hz is not None and loop_hz > 1.5 * fs  # the loop ripples between samples
+    out = j_phase_checks(fit, ident, block, proof=slower)
     out.append(acceleration_check(velocity_rad_s, fs, fit, ident, abs(kt_nm_per_a) * top_a, valid))
     measured, command = trace.get("current_a"), trace.get("current_cmd_a")
     if measured is not None:

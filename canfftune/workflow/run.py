@@ -33,17 +33,15 @@ from ..errors import (
     CanfftuneError,
     Declined,
     DriveError,
-    IdentificationError,
     TuneFailed,
 )
-from ..identify.trust import failures
 from ..motion.path import Guard, MotionPath, Reporter, feedforward_basis
 from ..motion.select import make_path
 from ..planning.trajectory import Trajectory
 from ..traces.files import write_new_json
 from ..traces.trace import write_trace
 from . import tuning
-from .analysis import Outcome, capture_settings, gains_of, identify_trace
+from .analysis import Outcome, capture_settings, gains_of, identify_trace, require_trusted
 from .backup import backup_document
 from .checks import check_gains, check_validation_current, describe_program, plan_programs
 from .limits import Prepared, check_validation_error, guard_refs, mark_clipped, prepare_motion
@@ -292,8 +290,7 @@ class Run:
             f"{cl.dead_cycles} cycles; feedforward lead {cl.lead_s * 1e3:.3f} ms"
             + ("" if lead else " (the drive has no lead parameter)")
         )
-        if not out.trusted:
-            raise IdentificationError(f"the identification is not trusted: {failures(out.checks)}")
+        require_trusted(out, self.ui)
         check_validation_current(val_prog, out.ident, prof)
         target = self._target(out.gains.values())
         if rec.valid is not None and not bool(np.all(np.asarray(rec.valid) > 0.5)):
@@ -317,12 +314,11 @@ class Run:
         trace = self.d.to_trace(rec, {})
         nominal = feedforward_basis(self.path, ident_prog, 0.0, cl)
         kt = self.profile.scaling.kt_nm_per_a
-        loop = fit_loop(trace, nominal, out, kt)
+        loop = fit_loop(trace, nominal, out, kt, setpoint=rec.setpoint)
         out = dataclasses.replace(out, checks=(*out.checks, loop.check()))
-        if not out.trusted:
-            raise IdentificationError(f"the identification is not trusted: {failures(out.checks)}")
+        require_trusted(out)
         basis = feedforward_basis(self.path, val_prog, cl.lead_s if out.lead_applied else 0.0, cl)
-        refit = functools.partial(fit_loop, trace, nominal, out, kt)
+        refit = functools.partial(fit_loop, trace, nominal, out, kt, setpoint=rec.setpoint)
         return out, Prover(basis, loop, out, self.d.units, self.opts.refine, refit)
 
     def _target(self, gains: Mapping[str, float]) -> dict[str, float | int]:

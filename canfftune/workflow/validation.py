@@ -34,11 +34,17 @@ from ..drive.recording import Recording
 from ..drive.units import DriveUnits
 from ..errors import IdentificationError, ValidationError
 from ..identify.fit import PARAMETER_NAMES, Z95
-from ..identify.loop import LoopResponse, fit_loop_response, needed_torque
+from ..identify.loop import (
+    LoopResponse,
+    fit_loop_response,
+    long_runs,
+    loop_residual,
+    needed_torque,
+)
 from ..identify.refine import Correction, FeedforwardBasis, Params, correction, predict_error
 from ..identify.refine import moving_rows as linear_rows
 from ..identify.signals import current_loop_model
-from ..identify.trust import Check
+from ..identify.trust import Check, failures
 from ..traces.trace import Trace
 from .analysis import Outcome
 from .defaults import MAX_REFINE
@@ -50,7 +56,8 @@ MIN_SHARE = 0.5
 MIN_IMPROVEMENT = 0.1
 #: a correction is applied only if one of its parameters moves by this many standard errors
 Z_REFINE = 4.0
-#: ... and none moves by more than this share of its value (a model that far off is wrong)
+#: ... and a trial moves no parameter by more than this share of its value: a larger correction
+#: is scaled down to it (its direction kept; the next iteration, proven first, goes on)
 MAX_STEP = 0.5
 #: samples this long either side of a standstill are left out of the refinement [s]
 GUARD_S = 0.004
@@ -79,11 +86,13 @@ def fit_loop(
     out: Outcome,
     kt_nm_per_a: float,
     params: Params | None = None,
+    setpoint: NDArray[np.int64] | None = None,
 ) -> LoopModel:
     """The loop model from the identification ``trace`` (demand, actual position, current; no
     feedforward, from the instant of enabling) and the ``nominal`` basis of its program, with
-    ``params`` (default: the identified parameters of ``out``). IdentificationError if no
-    stable model explains it."""
+    ``params`` (default: the identified parameters of ``out``); ``setpoint``: the setpoints the
+    drive held (:meth:`~canfftune.identify.refine.FeedforwardBasis.latched`: a late one is a
+    known input to the loop). IdentificationError if no stable model explains it."""
     demand, actual = trace.get("position_demand_rad"), trace.get("position_rad")
     current = trace.get("current_a")
     if current is None and out.current_loop is not None:
@@ -93,7 +102,7 @@ def fit_loop(
     if demand is None or actual is None:
         raise ValidationError("the identification run has no position demand and actual")
     e = demand - actual
-    nominal = nominal.at(trace.fs_hz, e.size)
+    nominal = nominal.at(trace.fs_hz, e.size).latched(setpoint)
     if params is None:
         params = tuple(out.ident.values().values())  # type: ignore[assignment]
     torque = needed_torque(
@@ -104,8 +113,11 @@ def fit_loop(
         None if current is None else kt_nm_per_a * current,
     )
     rows = undisturbed(trace.get("valid"), trace.fs_hz)
+    rows = None if rows is None else long_runs(rows)
     resp = fit_loop_response(torque, e, trace.fs_hz, rows=rows)
-    resid = (e - resp.apply(torque))[rows if rows is not None else slice(None)]
+    resid = (loop_residual(resp, torque, e, rows) if rows is not None else e - resp.apply(torque))[
+        rows if rows is not None else slice(None)
+    ]
     return LoopModel(resp, float(np.max(np.abs(resid))), float(np.sqrt(np.mean(resid**2))))
 
 
@@ -174,6 +186,9 @@ class Proof:
     identified: Params
     identified_stderr: Params
     loop_r2: float = field(default=math.nan)
+    #: the failed checks on the identification this proof stands in for (they need J from the
+    #: tracking error: ``passed`` only if a refined trial is kept)
+    covers: tuple[Check, ...] = ()
 
     @property
     def used(self) -> Trial:
@@ -222,6 +237,7 @@ class Proof:
                 "min_improvement": MIN_IMPROVEMENT,
             },
             "loop_response_r2": self.loop_r2,
+            "covers": [c.as_dict() for c in self.covers],
             "parameters": self.refined(),
         }
 
@@ -246,6 +262,7 @@ class Prover:
         self.auto = refine is None
         self.limit = MAX_REFINE if refine is None else refine
         self.ident = outcome.ident
+        self.covers = tuple(c for c in outcome.checks if not c.passed)  # on proof (Outcome)
         self.trials: list[Trial] = []
         self.stopped = "not refined"
 
@@ -273,7 +290,8 @@ class Prover:
         """Assess one validation with feedforward (``rec``, drive units) and keep it."""
         err = rec.channels["position_demand"] - rec.channels["position_actual"]
         self.basis = self.basis.at(rec.fs_hz, rec.start + err.size)
-        basis = self.basis.after(rec.start)  # a recording without its held lead-in
+        # as the drive held the setpoints, without a held lead-in
+        basis = self.basis.latched(rec.setpoint).after(rec.start)
         e_rad = self.units.position_rad(err)
         corr = None
         rows = linear_rows(
@@ -325,10 +343,11 @@ class Prover:
             self.stopped = "no correction beyond 4 standard errors"
             return None
         step = c.step()
-        big = [abs(d) > MAX_STEP * abs(p) for d, p in zip(step, last.params, strict=True) if d]
-        if any(big):
-            self.stopped = "the correction moves a parameter by more than half: not applied"
-            return None
+        reach = max(
+            (abs(d) / abs(p) for d, p in zip(step, last.params, strict=True) if p), default=0.0
+        )
+        if reach > MAX_STEP:  # the correction's direction, as far as a trial may go
+            step = cast(Params, tuple(d * MAX_STEP / reach for d in step))
         gain = c.expected_gain
         if self.auto and gain < MIN_IMPROVEMENT:
             self.stopped = f"the correction would cut the peak error by {100 * gain:.3g} %"
@@ -354,18 +373,28 @@ class Prover:
             pred,
             meas,
             share,
-            bool(t.peak_counts < peak_before_counts and share >= MIN_SHARE),
+            bool(
+                t.peak_counts < peak_before_counts
+                and share >= MIN_SHARE
+                and (k > 0 or not self.covers)
+            ),
             self.limit,
             self.stopped,
             tuple(e.value for e in self.ident.estimates),  # type: ignore[arg-type]
             tuple(e.stderr for e in self.ident.estimates),  # type: ignore[arg-type]
             self.loop.response.sim_r2,
+            self.covers,
         )
 
 
 def refusal(proof: Proof) -> ValidationError:
     """The one line of a proof that did not pass, with the numbers."""
     t = proof.used
+    if proof.covers and proof.kept == 0:
+        return ValidationError(
+            f"the identification is not trusted ({failures(proof.covers)}) and the tracking "
+            f"error did not correct J (refinement: {proof.stopped}); the old gains were restored"
+        )
     if not t.peak_counts < proof.peak_before_counts:
         return ValidationError(
             f"the new gains did not reduce the tracking error (peak "

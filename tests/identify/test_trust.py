@@ -5,6 +5,7 @@ the velocity conventions of a trace."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -13,7 +14,7 @@ import pytest
 from canfftune.config.profile import load_profile
 from canfftune.drive.recording import Recording, to_trace
 from canfftune.drive.units import DriveUnits
-from canfftune.identify.trust import Check, capture_checks, failures, trusted
+from canfftune.identify.trust import Check, capture_checks, failures, provable, trusted
 from canfftune.planning.program import Segment, build_program
 from canfftune.planning.scurve import MoveLimits
 from canfftune.traces.trace import make_trace
@@ -122,9 +123,30 @@ def test_invalid_samples_are_left_out_and_counted(clean):
     assert out.ident.samples_used < base.ident.samples_used
     share = next(c for c in out.checks if c.name == "invalid_share")
     assert share.value == pytest.approx(100 * 10 / len(clean))
+    # a bridge is a straight line where the axis may have stopped: two cutoff periods either
+    # side stay out of the fit
+    reach = 2 * math.ceil(FS / out.ident.cutoff_hz)
+    assert not out.fit.keep[k - reach : k + 10 + reach].any()
     valid[: len(clean) // 20] = 0.0  # 5 %: too many made-up samples to trust
     out = identify(_with(clean, valid=valid))
     assert not out.trusted and "invalid_share" in failures(out.checks)
+
+
+def test_a_capture_slower_than_the_loop_leaves_j_to_a_proof(clean):
+    """The J checks of a capture at every loop cycle must pass; of one slower than the loop
+    (its ripple aliased onto J) they may be proven on the axis instead: ``proof`` set, and
+    ``provable`` true only while no other check failed."""
+    at_loop = identify(clean)
+    fast_loop = dataclasses.replace(UNITS, fs_hz=5 * FS)
+    slower = identify_trace(clean, KT, SETTINGS, fast_loop, PROFILE.limits)
+    j = {c.name: c for c in at_loop.checks if c.name.startswith("j_")}
+    assert set(j) == {"j_phases", "j_segments"} and not any(c.proof for c in j.values())
+    assert all(c.proof for c in slower.checks if c.name.startswith("j_"))
+    json.dumps([c.as_dict() for c in slower.checks])  # plain JSON types
+    assert not any(c.proof for c in slower.checks if not c.name.startswith("j_"))
+    failed = Check("j_phases", 3.2, 2.0, False, "%", proof=True)
+    other = Check("residual", 1.0, 0.3, False, "N·m")
+    assert provable([failed]) and not provable([failed, other]) and not trusted([failed])
 
 
 def test_capture_rate_against_the_cutoff_and_the_loop():

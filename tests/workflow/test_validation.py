@@ -3,6 +3,7 @@ kept, and the one line of a refusal."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -14,6 +15,7 @@ from canfftune.identify.current_loop import CurrentLoop
 from canfftune.identify.fit import Estimate, FitData, Identification
 from canfftune.identify.loop import LoopResponse
 from canfftune.identify.refine import Correction
+from canfftune.identify.trust import Check
 from canfftune.motion.path import demand_basis
 from canfftune.workflow.analysis import Outcome
 from canfftune.workflow.validation import LoopModel, Prover, Trial, refusal
@@ -22,7 +24,7 @@ UNITS = DriveUnits.from_profile(load_profile("profiles/paper-axis.toml"))
 P0 = (0.001, 0.02, 0.5, 1.0)
 
 
-def _prover(refine: int | None = None) -> Prover:
+def _prover(refine: int | None = None, checks: tuple[Check, ...] = ()) -> Prover:
     n = 200
     vel = np.concatenate([np.zeros(50), np.full(100, 10.0), np.zeros(50)])
     basis = demand_basis(
@@ -32,7 +34,7 @@ def _prover(refine: int | None = None) -> Prover:
     j, b, mf, ma = (Estimate(v, 0.01 * v) for v in P0)
     ident = Identification(j, b, mf, ma, 0.99, 0.01, 2.0, 1000, 10, "measured", 88.0, 2500.0)
     fit = FitData(np.zeros(1), np.zeros(1), np.zeros(1), np.ones(1, dtype=bool))
-    return Prover(basis, loop, Outcome(ident, fit, None), UNITS, refine)
+    return Prover(basis, loop, Outcome(ident, fit, None, checks=checks), UNITS, refine)
 
 
 def _corr(delta_j: float, stderr_j: float, gain: float = 0.5) -> Correction:
@@ -65,7 +67,6 @@ def test_a_significant_correction_that_pays_makes_the_next_parameters():
     [
         (_corr(1e-6, 1e-6), None, "no correction beyond 4 standard errors"),
         (_corr(1e-4, 1e-6, gain=0.05), None, "would cut the peak error by 5 %"),
-        (_corr(6e-4, 1e-6), None, "more than half"),
         (_corr(1e-4, 1e-6), 0, "0 iteration(s) done (--refine 0)"),
     ],
 )
@@ -73,6 +74,42 @@ def test_refinement_stops_and_says_why(corr, refine, why):
     p = _prover(refine)
     p.trials.append(_trial(100.0, corr))
     assert p.next_params() is None and why in p.stopped
+
+
+def test_a_correction_beyond_half_is_scaled_to_half_in_its_direction():
+    """J 33 % low needs +50 % (a capture slower than the loop): the trial goes half way in
+    the correction's direction, the next iteration on from there."""
+    p = _prover()
+    c = _corr(6e-4, 1e-6)
+    c = dataclasses.replace(c, delta=(6e-4, -0.004, 0.0, 0.0), stderr=(1e-6, 1e-4) + c.stderr[2:])
+    p.trials.append(_trial(100.0, c))
+    nxt = p.next_params()
+    assert nxt is not None
+    assert nxt[0] == pytest.approx(P0[0] * 1.5)
+    assert nxt[1] == pytest.approx(P0[1] - 0.004 * 0.5e-3 / 6e-4)
+    assert nxt[2:] == P0[2:]
+
+
+J_PHASES = Check("j_phases", 3.2, 2.0, False, "%", proof=True)
+
+
+def test_a_proof_standing_in_for_a_j_check_needs_a_refined_trial():
+    """An identification on proof keeps gains only through a trial whose J the tracking
+    error corrected; the identified trial alone is refused with the check and the reason."""
+    p = _prover(checks=(J_PHASES,))
+    p.trials.append(_trial(5.0, _corr(1e-6, 1e-6)))
+    assert p.next_params() is None
+    proof = p.verdict(2000.0)
+    assert not proof.passed and proof.as_dict()["covers"][0]["name"] == "j_phases"
+    assert str(refusal(proof)) == (
+        "the identification is not trusted (j_phases 3.2 % > 2 %) and the tracking error did "
+        "not correct J (refinement: no correction beyond 4 standard errors); the old gains were "
+        "restored"
+    )
+    p = _prover(checks=(J_PHASES,))
+    p.trials += [_trial(30.0, _corr(1e-4, 1e-6)), _trial(5.0, _corr(1e-6, 1e-6))]
+    proof = p.verdict(2000.0)
+    assert proof.kept == 1 and proof.passed
 
 
 def test_an_explicit_refine_runs_what_the_prediction_doubts():

@@ -203,7 +203,9 @@ class Assembler:
         demand, latency, source = self._demand(cols, held, valid)
         if not source.startswith("setpoints"):
             valid = valid & ~_off_setpoints(demand, self._shifted(held, latency), valid)
-        rec = self._recording(cols, demand, valid)
+        rec = dataclasses.replace(
+            self._recording(cols, demand, valid), setpoint=np.asarray(latched, dtype=np.int64)
+        )
         p50, p99, pmax = _jitter(sync_t, log.period_s)
         stats = StreamStats(
             label,
