@@ -93,7 +93,9 @@ class Move:
     record the error in a format sized by it, and records the move again in full where the
     error left that format. ``error_lsb_rad``: the resolution [rad] the workflow needs the
     error at where it uses only its peak, RMS and settling (None: relative to its range, as a
-    fit needs); a path may record it that coarsely."""
+    fit needs); a path may record it that coarsely. ``max_invalid_share``: a path that marks
+    samples invalid (a host's late setpoints) plays the move again, up to its attempts, while
+    more than this share of them are (None: never for that reason)."""
 
     traj: Trajectory
     channels: tuple[RecorderChannel, ...]
@@ -104,6 +106,7 @@ class Move:
     guard: Guard = Guard()
     error_rad: float | None = None
     error_lsb_rad: float | None = None
+    max_invalid_share: float | None = None
 
 
 class MotionPath(Protocol):

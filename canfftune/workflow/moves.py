@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from ..config.objects import RecorderChannel
 from ..identify.current_loop import CurrentLoop, loop_metadata, precise
+from ..identify.trust import MAX_INVALID_SHARE
 from ..motion.path import Guard, Move
 from ..planning.trajectory import Trajectory
 
@@ -49,7 +50,14 @@ def identification_move(program: Trajectory, loop: CurrentLoop | None, guard: Gu
         if probe_loop(loop) is None
         else tuple(c for c in FIT_CHANNELS if c != "current_command")
     )
-    return Move(program, IDENT_CHANNELS, "test program", needed=fit, guard=guard)
+    return Move(
+        program,
+        IDENT_CHANNELS,
+        "test program",
+        needed=fit,
+        guard=guard,
+        max_invalid_share=MAX_INVALID_SHARE,  # more would not be trusted (identify.trust)
+    )
 
 
 def ident_metadata(loop: CurrentLoop | None) -> dict[str, str]:

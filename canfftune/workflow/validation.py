@@ -129,7 +129,8 @@ class Trial:
     or a standstill leaves the loop ringing, whatever the gains), the correction its error asks
     for, the peak predicted before it ran (every start from rest) and the peak of the error
     the gains left (the measured error less that ringing; NaN without a correction)
-    [counts]."""
+    [counts]; ``glitched``: a setpoint came late while the axis moved (the measured peak holds
+    the loop's answer to the host, not only to the gains)."""
 
     params: Params
     gains: dict[str, float | int]
@@ -139,6 +140,17 @@ class Trial:
     correction: Correction | None
     predicted_from_rest_counts: float = math.nan
     gains_peak_counts: float = math.nan
+    glitched: bool = False
+
+    @property
+    def judged(self) -> tuple[float, float]:
+        """The peak [counts] the proof judges and the one predicted for it: measured and
+        predicted with this move's starts; of a glitched move whose correction says what the
+        gains left, that (the loop's state after each glitch fitted free) against the peak
+        predicted from rest."""
+        if self.glitched and math.isfinite(self.gains_peak_counts):
+            return self.gains_peak_counts, self.predicted_from_rest_counts
+        return self.peak_counts, self.predicted_peak_counts
 
     @property
     def comparable_counts(self) -> float:
@@ -163,6 +175,7 @@ class Trial:
             if self.correction is None or math.isnan(self.correction.timing_s)
             else self.correction.timing_s,
             "correction": None if self.correction is None else self.correction.as_dict(),
+            "glitched": self.glitched,
             "expected_gain": None if self.correction is None else self.correction.expected_gain,
         }
 
@@ -171,8 +184,9 @@ class Trial:
 class Proof:
     """What the validations showed: the trials, which one's gains stay (``kept``), the peak
     error without feedforward [counts], the predicted and measured tracking ratios of the kept
-    trial and their share, whether the gains stay (``passed``), the refinement's limit and why
-    it stopped."""
+    trial (of what its gains left where the host was late while it moved: :attr:`Trial.judged`)
+    and their share, whether the gains stay (``passed``), the refinement's limit and why it
+    stopped."""
 
     trials: tuple[Trial, ...]
     kept: int
@@ -222,6 +236,7 @@ class Proof:
         return {
             "trials": [t.as_dict() for t in self.trials],
             "kept_trial": self.kept,
+            "judged": "gains_left" if self.used.judged[0] != self.used.peak_counts else "measured",
             "used": "identified" if self.kept == 0 else "refined",
             "peak_before_counts": self.peak_before_counts,
             "predicted_peak_counts": self.used.predicted_peak_counts,
@@ -310,7 +325,8 @@ class Prover:
         if corr is not None:  # with the loop's state at the starts this move had, and noise
             pred = max(rest, (corr.peak_expected_rad + corr.peak_unexplained_rad) * cpr)
             left = corr.peak_gains_rad * cpr
-        trial = Trial(params, dict(gains), peak, rms, pred, corr, rest, left)
+        glitched = ok is not None and bool(np.any(~ok & basis.moving()))
+        trial = Trial(params, dict(gains), peak, rms, pred, corr, rest, left, glitched)
         self.trials.append(trial)
         return trial
 
@@ -363,8 +379,9 @@ class Prover:
         peak error less than :data:`MIN_SHARE` of the predicted ratio."""
         k = self.best()
         t = self.trials[k]
-        pred = peak_before_counts / t.predicted_peak_counts if t.predicted_peak_counts else math.inf
-        meas = peak_before_counts / t.peak_counts if t.peak_counts > 0 else math.inf
+        peak, expected = t.judged
+        pred = peak_before_counts / expected if expected else math.inf
+        meas = peak_before_counts / peak if peak > 0 else math.inf
         share = meas / pred if math.isfinite(pred) and pred > 0 else 1.0
         return Proof(
             tuple(self.trials),
@@ -373,11 +390,7 @@ class Prover:
             pred,
             meas,
             share,
-            bool(
-                t.peak_counts < peak_before_counts
-                and share >= MIN_SHARE
-                and (k > 0 or not self.covers)
-            ),
+            bool(peak < peak_before_counts and share >= MIN_SHARE and (k > 0 or not self.covers)),
             self.limit,
             self.stopped,
             tuple(e.value for e in self.ident.estimates),  # type: ignore[arg-type]
@@ -395,15 +408,17 @@ def refusal(proof: Proof) -> ValidationError:
             f"the identification is not trusted ({failures(proof.covers)}) and the tracking "
             f"error did not correct J (refinement: {proof.stopped}); the old gains were restored"
         )
-    if not t.peak_counts < proof.peak_before_counts:
+    peak, expected = t.judged
+    what = "" if peak == t.peak_counts else " (what the gains left around the host's glitches)"
+    if not peak < proof.peak_before_counts:
         return ValidationError(
             f"the new gains did not reduce the tracking error (peak "
-            f"{proof.peak_before_counts:.1f} -> {t.peak_counts:.1f} counts); the old gains "
+            f"{proof.peak_before_counts:.1f} -> {peak:.1f} counts{what}); the old gains "
             "were restored"
         )
     return ValidationError(
         f"the validation cut the peak tracking error {ratio_text(proof.measured_ratio)} "
-        f"({proof.peak_before_counts:.4g} -> {t.peak_counts:.4g} counts), the prediction "
-        f"{ratio_text(proof.predicted_ratio)} ({t.predicted_peak_counts:.4g} counts): share "
+        f"({proof.peak_before_counts:.4g} -> {peak:.4g} counts{what}), the prediction "
+        f"{ratio_text(proof.predicted_ratio)} ({expected:.4g} counts): share "
         f"{proof.share:.3g} < {MIN_SHARE:g}; the old gains were restored"
     )

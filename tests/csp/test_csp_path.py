@@ -29,10 +29,13 @@ MOVE = concatenate(
 )
 
 
-def _play(b, move=MOVE, fresh=False, ui=None):
+def _play(b, move=MOVE, fresh=False, ui=None, max_invalid_share=None):
     path = CspPath(b.drive, clock=b.clock)
     path.preflight(None, ui or Quiet())
-    rec = path.play(Move(move, CHANNELS, "move", fresh=fresh), ui or Quiet())
+    rec = path.play(
+        Move(move, CHANNELS, "move", fresh=fresh, max_invalid_share=max_invalid_share),
+        ui or Quiet(),
+    )
     b.drive.disable()
     return path, rec
 
@@ -126,6 +129,23 @@ def test_late_setpoints_are_marked_invalid_and_a_validation_is_repeated():
     assert st.late_setpoints > 0 and st.invalid >= st.late_setpoints
     assert rec.valid is not None and int((rec.valid == 0).sum()) == st.invalid
     assert any("repeating the move" in s for s in ui.steps)
+
+
+def test_a_run_with_too_many_invalid_samples_is_played_again_and_the_best_kept():
+    """A move that states the share of invalid samples it can use (the test program) is
+    played again while more are invalid, up to ``csp.validation_attempts``, and the run with
+    the fewest is returned."""
+    late = HostTiming(4, wake=Latency(20e-6, 0.3, ((0.01, 2.1e-3, 3.0e-3),)))
+    ui = Quiet()
+    with bench(profile(STANDARD_PROFILE), timing=late) as b:
+        path, rec = _play(b, ui=ui, max_invalid_share=0.001)
+    again = [s for s in ui.steps if "an identification trusts; repeating the move" in s]
+    assert again and len(path.runs) == 1
+    assert int((rec.valid == 0).sum()) == path.runs[0].invalid
+    ui = Quiet()
+    with bench(profile(STANDARD_PROFILE), timing=late) as b:
+        _play(b, ui=ui, max_invalid_share=0.5)
+    assert not [s for s in ui.steps if "repeating the move" in s]
 
 
 def test_the_drives_position_scaling_and_polarity_are_checked():

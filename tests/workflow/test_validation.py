@@ -170,3 +170,26 @@ def test_trials_are_compared_by_what_the_gains_left_not_by_the_ringing_after_the
     assert proof.as_dict()["trials"][1]["gains_peak_counts"] == 5.0
     p.trials[1] = Trial(P0, {"kaff": 1.0}, 30.0, 9.0, 36.0, _corr(1e-6, 1e-6), 12.0, 24.0)
     assert p.next_params() is None and "improved the peak by 4 %" in p.stopped
+
+
+def test_a_move_the_host_was_late_in_is_judged_on_what_the_gains_left():
+    """Late setpoints while moving put the loop's answer to the host into the measured peak
+    (1333 counts): the proof judges what the gains left (7.7) against the peak predicted from
+    rest (13.3) and says so; without the glitch the measured peak is judged."""
+    late = Trial(P0, {"kaff": 1.0}, 1333.0, 380.0, 1331.0, _corr(1e-6, 1e-6), 13.3, 7.7, True)
+    p = _prover()
+    p.trials.append(late)
+    proof = p.verdict(2481.0)
+    assert proof.passed and proof.measured_ratio == pytest.approx(2481 / 7.7)
+    assert proof.predicted_ratio == pytest.approx(2481 / 13.3)
+    assert proof.as_dict()["judged"] == "gains_left"
+    clean = dataclasses.replace(late, glitched=False)
+    p = _prover()
+    p.trials.append(clean)
+    proof = p.verdict(2481.0)
+    assert proof.measured_ratio == pytest.approx(2481 / 1333) and proof.as_dict()["judged"] == (
+        "measured"
+    )
+    p = _prover(0)
+    p.trials.append(dataclasses.replace(late, gains_peak_counts=60.0))
+    assert "(what the gains left around the host's glitches)" in str(refusal(p.verdict(2481.0)))

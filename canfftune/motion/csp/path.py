@@ -267,20 +267,18 @@ class CspPath:
     def play(self, move: Move, ui: Reporter) -> Recording:
         """Set up (once), stream the move from where the axis stands, record (module
         docstring); a validation run with a late setpoint while moving is repeated."""
-        attempts = self.cfg.validation_attempts if move.fresh else 1
+        again = move.fresh or move.max_invalid_share is not None
+        attempts = self.cfg.validation_attempts if again else 1
         best: tuple[Recording, StreamStats] | None = None
         for attempt in range(1, attempts + 1):
             rec, st = self._play_once(move, ui)
-            if best is None or st.late_setpoints_moving < best[1].late_setpoints_moving:
+            if best is None or _spoilt(move, st) < _spoilt(move, best[1]):
                 best = (rec, st)
-            if st.late_setpoints_moving == 0:
+            why = _why_again(move, st)
+            if why is None:
                 break
             if attempt < attempts:
-                ui.step(
-                    f"{move.label}: {st.late_setpoints_moving} setpoint(s) left the host too late "
-                    f"for their SYNC while the axis moved; repeating the move ({attempt + 1} of "
-                    f"{attempts}) instead of judging a glitch"
-                )
+                ui.step(f"{move.label}: {why}; repeating the move ({attempt + 1} of {attempts})")
         if best is None:  # attempts >= 1
             raise DriveError(f"the {move.label} was not run")
         self.runs.append(best[1])
@@ -441,3 +439,25 @@ class CspPath:
 
 def _tpdo_frame(cap: Capture, i: int, can_id: int, data: bytearray, timestamp: float) -> None:
     cap.on_tpdo(i, bytes(data), timestamp)
+
+
+def _spoilt(move: Move, st: StreamStats) -> tuple[int, int]:
+    """How much the host spoilt a run of ``move``: late setpoints while moving (a fresh move),
+    then invalid samples."""
+    return (st.late_setpoints_moving if move.fresh else 0, st.invalid)
+
+
+def _why_again(move: Move, st: StreamStats) -> str | None:
+    """Why a run of ``move`` is played again (None: it is not)."""
+    if move.fresh and st.late_setpoints_moving:
+        return (
+            f"{st.late_setpoints_moving} setpoint(s) left the host too late for their SYNC while "
+            "the axis moved, instead of judging a glitch"
+        )
+    share = move.max_invalid_share
+    if share is not None and st.invalid > share * st.cycles:
+        return (
+            f"{st.invalid} of {st.cycles} samples invalid (host late), more than the "
+            f"{100 * share:g} % an identification trusts"
+        )
+    return None
