@@ -358,6 +358,16 @@ class SimDrive:
         ) and self.state is State.OPERATION_ENABLED:
             code = std.violation(demand, dv, axis.velocity_counts_s)
             if code is not None:
+                logger.warning(
+                    "limit 0x%04X: demand %.0f counts at %.0f counts/s (0x607F %.0f), "
+                    "velocity actual %.0f counts/s (0x6080 %.0f counts/s)",
+                    code,
+                    demand,
+                    dv,
+                    std.max_profile_counts_s,
+                    axis.velocity_counts_s,
+                    std.max_speed_counts_s,
+                )
                 self.limit_violated(code)
 
     def cycle(self) -> float:

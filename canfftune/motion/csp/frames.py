@@ -128,13 +128,41 @@ def _off_setpoints(demand: FloatArray, expected: FloatArray, valid: np.ndarray) 
     return np.asarray(jump & valid)
 
 
-def _grid_offsets(sync_t: FloatArray) -> FloatArray:
-    """Each SYNC's offset from the straight line through all of them [s]."""
-    k = np.arange(sync_t.size, dtype=np.float64)
+def _grid_offsets(sync_t: FloatArray, slots: np.ndarray | None = None) -> FloatArray:
+    """Each SYNC's offset from the straight line through all of them [s] (``slots``: their
+    places on the grid, :func:`_slots`; None: one after the other)."""
+    k = np.arange(sync_t.size, dtype=np.float64) if slots is None else slots.astype(np.float64)
     if sync_t.size < 2:
         return np.zeros_like(sync_t)
     fit = np.polyfit(k, sync_t, 1)
     return np.asarray(sync_t - np.polyval(fit, k))
+
+
+def _slots(sync_t: FloatArray, period_s: float) -> np.ndarray:
+    """The grid slot of each SYNC on the wire: a gap of about n periods (the producer skipped
+    a deadline it woke too late for, :mod:`.deadline`) leaves n - 1 slots empty."""
+    if sync_t.size < 2:
+        return np.arange(sync_t.size)
+    steps = np.maximum(np.rint(np.diff(sync_t) / period_s), 1).astype(np.int64)
+    return np.concatenate([[0], np.cumsum(steps)])
+
+
+def _fill_gaps(
+    slots: np.ndarray,
+    cols: dict[str, FloatArray],
+    latched: np.ndarray,
+    held: FloatArray,
+    valid: np.ndarray,
+) -> tuple[dict[str, FloatArray], np.ndarray, FloatArray, np.ndarray]:
+    """The samples on the whole grid: an empty slot gets the straight line between its
+    neighbours (the drive held on: the setpoint before), invalid, as the sample after it."""
+    idx = np.arange(int(slots[-1]) + 1)
+    before = np.searchsorted(slots, idx, side="right") - 1
+    filled = {k: np.interp(idx, slots, v) for k, v in cols.items()}
+    ok = np.zeros(idx.size, dtype=bool)
+    ok[slots] = valid
+    ok[slots[1:][np.diff(slots) > 1]] = False
+    return filled, latched[before], held[before], ok
 
 
 def _fractional_delay(
@@ -199,7 +227,10 @@ class Assembler:
         else:
             latched = np.minimum(_latched(rpdo_t, sync_t), targets.size - 1)
         held = np.where(latched >= 0, targets[np.maximum(latched, 0)], targets[0])
-        valid, late, late_moving = self._validity(latched, held, sync_t, own, targets.size)
+        slots = _slots(sync_t, log.period_s) if own and not log.lockstep else np.arange(n_sync)
+        valid, late, late_moving = self._validity(latched, held, sync_t, own, targets.size, slots)
+        if slots.size and slots[-1] != slots.size - 1:  # SYNCs skipped: the grid kept
+            cols, latched, held, valid = _fill_gaps(slots, cols, latched, held, valid)
         demand, latency, source = self._demand(cols, held, valid)
         if not source.startswith("setpoints"):
             valid = valid & ~_off_setpoints(demand, self._shifted(held, latency), valid)
@@ -209,14 +240,14 @@ class Assembler:
         p50, p99, pmax = _jitter(sync_t, log.period_s)
         stats = StreamStats(
             label,
-            n_sync,
+            valid.size,
             cfg.cycle_hz,
             p50,
             p99,
             pmax,
             late,
             late_moving,
-            self._late_syncs(sync_t) if own and not self.mapped.lockstep else 0,
+            self._late_syncs(sync_t, slots) if own and not self.mapped.lockstep else 0,
             int(np.sum(~valid)),
             latency,
             source,
@@ -224,14 +255,22 @@ class Assembler:
         )
         return rec, stats
 
-    def _late_syncs(self, sync_t: FloatArray) -> int:
-        return int(np.sum(np.abs(_grid_offsets(sync_t)) > self._sync_tolerance_s()))
+    def _late_syncs(self, sync_t: FloatArray, slots: np.ndarray) -> int:
+        """SYNCs off their grid slot, and the slots left empty."""
+        off = int(np.sum(np.abs(_grid_offsets(sync_t, slots)) > self._sync_tolerance_s()))
+        return off + (int(slots[-1]) + 1 - slots.size if slots.size else 0)
 
     def _sync_tolerance_s(self) -> float:
         return MAX_SYNC_OFFSET_CYCLES / self.profile.scaling.fs_hz
 
     def _validity(
-        self, latched: np.ndarray, held: FloatArray, sync_t: FloatArray, own: bool, n: int
+        self,
+        latched: np.ndarray,
+        held: FloatArray,
+        sync_t: FloatArray,
+        own: bool,
+        n: int,
+        slots: np.ndarray,
     ) -> tuple[np.ndarray, int, int]:
         """Valid samples; late setpoints in all and while moving."""
         step = np.diff(latched, prepend=latched[0])
@@ -241,7 +280,7 @@ class Assembler:
         miss |= np.concatenate(([False], miss[:-1]))  # the catch-up cycle after a miss
         bad = miss.copy()
         if own and not self.mapped.lockstep:  # a lockstep drive's SYNCs have no grid
-            bad |= np.abs(_grid_offsets(sync_t)) > self._sync_tolerance_s()
+            bad |= np.abs(_grid_offsets(sync_t, slots)) > self._sync_tolerance_s()
         moving = np.concatenate(([False], np.diff(held) != 0))
         moving |= np.roll(moving, -1)
         lag = pending & (step != 1)

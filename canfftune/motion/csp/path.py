@@ -48,6 +48,7 @@ from ...identify.refine import FeedforwardBasis
 from ...planning.trajectory import Trajectory
 from ..path import Guard, Move, Reporter, demand_basis
 from .anchor import anchored_targets, held_position
+from .attempts import spoilt, why_again
 from .frames import NUMPY_TYPES, Assembler, StreamStats
 from .live import field_check, live_checks
 from .setup import MODE_CSP, CspSetup, Mapped, settings_refs
@@ -272,9 +273,9 @@ class CspPath:
         best: tuple[Recording, StreamStats] | None = None
         for attempt in range(1, attempts + 1):
             rec, st = self._play_once(move, ui)
-            if best is None or _spoilt(move, st) < _spoilt(move, best[1]):
+            if best is None or spoilt(move, st) < spoilt(move, best[1]):
                 best = (rec, st)
-            why = _why_again(move, st)
+            why = why_again(move, st)
             if why is None:
                 break
             if attempt < attempts:
@@ -439,25 +440,3 @@ class CspPath:
 
 def _tpdo_frame(cap: Capture, i: int, can_id: int, data: bytearray, timestamp: float) -> None:
     cap.on_tpdo(i, bytes(data), timestamp)
-
-
-def _spoilt(move: Move, st: StreamStats) -> tuple[int, int]:
-    """How much the host spoilt a run of ``move``: late setpoints while moving (a fresh move),
-    then invalid samples."""
-    return (st.late_setpoints_moving if move.fresh else 0, st.invalid)
-
-
-def _why_again(move: Move, st: StreamStats) -> str | None:
-    """Why a run of ``move`` is played again (None: it is not)."""
-    if move.fresh and st.late_setpoints_moving:
-        return (
-            f"{st.late_setpoints_moving} setpoint(s) left the host too late for their SYNC while "
-            "the axis moved, instead of judging a glitch"
-        )
-    share = move.max_invalid_share
-    if share is not None and st.invalid > share * st.cycles:
-        return (
-            f"{st.invalid} of {st.cycles} samples invalid (host late), more than the "
-            f"{100 * share:g} % an identification trusts"
-        )
-    return None

@@ -2,10 +2,12 @@
 frame of the run with its time.
 
 ``pacing = "wall_clock"`` (every real drive): the SYNC comes from the bus' periodic sender
-(python-can's ``send_periodic``: the kernel's broadcast manager on SocketCAN, exact on the
-simulated bus), so the host's own hiccups never delay or bunch a SYNC; the tool sends setpoint
-``j`` a little after SYNC ``j - 1`` (deadline ``t0 + (j - 1) * T + lead``), so it is latched at
-SYNC ``j`` (CiA 301: synchronous RPDO data take effect at the next SYNC). If the host wakes late
+(python-can's ``send_periodic`` where the bus times it: the kernel's broadcast manager on
+SocketCAN, a remote hub's own, exact on the simulated bus; else :mod:`.deadline`, which skips a
+deadline rather than send it late in a burst), so the host's own hiccups never bunch a SYNC;
+the tool sends setpoint ``j`` a little after SYNC ``j - 1`` (deadline
+``t0 + (j - 1) * T + lead``), so it is latched at SYNC ``j`` (CiA 301: synchronous RPDO data
+take effect at the next SYNC). If the host wakes late
 past the next SYNC, the setpoints go on from where they were (the drive held the last target;
 skipping setpoints would be a position step) and the late cycles show in the frames' times.
 ``pacing = "lockstep"`` (only a simulated test drive that declares itself one): setpoint, SYNC,
@@ -41,6 +43,7 @@ from ...bus.clock import Clock, is_virtual
 from ...bus.meter import MeteredNetwork
 from ...config.csp import CspConfig
 from ...errors import CanfftuneError, DriveError
+from .deadline import periodic_sync
 
 #: how long after a SYNC deadline the setpoint for the next SYNC is sent [s] (at most a quarter
 #: period): the SYNC is on the wire by then, the setpoint has the rest of the period to arrive
@@ -306,7 +309,7 @@ def stream_wall_clock(
     period, clock = log.period_s, pace.clock
     send_setpoint(net, payloads, 0)  # latched by SYNC 0
     log.setpoint_t.append(clock.now())
-    log.sync_task = net.send_periodic(cfg.sync_cob_id, b"", period)
+    log.sync_task = periodic_sync(net, cfg.sync_cob_id, period, clock)
     log.t0 = clock.now()
     slot = _grid(net, payloads, n, capture, pace, log, lambda k: log.t0 + k * period)
     log.syncs = slot + TAIL_SYNCS

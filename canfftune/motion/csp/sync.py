@@ -26,6 +26,7 @@ from ...bus.clock import Clock, stamp_offset
 from ...config.csp import CspConfig
 from ...drive.drive import Drive
 from ...errors import SafetyLimitError
+from .deadline import periodic_sync
 from .stream import Subscription, SyncSeen
 
 #: how long to wait for the first echo of the own SYNC before pacing without it [SYNC periods]
@@ -69,7 +70,7 @@ def start_own_sync(
     """Start the periodic SYNC on ``cob_id`` every ``period_s`` [s] and wait for its first echo
     (:data:`ECHO_WAIT_PERIODS`); None (the SYNC stopped again) if none comes back."""
     seen, sub = watch_sync(net, cob_id, period_s, clock)
-    task = net.send_periodic(cob_id, b"", period_s)
+    task = periodic_sync(net, cob_id, period_s, clock)
     deadline = clock.now() + ECHO_WAIT_PERIODS * period_s
     while seen.latest()[0] < 0 and clock.now() < deadline:
         clock.sleep_until(clock.now() + period_s / 4)
