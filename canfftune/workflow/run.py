@@ -359,11 +359,12 @@ class Run:
         if len(recs) > 1:
             for i, r in enumerate(recs):
                 self._save_trace(f"validation_trial_{i}", r, f"validation trial {i}")
-        if k != len(recs) - 1:
+        proof = prover.verdict(peak_before_counts)
+        if k != len(recs) - 1 and proof.passed:  # a refused proof restores the old gains
             self.d.disable()
             target = prover.trials[k].gains
             self._write(target)
-        return recs[k], dict(target), prover.verdict(peak_before_counts)
+        return recs[k], dict(target), proof
 
     def _validate(
         self,

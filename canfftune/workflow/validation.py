@@ -59,6 +59,9 @@ Z_REFINE = 4.0
 #: ... and a trial moves no parameter by more than this share of its value: a larger correction
 #: is scaled down to it (its direction kept; the next iteration, proven first, goes on)
 MAX_STEP = 0.5
+#: a correction that moves J by at least this share of it is applied even where it would not
+#: cut the peak error by MIN_IMPROVEMENT (the peak is the host's glitches', or the timing's)
+MIN_J_STEP = 0.005
 #: samples this long either side of a standstill are left out of the refinement [s]
 GUARD_S = 0.004
 #: the loop response must explain this share of the identification run's tracking error
@@ -332,8 +335,11 @@ class Prover:
 
     def best(self) -> int:
         """Index of the trial whose gains left the smallest peak error
-        (:attr:`Trial.comparable_counts`)."""
-        return int(np.argmin([t.comparable_counts for t in self.trials]))
+        (:attr:`Trial.comparable_counts`); of those within :data:`MIN_IMPROVEMENT` of it, the
+        latest (its parameters have the most of the tracking error's evidence behind them)."""
+        peaks = np.array([t.comparable_counts for t in self.trials])
+        near = np.flatnonzero(peaks <= np.min(peaks) * (1.0 + MIN_IMPROVEMENT))
+        return int(near[-1])
 
     def next_params(self) -> Params | None:
         """The parameters of the next trial, or None (``stopped`` says why)."""
@@ -365,7 +371,8 @@ class Prover:
         if reach > MAX_STEP:  # the correction's direction, as far as a trial may go
             step = cast(Params, tuple(d * MAX_STEP / reach for d in step))
         gain = c.expected_gain
-        if self.auto and gain < MIN_IMPROVEMENT:
+        physical = abs(step[0]) >= MIN_J_STEP * abs(last.params[0])  # J itself is off
+        if self.auto and gain < MIN_IMPROVEMENT and not physical:
             self.stopped = f"the correction would cut the peak error by {100 * gain:.3g} %"
             return None
         new: Params = tuple(p + d for p, d in zip(last.params, step, strict=True))  # type: ignore[assignment]

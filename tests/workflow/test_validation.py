@@ -66,7 +66,7 @@ def test_a_significant_correction_that_pays_makes_the_next_parameters():
     "corr,refine,why",
     [
         (_corr(1e-6, 1e-6), None, "no correction beyond 4 standard errors"),
-        (_corr(1e-4, 1e-6, gain=0.05), None, "would cut the peak error by 5 %"),
+        (_corr(2e-6, 1e-7, gain=0.05), None, "would cut the peak error by 5 %"),
         (_corr(1e-4, 1e-6), 0, "0 iteration(s) done (--refine 0)"),
     ],
 )
@@ -110,6 +110,18 @@ def test_a_proof_standing_in_for_a_j_check_needs_a_refined_trial():
     p.trials += [_trial(30.0, _corr(1e-4, 1e-6)), _trial(5.0, _corr(1e-6, 1e-6))]
     proof = p.verdict(2000.0)
     assert proof.kept == 1 and proof.passed
+
+
+def test_j_off_by_half_a_percent_is_corrected_where_the_peak_does_not_show_it():
+    """A move whose peak is the host's glitches' (or the timing's) would not show a J 0.6 %
+    off: the correction goes on all the same, and a trial within 10 % of the best is kept
+    over an earlier one."""
+    p = _prover()
+    p.trials.append(_trial(10.0, _corr(6e-6, 1e-7, gain=0.02)))
+    nxt = p.next_params()
+    assert nxt is not None and nxt[0] == pytest.approx(P0[0] + 6e-6)
+    p.trials.append(_trial(10.5, _corr(1e-7, 1e-7)))
+    assert p.next_params() is None and p.best() == 1
 
 
 def test_an_explicit_refine_runs_what_the_prediction_doubts():
