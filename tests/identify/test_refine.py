@@ -11,7 +11,14 @@ from scipy import signal
 
 from canfftune.errors import IdentificationError
 from canfftune.identify.current_loop import CurrentLoop, applied_current, ripple_offset_s
-from canfftune.identify.loop import LoopResponse, fit_loop_response, needed_torque
+from canfftune.identify.loop import (
+    LoopResponse,
+    fit_loop_response,
+    long_runs,
+    loop_residual,
+    needed_torque,
+    restart_columns,
+)
 from canfftune.identify.refine import (
     FeedforwardBasis,
     correction,
@@ -152,6 +159,53 @@ def test_a_known_discrete_system_is_recovered():
     fit = fit_loop_response(u, y, 1000.0, na=2, nb=3, max_delay=1)
     assert fit.sim_r2 > 0.9999
     np.testing.assert_allclose(fit.apply(u), signal.lfilter(b, a, u), atol=5e-5)
+
+
+def test_the_loops_state_after_a_glitch_left_out_is_fitted_free():
+    """A glitch (an input the model never saw, here a pulse) leaves the loop ringing past the
+    rows it disturbed: fitted through, no model explains it; with the rows left out and
+    the state after the gap free, the system is recovered as without the glitch."""
+    rng = np.random.default_rng(4)
+    b, a = [0.0, 2e-3, -1.9e-3], [1.0, -1.7, 0.72]
+    u = np.cumsum(rng.standard_normal(6000)) * 0.1
+    seen = u.copy()
+    for k in (1500, 3200, 4700):
+        u[k : k + 5] += 80.0  # what the loop got, not what the model is given
+    y = signal.lfilter(b, a, u) + 1e-6 * rng.standard_normal(u.size)
+    rows = np.ones(u.size, dtype=bool)
+    for k in (1500, 3200, 4700):
+        rows[k : k + 30] = False
+    rows[2000:2010] = False  # a short run between two gaps: too short to keep
+    with pytest.raises(IdentificationError, match="not explained"):
+        fit_loop_response(seen, y, 1000.0, na=2, nb=3, max_delay=1)
+    fit = fit_loop_response(seen, y, 1000.0, na=2, nb=3, max_delay=1, rows=rows)
+    assert fit.sim_r2 > 0.9999
+    np.testing.assert_allclose(fit.apply(seen), signal.lfilter(b, a, seen), atol=5e-5)
+    assert loop_residual(fit, seen, y, rows)[rows].std() < 1e-5
+
+
+def test_restart_columns_stay_within_their_run():
+    rows = np.zeros(40, dtype=bool)
+    rows[0:10] = rows[15:25] = rows[30:32] = True
+    cols = restart_columns(rows, np.array([1.0, -0.5]), after_gaps=True)
+    assert len(cols) == 2  # runs after a gap, one column each (order 1); not the run from 0
+    assert np.flatnonzero(cols[0]).tolist() == list(range(15, 25))
+    assert np.flatnonzero(cols[1]).tolist() == [30, 31]
+    assert long_runs(rows, 5).tolist() == (rows & (np.arange(40) < 25)).tolist()
+
+
+def test_a_basis_taken_at_the_setpoints_the_drive_held():
+    """After a late setpoint the drive held the last one a cycle and the move runs a cycle
+    later: the rows follow the held setpoint; in order, the basis is itself."""
+    n = 6
+    nominal = np.column_stack([np.arange(n), np.arange(n) * 10.0, np.ones(n), np.ones(n)])
+    basis = FeedforwardBasis(nominal, nominal * 2.0, 500.0)
+    held = basis.latched(np.array([-1, 1, 1, 2, 3, 4, 5, 5]))
+    assert held.nominal[:, 0].tolist() == [0, 1, 1, 2, 3, 4, 5, 5]
+    assert held.applied[:, 1].tolist() == [0, 20, 20, 40, 60, 80, 100, 100]
+    same = basis.latched(np.array([0, 1, 2, 3, 4, 5, 5]))
+    assert same.nominal.shape == (7, 4) and same.nominal[:, 0].tolist() == [0, 1, 2, 3, 4, 5, 5]
+    assert basis.latched(None) is basis
 
 
 def test_bad_input_is_refused(response):
