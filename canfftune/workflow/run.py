@@ -46,12 +46,13 @@ from .backup import backup_document
 from .checks import check_gains, check_validation_current, describe_program, plan_programs
 from .limits import Prepared, check_validation_error, guard_refs, mark_clipped, prepare_motion
 from .moves import ident_metadata, identification_move, validation_move
+from .refusal import refusal
 from .rollback import UNTOUCHED, Left, Rollback, uninterrupted
 from .settle import move_part, settle_time_s, settling, with_settle
 from .storing import save, store_request
 from .tracking import Tracking, tracking_of
 from .tuning import Step, TuneOptions, TuneResult
-from .validation import Proof, Prover, fit_loop, refusal
+from .validation import Proof, Prover, fit_loop
 
 __all__ = ["Run", "Step", "TuneOptions", "TuneResult"]
 

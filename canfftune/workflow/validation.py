@@ -44,11 +44,11 @@ from ..identify.loop import (
 from ..identify.refine import Correction, FeedforwardBasis, Params, correction, predict_error
 from ..identify.refine import moving_rows as linear_rows
 from ..identify.signals import current_loop_model
-from ..identify.trust import Check, failures
+from ..identify.trust import Check
 from ..traces.trace import Trace
 from .analysis import Outcome
 from .defaults import MAX_REFINE
-from .tracking import ratio_text, tracking_of, undisturbed
+from .tracking import tracking_of, undisturbed
 
 #: a validation must cut the peak error at least this share as much as predicted
 MIN_SHARE = 0.5
@@ -62,6 +62,8 @@ MAX_STEP = 0.5
 #: a correction that moves J by at least this share of it is applied even where it would not
 #: cut the peak error by MIN_IMPROVEMENT (the peak is the host's glitches', or the timing's)
 MIN_J_STEP = 0.005
+#: where J must be proven on the axis, the kept trial's tracking error may put it this share off
+PROVEN_J_SHARE = 0.01
 #: samples this long either side of a standstill are left out of the refinement [s]
 GUARD_S = 0.004
 #: the loop response must explain this share of the identification run's tracking error
@@ -203,9 +205,13 @@ class Proof:
     identified: Params
     identified_stderr: Params
     loop_r2: float = field(default=math.nan)
-    #: the failed checks on the identification this proof stands in for (they need J from the
-    #: tracking error: ``passed`` only if a refined trial is kept)
+    #: the failed checks on the identification this proof stands in for
     covers: tuple[Check, ...] = ()
+    #: where J must be proven on the axis (those checks failed, or the capture is slower than
+    #: the drive's loop: its ripple biases the fit's J): how far [share of J] the kept trial's
+    #: tracking error puts J from what its gains used (``passed`` only within
+    #: :data:`PROVEN_J_SHARE`); None: not needed
+    j_off: float | None = None
 
     @property
     def used(self) -> Trial:
@@ -256,6 +262,7 @@ class Proof:
             },
             "loop_response_r2": self.loop_r2,
             "covers": [c.as_dict() for c in self.covers],
+            "j_off": self.j_off,
             "parameters": self.refined(),
         }
 
@@ -281,6 +288,9 @@ class Prover:
         self.limit = MAX_REFINE if refine is None else refine
         self.ident = outcome.ident
         self.covers = tuple(c for c in outcome.checks if not c.passed)  # on proof (Outcome)
+        self.prove_j = bool(self.covers) or any(
+            c.name == "capture_vs_loop" and c.value > 1.5 for c in outcome.checks
+        )
         self.trials: list[Trial] = []
         self.stopped = "not refined"
 
@@ -387,6 +397,7 @@ class Prover:
         k = self.best()
         t = self.trials[k]
         peak, expected = t.judged
+        j_off = _j_off(t) if self.prove_j else None
         pred = peak_before_counts / expected if expected else math.inf
         meas = peak_before_counts / peak if peak > 0 else math.inf
         share = meas / pred if math.isfinite(pred) and pred > 0 else 1.0
@@ -397,35 +408,25 @@ class Prover:
             pred,
             meas,
             share,
-            bool(peak < peak_before_counts and share >= MIN_SHARE and (k > 0 or not self.covers)),
+            bool(
+                peak < peak_before_counts
+                and share >= MIN_SHARE
+                and (j_off is None or j_off <= PROVEN_J_SHARE)
+            ),
             self.limit,
             self.stopped,
             tuple(e.value for e in self.ident.estimates),  # type: ignore[arg-type]
             tuple(e.stderr for e in self.ident.estimates),  # type: ignore[arg-type]
             self.loop.response.sim_r2,
             self.covers,
+            j_off,
         )
 
 
-def refusal(proof: Proof) -> ValidationError:
-    """The one line of a proof that did not pass, with the numbers."""
-    t = proof.used
-    if proof.covers and proof.kept == 0:
-        return ValidationError(
-            f"the identification is not trusted ({failures(proof.covers)}) and the tracking "
-            f"error did not correct J (refinement: {proof.stopped}); the old gains were restored"
-        )
-    peak, expected = t.judged
-    what = "" if peak == t.peak_counts else " (what the gains left around the host's glitches)"
-    if not peak < proof.peak_before_counts:
-        return ValidationError(
-            f"the new gains did not reduce the tracking error (peak "
-            f"{proof.peak_before_counts:.1f} -> {peak:.1f} counts{what}); the old gains "
-            "were restored"
-        )
-    return ValidationError(
-        f"the validation cut the peak tracking error {ratio_text(proof.measured_ratio)} "
-        f"({proof.peak_before_counts:.4g} -> {peak:.4g} counts{what}), the prediction "
-        f"{ratio_text(proof.predicted_ratio)} ({expected:.4g} counts): share "
-        f"{proof.share:.3g} < {MIN_SHARE:g}; the old gains were restored"
-    )
+def _j_off(t: Trial) -> float:
+    """How far [share of J] the trial's tracking error puts J from what its gains used (inf:
+    not estimated)."""
+    c = t.correction
+    if c is None or not c.fitted[0] or not t.params[0]:
+        return math.inf
+    return abs(c.delta[0] / t.params[0])

@@ -18,7 +18,8 @@ from canfftune.identify.refine import Correction
 from canfftune.identify.trust import Check
 from canfftune.motion.path import demand_basis
 from canfftune.workflow.analysis import Outcome
-from canfftune.workflow.validation import LoopModel, Prover, Trial, refusal
+from canfftune.workflow.refusal import refusal
+from canfftune.workflow.validation import LoopModel, Prover, Trial
 
 UNITS = DriveUnits.from_profile(load_profile("profiles/paper-axis.toml"))
 P0 = (0.001, 0.02, 0.5, 1.0)
@@ -93,23 +94,39 @@ def test_a_correction_beyond_half_is_scaled_to_half_in_its_direction():
 J_PHASES = Check("j_phases", 3.2, 2.0, False, "%", proof=True)
 
 
-def test_a_proof_standing_in_for_a_j_check_needs_a_refined_trial():
-    """An identification on proof keeps gains only through a trial whose J the tracking
-    error corrected; the identified trial alone is refused with the check and the reason."""
+def test_a_proof_standing_in_for_a_j_check_needs_j_proven_by_the_tracking_error():
+    """An identification on proof keeps gains only where the kept trial's tracking error puts
+    J within 1 % of what its gains used; else refused with the check and the figure."""
     p = _prover(checks=(J_PHASES,))
-    p.trials.append(_trial(5.0, _corr(1e-6, 1e-6)))
-    assert p.next_params() is None
+    p.trials.append(_trial(5.0, _corr(2e-5, 1e-7)))  # J 2 % off: the next trial corrects it
+    p.trials.append(_trial(4.0, _corr(3e-6, 1e-7)))  # 0.3 %: proven
     proof = p.verdict(2000.0)
-    assert not proof.passed and proof.as_dict()["covers"][0]["name"] == "j_phases"
+    assert proof.kept == 1 and proof.passed and proof.j_off == pytest.approx(0.003)
+    assert proof.as_dict()["covers"][0]["name"] == "j_phases"
+    p = _prover(checks=(J_PHASES,))
+    p.trials.append(_trial(5.0, _corr(2e-5, 1e-7)))
+    p.stopped = "1 iteration(s) done (--refine 1)"
+    proof = p.verdict(2000.0)
+    assert not proof.passed
     assert str(refusal(proof)) == (
-        "the identification is not trusted (j_phases 3.2 % > 2 %) and the tracking error did "
-        "not correct J (refinement: no correction beyond 4 standard errors); the old gains were "
-        "restored"
+        "the identification is not trusted (j_phases 3.2 % > 2 %) and the tracking error does "
+        "not prove J: J of the kept gains is off by 2 % (at most 1 %; refinement: 1 iteration(s) "
+        "done (--refine 1)); the old gains were restored"
     )
-    p = _prover(checks=(J_PHASES,))
-    p.trials += [_trial(30.0, _corr(1e-4, 1e-6)), _trial(5.0, _corr(1e-6, 1e-6))]
+
+
+def test_a_capture_slower_than_the_loop_needs_j_proven_too():
+    """At 2 loop cycles per sample the fit's J carries the loop's aliased ripple even where
+    every check passed: the tracking error must prove it; at every cycle it need not."""
+    slow = Check("capture_vs_loop", 2.0, 10.0, True, "cycles/sample")
+    p = _prover(checks=(slow,))
+    p.trials.append(_trial(5.0, _corr(1.6e-5, 1e-7)))
     proof = p.verdict(2000.0)
-    assert proof.kept == 1 and proof.passed
+    assert not proof.passed and "the capture is slower than the drive's loop" in str(refusal(proof))
+    p = _prover(checks=(dataclasses.replace(slow, value=1.0),))
+    p.trials.append(_trial(5.0, _corr(1.6e-5, 1e-7)))
+    proof = p.verdict(2000.0)
+    assert proof.passed and proof.j_off is None
 
 
 def test_j_off_by_half_a_percent_is_corrected_where_the_peak_does_not_show_it():
