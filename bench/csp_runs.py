@@ -5,6 +5,7 @@ the refinement, with its iterations), and the late setpoints of every move.
 
     python bench/csp_runs.py            # seeds 0-9 at 500 Hz
     python bench/csp_runs.py 20 250     # seeds 0-19 at 250 Hz
+    python bench/csp_runs.py 5 1250 ideal   # a host that is never late (the drive as it is)
 """
 
 from __future__ import annotations
@@ -31,10 +32,11 @@ def main() -> None:
     """Run the seeds and print one line each, then the summary."""
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 10
     hz = float(sys.argv[2]) if len(sys.argv) > 2 else 500.0
+    timing = sys.argv[3] if len(sys.argv) > 3 else "measured"
     kept, ratios, j_err, j_used = 0, [], [], []
     for seed in range(n):
         t0 = time.perf_counter()
-        with bench(profile(STANDARD_PROFILE, cycle_hz=hz), timing="measured", seed=seed) as b:
+        with bench(profile(STANDARD_PROFILE, cycle_hz=hz), timing=timing, seed=seed) as b:
             with tempfile.TemporaryDirectory() as out:
                 ui = Quiet()
                 run = Run(b.drive, TuneOptions(out_dir=Path(out), clock=b.clock), ui)

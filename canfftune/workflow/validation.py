@@ -346,8 +346,12 @@ class Prover:
     def best(self) -> int:
         """Index of the trial whose gains left the smallest peak error
         (:attr:`Trial.comparable_counts`); of those within :data:`MIN_IMPROVEMENT` of it, the
-        latest (its parameters have the most of the tracking error's evidence behind them)."""
+        latest (its parameters have the most of the tracking error's evidence behind them).
+        Where J must be proven, only among the trials that prove it, if any does."""
         peaks = np.array([t.comparable_counts for t in self.trials])
+        if self.prove_j:
+            proven = np.array([_j_off(t) <= PROVEN_J_SHARE for t in self.trials])
+            peaks = np.where(proven, peaks, np.inf) if proven.any() else peaks
         near = np.flatnonzero(peaks <= np.min(peaks) * (1.0 + MIN_IMPROVEMENT))
         return int(near[-1])
 

@@ -123,6 +123,9 @@ def test_a_capture_slower_than_the_loop_needs_j_proven_too():
     p.trials.append(_trial(5.0, _corr(1.6e-5, 1e-7)))
     proof = p.verdict(2000.0)
     assert not proof.passed and "the capture is slower than the drive's loop" in str(refusal(proof))
+    p.trials.append(_trial(6.0, _corr(2e-6, 1e-7)))  # a peak 20 % higher, but J proven
+    proof = p.verdict(2000.0)
+    assert proof.kept == 1 and proof.passed
     p = _prover(checks=(dataclasses.replace(slow, value=1.0),))
     p.trials.append(_trial(5.0, _corr(1.6e-5, 1e-7)))
     proof = p.verdict(2000.0)
