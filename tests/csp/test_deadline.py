@@ -4,7 +4,7 @@ the missed frames in a burst; and the frames module keeps the grid across a skip
 from __future__ import annotations
 
 import math
-import threading
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -31,7 +31,7 @@ class StallingClock:
 
 class Net:
     def __init__(self, clock: StallingClock) -> None:
-        self.clock, self.sent = clock, []
+        self.clock, self.sent = clock, list[float]()
 
     def send_message(self, cob_id: int, data: bytes) -> None:
         self.sent.append(self.clock.now())
@@ -39,10 +39,7 @@ class Net:
 
 def _producer(clock: StallingClock) -> tuple[DeadlineSync, Net]:
     net = Net(clock)
-    sync = DeadlineSync.__new__(DeadlineSync)  # run() on this thread, no producer thread
-    sync.net, sync.cob_id, sync.period_s, sync.clock = net, 0x80, PERIOD, clock
-    sync.sent = sync.skipped = 0
-    sync._stop = threading.Event()
+    sync = DeadlineSync(cast(Any, net), 0x80, PERIOD, clock, start=False)  # run() here
     return sync, net
 
 

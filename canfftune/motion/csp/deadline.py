@@ -28,15 +28,24 @@ LATE_SHARE = 0.25
 
 class DeadlineSync:
     """SYNC frames on ``cob_id`` every ``period_s`` [s] on ``clock``'s absolute grid from a
-    thread (module docstring); ``sent`` and ``skipped`` count the deadlines. ``stop()`` ends it
+    thread (module docstring; ``start`` False: the caller runs :meth:`run`); ``sent`` and
+    ``skipped`` count the deadlines. ``stop()`` ends it
     (python-can's cyclic task has the same)."""
 
-    def __init__(self, net: canopen.Network, cob_id: int, period_s: float, clock: Clock) -> None:
+    def __init__(
+        self,
+        net: canopen.Network,
+        cob_id: int,
+        period_s: float,
+        clock: Clock,
+        start: bool = True,
+    ) -> None:
         self.net, self.cob_id, self.period_s, self.clock = net, cob_id, period_s, clock
         self.sent = self.skipped = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self.run, name="canfftune-sync", daemon=True)
-        self._thread.start()
+        if start:  # else the caller runs run() itself
+            self._thread.start()
 
     def run(self, deadlines: int | None = None) -> None:
         """Send until stopped (or ``deadlines`` deadlines have passed, sent or skipped)."""
@@ -58,7 +67,7 @@ class DeadlineSync:
     def stop(self) -> None:
         """Stop sending (idempotent; waits for the thread unless called from it)."""
         self._stop.set()
-        if self._thread is not threading.current_thread():
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout=1.0)
 
 
