@@ -21,9 +21,9 @@ def refusal(proof: Proof) -> ValidationError:
         )
         off = "could not be estimated" if math.isinf(proof.j_off) else f"{100 * proof.j_off:.2g} %"
         return ValidationError(
-            f"{why} and the tracking error does not prove J: J of the kept gains is off by {off} "
-            f"(at most {100 * PROVEN_J_SHARE:g} %; refinement: {proof.stopped}); the old gains "
-            "were restored"
+            f"{why} and the tracking error does not prove J: J of the kept gains is off by at "
+            f"least {off} (at most {100 * PROVEN_J_SHARE:g} %; refinement: {proof.stopped}); "
+            "the old gains were restored"
         )
     peak, expected = t.judged
     what = "" if peak == t.peak_counts else " (what the gains left around the host's glitches)"

@@ -209,7 +209,7 @@ class Proof:
     covers: tuple[Check, ...] = ()
     #: where J must be proven on the axis (those checks failed, or the capture is slower than
     #: the drive's loop: its ripple biases the fit's J): how far [share of J] the kept trial's
-    #: tracking error puts J from what its gains used (``passed`` only within
+    #: tracking error puts J at least (95 %) from what its gains used (``passed`` only within
     #: :data:`PROVEN_J_SHARE`); None: not needed
     j_off: float | None = None
 
@@ -428,9 +428,10 @@ class Prover:
 
 
 def _j_off(t: Trial) -> float:
-    """How far [share of J] the trial's tracking error puts J from what its gains used (inf:
-    not estimated)."""
+    """How far [share of J] the trial's tracking error puts J at least (95 %) from what its
+    gains used: the correction less its interval, 0 where that covers it (inf: not
+    estimated)."""
     c = t.correction
-    if c is None or not c.fitted[0] or not t.params[0]:
+    if c is None or not c.fitted[0] or not t.params[0] or not math.isfinite(c.stderr[0]):
         return math.inf
-    return abs(c.delta[0] / t.params[0])
+    return max(abs(c.delta[0]) - Z95 * c.stderr[0], 0.0) / abs(t.params[0])

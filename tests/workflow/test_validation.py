@@ -101,7 +101,8 @@ def test_a_proof_standing_in_for_a_j_check_needs_j_proven_by_the_tracking_error(
     p.trials.append(_trial(5.0, _corr(2e-5, 1e-7)))  # J 2 % off: the next trial corrects it
     p.trials.append(_trial(4.0, _corr(3e-6, 1e-7)))  # 0.3 %: proven
     proof = p.verdict(2000.0)
-    assert proof.kept == 1 and proof.passed and proof.j_off == pytest.approx(0.003)
+    assert proof.kept == 1 and proof.passed
+    assert proof.j_off == pytest.approx(0.003 - 1.96e-4, rel=1e-4)  # less its 95 % interval
     assert proof.as_dict()["covers"][0]["name"] == "j_phases"
     p = _prover(checks=(J_PHASES,))
     p.trials.append(_trial(5.0, _corr(2e-5, 1e-7)))
@@ -110,7 +111,8 @@ def test_a_proof_standing_in_for_a_j_check_needs_j_proven_by_the_tracking_error(
     assert not proof.passed
     assert str(refusal(proof)) == (
         "the identification is not trusted (j_phases 3.2 % > 2 %) and the tracking error does "
-        "not prove J: J of the kept gains is off by 2 % (at most 1 %; refinement: 1 iteration(s) "
+        "not prove J: J of the kept gains is off by at least 2 % (at most 1 %; refinement: 1 "
+        "iteration(s) "
         "done (--refine 1)); the old gains were restored"
     )
 
