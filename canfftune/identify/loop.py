@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from ..errors import IdentificationError
-from .signals import FloatArray
+from .signals import FloatArray, runs
 
 #: default model orders (poles, zeros), largest dead time tried [samples], Steiglitz-McBride
 #: iterations
@@ -99,10 +99,9 @@ MIN_RUN = 24
 def long_runs(rows: NDArray[np.bool_], min_len: int = MIN_RUN) -> NDArray[np.bool_]:
     """``rows`` without its runs of True shorter than ``min_len`` samples."""
     r = np.asarray(rows, dtype=bool).copy()
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], r.astype(np.int8), [0]])))
-    for s0, end in zip(edges[::2], edges[1::2], strict=True):
-        if end - s0 < min_len:
-            r[s0:end] = False
+    for run in runs(r):
+        if run.stop - run.start < min_len:
+            r[run] = False
     return r
 
 
@@ -117,18 +116,16 @@ def restart_columns(
     order, n = len(a) - 1, r.size
     if order < 1 or n == 0:
         return []
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], r.astype(np.int8), [0]])))
     imp = np.zeros(n)
     imp[0] = 1.0
     h = np.asarray(signal.lfilter([1.0], a, imp), dtype=np.float64)
     cols: list[FloatArray] = []
-    for s0, end in zip(edges[::2], edges[1::2], strict=True):
-        if after_gaps and s0 == 0:
+    for run in runs(r):
+        if after_gaps and run.start == 0:
             continue
-        for lag in range(min(order, int(end - s0))):
+        for k in range(run.start, min(run.start + order, run.stop)):
             col = np.zeros(n)
-            k = int(s0) + lag
-            col[k:end] = h[: end - k]
+            col[k : run.stop] = h[: run.stop - k]
             cols.append(col)
     return cols
 

@@ -92,3 +92,9 @@ def valid_mask(valid: FloatArray | NDArray[np.bool_] | None) -> NDArray[np.bool_
     if int(ok.sum()) < 2:
         raise IdentificationError("no sample of the trace is valid (its valid column is 0)")
     return np.asarray(ok)
+
+
+def runs(mask: NDArray[np.bool_]) -> list[slice]:
+    """The runs of True in ``mask``, in order."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(mask).astype(np.int8), [0]])))
+    return [slice(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2], strict=True)]

@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .fit import FitData, Identification
-from .signals import FloatArray
+from .signals import FloatArray, runs
 
 #: J on sub-sets may differ by 4 standard errors or this share of J, whichever is larger
 J_REL_TOL = 0.02
@@ -180,7 +180,7 @@ def j_phase_checks(
         bound = max(J_SIGMAS * math.hypot(ja[1], jd[1]), J_REL_TOL * j)
         out.append(_check("j_phases", 100 * diff / j, 100 * bound / j, "%", proof=proof))
     worst: tuple[float, float] | None = None
-    for run in _runs(fit.keep):
+    for run in runs(fit.keep):  # one per move between standstills
         rows = np.zeros_like(fit.keep)
         rows[run] = True
         sub = _j_subset(fit, ident, rows & (up | down), block)
@@ -192,12 +192,6 @@ def j_phase_checks(
     if worst is not None:
         out.append(_check("j_segments", 100 * worst[0] / j, 100 * worst[1] / j, "%", proof=proof))
     return out
-
-
-def _runs(mask: NDArray[np.bool_]) -> list[slice]:
-    """The runs of True in ``mask`` (one per move between standstills)."""
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
-    return [slice(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2], strict=True)]
 
 
 def acceleration_check(
