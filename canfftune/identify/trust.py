@@ -58,6 +58,13 @@ MIN_CAPTURE_PER_CUTOFF = 3.0
 #: a capture may sample every n-th loop cycle, n a whole number up to this
 MAX_CYCLES_PER_SAMPLE = 10.0
 
+
+def slower_than_loop(cycles_per_sample: float | None) -> bool:
+    """Whether a capture of ``cycles_per_sample`` drive loop cycles per sample (None: not
+    known) sees the loop ripple between its samples at one phase (a bias on J)."""
+    return cycles_per_sample is not None and cycles_per_sample > 1.5
+
+
 Kind = Literal["max", "min"]
 
 

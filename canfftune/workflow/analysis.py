@@ -40,6 +40,7 @@ from ..identify.trust import (
     j_phase_checks,
     provable,
     residual_check,
+    slower_than_loop,
     trusted,
 )
 from ..motion.path import Reporter
@@ -241,7 +242,7 @@ def trust_checks(
     ]
     top_a = max(float(np.max(c, initial=0.0)) for c in currents)
     block = max(1, int(math.ceil(4.0 * fs / ident.cutoff_hz)))
-    slower = loop_hz is not None and loop_hz > 1.5 * fs  # the loop ripples between samples
+    slower = slower_than_loop(None if loop_hz is None else loop_hz / fs)
     out = j_phase_checks(fit, ident, block, proof=slower)
     out.append(acceleration_check(velocity_rad_s, fs, fit, ident, abs(kt_nm_per_a) * top_a, valid))
     measured, command = trace.get("current_a"), trace.get("current_cmd_a")

@@ -44,7 +44,7 @@ from ..identify.loop import (
 from ..identify.refine import Correction, FeedforwardBasis, Params, correction, predict_error
 from ..identify.refine import moving_rows as linear_rows
 from ..identify.signals import current_loop_model
-from ..identify.trust import Check
+from ..identify.trust import Check, slower_than_loop
 from ..traces.trace import Trace
 from .analysis import Outcome
 from .defaults import MAX_REFINE
@@ -289,7 +289,7 @@ class Prover:
         self.ident = outcome.ident
         self.covers = tuple(c for c in outcome.checks if not c.passed)  # on proof (Outcome)
         self.prove_j = bool(self.covers) or any(
-            c.name == "capture_vs_loop" and c.value > 1.5 for c in outcome.checks
+            c.name == "capture_vs_loop" and slower_than_loop(c.value) for c in outcome.checks
         )
         self.trials: list[Trial] = []
         self.stopped = "not refined"
