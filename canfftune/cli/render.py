@@ -125,13 +125,12 @@ def trials_table(proof: Proof) -> Group:
     """Each validation with feedforward: peak and RMS error, the predicted peak, the kept one;
     then one line with the ratios and why refinement stopped (not wrapped to the table)."""
     used = proof.used
-    left = used.judged[0] != used.peak_counts
     line = (
         f"tracking ratio {ratio_text(proof.measured_ratio)}"
         + (
             f" on what the gains left (the loop's answers to the host's late setpoints "
             f"removed; the drive saw {ratio_text(proof.peak_before_counts / used.peak_counts)})"
-            if left and used.peak_counts > 0
+            if used.on_gains_left and used.peak_counts > 0
             else ""
         )
         + ", predicted "

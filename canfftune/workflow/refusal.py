@@ -26,7 +26,7 @@ def refusal(proof: Proof) -> ValidationError:
             "the old gains were restored"
         )
     peak, expected = t.judged
-    what = "" if peak == t.peak_counts else " (what the gains left around the host's glitches)"
+    what = " (what the gains left around the host's glitches)" if t.on_gains_left else ""
     if not peak < proof.peak_before_counts:
         return ValidationError(
             f"the new gains did not reduce the tracking error (peak "

@@ -148,12 +148,17 @@ class Trial:
     glitched: bool = False
 
     @property
+    def on_gains_left(self) -> bool:
+        """Whether the proof judges what the gains left: a glitched move whose correction says
+        what that is (the loop's state after each glitch fitted free)."""
+        return self.glitched and math.isfinite(self.gains_peak_counts)
+
+    @property
     def judged(self) -> tuple[float, float]:
         """The peak [counts] the proof judges and the one predicted for it: measured and
-        predicted with this move's starts; of a glitched move whose correction says what the
-        gains left, that (the loop's state after each glitch fitted free) against the peak
-        predicted from rest."""
-        if self.glitched and math.isfinite(self.gains_peak_counts):
+        predicted with this move's starts; :attr:`on_gains_left`, what the gains left against
+        the peak predicted from rest."""
+        if self.on_gains_left:
             return self.gains_peak_counts, self.predicted_from_rest_counts
         return self.peak_counts, self.predicted_peak_counts
 
@@ -245,7 +250,7 @@ class Proof:
         return {
             "trials": [t.as_dict() for t in self.trials],
             "kept_trial": self.kept,
-            "judged": "gains_left" if self.used.judged[0] != self.used.peak_counts else "measured",
+            "judged": "gains_left" if self.used.on_gains_left else "measured",
             "used": "identified" if self.kept == 0 else "refined",
             "peak_before_counts": self.peak_before_counts,
             "predicted_peak_counts": self.used.predicted_peak_counts,
