@@ -117,12 +117,10 @@ def fit_loop(
         actual,
         None if current is None else kt_nm_per_a * current,
     )
-    rows = undisturbed(trace.get("valid"), trace.fs_hz)
-    rows = None if rows is None else long_runs(rows)
+    ok = undisturbed(trace.get("valid"), trace.fs_hz)
+    rows = np.ones(e.size, dtype=bool) if ok is None else long_runs(ok)
     resp = fit_loop_response(torque, e, trace.fs_hz, rows=rows)
-    resid = (loop_residual(resp, torque, e, rows) if rows is not None else e - resp.apply(torque))[
-        rows if rows is not None else slice(None)
-    ]
+    resid = loop_residual(resp, torque, e, rows)[rows]
     return LoopModel(resp, float(np.max(np.abs(resid))), float(np.sqrt(np.mean(resid**2))))
 
 
