@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from typing import Any, cast
 
+import can
 import numpy as np
 import pytest
 
@@ -30,10 +31,12 @@ class StallingClock:
 
 
 class Net:
-    def __init__(self, clock: StallingClock) -> None:
-        self.clock, self.sent = clock, list[float]()
+    def __init__(self, clock: StallingClock, fail_after: int | None = None) -> None:
+        self.clock, self.sent, self.fail_after = clock, list[float](), fail_after
 
     def send_message(self, cob_id: int, data: bytes) -> None:
+        if self.fail_after is not None and len(self.sent) >= self.fail_after:
+            raise can.CanOperationError("transmit buffer full")
         self.sent.append(self.clock.now())
 
 
@@ -57,6 +60,14 @@ def test_a_stall_skips_deadlines_and_never_bunches_frames(stall_periods):
     assert sync.skipped == (
         0 if stall_periods <= LATE_SHARE else math.ceil(stall_periods - LATE_SHARE)
     )
+
+
+def test_a_bus_that_refuses_a_frame_stops_the_producer_without_a_traceback():
+    clock = StallingClock(0, 0.0)
+    net = Net(clock, fail_after=5)
+    sync = DeadlineSync(cast(Any, net), 0x80, PERIOD, clock, start=False)
+    sync.run(deadlines=100)
+    assert sync.sent == 5 and sync.error == "transmit buffer full"
 
 
 def test_a_skipped_sync_leaves_an_invalid_slot_and_the_grid_intact():

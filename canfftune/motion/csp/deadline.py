@@ -44,6 +44,8 @@ class DeadlineSync:
     ) -> None:
         self.net, self.cob_id, self.period_s, self.clock = net, cob_id, period_s, clock
         self.sent = self.skipped = 0
+        #: why the producer stopped by itself (the bus refused a frame), None while it runs
+        self.error: str | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self.run, name="canfftune-sync", daemon=True)
         if start:  # else the caller runs run() itself
@@ -62,7 +64,11 @@ class DeadlineSync:
                 self.skipped += missed
                 k += missed
                 continue
-            self.net.send_message(self.cob_id, b"")
+            try:
+                self.net.send_message(self.cob_id, b"")
+            except (can.CanError, OSError) as err:  # no traceback from a thread: the SYNC
+                self.error = str(err)  # stops, the frames' counts refuse the move
+                return
             self.sent += 1
             k += 1
 
