@@ -43,12 +43,13 @@ from ...drive.recording import Recording
 from ...drive.settings import Setting, restore_settings
 from ...drive.units import FloatArray
 from ...errors import CanfftuneError, DriveError, SafetyLimitError
-from ...identify.current_loop import CurrentLoop, applied_current
+from ...identify.current_loop import CurrentLoop
 from ...identify.refine import FeedforwardBasis
 from ...planning.trajectory import Trajectory
 from ..path import Guard, Move, Reporter, demand_basis
 from .anchor import anchored_targets, held_position
 from .attempts import spoilt, why_again
+from .basis import period_basis, segment_basis
 from .frames import NUMPY_TYPES, Assembler, StreamStats
 from .live import field_check, live_checks
 from .setup import MODE_CSP, CspSetup, Mapped, settings_refs
@@ -184,33 +185,24 @@ class CspPath:
     def feedforward_basis(
         self, traj: Trajectory, lead_s: float, loop: CurrentLoop
     ) -> FeedforwardBasis:
-        """The feedforward's basis sampled like this path's recording (one sample per SYNC):
-        the drive's own gains act on the demand as :func:`~canfftune.motion.path.demand_basis`
-        says; gains kept upstream arrive as torque offsets, each the mean over its SYNC period
-        :meth:`_offset_lead` ahead (:func:`~.upstream.offset_basis`), held over the period that
-        ends at its sample (the one whose demand it travels with), through the current loop.
-        Where the drive's loop ticks within the SYNC period is not known, so the offsets'
-        timing within the cycle is left free
-        (:attr:`~canfftune.identify.refine.FeedforwardBasis.free_timing`; the drive's own
-        gains keep :func:`~canfftune.motion.path.demand_basis`'s: freed, their refinement
-        points further off, J -1.7 % instead of -1.1 % at 500 Hz);
-        see :meth:`~canfftune.motion.path.AppliesFeedforward.feedforward_basis`."""
+        """The feedforward's basis sampled like this path's recording (one sample per SYNC), as
+        :mod:`.basis` says: gains kept upstream as torque offsets, each the mean over its SYNC
+        period :meth:`_offset_lead` ahead (:func:`~.upstream.offset_basis`); the drive's own
+        gains on its linearly interpolated demand (:func:`~.basis.segment_basis`; ``lead_s`` does
+        not reach them); each held over the period that ends at its sample, through the current
+        loop, the timing within the cycle left free; see
+        :meth:`~canfftune.motion.path.AppliesFeedforward.feedforward_basis`."""
         hz = self.cfg.cycle_hz
         t = self._times(traj)
         acc = np.interp(t, traj.t_s, traj.acceleration_rad_s2)
         vel = np.interp(t, traj.t_s, traj.velocity_rad_s)
-        basis = demand_basis(acc, vel, hz, lead_s, loop)
+        nominal = demand_basis(acc, vel, hz, 0.0, loop).nominal
+        held = segment_basis(self._sample(traj), hz)
         upstream = self.upstream.names if self.upstream is not None else ()
         cols = [k for k, name in enumerate(GAIN_NAMES) if name in upstream]
-        if not cols:
-            return basis  # the drive's own gains on its demand: the timing as demand_basis has it
-        held = offset_basis(traj, t.size, hz, self._offset_lead())
-        # offset j is held over the period that *ends* at sample j, whereas applied_current
-        # takes command k to act over the period that starts at sample k: one cycle earlier
-        offsets = applied_current(np.vstack([held[1:], held[-1:]]), loop)
-        applied = basis.applied.copy()
-        applied[:, cols] = offsets[:, cols]
-        return FeedforwardBasis(basis.nominal, applied, hz, free_timing=True)
+        if cols:
+            held[:, cols] = offset_basis(traj, t.size, hz, self._offset_lead())[:, cols]
+        return period_basis(nominal, held, hz, loop)
 
     # --- one run ------------------------------------------------------------------------
     def _times(self, traj: Trajectory) -> FloatArray:
