@@ -34,6 +34,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
 
 from .fit import FitData, Identification
 from .signals import FloatArray, runs
@@ -210,14 +211,16 @@ def acceleration_check(
     valid: NDArray[np.bool_] | None = None,
 ) -> Check:
     """``acceleration``: the largest raw acceleration [rad/s²] (central difference of the
-    velocity the fit used; where ``valid`` is given, at valid samples between valid ones, as the
-    torque is taken there) against what the largest torque in the trace can do to the
-    identified inertia, with :data:`PHYSICAL_MARGIN`, plus :data:`SCATTER_SIGMAS` robust
-    standard deviations of the raw acceleration about the filtered one."""
+    velocity the fit used; where ``valid`` is given, only at samples with two valid ones either
+    side: a velocity from position is itself a central difference, and next to an invalid
+    stretch it comes from the bridge across it; the torque is taken at valid samples) against
+    what the largest torque in the trace can do to the identified inertia, with
+    :data:`PHYSICAL_MARGIN`, plus :data:`SCATTER_SIGMAS` robust standard deviations of the raw
+    acceleration about the filtered one."""
     raw = np.gradient(np.asarray(velocity_rad_s, dtype=np.float64), 1.0 / fs_hz)
     filt = fit.acceleration_rad_s2
     if valid is not None and valid.shape == raw.shape and not valid.all():
-        inner = valid & np.roll(valid, 1) & np.roll(valid, -1)
+        inner = ndimage.minimum_filter1d(valid.astype(np.uint8), size=5, mode="nearest") > 0
         if inner.any():
             raw = raw[inner]
             filt = None if filt is None else filt[inner]

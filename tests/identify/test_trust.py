@@ -110,6 +110,22 @@ def test_a_current_sample_from_elsewhere_is_an_impossible_step(clean):
     assert any(c.name == "current_step" and not c.passed for c in out.checks), out.checks
 
 
+def test_the_samples_beside_an_invalid_stretch_are_no_impossible_acceleration(clean):
+    # the host stalled at full speed and the axis braked to rest on the held demand while the
+    # samples were invalid: the velocity from position bridges the stretch with a straight
+    # line, so the valid samples next to it get a velocity from the bridge (a central
+    # difference), whose own difference is no acceleration the axis had
+    v = clean.columns["velocity_rad_s"]
+    k = int(np.argmax(v))  # the fastest sample of an outward move
+    end = k + int(np.argmax(v[k:] < 1.0))  # that move at rest
+    assert end - k > 10
+    valid = np.ones(len(clean))
+    valid[k:end] = 0.0
+    out = identify(_with(clean, valid=valid))
+    acc = next(c for c in out.checks if c.name == "acceleration")
+    assert acc.passed, acc
+
+
 def test_invalid_samples_are_left_out_and_counted(clean):
     base = identify(clean)
     valid = np.ones(len(clean))
