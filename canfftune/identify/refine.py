@@ -341,6 +341,21 @@ def _nuisance(
     return timing, restart_columns(rows, np.asarray(response.a, dtype=np.float64))
 
 
+def _free_starts(
+    left_rad: FloatArray, restart: list[FloatArray], rows: NDArray[np.bool_]
+) -> FloatArray:
+    """The loop's free responses after the restarts (columns ``restart``) fitted to what the
+    timing and the parameters leave [rad] on ``rows``, as measured. The whitened fit that
+    estimates the parameters drops each run's first :data:`AR_ORDER` rows and hardly sees a slow
+    mode's level: its restart coefficients extrapolate into the start of a short run (1250 Hz,
+    a 41-sample run after a glitch: 26 counts left where the free response fits to 1.3)."""
+    if not restart:
+        return np.zeros_like(left_rad)
+    cols = np.column_stack(restart)
+    theta, *_ = np.linalg.lstsq(cols[rows], left_rad[rows], rcond=None)
+    return np.asarray(cols @ theta, dtype=np.float64)
+
+
 def correction(
     error_rad: FloatArray,
     basis: FeedforwardBasis,
@@ -377,7 +392,7 @@ def correction(
     sst = float(yw[rows_w] @ yw[rows_w])
     left = (y - x_all @ theta)[rows]
     m = k + len(timing)
-    starts = x_all[:, m:] @ theta[m:]
+    starts = _free_starts(y - x_all[:, :m] @ theta[:m], restart, rows)
     return Correction(
         tuple(float(v) for v in delta),  # type: ignore[arg-type]
         tuple(float(v) for v in stderr),  # type: ignore[arg-type]

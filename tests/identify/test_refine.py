@@ -268,3 +268,33 @@ def test_a_free_timing_keeps_j_and_b_physical_when_the_basis_is_mistimed(respons
     back = free.retimed(c.timing_s).applied[:, :2]
     wrong_by = np.max(np.abs(wrong.applied[:, :2] - BASIS.applied[:, :2]), axis=0)
     assert np.all(np.max(np.abs(back - BASIS.applied[:, :2]), axis=0) < 0.15 * wrong_by)
+
+
+def test_what_the_gains_left_is_measured_less_the_loops_free_answer_to_each_glitch(response):
+    """After each glitch left out the loop rings on (here: the free response of a loop whose
+    poles lie a little inside the model's, from a state ~100x the error exact gains leave;
+    the real loop after a saturating glitch is not quite the model either): what the gains
+    left is the measured error less that answer fitted as measured (the whitened fit drops
+    each run's first rows and hardly sees a slow mode's level), also on a run only 30 rows
+    long between two glitches."""
+    e, x, _ = _run(TRUE)
+    rows = _rows(x)
+    clean = float(np.max(np.abs(e[rows])))
+    order = len(response.a) - 1
+    loop = np.real(np.poly(np.roots(response.a) * 0.99998))
+    rng = np.random.default_rng(2)
+    ring = np.zeros_like(e)
+    moving = np.flatnonzero(rows)
+    starts = [int(moving[0]) + k for k in (600, 1400, 1470, 2600)]
+    for s in starts:
+        rows[s - 40 : s] = False  # the glitch's samples, left out
+        state = np.zeros(e.size)
+        state[s : s + order] = rng.standard_normal(order)
+        free = signal.lfilter([1.0], loop, state)
+        ring[s:] = free[s:] / np.max(np.abs(free[s : s + 500])) * 100.0 * clean
+    e = e + ring
+    assert 30 <= starts[2] - starts[1] - 40 < 40  # the short run
+    c = correction(e, BASIS, tuple(TRUE), response, rows)
+    # with the whitened fit's free responses: ~19000x the clean peak
+    assert c.peak_gains_rad < 0.1 * float(np.max(np.abs(ring))), c.peak_gains_rad / clean
+    assert c.peak_expected_rad > 50.0 * clean  # the prediction carries the ringing
