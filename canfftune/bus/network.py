@@ -10,6 +10,7 @@ and ``CAN_INTERFACE`` / ``CAN_CHANNEL`` / ``CAN_BITRATE`` environment variables
 from __future__ import annotations
 
 import errno
+import socket
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -139,6 +140,16 @@ def _open_failure(conf: dict[str, Any], err: Exception) -> BusError:
     )
 
 
+def no_delay(bus: can.BusABC) -> can.BusABC:
+    """``bus`` with Nagle's algorithm off where it is a TCP connection (python-can-remote's
+    websocket does not turn it off): a CAN frame is a small write, which Nagle holds back while
+    an earlier one is unacknowledged, so setpoints would leave late and in bunches."""
+    sock = getattr(bus, "socket", None)
+    if isinstance(sock, socket.socket) and sock.family in (socket.AF_INET, socket.AF_INET6):
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    return bus
+
+
 def open_bus(cfg: BusConfig) -> can.BusABC:
     """Open a python-can bus; every failure becomes one BusError naming interface and channel
     (BusSetupError, a usage error, when no usable interface or channel is given)."""
@@ -146,7 +157,7 @@ def open_bus(cfg: BusConfig) -> can.BusABC:
 
     conf = resolve(cfg)
     try:
-        return can.Bus(**cfg.kwargs())
+        return no_delay(can.Bus(**cfg.kwargs()))
     except can.CanInterfaceNotImplementedError as err:
         raise BusError(
             f"CAN interface {conf.get('interface')!r} is not available ({err}); install its "
