@@ -351,7 +351,8 @@ class HostBus(Endpoint, can.BusABC):
     :param arrival: Realtime worlds: called in ``send()`` (and ``send_periodic()``: its first
         frame is then), when the frame reached this machine
         [s, :func:`time.monotonic`] (e.g. the kernel's receive timestamp of the socket it came
-        from; None: now). Earlier than now by less than ``World.lag_s``, it is still on time.
+        from; None: now) and whether that is exact or only an upper bound
+        (:meth:`arrived_at`). Earlier than now by less than ``World.lag_s``, it is on time.
 
     ``send()`` stamps the frame at the world's time, adds the host timing model's send latency
     (the adapter) and, in virtual mode, runs the world until the wire is quiet; in a realtime
@@ -369,7 +370,7 @@ class HostBus(Endpoint, can.BusABC):
         receive_own_messages: bool = False,
         bitrate: int | None = None,
         wall_timestamps: bool = False,
-        arrival: Callable[[], float | None] | None = None,
+        arrival: Callable[[], tuple[float, bool] | None] | None = None,
         **kwargs: Any,
     ) -> None:
         from .world import World
@@ -428,17 +429,25 @@ class HostBus(Endpoint, can.BusABC):
                 self._enter_wire(msg)
         world.settle()
 
-    def arrived_at(self) -> float:
+    def arrived_at(self, sent_wall_s: float = 0.0) -> float:
         """Realtime: when what the calling thread hands over (a frame, a periodic frame's
-        request) reached this machine [s]: ``arrival``'s stamp, else now."""
+        request) reached this machine [s]: ``arrival``'s stamp, else now. A stamp that is only
+        an upper bound (more bytes were waiting behind the frame: the kernel merges what arrived
+        before the reader came into one segment, stamped with the last part's time) gives way
+        to ``sent_wall_s``, when the sender handed the frame over [s, :func:`time.time`;
+        python-can-remote carries ``Message.timestamp``], if it lies within the second before."""
         now = time.monotonic()
-        t = self._arrival() if self._arrival is not None else None
-        return now if t is None or not now - 1.0 < t <= now else t  # off by > 1 s: not one
+        got = self._arrival() if self._arrival is not None else None
+        if got is None or not now - 1.0 < got[0] <= now:  # off by > 1 s: not one
+            return now
+        t, exact = got
+        sent = sent_wall_s - (time.time() - now)
+        return t if exact or not t - 1.0 < sent <= t else sent
 
     def _arrive(self, msg: can.Message) -> None:
         """Realtime: the frame reaches the adapter now and enters the wire after the send
         latency, through the inbox (:class:`Endpoint`), in FIFO order."""
-        t = self.arrived_at()
+        t = self.arrived_at(msg.timestamp)
         with self._send_lock:
             t_wire = t + self.world.timing.send_latency_s()
             self._last_send_t = t_wire = max(t_wire, self._last_send_t)

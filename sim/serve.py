@@ -104,12 +104,14 @@ _SO_TIMESTAMPNS = 35
 _ARRIVAL = threading.local()
 
 
-def _arrival() -> float | None:
+def _arrival() -> tuple[float, bool] | None:
     """When the frame the calling hub thread is handing over reached this machine [s,
-    :func:`time.monotonic`]: the kernel's timestamp of the last bytes it read, None if none."""
+    :func:`time.monotonic`]: the kernel's timestamp of the last bytes it read, and whether that
+    is exact (nothing was waiting behind them: else the kernel may have merged later bytes into
+    their segment, whose stamp is the latest part's); None if none."""
     t = getattr(_ARRIVAL, "t", None)
     _ARRIVAL.t = None
-    return t
+    return None if t is None else (t, bool(getattr(_ARRIVAL, "exact", True)))
 
 
 class _StampedSocket:
@@ -119,6 +121,8 @@ class _StampedSocket:
     def __init__(self, sock: socket.socket) -> None:
         self._sock = sock
         sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        # a frame is a small write: Nagle would hold it while an earlier one is unacknowledged
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._sock, name)
@@ -130,6 +134,10 @@ class _StampedSocket:
             if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= 16:
                 sec, nsec = struct.unpack("qq", data[:16])  # CLOCK_REALTIME
                 _ARRIVAL.t = sec + nsec * 1e-9 - (time.time() - time.monotonic())
+        try:
+            _ARRIVAL.exact = not self._sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            _ARRIVAL.exact = True  # nothing behind these bytes
         return int(n)
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, cast
@@ -156,6 +157,9 @@ class MeteredNetwork(canopen.Network):
         if not self.bus:
             raise RuntimeError("Not connected to CAN bus")
         msg = can.Message(
+            # when it was handed over (python-can's time base): an interface over TCP
+            # (python-can-remote) carries it to the other end, which may read it late
+            timestamp=time.time(),
             is_extended_id=can_id > 0x7FF,
             arbitration_id=can_id,
             data=bytes(data),

@@ -4,12 +4,14 @@ order with the world's own events, not when the world gets round to it."""
 
 from __future__ import annotations
 
+import socket
 import threading
 import time
 import uuid
 
 import can
 
+from canfftune_sim.serve import _arrival, _StampedSocket
 from canfftune_sim.world import World
 
 
@@ -76,7 +78,7 @@ def test_a_frame_stamped_with_its_arrival_enters_the_wire_then_in_a_lagging_worl
     stamp: a hub thread read late does not make the frame late."""
     world = World("realtime", lag_s=0.05)
     stamp = time.monotonic() - 0.02  # the frame reached the machine 20 ms ago
-    bus = world.host_bus(arrival=lambda: stamp)
+    bus = world.host_bus(arrival=lambda: (stamp, True))
     try:
         world.wire.start_frames()
         bus.send(can.Message(arbitration_id=0x201, data=b"\x01", is_extended_id=False))
@@ -89,3 +91,53 @@ def test_a_frame_stamped_with_its_arrival_enters_the_wire_then_in_a_lagging_worl
     finally:
         bus.shutdown()
         world.close()
+
+
+def test_a_stamp_that_is_only_an_upper_bound_gives_way_to_the_senders_time():
+    """Frames a hub thread read late may share the kernel's stamp of the last one (it merges
+    what waited into one segment): such a frame enters the wire when its sender handed it over
+    (``Message.timestamp``, python-can-remote carries it), not at the merged stamp."""
+    world = World("realtime", lag_s=0.05)
+    merged = time.monotonic() - 0.002  # the stamp of what arrived last
+    bus = world.host_bus(arrival=lambda: (merged, False))
+    sent = time.time() - 0.006  # handed over 6 ms ago, on python-can's time base
+    try:
+        world.wire.start_frames()
+        msg = can.Message(timestamp=sent, arbitration_id=0x201, data=b"\x01", is_extended_id=False)
+        bus.send(msg)
+        deadline = time.monotonic() + 2.0
+        while not world.wire.stats.per_id[0x201] and time.monotonic() < deadline:
+            time.sleep(0.01)
+        with world.lock:
+            start = next(t for t, _, m in world.wire.take_frames() if m.arbitration_id == 0x201)
+        assert merged - 0.0045 < start < merged - 0.0035  # 4 ms before the merged stamp
+    finally:
+        bus.shutdown()
+        world.close()
+
+
+def test_a_hub_read_knows_whether_more_bytes_waited_behind_it():
+    """The kernel stamps merged segments with the latest part's time; the hub's socket says
+    when a read had more bytes behind it, so that its stamp is only an upper bound."""
+    server = socket.create_server(("127.0.0.1", 0))
+    client = socket.create_connection(server.getsockname())
+    client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    conn, _ = server.accept()
+    try:
+        sock = _StampedSocket(conn)
+        for k in range(3):
+            client.sendall(bytes([k]) * 8)
+            time.sleep(0.002)
+        time.sleep(0.02)  # the reader comes late: all three wait
+        seen = []
+        for _ in range(3):
+            buf = bytearray(8)
+            assert sock.recv_into(buf, 8) == 8
+            got = _arrival()
+            assert got is not None
+            seen.append(got)
+        assert [exact for _, exact in seen] == [False, False, True]
+    finally:
+        client.close()
+        conn.close()
+        server.close()
