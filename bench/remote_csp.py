@@ -4,6 +4,7 @@ the host's own timing (no injected jitter: whatever this machine does).
 
     python bench/remote_csp.py 10                  # 10 runs of profiles/cia402-csp.toml (500 Hz)
     python bench/remote_csp.py 10 --rt-priority 5  # the sim under SCHED_RR (needs the permission)
+    python bench/remote_csp.py 10 --cycle-hz 1250  # the profile at another cycle rate
 
 Per run: whether it completed and kept gains, or the one-line reason it stopped; late setpoints
 and the largest SYNC period deviation on the wire over its CSP runs (the tool's own count, from
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import re
 import signal
@@ -90,6 +92,8 @@ def summarise(code: int, stdout: str, stderr: str, load: float) -> dict[str, Any
     row["late"] = sum(int(r["late_setpoints"]) for r in runs)
     row["sync_dev_us"] = max((float(r["sync_jitter_max_s"]) for r in runs), default=0.0) * 1e6
     row["j_err_pct"] = (doc["parameters"]["J_kgm2"] / J_TRUE_KGM2 - 1.0) * 100.0
+    used = ((doc.get("validation") or {}).get("parameters") or {}).get("J_kgm2", {}).get("used")
+    row["j_used_pct"] = math.nan if used is None else (used / J_TRUE_KGM2 - 1.0) * 100.0
     row["ratio"] = doc["tracking"]["ratio"] if doc.get("tracking") else None
     row["kept"] = bool(doc.get("written"))
     row["stop"] = None
@@ -101,17 +105,27 @@ def main() -> None:
     ap.add_argument("runs", type=int, nargs="?", default=10, help="number of runs (10)")
     ap.add_argument("--profile", type=Path, default=ROOT / "profiles" / "cia402-csp.toml")
     ap.add_argument("--rt-priority", type=int, default=None, help="the sim's SCHED_RR priority")
+    ap.add_argument("--cycle-hz", type=float, default=None, help="the profile's [csp] cycle_hz")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
+        profile = args.profile
+        if args.cycle_hz is not None:
+            profile = Path(tmp) / args.profile.name
+            text = args.profile.read_text(encoding="utf-8")
+            text, n = re.subn(r"(?m)^cycle_hz = [0-9.]+", f"cycle_hz = {args.cycle_hz}", text)
+            if n != 1:
+                raise SystemExit(f"{args.profile}: no single cycle_hz line to change")
+            profile.write_text(text, encoding="utf-8")
         for i in range(args.runs):
-            row = one(args.profile, args.rt_priority, Path(tmp) / f"run{i}")
+            row = one(profile, args.rt_priority, Path(tmp) / f"run{i}")
             rows.append(row)
             if row["stop"] is None:
                 print(
                     f"run {i + 1:2d}: completed, {'kept gains' if row['kept'] else 'no gains kept'}"
                     f", late setpoints {row['late']}, SYNC period max dev "
-                    f"{row['sync_dev_us']:.0f} us, J error {row['j_err_pct']:+.2f} %, "
+                    f"{row['sync_dev_us']:.0f} us, J error {row['j_err_pct']:+.2f} % "
+                    f"(used {row['j_used_pct']:+.2f} %), "
                     f"improvement {row['ratio']:.1f}x  (load {row['load']:.2f})",
                     flush=True,
                 )
@@ -121,7 +135,9 @@ def main() -> None:
                 )
     done = [r for r in rows if r["stop"] is None]
     print(
-        f"\n{args.profile.name}, {args.runs} cross-process runs"
+        f"\n{args.profile.name}"
+        f"{'' if args.cycle_hz is None else f' at {args.cycle_hz:g} Hz'}, "
+        f"{args.runs} cross-process runs"
         f"{'' if args.rt_priority is None else f', sim at SCHED_RR {args.rt_priority}'}: "
         f"{len(done)} completed, {sum(r['kept'] for r in done)} kept gains; load average "
         f"{min(r['load'] for r in rows):.2f}-{max(r['load'] for r in rows):.2f}"
@@ -129,10 +145,13 @@ def main() -> None:
     if done:
         late = [r["late"] for r in done]
         j = [r["j_err_pct"] for r in done]
+        ju = [r["j_used_pct"] for r in done if r["kept"]]
         ratio = [r["ratio"] for r in done if r["ratio"] is not None]
         print(
             f"completed runs: late setpoints {min(late)}-{max(late)} (median "
-            f"{statistics.median(late):g}), J error {min(j):+.2f} .. {max(j):+.2f} %, "
+            f"{statistics.median(late):g}), J error {min(j):+.2f} .. {max(j):+.2f} % "
+            f"(used where kept {min(ju, default=math.nan):+.2f} .. "
+            f"{max(ju, default=math.nan):+.2f} %), "
             f"improvement {min(ratio):.1f}-{max(ratio):.1f}x "
             f"(median {statistics.median(ratio):.1f}x)"
         )

@@ -31,6 +31,7 @@ from ..identify.fit import Identification, fit_axis
 from ..identify.loop import LoopResponse, fit_loop_response, needed_torque
 from ..identify.predict import MARGIN, dynamic_torque_peak_nm, peak_current_bound_a
 from ..identify.signals import FloatArray
+from ..identify.trust import MAX_INVALID_SHARE
 from ..motion.path import Guard, MotionPath, Move, Reporter
 from ..planning.design import MoveSpec
 from ..planning.probe import plan_probe, scaled_move
@@ -115,10 +116,32 @@ def play_probe(
     guard = Guard(lim.current_a, lim.following_error_rad)
     # a loop that lags behind its demand falls back at most the distance moved (plan_probe)
     reach_rad = float(np.max(np.abs(probe.traj.position_rad - probe.traj.position_rad[0])))
-    move = Move(probe.traj, PROBE_CHANNELS, "probe move", True, PROBE_NEEDED, guard=guard)
+    move = Move(
+        probe.traj,
+        PROBE_CHANNELS,
+        "probe move",
+        True,
+        PROBE_NEEDED,
+        guard=guard,
+        max_invalid_share=MAX_INVALID_SHARE,  # recorded again where the host spoilt more
+    )
     rec = path.play(dataclasses.replace(move, error_rad=reach_rad), ui)
     drive.disable()
     return probe.traj, rec
+
+
+def probe_fit_failure(err: IdentificationError, valid: FloatArray | None) -> IdentificationError:
+    """What to say when the probe's recording (``valid``: its valid column) cannot be fitted:
+    where more samples are invalid than an identification trusts, that (the fit's own words
+    would blame the program), else the fit's reason."""
+    share = 0.0 if valid is None else float(np.mean(np.asarray(valid) < 0.5))
+    if share > MAX_INVALID_SHARE:
+        return IdentificationError(
+            f"the probe move cannot be fitted: {100 * share:.1f} % of its samples are invalid "
+            "(setpoints that left the host too late for their SYNC); run at a lower cycle rate "
+            "([csp] cycle_hz) or on a less loaded host"
+        )
+    return IdentificationError(f"the probe move cannot be fitted ({err})")
 
 
 def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording, lim: Limits) -> ProbeResult:
@@ -146,7 +169,7 @@ def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording, lim: Limits) -
             valid=trace.get("valid"),
         )
     except IdentificationError as e:
-        raise IdentificationError(f"the probe move cannot be fitted ({e})") from e
+        raise probe_fit_failure(e, trace.get("valid")) from e
     res = ProbeResult(
         ident,
         peak_a,
