@@ -97,7 +97,7 @@ class FeedforwardBasis:
         """The basis at ``n`` samples ``1/fs_hz`` [Hz] apart from the same start (linear
         interpolation, the sign columns signs again; itself if it is sampled so already): for a
         recording at another rate than the move was planned."""
-        if n == self.nominal.shape[0] and fs_hz == self.fs_hz:
+        if n == self.nominal.shape[0] and math.isclose(fs_hz, self.fs_hz, rel_tol=1e-9):
             return self
         t = np.arange(n, dtype=np.float64) / fs_hz
         ts = np.arange(self.nominal.shape[0], dtype=np.float64) / self.fs_hz

@@ -333,7 +333,7 @@ class Prover:
         ok = undisturbed(rec.valid, rec.fs_hz)
         if ok is not None:
             rows = rows & ok
-        if self.loop.response.fs_hz == rec.fs_hz:
+        if math.isclose(self.loop.response.fs_hz, rec.fs_hz, rel_tol=1e-9):
             corr = correction(e_rad, basis, params, self.loop.response, rows)
         peak, rms = tracking_of(rec)
         rest = self.predicted_peak_counts(params)

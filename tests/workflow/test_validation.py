@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from canfftune.config.profile import load_profile
+from canfftune.drive.recording import Recording
 from canfftune.drive.units import DriveUnits
 from canfftune.identify.current_loop import CurrentLoop
 from canfftune.identify.fit import Estimate, FitData, Identification
@@ -227,3 +228,26 @@ def test_a_move_the_host_was_late_in_is_judged_on_what_the_gains_left():
     p = _prover(0)
     p.trials.append(dataclasses.replace(late, gains_peak_counts=60.0))
     assert "(what the gains left around the host's glitches)" in str(refusal(p.verdict(2481.0)))
+
+
+def test_a_loop_fitted_on_a_trace_whose_rate_is_rebuilt_from_its_time_column_still_refines():
+    # a trace's rate comes back from its time column as 1 / ((t[-1] - t[0]) / (n - 1)), which
+    # for some lengths misses the recording's rate in the last bit: the correction was skipped
+    # and a proof that needed J refused ("recorded at another rate than the loop response")
+    n = 2003
+    rebuilt = 1.0 / ((np.arange(n) / 500.0)[-1] / (n - 1))
+    assert rebuilt != 500.0
+    vel = np.concatenate([np.zeros(100), np.full(n - 200, 10.0), np.zeros(100)])
+    loop_cl = CurrentLoop(0, 0, 0, 0, 500.0, "profile")
+    basis = demand_basis(np.zeros(n), vel, 500.0, 0.0, loop_cl)
+    loop = LoopModel(LoopResponse((1e-6,), (1.0, -0.5), 0, rebuilt, 0.9999, 0.0), 1e-4, 1e-5)
+    j, b, mf, ma = (Estimate(v, 0.01 * v) for v in P0)
+    ident = Identification(j, b, mf, ma, 0.99, 0.01, 2.0, 1000, 10, "measured", 88.0, 500.0)
+    fit = FitData(np.zeros(1), np.zeros(1), np.zeros(1), np.ones(1, dtype=bool))
+    prover = Prover(basis, loop, Outcome(ident, fit, None), UNITS, None)
+    x = np.cumsum(vel) / 500.0 * UNITS.counts_per_rad
+    rng = np.random.default_rng(0)
+    actual = x - rng.normal(0.0, 1.0, n)
+    rec = Recording(500.0, {"position_demand": x, "position_actual": actual})
+    trial = prover.add(rec, P0, {"kaff": 1.0})
+    assert trial.correction is not None
