@@ -9,6 +9,7 @@ and ``CAN_INTERFACE`` / ``CAN_CHANNEL`` / ``CAN_BITRATE`` environment variables
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import socket
 from collections.abc import Iterator
@@ -146,7 +147,8 @@ def no_delay(bus: can.BusABC) -> can.BusABC:
     an earlier one is unacknowledged, so setpoints would leave late and in bunches."""
     sock = getattr(bus, "socket", None)
     if isinstance(sock, socket.socket) and sock.family in (socket.AF_INET, socket.AF_INET6):
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        with contextlib.suppress(OSError):  # a socket that refuses works, only slower
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     return bus
 
 
