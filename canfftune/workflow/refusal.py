@@ -19,11 +19,15 @@ def refusal(proof: Proof) -> ValidationError:
             if proof.covers
             else "the capture is slower than the drive's loop (its ripple biases the fit's J)"
         )
-        off = "could not be estimated" if math.isinf(proof.j_off) else f"{100 * proof.j_off:.2g} %"
+        off = (
+            "could not be estimated"
+            if math.isinf(proof.j_off)
+            else f"is off by at least {100 * proof.j_off:.2g} %"
+        )
         return ValidationError(
-            f"{why} and the tracking error does not prove J: J of the kept gains is off by at "
-            f"least {off} (at most {100 * PROVEN_J_SHARE:g} %; refinement: {proof.stopped}); "
-            "the old gains were restored"
+            f"{why} and the tracking error does not prove J: J of the kept gains {off} (at most "
+            f"{100 * PROVEN_J_SHARE:g} %; refinement: {proof.stopped}); the old gains were "
+            "restored"
         )
     peak, expected = t.judged
     what = " (what the gains left around the host's glitches)" if t.on_gains_left else ""

@@ -251,3 +251,12 @@ def test_a_loop_fitted_on_a_trace_whose_rate_is_rebuilt_from_its_time_column_sti
     rec = Recording(500.0, {"position_demand": x, "position_actual": actual})
     trial = prover.add(rec, P0, {"kaff": 1.0})
     assert trial.correction is not None
+
+
+def test_a_j_the_tracking_error_could_not_estimate_is_said_so_in_one_line():
+    p = _prover(checks=(J_PHASES,))
+    p.trials.append(_trial(5.0, None))  # no correction: J not estimated
+    p.stopped = "the validation is recorded at another rate than the loop response"
+    proof = p.verdict(2000.0)
+    assert not proof.passed and math.isinf(proof.j_off)
+    assert "J of the kept gains could not be estimated (at most 1 %" in str(refusal(proof))
