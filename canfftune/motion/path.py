@@ -175,6 +175,14 @@ def _ahead(x: FloatArray, cycles: float) -> FloatArray:
     return np.asarray(np.interp(k[:-1] + cycles, k, np.append(x, 0.0), right=0.0))
 
 
+def demand_rows(acc_rad_s2: FloatArray, vel_rad_s: FloatArray) -> FloatArray:
+    """The n x 4 rows (acceleration [rad/s²], velocity [rad/s], sign of velocity, 1) of a
+    demand: the ``nominal`` of a :class:`~canfftune.identify.refine.FeedforwardBasis`."""
+    acc = np.asarray(acc_rad_s2, dtype=np.float64)
+    vel = np.asarray(vel_rad_s, dtype=np.float64)
+    return np.column_stack([acc, vel, np.sign(vel), np.ones_like(vel)])
+
+
 def demand_basis(
     acc_rad_s2: FloatArray,
     vel_rad_s: FloatArray,
@@ -188,7 +196,7 @@ def demand_basis(
     acc = np.asarray(acc_rad_s2, dtype=np.float64)
     vel = np.asarray(vel_rad_s, dtype=np.float64)
     ones = np.ones_like(vel)
-    nominal = np.column_stack([acc, vel, np.sign(vel), ones])
+    nominal = demand_rows(acc, vel)
     cycles = lead_s * fs_hz
     va = _ahead(vel, cycles)
     command = np.column_stack([_ahead(acc, cycles), va, np.sign(va), ones])

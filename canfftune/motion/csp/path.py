@@ -46,7 +46,7 @@ from ...errors import CanfftuneError, DriveError, SafetyLimitError
 from ...identify.current_loop import CurrentLoop
 from ...identify.refine import FeedforwardBasis
 from ...planning.trajectory import Trajectory
-from ..path import Guard, Move, Reporter, demand_basis
+from ..path import Guard, Move, Reporter, demand_rows
 from .anchor import anchored_targets, held_position
 from .attempts import spoilt, why_again
 from .basis import period_basis, segment_basis
@@ -194,9 +194,10 @@ class CspPath:
         :meth:`~canfftune.motion.path.AppliesFeedforward.feedforward_basis`."""
         hz = self.cfg.cycle_hz
         t = self._times(traj)
-        acc = np.interp(t, traj.t_s, traj.acceleration_rad_s2)
-        vel = np.interp(t, traj.t_s, traj.velocity_rad_s)
-        nominal = demand_basis(acc, vel, hz, 0.0, loop).nominal
+        nominal = demand_rows(
+            np.interp(t, traj.t_s, traj.acceleration_rad_s2),
+            np.interp(t, traj.t_s, traj.velocity_rad_s),
+        )
         held = segment_basis(self._sample(traj), hz)
         upstream = self.upstream.names if self.upstream is not None else ()
         cols = [k for k, name in enumerate(GAIN_NAMES) if name in upstream]
