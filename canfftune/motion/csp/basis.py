@@ -24,6 +24,7 @@ import numpy as np
 from ...drive.units import FloatArray
 from ...identify.current_loop import CurrentLoop, applied_current
 from ...identify.refine import FeedforwardBasis
+from ..path import demand_rows
 
 
 def segment_basis(position_rad: FloatArray, cycle_hz: float) -> FloatArray:
@@ -34,7 +35,7 @@ def segment_basis(position_rad: FloatArray, cycle_hz: float) -> FloatArray:
     p = np.asarray(position_rad, dtype=np.float64)
     vel = np.diff(p, prepend=p[:1]) * cycle_hz
     acc = np.diff(vel, prepend=0.0) * cycle_hz
-    return np.column_stack([acc, vel, np.sign(vel), np.ones_like(vel)])
+    return demand_rows(acc, vel)
 
 
 def period_basis(
