@@ -6,8 +6,9 @@ thread that, after a stall of the host, sends the frames it missed back to back 
 A drive takes each SYNC as the start of a new interpolation segment: two SYNCs a fraction of a
 period apart make its demand cover a period's travel in a fraction of one, as a burst of
 setpoints makes it cover several (across processes at 500 Hz the simulated drive faulted 0x8400
-at 955 000 counts/s against 0x607F 666 667 after its hub let queued setpoints through at once;
-that bus has a timer of its own, so this producer is not what it runs).
+at 955 000 counts/s against 0x607F 666 667 when its hub put setpoints it had read late in one go
+on the wire together: the simulator's hub, mended there; that bus has a timer of its own, so
+this producer is not what it runs).
 :class:`DeadlineSync` sends SYNC ``k`` at ``t0 + k * period``; a deadline it wakes more than
 :data:`LATE_SHARE` of a period after is skipped: the drive sees one period without SYNC (it
 holds or extrapolates, as for any lost SYNC) and the frames module marks the gap invalid.
