@@ -18,6 +18,7 @@ from ...drive.gains import GainStore
 from ...drive.units import DriveUnits, FloatArray
 from ...errors import DriveError
 from ...planning.trajectory import Trajectory
+from ..path import demand_rows
 
 
 class UpstreamGains:
@@ -69,9 +70,8 @@ def offset_basis(traj: Trajectory, n: int, cycle_hz: float, lead_s: float) -> Fl
     current loop's lag)."""
     ts = traj.t_s
     t = ts + lead_s
-    w = np.interp(t, ts, traj.velocity_rad_s)
-    cols = np.column_stack(
-        [np.interp(t, ts, traj.acceleration_rad_s2), w, np.sign(w), np.ones_like(w)]
+    cols = demand_rows(
+        np.interp(t, ts, traj.acceleration_rad_s2), np.interp(t, ts, traj.velocity_rad_s)
     )
     cum = np.vstack(
         [np.zeros(4), np.cumsum(0.5 * (cols[1:] + cols[:-1]) * np.diff(ts)[:, None], axis=0)]
