@@ -39,6 +39,9 @@ PARAMETER_UNITS = ("kg·m²", "N·m·s/rad", "N·m", "N·m")
 #: t-quantile for 95 % two-sided intervals (large-sample)
 Z95 = 1.959963984540054
 MIN_SAMPLES = 200
+#: a rough fit (the probe move) still needs this many usable samples: more than a few per
+#: parameter, or the solve has nothing to stand on
+MIN_ROUGH_SAMPLES = 20
 MIN_PER_DIRECTION = 50
 MAX_CONDITION = 1e4
 #: a fit explaining less of the torque's variance than this is refused
@@ -400,6 +403,11 @@ def fit_axis(
     if not s.rough:
         _check_excitation(c, s)
     n_keep = int(c.keep.sum())
+    if n_keep < MIN_ROUGH_SAMPLES:  # the rough fit's floor (the full one's is MIN_SAMPLES)
+        raise IdentificationError(
+            f"only {n_keep} samples are left to fit (moving, valid and away from the filter's "
+            f"start-up; at least {MIN_ROUGH_SAMPLES} needed)"
+        )
     a_mat, b_vec = _regressors(c)
     sol = _solve(a_mat, b_vec, max(1, int(math.ceil(4.0 * fs_hz / s.cutoff_hz))))
     _check_signs(sol)
