@@ -7,9 +7,10 @@ SocketCAN, a remote hub's own, exact on the simulated bus; else :mod:`.deadline`
 deadline rather than send it late in a burst), so the host's own hiccups never bunch a SYNC;
 the tool sends setpoint ``j`` a little after SYNC ``j - 1`` (deadline
 ``t0 + (j - 1) * T + lead``), so it is latched at SYNC ``j`` (CiA 301: synchronous RPDO data
-take effect at the next SYNC). If the host wakes late
-past the next SYNC, the setpoints go on from where they were (the drive held the last target;
-skipping setpoints would be a position step) and the late cycles show in the frames' times.
+take effect at the next SYNC). If the host wakes (or its send returns) so late that the
+setpoint reaches the bus after the next SYNC, the setpoints go on from where they were: the
+next one waits for the SYNC after (the drive held the last target; skipping a setpoint would be
+a double step) and the late cycles show in the frames' times.
 ``pacing = "lockstep"`` (only a simulated test drive that declares itself one): setpoint, SYNC,
 wait for the TPDOs, next. With ``--sync external`` (another node produces the SYNC) the tool
 sends no SYNC: :func:`stream_external` paces the setpoints on the SYNC frames it receives, on
@@ -48,9 +49,9 @@ from .deadline import periodic_sync
 #: how long after a SYNC deadline the setpoint for the next SYNC is sent [s] (at most a quarter
 #: period): the SYNC is on the wire by then, the setpoint has the rest of the period to arrive
 SETPOINT_LEAD_S = 0.2e-3
-#: a setpoint sent closer than this to the next SYNC [s] (at most a quarter period) is taken to
-#: arrive after it: the next setpoint then waits a period, so a late host makes the drive hold one
-#: period, never skip a setpoint
+#: a setpoint whose send returned closer than this to the next SYNC [s] (at most a quarter
+#: period) is taken to arrive after it: the next setpoint then waits a period, so a late host makes
+#: the drive hold one period, never skip a setpoint (two in one period: a double step)
 ARRIVAL_GUARD_S = 0.3e-3
 #: a received frame's timestamp, moved to the host's clock, further than this from the host's
 #: clock at its arrival [s]: the interface stamps frames on another time base than assumed
@@ -283,9 +284,11 @@ def _grid(
     for j in range(1, n):
         clock.sleep_until(anchor(slot) + lead)
         now = clock.now()
-        # the SYNC that will have passed when this setpoint arrives (missed ones: go on)
-        slot = max(slot, slot + math.floor((now + guard - anchor(slot)) / period))
         send_setpoint(net, payloads, j)
+        # the SYNC that will have passed when this setpoint arrives, from when the send
+        # returned (a host that woke late, or a send that was held up): the next setpoint waits
+        # for the SYNC after it, else it would overwrite this one before the drive latched it
+        slot = max(slot, slot + math.floor((clock.now() + guard - anchor(slot)) / period))
         log.setpoint_t.append(now)
         _cycle_check(capture, pace)
         slot += 1
