@@ -11,8 +11,12 @@ simulated drive can answer, or time out, in its own time.
 from __future__ import annotations
 
 import collections
+import contextlib
+import ctypes
 import queue
+import sys
 import time
+from collections.abc import Iterator
 from typing import Any, Protocol
 
 #: a wait on a virtual clock advances it in steps of this much [s]
@@ -55,6 +59,28 @@ class MonotonicClock:
 
 #: the default clock of every path and drive
 MONOTONIC = MonotonicClock()
+
+#: Linux' prctl options for the calling thread's timer slack (how much later than asked the
+#: kernel may end a sleep, to batch wake-ups; 50 µs by default) [ns]
+_PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30
+
+
+@contextlib.contextmanager
+def tight_sleeps(slack_ns: int = 1) -> Iterator[None]:
+    """While inside, the calling thread's sleeps end within ``slack_ns`` [ns] of their time as
+    far as the kernel is concerned (Linux' timer slack; elsewhere nothing changes). Measured
+    on the CSP stream's setpoint thread at 1250 Hz across processes on a loaded 2-core machine:
+    its wake-ups were 100-130 µs late at the median with the default slack, 40-80 µs with 1 ns."""
+    prctl = getattr(ctypes.CDLL(None), "prctl", None) if sys.platform == "linux" else None
+    if prctl is None:
+        yield
+        return
+    old = int(prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
+    prctl(_PR_SET_TIMERSLACK, slack_ns, 0, 0, 0)
+    try:
+        yield
+    finally:
+        prctl(_PR_SET_TIMERSLACK, max(old, 0), 0, 0, 0)  # 0: the thread's default again
 
 
 def stamp_offset(clock: Clock) -> float | None:

@@ -1,16 +1,19 @@
 """The SDO answer queue on a clock (canfftune/bus/clock.py): a Ctrl-C that lands between taking
 the queue's lock and entering its block leaves that lock held; on a virtual clock the queue does
-without it, on a real clock the rollback gets a fresh queue (SdoClient.unjam)."""
+without it, on a real clock the rollback gets a fresh queue (SdoClient.unjam). And the tight
+sleeps of the CSP stream's thread."""
 
 from __future__ import annotations
 
+import ctypes
 import queue
+import sys
 import threading
 from types import SimpleNamespace
 
 import pytest
 
-from canfftune.bus.clock import MONOTONIC, ClockQueue
+from canfftune.bus.clock import MONOTONIC, ClockQueue, tight_sleeps
 from canfftune.bus.sdo import SdoClient
 
 
@@ -74,3 +77,12 @@ def test_a_real_clock_queue_with_its_lock_held_is_replaced_for_the_rollback():
     node.sdo.responses = queue.Queue()  # canopen swaps in a plain queue with stale answers
     client.unjam()
     assert isinstance(node.sdo.responses, ClockQueue)
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="timer slack is Linux'")
+def test_tight_sleeps_sets_the_threads_timer_slack_and_restores_it():
+    prctl = ctypes.CDLL(None).prctl
+    before = prctl(30, 0, 0, 0, 0)  # PR_GET_TIMERSLACK [ns]
+    with tight_sleeps():
+        assert prctl(30, 0, 0, 0, 0) == 1
+    assert prctl(30, 0, 0, 0, 0) == before

@@ -40,7 +40,7 @@ from typing import Any
 
 import canopen
 
-from ...bus.clock import Clock, is_virtual
+from ...bus.clock import Clock, is_virtual, tight_sleeps
 from ...bus.meter import MeteredNetwork
 from ...config.csp import CspConfig
 from ...errors import CanfftuneError, DriveError
@@ -251,7 +251,8 @@ def stream_priority(clock: Clock) -> Iterator[None]:
     15-100 ms once or twice per test program on this machine: tens of setpoints late on any
     bus; the stream's own objects are still collected), and a thread that wakes (the pacing
     one after its sleep) gets the interpreter within :data:`STREAM_SWITCH_INTERVAL_S` instead
-    of the default 5 ms while the receive thread handles frames."""
+    of the default 5 ms while the receive thread handles frames; its sleeps end on time
+    (:func:`~canfftune.bus.clock.tight_sleeps`)."""
     if is_virtual(clock):
         yield
         return
@@ -259,7 +260,8 @@ def stream_priority(clock: Clock) -> Iterator[None]:
     sys.setswitchinterval(min(interval, STREAM_SWITCH_INTERVAL_S))
     gc.freeze()
     try:
-        yield
+        with tight_sleeps():
+            yield
     finally:
         gc.unfreeze()
         sys.setswitchinterval(interval)
