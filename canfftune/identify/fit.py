@@ -274,6 +274,20 @@ def _condition(
     return _Conditioned(torque, wf, sf, acc, keep, which)
 
 
+def _check_samples(c: _Conditioned, s: FitSettings) -> None:
+    """A full fit: :func:`_check_excitation`; a rough one (the probe's): at least
+    :data:`MIN_ROUGH_SAMPLES` usable samples."""
+    if not s.rough:
+        _check_excitation(c, s)
+        return
+    n_keep = int(c.keep.sum())
+    if n_keep < MIN_ROUGH_SAMPLES:
+        raise IdentificationError(
+            f"only {n_keep} samples are left to fit (moving, valid and away from the filter's "
+            f"start-up; at least {MIN_ROUGH_SAMPLES} needed)"
+        )
+
+
 def _check_excitation(c: _Conditioned, s: FitSettings) -> None:
     """Enough fast samples, motion both ways, and a constant-velocity phase."""
     keep, wf = c.keep, c.velocity_rad_s
@@ -400,14 +414,8 @@ def fit_axis(
     _check_inputs(fs_hz, w, kt_nm_per_a, cur, s)
     i, which = choose_current(cur[0], cur[1], fs_hz, s)
     c = _condition(fs_hz, w, kt_nm_per_a, i, which, s, ok)
-    if not s.rough:
-        _check_excitation(c, s)
+    _check_samples(c, s)
     n_keep = int(c.keep.sum())
-    if n_keep < MIN_ROUGH_SAMPLES:  # the rough fit's floor (the full one's is MIN_SAMPLES)
-        raise IdentificationError(
-            f"only {n_keep} samples are left to fit (moving, valid and away from the filter's "
-            f"start-up; at least {MIN_ROUGH_SAMPLES} needed)"
-        )
     a_mat, b_vec = _regressors(c)
     sol = _solve(a_mat, b_vec, max(1, int(math.ceil(4.0 * fs_hz / s.cutoff_hz))))
     _check_signs(sol)
