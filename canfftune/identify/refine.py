@@ -20,6 +20,12 @@ timing the tool knows is modelled, not folded into the parameters:
   the least-squares regression of that on the basis signals through ``G``
   (:func:`correction`).
 
+A drive may follow a motion beside the demand its error is sampled at: one that interpolates
+linearly between setpoints follows its chords' mean, ``a * T**2 / 12`` off the setpoints (CSP,
+:func:`~canfftune.motion.csp.basis.chord_offset`). The error then carries minus that offset
+whatever the gains (:attr:`FeedforwardBasis.demand_offset_rad`, part of the prediction);
+left in the regressed error it is folded into J (+0.6..+0.9 % at 250 Hz).
+
 A path may know its feedforward's timing to a cycle but not within it (CSP: the drive's loop
 ticks inside the SYNC period, the current loop modelled at the SYNC rate): its basis says
 ``free_timing`` and the regression estimates how much earlier the feedforward acts than the
@@ -76,6 +82,11 @@ class FeedforwardBasis:
     #: the path knows the feedforward's timing to a cycle but not within it (the drive's own
     #: loop ticks inside the period): :func:`correction` estimates it from the measured error
     free_timing: bool = False
+    #: how far [rad] the motion the position loop follows lies ahead of the demand at which the
+    #: tracking error is sampled (None: nowhere): the error carries minus this whatever the
+    #: feedforward (a drive interpolating linearly between setpoints follows its segments'
+    #: mean, :func:`~canfftune.motion.csp.basis.chord_offset`)
+    demand_offset_rad: FloatArray | None = None
 
     def __post_init__(self) -> None:
         n = np.shape(self.nominal)
@@ -84,14 +95,32 @@ class FeedforwardBasis:
                 f"a feedforward basis is two n x 4 arrays, got {np.shape(self.nominal)} and "
                 f"{np.shape(self.applied)}"
             )
+        if self.demand_offset_rad is not None and np.shape(self.demand_offset_rad) != n[:1]:
+            raise IdentificationError(
+                f"a feedforward basis' demand offset has {np.size(self.demand_offset_rad)} "
+                f"samples, its rows {n[0]}"
+            )
+
+    def _rows(
+        self, nominal: FloatArray, applied: FloatArray, index: slice | NDArray[np.int64]
+    ) -> FeedforwardBasis:
+        """This basis with other rows, its demand offset taken at ``index``."""
+        m = self.demand_offset_rad
+        return FeedforwardBasis(
+            nominal, applied, self.fs_hz, self.free_timing, None if m is None else m[index]
+        )
+
+    def offset_rad(self) -> FloatArray:
+        """:attr:`demand_offset_rad` at every sample (zeros where there is none) [rad]."""
+        if self.demand_offset_rad is None:
+            return np.zeros(self.nominal.shape[0])
+        return np.asarray(self.demand_offset_rad, dtype=np.float64)
 
     def after(self, start: int) -> FeedforwardBasis:
         """The basis from sample ``start`` on (a recording that begins there)."""
         if start == 0:
             return self
-        return FeedforwardBasis(
-            self.nominal[start:], self.applied[start:], self.fs_hz, self.free_timing
-        )
+        return self._rows(self.nominal[start:], self.applied[start:], slice(start, None))
 
     def at(self, fs_hz: float, n: int) -> FeedforwardBasis:
         """The basis at ``n`` samples ``1/fs_hz`` [Hz] apart from the same start (linear
@@ -107,8 +136,13 @@ class FeedforwardBasis:
             out[:, 2] = np.sign(out[:, 2])
             return out
 
+        m = self.demand_offset_rad
         return FeedforwardBasis(
-            resample(self.nominal), resample(self.applied), fs_hz, self.free_timing
+            resample(self.nominal),
+            resample(self.applied),
+            fs_hz,
+            self.free_timing,
+            None if m is None else np.interp(t, ts, m),
         )
 
     def latched(self, setpoint: NDArray[np.int64] | None) -> FeedforwardBasis:
@@ -127,9 +161,7 @@ class FeedforwardBasis:
         held = np.clip(np.asarray(setpoint, dtype=np.int64), 0, n - 1)
         if np.array_equal(held, np.minimum(np.arange(held.size), n - 1)):
             return self.at(self.fs_hz, held.size)
-        return FeedforwardBasis(
-            self.nominal[held], self.applied[held], self.fs_hz, self.free_timing
-        )
+        return self._rows(self.nominal[held], self.applied[held], held)
 
     def retimed(self, shift_s: float) -> FeedforwardBasis:
         """The basis with the feedforward acting ``shift_s`` [s] earlier than this one says
@@ -139,7 +171,7 @@ class FeedforwardBasis:
         k = np.arange(self.applied.shape[0], dtype=np.float64)
         ahead = k + shift_s * self.fs_hz
         applied = np.column_stack([np.interp(ahead, k, c) for c in self.applied.T])
-        return FeedforwardBasis(self.nominal, applied, self.fs_hz, self.free_timing)
+        return self._rows(self.nominal, applied, slice(None))
 
     def timing_rate_nm_per_s(self, params: Params) -> FloatArray:
         """How fast [N·m/s] the feedforward torque of ``params`` changes while the demand
@@ -161,8 +193,9 @@ class FeedforwardBasis:
 
 def predict_error(basis: FeedforwardBasis, params: Params, response: LoopResponse) -> FloatArray:
     """The tracking error [rad] the feedforward of ``params`` should leave along the move: the
-    loop's answer to its timing residual (:meth:`FeedforwardBasis.timing_residual_nm`)."""
-    return response.apply(basis.timing_residual_nm(params))
+    loop's answer to its timing residual (:meth:`FeedforwardBasis.timing_residual_nm`), less
+    the demand offset (:attr:`FeedforwardBasis.demand_offset_rad`)."""
+    return response.apply(basis.timing_residual_nm(params)) - basis.offset_rad()
 
 
 @dataclass(frozen=True)

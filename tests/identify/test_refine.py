@@ -298,3 +298,35 @@ def test_what_the_gains_left_is_measured_less_the_loops_free_answer_to_each_glit
     # with the whitened fit's free responses: ~19000x the clean peak
     assert c.peak_gains_rad < 0.1 * float(np.max(np.abs(ring))), c.peak_gains_rad / clean
     assert c.peak_expected_rad > 50.0 * clean  # the prediction carries the ringing
+
+
+def test_a_demand_offset_the_error_carries_is_not_folded_into_j(response):
+    """The drive's loop follows a motion beside the demand its error is sampled at (CSP: the
+    chords' mean, a * T**2 / 12): the error then carries minus that offset whatever the gains.
+    Unmodelled it biases J; in the basis it is subtracted and J, B come out as without it;
+    the basis keeps it through its selections."""
+    start = np.array((0.95, 1.03, 1, 1)) * TRUE
+    e, x, _ = _run(start)
+    offset = BASIS.nominal[:, 0] * (1 / 250.0) ** 2 / 12.0  # a 250 Hz CSP drive's chords
+    carried = e - offset
+    with_offset = FeedforwardBasis(
+        BASIS.nominal, BASIS.applied, FS, BASIS.free_timing, demand_offset_rad=offset
+    )
+    rows = _rows(x)
+    clean = correction(e, BASIS, tuple(start), response, rows)
+    plain = correction(carried, BASIS, tuple(start), response, rows)
+    modelled = correction(carried, with_offset, tuple(start), response, rows)
+    j = [(start[0] + c.delta[0]) / TRUE[0] - 1 for c in (clean, plain, modelled)]
+    assert abs(j[1] - j[0]) > 2e-3  # folded into J
+    assert abs(j[2] - j[0]) < 1e-6
+    np.testing.assert_allclose(modelled.delta, clean.delta, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(
+        predict_error(with_offset, tuple(start), response),
+        predict_error(BASIS, tuple(start), response) - offset,
+    )
+    held = np.r_[0, np.arange(BASIS.nominal.shape[0] - 1)]  # one late setpoint, then a cycle behind
+    np.testing.assert_array_equal(with_offset.after(7).offset_rad(), offset[7:])
+    np.testing.assert_array_equal(with_offset.latched(held).offset_rad(), offset[held])
+    np.testing.assert_array_equal(with_offset.retimed(1e-4).offset_rad(), offset)
+    assert with_offset.at(FS / 2, 100).offset_rad().shape == (100,)
+    assert np.all(BASIS.offset_rad() == 0.0)

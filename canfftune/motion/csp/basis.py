@@ -38,6 +38,19 @@ def segment_basis(position_rad: FloatArray, cycle_hz: float) -> FloatArray:
     return demand_rows(acc, vel)
 
 
+def chord_offset(acceleration_rad_s2: FloatArray, cycle_hz: float) -> FloatArray:
+    """How far [rad] the motion a drive's position loop follows lies ahead of its setpoints,
+    one per SYNC at ``cycle_hz`` [Hz], at the trajectory's ``acceleration_rad_s2`` [rad/s²]:
+    the drive's demand runs along the chords between setpoints, whose mean over a period lies
+    ``a * T**2 / 12`` off the curve through them (on the side it bends to); the loop, far slower
+    than the SYNC rate, follows that mean, while the tracking error is sampled at the setpoints.
+    So even exact feedforward leaves ``-a * T**2 / 12`` (2.1 counts of the paper axis at 1000
+    rad/s² and 250 Hz; at 1250 Hz 0.08), which a refinement that ignored it folded into J
+    (+0.6..+0.9 % at 250 Hz)."""
+    period = 1.0 / cycle_hz
+    return np.asarray(acceleration_rad_s2, dtype=np.float64) * (period * period / 12.0)
+
+
 def period_basis(
     nominal: FloatArray, held: FloatArray, cycle_hz: float, loop: CurrentLoop
 ) -> FeedforwardBasis:
@@ -46,6 +59,13 @@ def period_basis(
     motion the position loop follows. :func:`~canfftune.identify.current_loop.applied_current`
     takes command ``k`` to act over the period that *starts* at sample ``k``: one row earlier.
     Where the drive's loop ticks within the period is not known, so the timing within the cycle
-    is left free (:attr:`~canfftune.identify.refine.FeedforwardBasis.free_timing`)."""
+    is left free (:attr:`~canfftune.identify.refine.FeedforwardBasis.free_timing`); the demand
+    offset is the chords' (:func:`chord_offset`)."""
     rows = np.vstack([held[1:], held[-1:]])
-    return FeedforwardBasis(nominal, applied_current(rows, loop), cycle_hz, free_timing=True)
+    return FeedforwardBasis(
+        nominal,
+        applied_current(rows, loop),
+        cycle_hz,
+        free_timing=True,
+        demand_offset_rad=chord_offset(nominal[:, 0], cycle_hz),
+    )
