@@ -1,5 +1,5 @@
-"""The setpoint grid of the CSP stream: a setpoint whose send returned too close to the SYNC
-that should latch it is taken to have missed it, so the next one waits a period (the drive
+"""The setpoint grid of the CSP stream: a setpoint whose send returned after the SYNC that
+should latch it is taken to have missed it, so the next one waits a period (the drive
 holds one period) instead of overwriting it before any SYNC latched it (a double step)."""
 
 from __future__ import annotations
@@ -69,6 +69,7 @@ def test_a_send_that_returns_late_never_lets_a_setpoint_be_skipped(send_periods)
     steps = np.diff(latched)
     assert set(steps.tolist()) <= {0, 1}  # held at most, never a setpoint skipped
     assert latched[-1] == n - 1  # every setpoint was latched, the last one too
-    # held periods: only those the late send needs (lead + send + guard past the next SYNC)
+    # held periods: only those the late send needs (its return, or the guard after it was
+    # handed over, past the next SYNC)
     lead, guard = SETPOINT_LEAD_S / PERIOD, ARRIVAL_GUARD_S / PERIOD
-    assert int(np.sum(steps == 0)) == int(np.floor(lead + send_periods + guard))
+    assert int(np.sum(steps == 0)) == int(np.floor(lead + max(send_periods, guard)))

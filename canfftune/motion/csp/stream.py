@@ -49,9 +49,10 @@ from .deadline import periodic_sync
 #: how long after a SYNC deadline the setpoint for the next SYNC is sent [s] (at most a quarter
 #: period): the SYNC is on the wire by then, the setpoint has the rest of the period to arrive
 SETPOINT_LEAD_S = 0.2e-3
-#: a setpoint whose send returned closer than this to the next SYNC [s] (at most a quarter
-#: period) is taken to arrive after it: the next setpoint then waits a period, so a late host makes
-#: the drive hold one period, never skip a setpoint (two in one period: a double step)
+#: a setpoint handed to the bus closer than this to the next SYNC [s] (at most a quarter period),
+#: or whose send returned after it, is taken to arrive after it: the next setpoint then waits a
+#: period, so a late host makes the drive hold one period, never skip a setpoint (two in one
+#: period: a double step)
 ARRIVAL_GUARD_S = 0.3e-3
 #: a received frame's timestamp, moved to the host's clock, further than this from the host's
 #: clock at its arrival [s]: the interface stamps frames on another time base than assumed
@@ -287,10 +288,11 @@ def _grid(
         clock.sleep_until(anchor(slot) + lead)
         now = clock.now()
         send_setpoint(net, payloads, j)
-        # the SYNC that will have passed when this setpoint arrives, from when the send
-        # returned (a host that woke late, or a send that was held up): the next setpoint waits
-        # for the SYNC after it, else it would overwrite this one before the drive latched it
-        slot = max(slot, slot + math.floor((clock.now() + guard - anchor(slot)) / period))
+        # the SYNC that will have passed when this setpoint arrives: the guard after it was
+        # handed over, or when the send returned if that is later (held up): the next setpoint
+        # waits for the SYNC after it, else it would overwrite this one before any SYNC took it
+        arrival = max(now + guard, clock.now())
+        slot = max(slot, slot + math.floor((arrival - anchor(slot)) / period))
         log.setpoint_t.append(now)
         _cycle_check(capture, pace)
         slot += 1
