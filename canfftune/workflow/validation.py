@@ -106,8 +106,8 @@ def fit_loop(
             current = current_loop_model(cmd, trace.fs_hz, out.current_loop.tau_s)
     if demand is None or actual is None:
         raise ValidationError("the identification run has no position demand and actual")
-    e = demand - actual
-    nominal = nominal.at(trace.fs_hz, e.size).latched(setpoint)
+    nominal = nominal.at(trace.fs_hz, demand.size).latched(setpoint)
+    e = demand - actual + nominal.offset_rad()  # the error the loop answers (demand offset)
     if params is None:
         params = tuple(out.ident.values().values())  # type: ignore[assignment]
     torque = needed_torque(
