@@ -177,15 +177,6 @@ def test_error_no_constant_velocity():
 def test_rough_fit_with_nothing_valid_says_so():
     # the probe's rough fit skips the excitation check; with every moving sample invalid (a
     # host that missed its SYNCs) it must say what is missing, not fail inside the solve
-    traj = paper_program()
-    i = model_current(traj, **PAPER)
-    valid = (traj.velocity_rad_s == 0).astype(float)
-    with pytest.raises(IdentificationError, match="only 0 samples are left to fit"):
-        fit_axis(
-            FS,
-            traj.velocity_rad_s,
-            PAPER["kt"],
-            current_a=i,
-            valid=valid,
-            settings=FitSettings(rough=True),
-        )
+    valid = (paper_program().velocity_rad_s == 0).astype(float)
+    err = _err(valid=valid, settings=FitSettings(rough=True))
+    assert "only 0 samples are left to fit" in err
