@@ -195,12 +195,9 @@ def demand_basis(
     held over the cycle, through the current loop ``loop``."""
     acc = np.asarray(acc_rad_s2, dtype=np.float64)
     vel = np.asarray(vel_rad_s, dtype=np.float64)
-    ones = np.ones_like(vel)
-    nominal = demand_rows(acc, vel)
     cycles = lead_s * fs_hz
-    va = _ahead(vel, cycles)
-    command = np.column_stack([_ahead(acc, cycles), va, np.sign(va), ones])
-    return FeedforwardBasis(nominal, applied_current(command, loop), fs_hz)
+    command = demand_rows(_ahead(acc, cycles), _ahead(vel, cycles))
+    return FeedforwardBasis(demand_rows(acc, vel), applied_current(command, loop), fs_hz)
 
 
 def trajectory_basis(traj: Trajectory, lead_s: float, loop: CurrentLoop) -> FeedforwardBasis:
