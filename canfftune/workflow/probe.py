@@ -130,25 +130,30 @@ def play_probe(
     return probe.traj, rec
 
 
-def probe_fit_failure(err: IdentificationError, valid: FloatArray | None) -> IdentificationError:
-    """What to say when the probe's recording (``valid``: its valid column) cannot be fitted:
-    where more samples are invalid than an identification trusts, that (the fit's own words
-    would blame the program), else the fit's reason."""
+def spoilt_probe(valid: FloatArray | None) -> IdentificationError | None:
+    """Why the probe's recording (``valid``: its valid column) cannot be used, where more of
+    its samples are invalid than an identification trusts (None: it can be). Its rough fit may
+    still pass there, but the loop response fitted between the gaps is loose at its slow end,
+    which the longer test program reaches: on a loaded host a 1 s probe with 12 % invalid
+    predicted 4.5 rad of following error for a test program a clean probe puts at 1.9 rad, and
+    one refused the program for a predicted 53 rad."""
     share = 0.0 if valid is None else float(np.mean(np.asarray(valid) < 0.5))
-    if share > MAX_INVALID_SHARE:
-        return IdentificationError(
-            f"the probe move cannot be fitted: {100 * share:.1f} % of its samples are invalid "
-            "(setpoints that left the host too late for their SYNC); run at a lower cycle rate "
-            "([csp] cycle_hz) or on a less loaded host"
-        )
-    return IdentificationError(f"the probe move cannot be fitted ({err})")
+    if share <= MAX_INVALID_SHARE:
+        return None
+    return IdentificationError(
+        f"the probe move cannot be used: {100 * share:.1f} % of its samples are invalid, more "
+        f"than the {100 * MAX_INVALID_SHARE:g} % an identification trusts (setpoints that left "
+        "the host too late for their SYNC); run at a lower cycle rate ([csp] cycle_hz) or on "
+        "a less loaded host"
+    )
 
 
 def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording, lim: Limits) -> ProbeResult:
     """The probe's recording ``rec`` of ``traj`` fitted; SafetyLimitError if the fit says that
     even the probe needs more than the current limit (the bound of
     :func:`~canfftune.identify.predict.peak_current_bound_a`: one sample's current after a
-    glitch does not refuse the run), IdentificationError if it cannot be fitted."""
+    glitch does not refuse the run), IdentificationError if it cannot be used
+    (:func:`spoilt_probe`) or fitted."""
     prof = drive.profile
     kt = prof.scaling.kt_nm_per_a
     trace = drive.to_trace(rec, {})
@@ -157,6 +162,9 @@ def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording, lim: Limits) -
     demand, actual = trace.get("position_demand_rad"), trace.get("position_rad")
     err = 0.0 if demand is None or actual is None else float(np.max(np.abs(demand - actual)))
     settings = dataclasses.replace(capture_settings(prof, rec.fs_hz)[0], rough=True)
+    spoilt = spoilt_probe(trace.get("valid"))
+    if spoilt is not None:
+        raise spoilt
     velocity, _ = trace_velocity(trace)
     try:
         ident, _ = fit_axis(
@@ -169,7 +177,7 @@ def analyse_probe(drive: Drive, traj: Trajectory, rec: Recording, lim: Limits) -
             valid=trace.get("valid"),
         )
     except IdentificationError as e:
-        raise probe_fit_failure(e, trace.get("valid")) from e
+        raise IdentificationError(f"the probe move cannot be fitted ({e})") from e
     res = ProbeResult(
         ident,
         peak_a,

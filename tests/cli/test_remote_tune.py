@@ -26,8 +26,11 @@ def _free_port():
 #: delivered together) and 5 refused identifications; with the sim under SCHED_RR at load
 #: 0.8-1.9, 1 completed and kept gains, 9 refused by the trust checks, no drive fault; with the
 #: demand guard leaving room for a late setpoint (load 0.2-1.6): 3 of 8 kept gains, 2 refused by
-#: the proof, 2 by the loop response, 1 by 0x8400
+#: the proof, 2 by the loop response, 1 by 0x8400. With both CI workers busy, the probe itself
+#: came back with 11-18 % of its samples invalid after its three attempts (6 of 6 runs with two
+#: busy loops beside them): that stops the run at the probe, naming the share
 REALTIME_STOPS = (
+    "of its samples are invalid",
     "EMCY 0x8400",
     "EMCY 0x8611",
     "the prediction",

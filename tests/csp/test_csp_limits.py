@@ -12,6 +12,7 @@ import pytest
 from canfftune.errors import TuneFailed
 from canfftune.workflow.run import Run, TuneOptions
 from canfftune_sim.faults import At, FaultPlan
+from canfftune_sim.hosttiming import HostTiming, Latency
 
 from .harness import STANDARD_PROFILE, Quiet, bench, profile
 
@@ -50,3 +51,21 @@ def test_a_current_limit_below_the_holding_current_is_refused_before_the_probe(t
     assert "A to hold at standstill" in str(err.value), str(err.value)
     assert not any("probe move: streaming" in s for s in ui.steps)
     assert (tmp_path / "hold.csv").exists()
+
+
+def test_a_probe_the_host_spoilt_in_every_attempt_stops_the_run_before_the_program(tmp_path):
+    """A host late by more than a SYNC period at one wake in ten spoils every run of the
+    probe: the loop response fitted between its gaps would size the test program wrongly, so
+    the run stops there with the share and what to do, the probe's trace saved."""
+    late = HostTiming(0, wake=Latency(20e-6, 0.3, ((0.1, 2.1e-3, 3.0e-3),)))
+    with bench(profile(STANDARD_PROFILE), timing=late) as b:
+        ui = Quiet()
+        with pytest.raises(TuneFailed) as err:
+            Run(b.drive, TuneOptions(out_dir=tmp_path, clock=b.clock), ui).execute()
+        assert b.sim.state.name in ("READY_TO_SWITCH_ON", "SWITCH_ON_DISABLED")
+    e = err.value
+    assert e.step == "probe" and e.gains_restored, str(e)
+    assert "of its samples are invalid" in str(e) and "cycle_hz" in str(e), str(e)
+    assert any("probe move: " in s and "repeating the move (3 of 3)" in s for s in ui.steps)
+    assert not any("test program: streaming" in s for s in ui.steps)
+    assert (tmp_path / "probe.csv").exists()

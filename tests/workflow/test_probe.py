@@ -1,25 +1,26 @@
-"""What the tool says when the probe move cannot be fitted."""
+"""What the tool says when the probe move cannot be used."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from canfftune.errors import IdentificationError
-from canfftune.workflow.probe import probe_fit_failure
-
-FIT = IdentificationError("ill-conditioned fit (condition number 2.4e+19 > 10000): ...")
+from canfftune.identify.trust import MAX_INVALID_SHARE
+from canfftune.workflow.probe import spoilt_probe
 
 
-def test_a_recording_the_host_spoilt_is_named_as_such_not_the_program() -> None:
+def test_a_recording_the_host_spoilt_is_named_as_such() -> None:
     valid = np.ones(1000)
     valid[100:160] = 0.0  # 6 % invalid
-    msg = str(probe_fit_failure(FIT, valid))
+    err = spoilt_probe(valid)
+    assert err is not None
+    msg = str(err)
     assert "6.0 % of its samples are invalid" in msg and "cycle_hz" in msg
-    assert "ill-conditioned" not in msg
 
 
-def test_otherwise_the_fits_own_reason() -> None:
+def test_a_few_invalid_samples_or_none_leave_it_usable() -> None:
     valid = np.ones(1000)
-    valid[:5] = 0.0
-    for v in (valid, None):
-        assert str(probe_fit_failure(FIT, v)) == f"the probe move cannot be fitted ({FIT})"
+    valid[: int(MAX_INVALID_SHARE * 1000)] = 0.0  # at the limit
+    assert spoilt_probe(valid) is None
+    assert spoilt_probe(None) is None
+    valid[int(MAX_INVALID_SHARE * 1000)] = 0.0  # one more
+    assert spoilt_probe(valid) is not None
