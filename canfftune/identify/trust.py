@@ -60,6 +60,13 @@ MIN_CAPTURE_PER_CUTOFF = 3.0
 MAX_CYCLES_PER_SAMPLE = 10.0
 
 
+def excess_invalid_share(valid: FloatArray | None) -> float | None:
+    """The share of the samples ``valid`` (a trace's valid column, 1 valid, 0 not; None: all
+    valid) marks invalid where it is above :data:`MAX_INVALID_SHARE`, else None."""
+    share = 0.0 if valid is None else float(np.mean(np.asarray(valid) < 0.5))
+    return share if share > MAX_INVALID_SHARE else None
+
+
 def slower_than_loop(cycles_per_sample: float | None) -> bool:
     """Whether a capture of ``cycles_per_sample`` drive loop cycles per sample (None: not
     known) sees the loop ripple between its samples at one phase (a bias on J)."""

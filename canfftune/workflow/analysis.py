@@ -31,11 +31,13 @@ from ..identify.gains import feedforward_gains
 from ..identify.settings import CurrentChoice
 from ..identify.signals import FloatArray, bridge_invalid
 from ..identify.trust import (
+    MAX_INVALID_SHARE,
     MIN_CAPTURE_PER_CUTOFF,
     Check,
     acceleration_check,
     capture_checks,
     current_step_check,
+    excess_invalid_share,
     failures,
     j_phase_checks,
     provable,
@@ -275,6 +277,21 @@ def gains_of(
     return units.drive_gains(feedforward_gains(j, b, mf, ma, units.kt_nm_per_a, lead_s=lead))
 
 
+def _invalid_first(err: IdentificationError, valid: FloatArray | None) -> IdentificationError:
+    """The fit's failure ``err``, said first as the share of invalid samples where that is
+    more than an identification trusts (what the fit then lacks is their doing, and its own
+    advice, a longer or faster program, would not help)."""
+    share = excess_invalid_share(valid)
+    if share is None:
+        return err
+    return IdentificationError(
+        f"the trace cannot be fitted: {100 * share:.1f} % of its samples are invalid (late "
+        f"setpoints or frames the capture could not place), more than the "
+        f"{100 * MAX_INVALID_SHARE:g} % an identification trusts; record it again on a less "
+        f"loaded host or at a lower cycle rate (the fit: {err})"
+    )
+
+
 def identify_trace(
     trace: Trace,
     kt_nm_per_a: float,
@@ -300,15 +317,18 @@ def identify_trace(
             "seconds?"
         )
     velocity, source = trace_velocity(trace)
-    ident, data = fit_axis(
-        fs_hz,
-        velocity,
-        kt_nm_per_a,
-        current_a=trace.get("current_a"),
-        current_cmd_a=trace.get("current_cmd_a"),
-        settings=settings,
-        valid=_valid(trace),
-    )
+    try:
+        ident, data = fit_axis(
+            fs_hz,
+            velocity,
+            kt_nm_per_a,
+            current_a=trace.get("current_a"),
+            current_cmd_a=trace.get("current_cmd_a"),
+            settings=settings,
+            valid=_valid(trace),
+        )
+    except IdentificationError as err:
+        raise _invalid_first(err, trace.get("valid")) from err
     loop = current_loop_of(trace, fs_hz, settings.current_loop_tau_s)
     loop_hz = units.fs_hz if units is not None else _meta_float(trace, "loop_hz")
     checks = trust_checks(trace, velocity, data, ident, loop, kt_nm_per_a, loop_hz)

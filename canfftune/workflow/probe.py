@@ -31,7 +31,7 @@ from ..identify.fit import Identification, fit_axis
 from ..identify.loop import LoopResponse, fit_loop_response, needed_torque
 from ..identify.predict import MARGIN, dynamic_torque_peak_nm, peak_current_bound_a
 from ..identify.signals import FloatArray
-from ..identify.trust import MAX_INVALID_SHARE
+from ..identify.trust import MAX_INVALID_SHARE, excess_invalid_share
 from ..motion.path import Guard, MotionPath, Move, Reporter
 from ..planning.design import MoveSpec
 from ..planning.probe import plan_probe, scaled_move
@@ -137,8 +137,8 @@ def spoilt_probe(valid: FloatArray | None) -> IdentificationError | None:
     which the longer test program reaches: on a loaded host a 1 s probe with 12 % invalid
     predicted 4.5 rad of following error for a test program a clean probe puts at 1.9 rad, and
     one refused the program for a predicted 53 rad."""
-    share = 0.0 if valid is None else float(np.mean(np.asarray(valid) < 0.5))
-    if share <= MAX_INVALID_SHARE:
+    share = excess_invalid_share(valid)
+    if share is None:
         return None
     return IdentificationError(
         f"the probe move cannot be used: {100 * share:.1f} % of its samples are invalid, more "

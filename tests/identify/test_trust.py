@@ -14,6 +14,7 @@ import pytest
 from canfftune.config.profile import load_profile
 from canfftune.drive.recording import Recording, to_trace
 from canfftune.drive.units import DriveUnits
+from canfftune.errors import IdentificationError
 from canfftune.identify.trust import Check, capture_checks, failures, provable, trusted
 from canfftune.planning.program import Segment, build_program
 from canfftune.planning.scurve import MoveLimits
@@ -215,3 +216,15 @@ def test_a_backward_velocity_column_is_half_a_sample_late(clean):
     assert retimed == pytest.approx(ref, rel=1e-4)
     for value, truth in zip(identify(clean).ident.values().values(), TRUE, strict=True):
         assert value == pytest.approx(truth, rel=2e-3)  # a short program at 1 kHz
+
+
+def test_a_fit_the_invalid_samples_starved_names_them_first(clean):
+    """Where so many samples are invalid that the fit has too few left, the one line says so
+    first: the fit's own advice (a longer or faster program) would not help."""
+    valid = np.ones(len(clean))
+    valid[::2] = 0.0  # every other sample: what is left moves too little apart from guards
+    with pytest.raises(IdentificationError) as err:
+        identify(_with(clean, valid=valid))
+    msg = str(err.value)
+    assert msg.startswith("the trace cannot be fitted: 50.0 % of its samples are invalid"), msg
+    assert "lower cycle rate" in msg and "(the fit: " in msg, msg
