@@ -67,6 +67,9 @@ def fit_table(ident: Identification) -> Table:
     add_row(t, "samples used / excluded", f"{ident.samples_used} / {ident.samples_excluded}")
     add_row(t, "current", ident.current)
     add_row(t, "filter cutoff", f"{ident.cutoff_hz:g} Hz")
+    if ident.jerk_term is not None:  # a capture slower than the drive's loop
+        jt = ident.jerk_term
+        add_row(t, "jerk term (aliased ripple)", f"{jt.value:.3g} ± {jt.stderr:.2g} N·m/(rad/s³)")
     return t
 
 

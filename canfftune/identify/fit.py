@@ -7,6 +7,16 @@ Current and velocity pass through the same zero-phase low-pass, and so does the 
 Samples at or near standstill are dropped with a guard band; the system is solved by QR (never
 the normal equations). Standard errors account for the filter's correlation of the residuals
 (batch means over blocks several filter lengths long).
+
+A capture slower than the drive's loop (``FitSettings.jerk_term``: a CSP drive sampled once per
+SYNC while it interpolates between setpoints) samples the current's ripple between two SYNCs
+at one phase. That ripple aliases to a term proportional to the acceleration (folded into J,
+which the proven gains' refinement corrects from the tracking error) and one proportional to
+the jerk, which the fit then gets a regressor of its own for (the derivative of the filtered
+acceleration). Left out, the jerk term leaks into the friction: the kept samples cut the jerk
+phases at the starts, so the jerk does not average out along a move. Measured on the
+simulated standard drive, noise-free: Mf +0.40 % -> +0.16 % and B +0.05 % -> -0.00 % at 250 Hz,
+Mf +0.03 % -> +0.00 % at 500 Hz.
 """
 
 from __future__ import annotations
@@ -83,6 +93,9 @@ class Identification:
     current: FittedCurrent
     cutoff_hz: float
     fs_hz: float
+    #: the coefficient of the jerk regressor [N·m per rad/s³] (:class:`FitSettings`
+    #: ``jerk_term``: the aliased ripple of a slow capture; None: not fitted)
+    jerk_term: Estimate | None = None
 
     @property
     def estimates(self) -> tuple[Estimate, Estimate, Estimate, Estimate]:
@@ -164,9 +177,9 @@ def _batch_omega(a: FloatArray, resid: FloatArray, block: int) -> FloatArray:
 
 
 def _check_plausible(a_mat: FloatArray, torque_nm: FloatArray, x: FloatArray, r2: float) -> None:
-    """Refuse a fit the data cannot mean: R² below :data:`MIN_R2`, or a term (J*a, B*w, Mf, Ma)
-    larger than :data:`MAX_TERM_RATIO` times the largest measured torque (terms that cancel each
-    other: columns in the wrong units or not time-aligned)."""
+    """Refuse a fit the data cannot mean: R² below :data:`MIN_R2`, or a term (J*a, B*w, Mf, Ma,
+    the jerk term) larger than :data:`MAX_TERM_RATIO` times the largest measured torque (terms
+    that cancel each other: columns in the wrong units or not time-aligned)."""
     if not r2 >= MIN_R2:
         raise IdentificationError(
             f"the model explains too little of the torque (R² = {r2:.3g} < {MIN_R2:g}): current "
@@ -175,7 +188,8 @@ def _check_plausible(a_mat: FloatArray, torque_nm: FloatArray, x: FloatArray, r2
         )
     t_peak = max(float(torque_nm.max()), -float(torque_nm.min()))
     peaks = np.maximum(a_mat.max(axis=0), -a_mat.min(axis=0))
-    for name, peak, value in zip(("J*a", "B*w", "Mf", "Ma"), peaks, x, strict=True):
+    names = ("J*a", "B*w", "Mf", "Ma", "jerk")[: x.size]
+    for name, peak, value in zip(names, peaks, x, strict=True):
         term = abs(float(value)) * float(peak)
         if not term <= MAX_TERM_RATIO * t_peak:
             raise IdentificationError(
@@ -195,6 +209,8 @@ class _Conditioned:
     acceleration_rad_s2: FloatArray
     keep: NDArray[np.bool_]
     current: FittedCurrent
+    #: the jerk regressor [rad/s³] (None: the fit has none)
+    jerk_rad_s3: FloatArray | None = None
 
 
 def _bridged(
@@ -261,6 +277,7 @@ def _condition(
     sign = np.sign(wf)
     sf = lowpass_zero_phase(sign, fs_hz, s.cutoff_hz, s.filter_order) if s.filter_sign else sign
     acc = derivative(wf, dt)
+    jerk = derivative(acc, dt) if s.jerk_term else None
     guard = int(math.ceil(s.guard_s * fs_hz))
     keep = keep_mask(wf, s.min_speed_rad_s, guard)
     edge = int(math.ceil(fs_hz / s.cutoff_hz))  # filter start-up transients at both ends
@@ -271,7 +288,7 @@ def _condition(
         # not measured: a bridge over a stall is a straight line where the axis stopped)
         bad = ndimage.maximum_filter1d((~valid).astype(np.uint8), size=4 * edge + 1)
         keep &= ~bad.astype(bool)
-    return _Conditioned(torque, wf, sf, acc, keep, which)
+    return _Conditioned(torque, wf, sf, acc, keep, which, jerk)
 
 
 def _check_samples(c: _Conditioned, s: FitSettings) -> None:
@@ -329,20 +346,20 @@ def _solve(a_mat: FloatArray, b_vec: FloatArray, block: int) -> _Solution:
     and Qᵀb without forming Q; the condition number is that of the column-scaled regressors
     (R times the inverse column scales: scaling commutes with QR); with the batch-means
     covariance over blocks of ``block`` rows."""
-    n = b_vec.size
+    n, k = a_mat.shape
     scale = np.sqrt(np.einsum("ij,ij->j", a_mat, a_mat) / n)
     if np.any(scale == 0):
         raise IdentificationError(
             "a regressor is identically zero; the program does not excite "
             "the axis (no acceleration or no motion)"
         )
-    aug = np.empty((n, 5), order="F")
-    aug[:, :4] = a_mat
-    aug[:, 4] = b_vec
+    aug = np.empty((n, k + 1), order="F")
+    aug[:, :k] = a_mat
+    aug[:, k] = b_vec
     (geqrf,) = linalg.get_lapack_funcs(("geqrf",), (aug,))
     packed = geqrf(aug, overwrite_a=True)[0]
-    r_aug = np.triu(packed[:5, :5])
-    r, qtb = r_aug[:4, :4], r_aug[:4, 4]
+    r_aug = np.triu(packed[: k + 1, : k + 1])
+    r, qtb = r_aug[:k, :k], r_aug[:k, k]
     r_s = r / scale  # R of the scaled columns
     diag = np.abs(np.diag(r_s))
     cond = float(np.linalg.cond(r_s)) if diag.min() > 0 else math.inf
@@ -354,7 +371,7 @@ def _solve(a_mat: FloatArray, b_vec: FloatArray, block: int) -> _Solution:
         )
     x = linalg.solve_triangular(r, qtb, check_finite=False)
     resid = b_vec - a_mat @ x
-    r_inv = linalg.solve_triangular(r_s, np.eye(4), check_finite=False)
+    r_inv = linalg.solve_triangular(r_s, np.eye(k), check_finite=False)
     ata_inv = r_inv @ r_inv.T  # of the scaled columns
     omega = _batch_omega(a_mat, resid, block) / np.outer(scale, scale)  # scaled scores
     cov_s = ata_inv @ omega @ ata_inv
@@ -380,14 +397,21 @@ def _check_signs(sol: _Solution) -> None:
         )
 
 
+def _columns(c: _Conditioned) -> list[FloatArray]:
+    """The regressors, whole: acceleration, velocity, sign, 1, and the jerk where fitted."""
+    one = np.ones_like(c.velocity_rad_s)
+    cols = [c.acceleration_rad_s2, c.velocity_rad_s, c.sign, one]
+    return cols if c.jerk_rad_s3 is None else [*cols, c.jerk_rad_s3]
+
+
 def _regressors(c: _Conditioned) -> tuple[FloatArray, FloatArray]:
-    """The kept rows of the regressors (one Fortran column each: acceleration, velocity, sign,
-    1) and of the torque."""
+    """The kept rows of the regressors (one Fortran column each, :func:`_columns`) and of the
+    torque."""
     keep = c.keep
-    a_mat = np.empty((int(keep.sum()), 4), order="F")
-    for j, col in enumerate((c.acceleration_rad_s2, c.velocity_rad_s, c.sign)):
+    cols = _columns(c)
+    a_mat = np.empty((int(keep.sum()), len(cols)), order="F")
+    for j, col in enumerate(cols):
         np.compress(keep, col, out=a_mat[:, j])
-    a_mat[:, 3] = 1.0
     return a_mat, c.torque_nm[keep]
 
 
@@ -421,6 +445,7 @@ def fit_axis(
     _check_signs(sol)
     _check_plausible(a_mat, b_vec, sol.x, sol.r2)
     est = [Estimate(float(v), float(e)) for v, e in zip(sol.x, sol.se, strict=True)]
+    jerk = est[4] if len(est) > 4 else None
     ident = Identification(
         j_kgm2=est[0],
         b_nms_per_rad=est[1],
@@ -434,9 +459,9 @@ def fit_axis(
         current=c.current,
         cutoff_hz=s.cutoff_hz,
         fs_hz=fs_hz,
+        jerk_term=jerk,
     )
-    x = sol.x
-    model = c.acceleration_rad_s2 * x[0] + c.velocity_rad_s * x[1] + c.sign * x[2] + x[3]
+    model = np.column_stack(_columns(c)) @ sol.x
     data = FitData(
         t_s=np.arange(w.size, dtype=np.float64) * (1.0 / fs_hz),
         torque_nm=c.torque_nm,

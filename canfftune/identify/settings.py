@@ -16,7 +16,9 @@ CURRENT_CHOICES: tuple[CurrentChoice, ...] = ("auto", "measured", "command")
 class FitSettings:
     """How to condition the data: filter (order, cutoff [Hz]), exclusion (speed [rad/s], guard
     [s]), the current ("auto": measured if present, else the command through the current-loop
-    model, time constant ``current_loop_tau_s`` [s]); ``rough``: no excitation check (probe)."""
+    model, time constant ``current_loop_tau_s`` [s]); ``rough``: no excitation check (probe);
+    ``jerk_term``: a fifth regressor, the jerk, for a capture slower than the drive's loop (the
+    part of the loop's ripple between samples that such a capture aliases to the jerk)."""
 
     cutoff_hz: float = 88.0
     filter_order: int = 2
@@ -26,3 +28,4 @@ class FitSettings:
     current_loop_tau_s: float = 0.0
     filter_sign: bool = True
     rough: bool = False
+    jerk_term: bool = False

@@ -146,13 +146,13 @@ def _robust_sigma(x: FloatArray) -> float:
 def _j_subset(
     fit: FitData, ident: Identification, rows: NDArray[np.bool_], block: int
 ) -> tuple[float, float] | None:
-    """J [kg·m²] and its standard error fitted on ``rows`` alone, B, Mf, Ma held."""
-    a, v, s = fit.acceleration_rad_s2, fit.velocity_rad_s, fit.sign
-    if a is None or v is None or s is None or int(rows.sum()) < MIN_SUBSET:
+    """J [kg·m²] and its standard error fitted on ``rows`` alone, the model's other terms (B,
+    Mf, Ma, a jerk term) held."""
+    a = fit.acceleration_rad_s2
+    if a is None or int(rows.sum()) < MIN_SUBSET:
         return None
-    b, mf, ma = ident.b_nms_per_rad.value, ident.mf_nm.value, ident.ma_nm.value
     ar = a[rows]
-    r = fit.torque_nm[rows] - (b * v[rows] + mf * s[rows] + ma)
+    r = fit.torque_nm[rows] - (fit.model_nm[rows] - ident.j_kgm2.value * ar)
     saa = float(ar @ ar)
     j = float(ar @ r) / saa
     g = ar * (r - j * ar)

@@ -304,7 +304,8 @@ def identify_trace(
     is given (through the drive's own Kt), with the
     feedforward lead that cancels the current loop's lag if ``with_lead`` (the drive has a lead
     parameter). A trace outside the plausible range (see :func:`check_plausible`) is refused
-    before the fit."""
+    before the fit; a trace captured slower than the drive's loop (``units`` or its metadata
+    ``loop_hz``) is fitted with the jerk term (:mod:`~canfftune.identify.fit`)."""
     require_current(trace)
     if len(trace) < 2:
         raise IdentificationError(f"the trace has {len(trace)} rows; record the whole test program")
@@ -317,6 +318,9 @@ def identify_trace(
             "seconds?"
         )
     velocity, source = trace_velocity(trace)
+    loop_hz = units.fs_hz if units is not None else _meta_float(trace, "loop_hz")
+    if slower_than_loop(None if loop_hz is None else loop_hz / fs_hz):
+        settings = dataclasses.replace(settings, jerk_term=True)  # the aliased ripple's jerk
     try:
         ident, data = fit_axis(
             fs_hz,
@@ -330,7 +334,6 @@ def identify_trace(
     except IdentificationError as err:
         raise _invalid_first(err, trace.get("valid")) from err
     loop = current_loop_of(trace, fs_hz, settings.current_loop_tau_s)
-    loop_hz = units.fs_hz if units is not None else _meta_float(trace, "loop_hz")
     checks = trust_checks(trace, velocity, data, ident, loop, kt_nm_per_a, loop_hz)
     gains = None
     if units is not None:

@@ -61,6 +61,10 @@ def outcome_json(out: Outcome) -> dict[str, Any]:
             "cutoff_hz": ident.cutoff_hz,
             "fs_hz": ident.fs_hz,
             "velocity": out.velocity_source,
+            # a capture slower than the loop: the aliased ripple's jerk coefficient (None: none)
+            "jerk_term_nm_per_rad_s3": None
+            if ident.jerk_term is None
+            else {"value": ident.jerk_term.value, "stderr": ident.jerk_term.stderr},
         },
     }
 

@@ -46,6 +46,7 @@ def test_identify_json_with_profile(trace_file):
     assert out["gains"]["kc"]["value"] == pytest.approx(2000 * p["Ma_nm"])
     assert {"r2", "rms_nm", "cond", "samples", "current"} <= set(out["fit"])
     assert out["fit"]["current"] == "measured"
+    assert out["fit"]["jerk_term_nm_per_rad_s3"] is None  # captured at the loop rate
 
 
 def test_identify_without_profile_uses_flags_and_omits_gains(trace_file):

@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -180,3 +182,34 @@ def test_rough_fit_with_nothing_valid_says_so():
     valid = (paper_program().velocity_rad_s == 0).astype(float)
     err = _err(valid=valid, settings=FitSettings(rough=True))
     assert "only 0 samples are left to fit" in err
+
+
+def test_a_jerk_term_aliased_into_the_current_is_taken_by_its_own_regressor():
+    """A capture slower than the drive's loop sees a current term proportional to the jerk (the
+    interpolation ripple at one phase): without the jerk regressor it leaks into the friction
+    (the kept samples cut the jerk phases at the starts); with it, the mechanics come out."""
+    fs = 250.0
+    traj = paper_program(fs)
+    jerk = np.gradient(traj.acceleration_rad_s2, 1.0 / fs)
+    kappa = -1e-6  # N·m per rad/s³: what the 250 Hz standard drive's capture shows
+    i = model_current(traj, **PAPER) + kappa * jerk / PAPER["kt"]
+    s = FitSettings(cutoff_hz=fs / 3)
+    # at 250 Hz the sampled S-curve alone leaves ~0.07 % on Mf: the reference is its fit
+    clean, _ = fit_axis(
+        fs, traj.velocity_rad_s, PAPER["kt"], current_a=model_current(traj, **PAPER), settings=s
+    )
+    plain, plain_data = fit_axis(fs, traj.velocity_rad_s, PAPER["kt"], current_a=i, settings=s)
+    assert plain.jerk_term is None
+    assert abs(_values(plain)[2] / _values(clean)[2] - 1) > 4e-3  # Mf off by more than 0.4 %
+    with_jerk, data = fit_axis(
+        fs, traj.velocity_rad_s, PAPER["kt"], current_a=i, settings=replace(s, jerk_term=True)
+    )
+    assert with_jerk.jerk_term is not None
+    assert with_jerk.jerk_term.value == pytest.approx(kappa, rel=0.05)
+    assert_allclose(_values(with_jerk)[1:], _values(clean)[1:], rtol=1e-4)
+
+    # the model the checks see carries the jerk term: it explains the aliased current
+    def rms(d):
+        return float(np.sqrt(np.mean((d.torque_nm - d.model_nm)[d.keep] ** 2)))
+
+    assert rms(data) < 0.5 * rms(plain_data)

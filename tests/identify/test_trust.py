@@ -161,6 +161,8 @@ def test_a_capture_slower_than_the_loop_leaves_j_to_a_proof(clean):
     assert all(c.proof for c in slower.checks if c.name.startswith("j_"))
     json.dumps([c.as_dict() for c in slower.checks])  # plain JSON types
     assert not any(c.proof for c in slower.checks if not c.name.startswith("j_"))
+    # the slower capture's aliased ripple gets the jerk regressor (identify.fit)
+    assert slower.ident.jerk_term is not None and at_loop.ident.jerk_term is None
     failed = Check("j_phases", 3.2, 2.0, False, "%", proof=True)
     other = Check("residual", 1.0, 0.3, False, "N·m")
     assert provable([failed]) and not provable([failed, other]) and not trusted([failed])
