@@ -27,9 +27,10 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import linalg, ndimage
+from scipy import ndimage
 
 from ..errors import IdentificationError
+from .lsq import Solution, solve_qr
 from .settings import FitSettings
 from .signals import (
     FloatArray,
@@ -155,25 +156,6 @@ def choose_current(
         )
     cmd = np.asarray(command_a, dtype=np.float64)
     return current_loop_model(cmd, fs_hz, settings.current_loop_tau_s), "command-model"
-
-
-def _batch_omega(a: FloatArray, resid: FloatArray, block: int) -> FloatArray:
-    """Ω of the LS covariance with correlated residuals, (AᵀA)⁻¹ Ω (AᵀA)⁻¹: from sums of the
-    scores a_t*e_t over blocks of ``block`` rows (batch means)."""
-    n, p = a.shape
-    nb = n // block
-    if nb >= 8:
-        m = nb * block
-        e = resid[:m].reshape(nb, block)
-        sums = np.column_stack(
-            [
-                np.einsum("kb,kb->k", np.ascontiguousarray(a[:m, j]).reshape(nb, block), e)
-                for j in range(p)
-            ]
-        )
-        return np.asarray(sums.T @ sums * (n / m))
-    g = a * resid[:, None]
-    return np.asarray(g.T @ g * block)
 
 
 def _check_plausible(a_mat: FloatArray, torque_nm: FloatArray, x: FloatArray, r2: float) -> None:
@@ -330,59 +312,25 @@ def _check_excitation(c: _Conditioned, s: FitSettings) -> None:
         )
 
 
-@dataclass(frozen=True)
-class _Solution:
-    """The least-squares solution: parameters, standard errors [SI], R², RSS, condition."""
-
-    x: FloatArray
-    se: FloatArray
-    r2: float
-    rss: float
-    cond: float
-
-
-def _solve(a_mat: FloatArray, b_vec: FloatArray, block: int) -> _Solution:
-    """QR least squares (never the normal equations): one Householder QR of [A | b] gives R
-    and Qᵀb without forming Q; the condition number is that of the column-scaled regressors
-    (R times the inverse column scales: scaling commutes with QR); with the batch-means
-    covariance over blocks of ``block`` rows."""
-    n, k = a_mat.shape
-    scale = np.sqrt(np.einsum("ij,ij->j", a_mat, a_mat) / n)
-    if np.any(scale == 0):
+def _solve(a_mat: FloatArray, b_vec: FloatArray, block: int) -> Solution:
+    """:func:`~.lsq.solve_qr`, refused where a regressor is zero or the regressors do not
+    separate the parameters."""
+    if not np.all(np.any(a_mat != 0.0, axis=0)):
         raise IdentificationError(
             "a regressor is identically zero; the program does not excite "
             "the axis (no acceleration or no motion)"
         )
-    aug = np.empty((n, k + 1), order="F")
-    aug[:, :k] = a_mat
-    aug[:, k] = b_vec
-    (geqrf,) = linalg.get_lapack_funcs(("geqrf",), (aug,))
-    packed = geqrf(aug, overwrite_a=True)[0]
-    r_aug = np.triu(packed[: k + 1, : k + 1])
-    r, qtb = r_aug[:k, :k], r_aug[:k, k]
-    r_s = r / scale  # R of the scaled columns
-    diag = np.abs(np.diag(r_s))
-    cond = float(np.linalg.cond(r_s)) if diag.min() > 0 else math.inf
-    if not cond < MAX_CONDITION:
+    sol = solve_qr(a_mat, b_vec, block)
+    if not sol.cond < MAX_CONDITION:
         raise IdentificationError(
-            f"ill-conditioned fit (condition number {cond:.3g} > {MAX_CONDITION:g}): the program "
-            "does not separate inertia, viscous and Coulomb friction; vary speed and acceleration "
-            "across segments"
+            f"ill-conditioned fit (condition number {sol.cond:.3g} > {MAX_CONDITION:g}): the "
+            "program does not separate inertia, viscous and Coulomb friction; vary speed and "
+            "acceleration across segments"
         )
-    x = linalg.solve_triangular(r, qtb, check_finite=False)
-    resid = b_vec - a_mat @ x
-    r_inv = linalg.solve_triangular(r_s, np.eye(k), check_finite=False)
-    ata_inv = r_inv @ r_inv.T  # of the scaled columns
-    omega = _batch_omega(a_mat, resid, block) / np.outer(scale, scale)  # scaled scores
-    cov_s = ata_inv @ omega @ ata_inv
-    se = np.sqrt(np.maximum(np.diag(cov_s), 0.0)) / scale
-    ss_tot = float(np.var(b_vec) * n)
-    rss = float(resid @ resid)
-    r2 = 1.0 - rss / ss_tot if ss_tot > 0 else 0.0
-    return _Solution(x, se, r2, rss, cond)
+    return sol
 
 
-def _check_signs(sol: _Solution) -> None:
+def _check_signs(sol: Solution) -> None:
     """An inertia must be positive, a viscous friction not clearly negative."""
     j, b = float(sol.x[0]), float(sol.x[1])
     if j <= 0:
