@@ -135,8 +135,8 @@ def spoilt_probe(valid: FloatArray | None) -> IdentificationError | None:
     its samples are invalid than an identification trusts (None: it can be). Its rough fit may
     still pass there, but the loop response fitted between the gaps is loose at its slow end,
     which the longer test program reaches: on a loaded host a 1 s probe with 12 % invalid
-    predicted 4.5 rad of following error for a test program a clean probe puts at 1.9 rad, and
-    one refused the program for a predicted 53 rad."""
+    predicted 4.5 rad of following error for a test program a clean probe puts at 1.9 rad
+    (:data:`MAX_MODEL_OVER_SCALED` bounds what is left)."""
     share = excess_invalid_share(valid)
     if share is None:
         return None
@@ -293,22 +293,32 @@ def held_error_rad(
     return speed * speed / (2.0 * brake) if brake > 0 else math.inf
 
 
+#: a loop model's following error may reach at most this many times the probe's peak scaled by
+#: the torque the loop builds up: a probe of about a second does not show the model's slow end,
+#: which a test program of several seconds reaches (measured on the paper axis at 500 Hz: a
+#: clean probe's model 0.41-0.42 times the scaled peak, probes the host spoilt 0.8-1.3 times; a CI
+#: run, its probe not kept, refused the program for a predicted 53 rad: 11-13 times the
+#: 4.0-4.7 rad the other probes scale to)
+MAX_MODEL_OVER_SCALED = 4.0
+
+
 def predictor(probe: ProbeResult, profile: Profile) -> Callable[[Trajectory], Prediction]:
     """The prediction of a move from the probe: the current bound of
     :func:`~canfftune.identify.predict.peak_current_bound_a`; the following error the probe's
-    loop response answers the move's torque with (:func:`predicted_error_rad`; without one,
-    the probe's peak times the ratio of the torques the loop builds up), on the CSP path at
-    least what a held target leaves (:func:`held_error_rad`), plus the margin."""
+    loop response answers the move's torque with (:func:`predicted_error_rad`), or, without
+    one or where that passes :data:`MAX_MODEL_OVER_SCALED`, the probe's peak times the ratio of
+    the torques the loop builds up; on the CSP path at least what a held target leaves
+    (:func:`held_error_rad`); plus the margin."""
     kt, lim, ident = profile.scaling.kt_nm_per_a, profile.limits, probe.ident
     base = dynamic_torque_peak_nm(probe.traj.velocity_rad_s, probe.traj.acceleration_rad_s2, ident)
 
     def predict(traj: Trajectory) -> Prediction:
         w, a = traj.velocity_rad_s, traj.acceleration_rad_s2
+        ratio = dynamic_torque_peak_nm(w, a, ident) / base if base > 0 else 1.0
+        error = probe.peak_error_rad * max(ratio, 1.0)
         if probe.loop is not None:
-            error = predicted_error_rad(probe.loop, traj, ident)
-        else:
-            ratio = dynamic_torque_peak_nm(w, a, ident) / base if base > 0 else 1.0
-            error = probe.peak_error_rad * max(ratio, 1.0)
+            model = predicted_error_rad(probe.loop, traj, ident)
+            error = model if model <= MAX_MODEL_OVER_SCALED * error else error
         speed = float(np.max(np.abs(w), initial=0.0))
         error = max(error, held_error_rad(profile, ident, lim.current_a, speed))
         return Prediction(
