@@ -34,6 +34,8 @@ from typing import TYPE_CHECKING, Any
 import can
 from can.broadcastmanager import CyclicSendTaskABC
 
+from .wallclock import wall_minus_monotonic
+
 if TYPE_CHECKING:
     from .world import Node, World
 
@@ -512,7 +514,7 @@ class HostBus(Endpoint, can.BusABC):
                 self._recv_idle = False
                 msg = self._rx.popleft()
                 if self.wall_timestamps:  # the world's time is time.monotonic()
-                    msg.timestamp += time.time() - time.monotonic()
+                    msg.timestamp += wall_minus_monotonic()
                 return msg, False
             return None, False
 

@@ -40,6 +40,7 @@ from .config import load_sim_config
 from .csp import SimCspDrive
 from .options import DriveOptions
 from .session import INTERFACE
+from .wallclock import wall_minus_monotonic
 from .world import World
 
 logger = logging.getLogger(__name__)
@@ -133,7 +134,7 @@ class _StampedSocket:
         for level, kind, data in ancillary:
             if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= 16:
                 sec, nsec = struct.unpack("qq", data[:16])  # CLOCK_REALTIME
-                _ARRIVAL.t = sec + nsec * 1e-9 - (time.time() - time.monotonic())
+                _ARRIVAL.t = sec + nsec * 1e-9 - wall_minus_monotonic()
         try:
             _ARRIVAL.exact = not self._sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT)
         except (BlockingIOError, InterruptedError):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import ctypes
+import math
 import queue
 import sys
 import time
@@ -43,8 +44,17 @@ class MonotonicClock:
     def stamp_offset(self) -> float:
         """This clock minus the time base of received frames' timestamps [s]: python-can
         stamps frames on :func:`time.time` (SocketCAN, virtual, and the vendor interfaces that
-        convert their hardware clocks to it)."""
-        return time.monotonic() - time.time()
+        convert their hardware clocks to it). Of three reads of monotonic, wall, monotonic, the
+        one whose monotonic reads lie closest together: a thread switch between the two clocks
+        (milliseconds on a loaded host) would shift every frame of a stream by its length."""
+        best_gap, best = math.inf, 0.0
+        for _ in range(3):
+            m1 = time.monotonic()
+            w = time.time()
+            m2 = time.monotonic()
+            if m2 - m1 < best_gap:
+                best_gap, best = m2 - m1, 0.5 * (m1 + m2) - w
+        return best
 
     def now(self) -> float:
         """:func:`time.monotonic` [s]."""
