@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import uuid
 from collections.abc import Iterator
@@ -92,3 +93,24 @@ def drive_on_bus(profile: Path, gains: dict[str, float]) -> Iterator[tuple[Any, 
         finally:
             session.close()
             bus.shutdown()
+
+
+class PreemptedClocks:
+    """Clocks whose thread loses the CPU for 5 ms right after its first read of either clock;
+    the wall clock is 1000 s ahead of the monotonic one."""
+
+    def __init__(self) -> None:
+        self.t = 10.0
+        self.reads = itertools.count()
+
+    def _read(self) -> float:
+        self.t += 1e-7
+        if next(self.reads) == 1:
+            self.t += 5e-3  # the preemption after the first read
+        return self.t
+
+    def monotonic(self) -> float:
+        return self._read()
+
+    def time(self) -> float:
+        return self._read() + 1000.0

@@ -16,6 +16,7 @@ import pytest
 
 from canfftune.bus.clock import MONOTONIC, ClockQueue, MonotonicClock, tight_sleeps
 from canfftune.bus.sdo import SdoClient
+from tests.helpers import PreemptedClocks
 
 
 class VirtualClock:
@@ -92,9 +93,7 @@ def test_tight_sleeps_sets_the_threads_timer_slack_and_restores_it():
 def test_the_stamp_offset_survives_a_preemption_between_the_clocks(monkeypatch):
     """A thread switch between reading the two clocks would shift every frame of a stream by
     its length: of three bracketed reads the tightest counts."""
-    from tests.sim.test_wallclock import _Preempted
-
-    fake = _Preempted()
+    fake = PreemptedClocks()
     monkeypatch.setattr(time, "monotonic", fake.monotonic)
     monkeypatch.setattr(time, "time", fake.time)
     assert MonotonicClock().stamp_offset() == pytest.approx(-1000.0, abs=1e-6)
