@@ -7,7 +7,9 @@ tracking error it caused (demand - actual, rad). A low-order discrete model betw
     e[n] = -a1*e[n-1] - ... - a_na*e[n-na] + b0*tau[n-d] + ... + b_(nb-1)*tau[n-d-nb+1]
 
 is fitted by least squares (equation error), for every dead time ``d`` up to a bound, and the
-one whose *simulation* (driven by the torque alone) matches the error best is kept: it must be
+one whose *simulation* (driven by the torque alone, with the loop's free response where its
+state is not known: after a glitch left out, and from the start of a recording that does not
+begin at rest) matches the error best is kept: it must be
 stable, since it is used to predict the error other torques leave (e.g. the part of the torque
 the feedforward does not cancel) and to pass the feedforward's basis signals through the loop
 when the gains are refined from a measured error.
@@ -130,10 +132,21 @@ def restart_columns(
     return cols
 
 
-def _with_restarts(x: FloatArray, rows: NDArray[np.bool_], a: FloatArray, start: int) -> FloatArray:
+def starts_at_rest(error_rad: FloatArray) -> bool:
+    """Whether a recording of the tracking error [rad] starts where its loop was enabled, at
+    rest: no error at its first sample (a drive takes its actual position as its demand when
+    enabled). Else time passed since (a vertical axis sagged while a shared bus delayed the
+    start), and the loop's state at the first sample is not known either."""
+    e = np.asarray(error_rad)
+    return e.size == 0 or float(e[0]) == 0.0
+
+
+def _with_restarts(
+    x: FloatArray, rows: NDArray[np.bool_], a: FloatArray, start: int, at_rest: bool
+) -> FloatArray:
     """``x`` (its rows from sample ``start`` on) with the restart columns after each gap in
-    ``rows`` beside it."""
-    cols = restart_columns(rows, a, after_gaps=True)
+    ``rows`` beside it, and from the first sample unless the recording starts ``at_rest``."""
+    cols = restart_columns(rows, a, after_gaps=at_rest)
     if not cols:
         return x
     return np.column_stack([x, np.column_stack(cols)[start:]])
@@ -144,9 +157,10 @@ def loop_residual(
 ) -> FloatArray:
     """``error_rad`` less the loop's answer to ``torque_nm`` and less the loop's free response
     after each gap in ``rows`` (a glitch left out: the state after it is not the torque's
-    doing), fitted on ``rows`` [rad]."""
+    doing), and from the first sample where the recording does not start at rest
+    (:func:`starts_at_rest`), fitted on ``rows`` [rad]."""
     r = np.asarray(error_rad, dtype=np.float64) - resp.apply(torque_nm)
-    cols = restart_columns(rows, np.asarray(resp.a), after_gaps=True)
+    cols = restart_columns(rows, np.asarray(resp.a), after_gaps=starts_at_rest(error_rad))
     if cols:
         f = np.column_stack(cols)
         c, *_ = np.linalg.lstsq(f[rows], r[rows], rcond=None)
@@ -177,7 +191,7 @@ def _fit_b(
     the ``rows`` kept)."""
     uf = signal.lfilter([1.0], a, u)
     start = d + nb - 1
-    x = _with_restarts(_lagged(uf, start, range(d, d + nb)), rows, a, start)
+    x = _with_restarts(_lagged(uf, start, range(d, d + nb)), rows, a, start, starts_at_rest(y))
     keep = rows[start:]
     b, *_ = np.linalg.lstsq(x[keep], y[start:][keep], rcond=None)
     return np.asarray(b[:nb], dtype=np.float64)
@@ -197,12 +211,13 @@ def _steiglitz_mcbride(
     a = np.array([1.0])
     start = max(na, d + nb - 1)
     keep = rows[start:]
+    at_rest = starts_at_rest(y)
     for _ in range(iterations):
         uf, yf = signal.lfilter([1.0], a, u), signal.lfilter([1.0], a, y)
         x = np.column_stack(
             [-_lagged(yf, start, range(1, na + 1)), _lagged(uf, start, range(d, d + nb))]
         )
-        x = _with_restarts(x, rows, a, start)
+        x = _with_restarts(x, rows, a, start, at_rest)
         theta, *_ = np.linalg.lstsq(x[keep], yf[start:][keep], rcond=None)
         a_new = _stable(np.concatenate([[1.0], theta[:na]]))
         done = a_new.size == a.size and float(np.max(np.abs(a_new - a))) < CONVERGED
