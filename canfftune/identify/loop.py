@@ -132,13 +132,22 @@ def restart_columns(
     return cols
 
 
+#: a recording starts at rest while the error at its first sample is at most this share of its
+#: peak: a CSP run starts a few counts off its demand after the enable's confirmation (0-0.4 %
+#: of the peak, a state its fit from rest absorbs: fitted free, its predictions at 1250 Hz came
+#: out 2-3 times too good and 4 of 10 runs were refused), a vertical axis that sagged while a
+#: shared bus delayed its start 17 %
+REST_SHARE = 0.02
+
+
 def starts_at_rest(error_rad: FloatArray) -> bool:
     """Whether a recording of the tracking error [rad] starts where its loop was enabled, at
-    rest: no error at its first sample (a drive takes its actual position as its demand when
-    enabled). Else time passed since (a vertical axis sagged while a shared bus delayed the
-    start), and the loop's state at the first sample is not known either."""
-    e = np.asarray(error_rad)
-    return e.size == 0 or float(e[0]) == 0.0
+    rest: the error at its first sample at most :data:`REST_SHARE` of its peak (a drive takes
+    its actual position as its demand when enabled). Else the loop was well into a transient
+    there (a vertical axis sagged while a shared bus delayed the start), in a state not known
+    either."""
+    e = np.abs(np.asarray(error_rad, dtype=np.float64))
+    return e.size == 0 or float(e[0]) <= REST_SHARE * float(np.max(e))
 
 
 def _with_restarts(
